@@ -1,0 +1,51 @@
+//! The only module that names concrete Burn devices. Everything else takes a `&Device`.
+
+use anyhow::{bail, Result};
+use burn::tensor::Device;
+use clap::ValueEnum;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Default)]
+pub enum BackendChoice {
+    /// burn-flex on the CPU (the default; fastest correct CPU backend measured here).
+    #[default]
+    Cpu,
+    /// burn-ndarray on the CPU (deprecated upstream; for cross-checks; needs `--features ndarray`).
+    Ndarray,
+    /// burn-wgpu on the default GPU adapter (needs `--features wgpu`).
+    Wgpu,
+}
+
+/// The inference device for a backend choice.
+pub fn device(choice: BackendChoice) -> Result<Device> {
+    match choice {
+        BackendChoice::Cpu => {
+            #[cfg(feature = "flex")]
+            {
+                Ok(Device::flex())
+            }
+            #[cfg(not(feature = "flex"))]
+            bail!("this build has no `flex` feature; rebuild with `--features flex` or pick another --backend")
+        }
+        BackendChoice::Ndarray => {
+            #[cfg(feature = "ndarray")]
+            {
+                Ok(Device::ndarray())
+            }
+            #[cfg(not(feature = "ndarray"))]
+            bail!("--backend ndarray needs a build with `cargo build --release --features ndarray`")
+        }
+        BackendChoice::Wgpu => {
+            #[cfg(feature = "wgpu")]
+            {
+                Ok(Device::wgpu(Default::default()))
+            }
+            #[cfg(not(feature = "wgpu"))]
+            bail!("--backend wgpu needs a build with `cargo build --release --features wgpu`")
+        }
+    }
+}
+
+/// The default CPU device (tests and tools).
+pub fn cpu() -> Device {
+    device(BackendChoice::Cpu).expect("the default build has the flex backend")
+}

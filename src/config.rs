@@ -1,0 +1,371 @@
+//! The TOML run configuration (DESIGN §4): `[model]`, `[train]`, `[data]`.
+//!
+//! Layers, lowest first: built-in defaults, the file, then `--set section.key=value`
+//! overrides. Unknown keys are errors (`deny_unknown_fields`) and every value is validated with
+//! a message naming the key, the file and the allowed values.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    #[serde(default)]
+    pub model: ModelConfig,
+    #[serde(default)]
+    pub train: TrainConfig,
+    #[serde(default)]
+    pub data: DataConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MethodKind {
+    /// KPAL (Vogels et al. 2018) on the colour, or on user-defined components.
+    Kpal,
+    /// Deep compositional denoising: a learned K-leaf decomposition tree + shared KPAL denoiser.
+    Ours,
+    /// S-LD (Munkberg and Hasselgren 2020), sample-based layer denoiser.
+    Sld,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum UserDecomposition {
+    None,
+    DiffuseSpecular,
+    DirectIndirect,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SldVariant {
+    Original,
+    Improved,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// "kpal" | "ours" | "sld"
+    pub method: MethodKind,
+    /// K: leaves of the decomposition tree (ours), or S-LD layers. 1 for KPAL-C, 2 for KPAL-DS/DI.
+    pub components: usize,
+    /// kpal: "none" | "diffuse-specular" | "direct-indirect"
+    pub user_decomposition: UserDecomposition,
+    /// sld only: "original" | "improved"
+    pub sld_variant: SldVariant,
+    /// Base channels of every U-Net (scales get width, 2*width, 4*width); also the width of the
+    /// feature maps. Paper: 64.
+    pub width: usize,
+    /// Side of the per-pixel kernels (odd). Paper: 5.
+    pub kernel_size: usize,
+    /// Scales of the multi-scale kernel reconstruction, 1..=3. Paper: 3.
+    pub kernel_scales: usize,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            method: MethodKind::Ours,
+            components: 4,
+            user_decomposition: UserDecomposition::None,
+            sld_variant: SldVariant::Improved,
+            width: 64,
+            kernel_size: 5,
+            kernel_scales: 3,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Schedule {
+    /// Multiply the rate by `factor` at each fraction of training in `at` (paper: x0.1 at 0.8, 0.9).
+    Step { at: Vec<f64>, factor: f64 },
+    /// Halve the rate every `every` steps (S-LD: 180k).
+    Halve { every: usize },
+    /// A constant rate.
+    Constant,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PenaltyConfig {
+    /// Weight of the mask-variance penalty (supplemental 2.2: 10).
+    pub weight: f64,
+    /// The penalty is on for steps < until_step (supplemental 2.2: 16384), then 0.
+    pub until_step: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LossKind {
+    Smape,
+    Relmse,
+    L1,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub steps: usize,
+    pub batch_size: usize,
+    /// Side of the square training crops; a multiple of 4 (the U-Net has 3 scales).
+    pub patch_size: usize,
+    pub learning_rate: f64,
+    pub schedule: Schedule,
+    pub variance_penalty: PenaltyConfig,
+    pub loss: LossKind,
+    pub validate_every: usize,
+    pub checkpoint_every: usize,
+    /// Seeds weight init and the data order.
+    pub seed: u64,
+    /// Clip the global gradient norm to this value (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_clip_norm: Option<f64>,
+    /// Clip every gradient value to [-v, v] (optional).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grad_clip_value: Option<f64>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            steps: 1_800_000,
+            batch_size: 3,
+            patch_size: 128,
+            learning_rate: 1e-4,
+            schedule: Schedule::Step { at: vec![0.8, 0.9], factor: 0.1 },
+            variance_penalty: PenaltyConfig { weight: 10.0, until_step: 16384 },
+            loss: LossKind::Smape,
+            validate_every: 10_000,
+            checkpoint_every: 10_000,
+            seed: 0,
+            grad_clip_norm: None,
+            grad_clip_value: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Dataset folder (with train/ val/ test/); omitted: the built-in procedural dataset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub path: Option<PathBuf>,
+    /// Training examples draw their spp from these levels.
+    pub spp: Vec<u32>,
+    /// The spp level of the validation images.
+    pub val_spp: u32,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        DataConfig { path: None, spp: vec![2, 4, 8, 16, 32], val_spp: 8 }
+    }
+}
+
+impl Config {
+    /// Load `path`, apply `--set` overrides, validate.
+    pub fn load(path: &Path, sets: &[String]) -> Result<Config> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading config {}: check the path", path.display()))?;
+        Self::from_str_with(&text, &path.display().to_string(), sets)
+    }
+
+    pub fn from_str_with(text: &str, origin: &str, sets: &[String]) -> Result<Config> {
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+        for set in sets {
+            apply_set(&mut table, set)?;
+        }
+        let config: Config = table.try_into().map_err(|e: toml::de::Error| {
+            let msg = e.to_string();
+            anyhow::anyhow!("{origin}{}: {msg}", if sets.is_empty() { "" } else { " (with --set overrides)" })
+        })?;
+        config.validate().with_context(|| format!("invalid config {origin}"))?;
+        Ok(config)
+    }
+
+    /// The resolved config as TOML (what `decompdn config` prints and run folders store).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a Config always serialises")
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let m = &self.model;
+        let t = &self.train;
+        match m.method {
+            MethodKind::Kpal => {
+                let want = if m.user_decomposition == UserDecomposition::None { 1 } else { 2 };
+                if m.components != want {
+                    bail!(
+                        "model.components = {} but method \"kpal\" with user_decomposition = {:?} has {want} \
+                         component(s); set model.components = {want}",
+                        m.components,
+                        m.user_decomposition
+                    );
+                }
+            }
+            MethodKind::Ours => {
+                if m.components < 2 {
+                    bail!("model.components = {} but method \"ours\" needs K >= 2 (use method = \"kpal\" for K = 1)", m.components);
+                }
+                if m.user_decomposition != UserDecomposition::None {
+                    bail!(
+                        "model.user_decomposition: Ours-DS/DI (a learned decomposition on top of a user one) \
+                         is not available yet; use \"none\" with method = \"ours\", or method = \"kpal\""
+                    );
+                }
+            }
+            MethodKind::Sld => {
+                bail!(
+                    "model.method = \"sld\": the sample-based S-LD denoiser is not implemented in this build; \
+                     allowed: \"kpal\", \"ours\""
+                );
+            }
+        }
+        if m.components > 64 {
+            bail!("model.components = {} is too large (at most 64)", m.components);
+        }
+        if m.width == 0 || m.width > 1024 {
+            bail!("model.width = {} must be in 1..=1024", m.width);
+        }
+        if m.kernel_size % 2 == 0 || m.kernel_size == 0 || m.kernel_size > 21 {
+            bail!("model.kernel_size = {} must be odd, in 1..=21 (paper: 5)", m.kernel_size);
+        }
+        if !(1..=3).contains(&m.kernel_scales) {
+            bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);
+        }
+        if t.steps == 0 {
+            bail!("train.steps must be >= 1");
+        }
+        if t.batch_size == 0 {
+            bail!("train.batch_size must be >= 1");
+        }
+        if t.patch_size < 8 || t.patch_size % 4 != 0 {
+            bail!("train.patch_size = {} must be a multiple of 4 and >= 8", t.patch_size);
+        }
+        if !(t.learning_rate > 0.0 && t.learning_rate.is_finite()) {
+            bail!("train.learning_rate = {} must be a positive number", t.learning_rate);
+        }
+        match &t.schedule {
+            Schedule::Step { at, factor } => {
+                if at.iter().any(|a| !(0.0..=1.0).contains(a)) {
+                    bail!("train.schedule.at = {at:?}: every entry must be a fraction of training in [0, 1]");
+                }
+                if !(*factor > 0.0) {
+                    bail!("train.schedule.factor = {factor} must be > 0");
+                }
+            }
+            Schedule::Halve { every } => {
+                if *every == 0 {
+                    bail!("train.schedule.every must be >= 1");
+                }
+            }
+            Schedule::Constant => {}
+        }
+        if t.variance_penalty.weight < 0.0 {
+            bail!("train.variance_penalty.weight must be >= 0");
+        }
+        if t.validate_every == 0 || t.checkpoint_every == 0 {
+            bail!("train.validate_every and train.checkpoint_every must be >= 1");
+        }
+        for (key, v) in [("train.grad_clip_norm", t.grad_clip_norm), ("train.grad_clip_value", t.grad_clip_value)] {
+            if let Some(v) = v {
+                if !(v > 0.0) {
+                    bail!("{key} = {v} must be > 0 (omit it to disable clipping)");
+                }
+            }
+        }
+        if t.grad_clip_norm.is_some() && t.grad_clip_value.is_some() {
+            bail!("train.grad_clip_norm and train.grad_clip_value: choose one of the two");
+        }
+        if self.data.spp.is_empty() || self.data.spp.contains(&0) {
+            bail!("data.spp = {:?} must be a non-empty list of positive sample counts", self.data.spp);
+        }
+        Ok(())
+    }
+
+    /// The method's name in tables (DESIGN §1).
+    pub fn method_name(&self) -> String {
+        let m = &self.model;
+        match (m.method, m.user_decomposition) {
+            (MethodKind::Kpal, UserDecomposition::None) => "KPAL-C".into(),
+            (MethodKind::Kpal, UserDecomposition::DiffuseSpecular) => "KPAL-DS".into(),
+            (MethodKind::Kpal, UserDecomposition::DirectIndirect) => "KPAL-DI".into(),
+            (MethodKind::Ours, _) => format!("Ours-C{}", m.components),
+            (MethodKind::Sld, _) => format!(
+                "S-LD-C{}{}",
+                m.components,
+                if m.sld_variant == SldVariant::Original { " (original)" } else { "" }
+            ),
+        }
+    }
+}
+
+/// Apply one `section.key=value` override to the TOML table. The value is parsed as a TOML
+/// value (`2`, `1e-4`, `[2, 4]`, `"x"`); anything that does not parse is taken as a string.
+fn apply_set(table: &mut toml::Table, set: &str) -> Result<()> {
+    let Some((key, value)) = set.split_once('=') else {
+        bail!("--set {set}: expected section.key=value (e.g. --set train.steps=2)");
+    };
+    let key = key.trim();
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.len() < 2 || parts.iter().any(|p| p.is_empty()) {
+        bail!("--set {set}: the key must be section.key (sections: model, train, data)");
+    }
+    let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.trim().to_string()));
+    let mut cur = table;
+    for p in &parts[..parts.len() - 1] {
+        let entry = cur.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = match entry {
+            toml::Value::Table(t) => t,
+            _ => bail!("--set {set}: {p} is not a section"),
+        };
+    }
+    cur.insert(parts[parts.len() - 1].to_string(), parsed);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const BASE: &str = "[model]\nmethod = \"ours\"\ncomponents = 4\nwidth = 8\n[train]\nsteps = 10\npatch_size = 16\n";
+
+    #[test]
+    fn loads_and_overrides() {
+        let c = Config::from_str_with(BASE, "t.toml", &["train.steps=2".into(), "data.spp=[4, 8]".into()]).unwrap();
+        assert_eq!(c.train.steps, 2);
+        assert_eq!(c.data.spp, vec![4, 8]);
+        assert_eq!(c.method_name(), "Ours-C4");
+        let again = Config::from_str_with(&c.to_toml(), "round", &[]).unwrap();
+        assert_eq!(again, c);
+    }
+
+    #[test]
+    fn unknown_key_names_key_and_file() {
+        let e = Config::from_str_with(&format!("{BASE}stepz = 3\n"), "my.toml", &[]).unwrap_err();
+        let s = format!("{e:#}");
+        assert!(s.contains("my.toml") && s.contains("stepz"), "{s}");
+        let e = Config::from_str_with(BASE, "my.toml", &["train.bogus=1".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("bogus"));
+    }
+
+    #[test]
+    fn wrong_type_and_bad_value() {
+        let e = Config::from_str_with(&BASE.replace("steps = 10", "steps = \"ten\""), "my.toml", &[]).unwrap_err();
+        let s = format!("{e:#}");
+        assert!(s.contains("my.toml") && s.contains("steps"), "{s}");
+        let e = Config::from_str_with(BASE, "my.toml", &["model.method=\"unet\"".into()]).unwrap_err();
+        let s = format!("{e:#}");
+        assert!(s.contains("kpal") && s.contains("ours"), "allowed values listed: {s}");
+        let e = Config::from_str_with(BASE, "my.toml", &["train.patch_size=18".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("patch_size"));
+    }
+}

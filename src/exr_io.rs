@@ -1,0 +1,110 @@
+//! OpenEXR reading and writing. The only module that imports `exr`.
+//!
+//! Files are read into a flat map from full channel name (`albedo.R`, or `R`) to an `f32`
+//! plane in row-major order. Multi-part files whose parts carry a layer name (`albedo` with
+//! channels `R,G,B`) are flattened to the same dotted names, so both conventions of other
+//! renderers load the same way.
+
+use anyhow::{bail, Context, Result};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Every channel of one EXR file, as `f32` planes of `width * height` values, row-major.
+#[derive(Debug, Clone)]
+pub struct ExrChannels {
+    pub width: usize,
+    pub height: usize,
+    pub channels: BTreeMap<String, Vec<f32>>,
+}
+
+impl ExrChannels {
+    /// The names of all channels, comma separated (for error messages).
+    pub fn names(&self) -> String {
+        self.channels.keys().cloned().collect::<Vec<_>>().join(", ")
+    }
+}
+
+/// Read every channel of the largest resolution level of every part of `path`.
+pub fn read_exr(path: &Path) -> Result<ExrChannels> {
+    use exr::prelude::*;
+    if !path.exists() {
+        bail!("{}: no such file", path.display());
+    }
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .all_layers()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "{}: not a readable OpenEXR file ({e}); check that it is a complete .exr (a truncated \
+                 or non-EXR file gives this error)",
+                path.display()
+            )
+        })?;
+    let mut out = ExrChannels { width: 0, height: 0, channels: BTreeMap::new() };
+    for (i, layer) in image.layer_data.iter().enumerate() {
+        let (w, h) = (layer.size.width(), layer.size.height());
+        if i == 0 {
+            out.width = w;
+            out.height = h;
+        } else if (w, h) != (out.width, out.height) {
+            bail!(
+                "{}: part {i} is {w}x{h} but part 0 is {}x{}; all parts must have the same size",
+                path.display(),
+                out.width,
+                out.height
+            );
+        }
+        let prefix = layer.attributes.layer_name.as_ref().map(|t| t.to_string());
+        for channel in &layer.channel_data.list {
+            let name = match &prefix {
+                Some(p) if !p.is_empty() => format!("{p}.{}", channel.name),
+                _ => channel.name.to_string(),
+            };
+            let values: Vec<f32> = channel.sample_data.values_as_f32().collect();
+            out.channels.insert(name, values);
+        }
+    }
+    if out.channels.is_empty() {
+        bail!("{}: the EXR file has no channels", path.display());
+    }
+    Ok(out)
+}
+
+/// Write `channels` (name, row-major plane) as one single-part float EXR, ZIP compressed.
+/// The output is a deterministic function of the input (same channels, same bytes).
+pub fn write_exr(path: &Path, width: usize, height: usize, channels: &[(String, &[f32])]) -> Result<()> {
+    use exr::prelude::*;
+    for (name, data) in channels {
+        if data.len() != width * height {
+            bail!("internal: channel {name} has {} values, expected {}", data.len(), width * height);
+        }
+    }
+    let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = channels
+        .iter()
+        .map(|(name, data)| AnyChannel::new(name.as_str(), FlatSamples::F32(data.to_vec())))
+        .collect();
+    let layer = Layer::new(
+        (width, height),
+        LayerAttributes::default(),
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(list),
+    );
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+    }
+    // Write to a temporary name and rename, so an interrupted write never leaves a partial file.
+    let tmp = path.with_extension("exr.tmp");
+    Image::from_layer(layer)
+        .write()
+        .non_parallel()
+        .to_file(&tmp)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}

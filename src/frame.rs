@@ -1,0 +1,284 @@
+//! One render's pixel buffers in memory, loaded and sanitised (the OIDN training-code
+//! convention: NaN/Inf -> 0 and counted, negative radiance -> 0, albedo clamped to [0,1]).
+//!
+//! Planes are channel-major `[C, H, W]`, row-major within a channel, so they become tensors
+//! without reshuffling.
+
+use crate::channels::{aliases, Buffer};
+use crate::exr_io::{read_exr, write_exr, ExrChannels};
+use anyhow::{bail, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Pixel buffers of one image. `color` is always present; the others when the file has them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub width: usize,
+    pub height: usize,
+    /// Buffer -> `[C, H, W]` plane.
+    pub buffers: BTreeMap<Buffer, Vec<f32>>,
+}
+
+/// What sanitising changed on load, for warnings.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LoadReport {
+    pub non_finite: usize,
+    pub negative_clamped: usize,
+    pub albedo_clamped: usize,
+    /// Normals looked [0,1]-encoded (no negative value, mean near 0.5) and were decoded to [-1,1].
+    pub normal_decoded: bool,
+    pub normal_out_of_range: usize,
+}
+
+impl LoadReport {
+    pub fn warnings(&self, path: &Path) -> Vec<String> {
+        let mut w = Vec::new();
+        if self.non_finite > 0 {
+            w.push(format!("{}: {} NaN/Inf values replaced by 0", path.display(), self.non_finite));
+        }
+        if self.negative_clamped > 0 {
+            w.push(format!("{}: {} negative radiance values clamped to 0", path.display(), self.negative_clamped));
+        }
+        if self.albedo_clamped > 0 {
+            w.push(format!("{}: {} albedo values clamped to [0,1]", path.display(), self.albedo_clamped));
+        }
+        if self.normal_decoded {
+            w.push(format!(
+                "{}: normals look [0,1]-encoded (no negative values); decoded with n*2-1 to [-1,1]",
+                path.display()
+            ));
+        }
+        if self.normal_out_of_range > 0 {
+            w.push(format!(
+                "{}: {} normal components outside [-1,1] (clamped); normals should be in [-1,1]",
+                path.display(),
+                self.normal_out_of_range
+            ));
+        }
+        w
+    }
+}
+
+impl Frame {
+    pub fn new(width: usize, height: usize) -> Self {
+        Frame { width, height, buffers: BTreeMap::new() }
+    }
+
+    pub fn pixels(&self) -> usize {
+        self.width * self.height
+    }
+
+    pub fn get(&self, b: Buffer) -> Option<&[f32]> {
+        self.buffers.get(&b).map(|v| v.as_slice())
+    }
+
+    pub fn color(&self) -> &[f32] {
+        self.buffers.get(&Buffer::Color).expect("a Frame always has color")
+    }
+
+    /// The buffer, or an error naming the file, the missing channels and what is present.
+    pub fn require(&self, b: Buffer, source: &Path) -> Result<&[f32]> {
+        match self.get(b) {
+            Some(v) => Ok(v),
+            None => bail!(
+                "{}: missing the {} buffer (channels {}); buffers present: {}. Render it with these \
+                 channel names, or pass it as a separate file",
+                source.display(),
+                b.name(),
+                b.channel_names().join(","),
+                self.buffers.keys().map(|b| b.name()).collect::<Vec<_>>().join(", ")
+            ),
+        }
+    }
+
+    /// Load a multi-layer EXR with the channel names of DESIGN §3. Colour is required; every
+    /// other buffer is loaded when all its channels are present.
+    pub fn load(path: &Path) -> Result<(Frame, LoadReport)> {
+        let exr = read_exr(path)?;
+        Self::from_channels(&exr, path)
+    }
+
+    pub fn from_channels(exr: &ExrChannels, path: &Path) -> Result<(Frame, LoadReport)> {
+        let mut frame = Frame::new(exr.width, exr.height);
+        let mut report = LoadReport::default();
+        for b in Buffer::ALL {
+            match take_buffer(exr, b) {
+                Some(mut plane) => {
+                    sanitize(b, &mut plane, &mut report);
+                    frame.buffers.insert(b, plane);
+                }
+                None if b == Buffer::Color => bail!(
+                    "{}: missing colour channels R,G,B; the file has: {}. decompdn reads colour from \
+                     R,G,B (or color.R.., default.R..)",
+                    path.display(),
+                    exr.names()
+                ),
+                None => {}
+            }
+        }
+        Ok((frame, report))
+    }
+
+    /// Load OIDN-style separate files: `NAME.hdr.exr` (colour) with optional `NAME.alb.exr` and
+    /// `NAME.nrm.exr` beside it, or explicit feature files.
+    pub fn load_separate(
+        color: &Path,
+        albedo: Option<&Path>,
+        normal: Option<&Path>,
+        depth: Option<&Path>,
+    ) -> Result<(Frame, LoadReport)> {
+        let (mut frame, mut report) = Self::load(color)?;
+        let stem = oidn_stem(color);
+        let guess = |suffix: &str| stem.as_ref().map(|s| PathBuf::from(format!("{s}.{suffix}.exr")));
+        let albedo = albedo.map(Path::to_path_buf).or_else(|| guess("alb").filter(|p| p.exists()));
+        let normal = normal.map(Path::to_path_buf).or_else(|| guess("nrm").filter(|p| p.exists()));
+        for (b, file) in [(Buffer::Albedo, albedo), (Buffer::Normal, normal), (Buffer::Depth, depth.map(Path::to_path_buf))] {
+            let Some(file) = file else { continue };
+            let exr = read_exr(&file)?;
+            if (exr.width, exr.height) != (frame.width, frame.height) {
+                bail!(
+                    "{}: is {}x{} but the colour {} is {}x{}; feature files must match the colour size",
+                    file.display(),
+                    exr.width,
+                    exr.height,
+                    color.display(),
+                    frame.width,
+                    frame.height
+                );
+            }
+            // A separate feature file stores its values as R,G,B (OIDN) or as its own names.
+            let mut plane = take_buffer(&exr, b).or_else(|| take_named(&exr, &rgb_for(b)));
+            if plane.is_none() && b == Buffer::Depth {
+                plane = exr.channels.values().next().cloned();
+            }
+            let Some(mut plane) = plane else {
+                bail!(
+                    "{}: no {} channels ({} or R,G,B); the file has: {}",
+                    file.display(),
+                    b.name(),
+                    b.channel_names().join(","),
+                    exr.names()
+                );
+            };
+            sanitize(b, &mut plane, &mut report);
+            frame.buffers.insert(b, plane);
+        }
+        Ok((frame, report))
+    }
+
+    /// Write every buffer present as one multi-layer float EXR.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let hw = self.pixels();
+        let mut channels: Vec<(String, &[f32])> = Vec::new();
+        for (b, plane) in &self.buffers {
+            for (c, name) in b.channel_names().iter().enumerate() {
+                channels.push((name.to_string(), &plane[c * hw..(c + 1) * hw]));
+            }
+        }
+        write_exr(path, self.width, self.height, &channels)
+    }
+
+    /// The sub-image `[x0, x0+w) x [y0, y0+h)` of every buffer.
+    pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Frame {
+        let mut out = Frame::new(w, h);
+        for (b, plane) in &self.buffers {
+            out.buffers.insert(*b, crop_plane(plane, b.channels(), self.width, self.height, x0, y0, w, h));
+        }
+        out
+    }
+}
+
+/// Crop a `[C, H, W]` plane.
+#[allow(clippy::too_many_arguments)]
+pub fn crop_plane(plane: &[f32], c: usize, width: usize, height: usize, x0: usize, y0: usize, w: usize, h: usize) -> Vec<f32> {
+    debug_assert!(x0 + w <= width && y0 + h <= height);
+    let mut out = Vec::with_capacity(c * w * h);
+    for ch in 0..c {
+        for y in y0..y0 + h {
+            let row = ch * width * height + y * width;
+            out.extend_from_slice(&plane[row + x0..row + x0 + w]);
+        }
+    }
+    out
+}
+
+fn rgb_for(b: Buffer) -> Vec<&'static str> {
+    match b.channels() {
+        3 => vec!["R", "G", "B"],
+        _ => vec!["Y"],
+    }
+}
+
+fn take_named(exr: &ExrChannels, names: &[&str]) -> Option<Vec<f32>> {
+    let mut plane = Vec::with_capacity(names.len() * exr.width * exr.height);
+    for n in names {
+        plane.extend_from_slice(exr.channels.get(*n)?);
+    }
+    Some(plane)
+}
+
+fn take_buffer(exr: &ExrChannels, b: Buffer) -> Option<Vec<f32>> {
+    let mut plane = Vec::with_capacity(b.channels() * exr.width * exr.height);
+    for name in b.channel_names() {
+        let found = std::iter::once(*name)
+            .chain(aliases(name).iter().copied())
+            .find_map(|n| exr.channels.get(n))?;
+        plane.extend_from_slice(found);
+    }
+    Some(plane)
+}
+
+/// `NAME` of `NAME.hdr.exr`, if the file follows the OIDN naming.
+fn oidn_stem(color: &Path) -> Option<String> {
+    let s = color.to_str()?;
+    s.strip_suffix(".hdr.exr").map(str::to_string)
+}
+
+/// Replace non-finite values, clamp radiance and albedo, decode or check normals.
+pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
+    for v in plane.iter_mut() {
+        if !v.is_finite() {
+            *v = 0.0;
+            report.non_finite += 1;
+        }
+    }
+    match b {
+        _ if b.is_radiance() => {
+            for v in plane.iter_mut() {
+                if *v < 0.0 {
+                    *v = 0.0;
+                    report.negative_clamped += 1;
+                }
+            }
+        }
+        Buffer::Albedo => {
+            for v in plane.iter_mut() {
+                if !(0.0..=1.0).contains(v) {
+                    *v = v.clamp(0.0, 1.0);
+                    report.albedo_clamped += 1;
+                }
+            }
+        }
+        Buffer::Normal => {
+            let min = plane.iter().copied().fold(f32::INFINITY, f32::min);
+            let nonzero: Vec<f32> = plane.iter().copied().filter(|v| *v != 0.0).collect();
+            let mean = nonzero.iter().sum::<f32>() / nonzero.len().max(1) as f32;
+            // [0,1]-encoded normals (n*0.5+0.5): nothing negative and centred near 0.5.
+            if min >= 0.0 && !nonzero.is_empty() && (mean - 0.5).abs() < 0.25 {
+                report.normal_decoded = true;
+                for v in plane.iter_mut() {
+                    if *v != 0.0 {
+                        *v = *v * 2.0 - 1.0;
+                    }
+                }
+            }
+            for v in plane.iter_mut() {
+                if v.abs() > 1.0 + 1e-3 {
+                    report.normal_out_of_range += 1;
+                }
+                *v = v.clamp(-1.0, 1.0);
+            }
+        }
+        _ => {}
+    }
+}

@@ -1,0 +1,14 @@
+//! decompdn: Deep Compositional Denoising (Zhang et al., EGSR 2021) and its baselines, in Burn.
+
+pub mod backend;
+pub mod channels;
+pub mod cli;
+pub mod config;
+pub mod dataset;
+pub mod exr_io;
+pub mod frame;
+pub mod inspect;
+pub mod metrics;
+pub mod png_out;
+pub mod progress;
+pub mod render;
