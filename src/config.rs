@@ -46,7 +46,7 @@ pub enum SldVariant {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct ModelConfig {
     /// "kpal" | "ours" | "sld"
     pub method: MethodKind,
@@ -108,7 +108,7 @@ pub enum LossKind {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     pub steps: usize,
     pub batch_size: usize,
@@ -150,7 +150,7 @@ impl Default for TrainConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct DataConfig {
     /// Dataset folder (with train/ val/ test/); omitted: the built-in procedural dataset.
     #[serde(default, skip_serializing_if = "Option::is_none")]

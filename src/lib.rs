@@ -1,14 +1,17 @@
 //! decompdn: Deep Compositional Denoising (Zhang et al., EGSR 2021) and its baselines, in Burn.
 
 pub mod backend;
+pub mod batch;
 pub mod channels;
 pub mod cli;
 pub mod config;
 pub mod dataset;
 pub mod exr_io;
 pub mod frame;
+pub mod infer;
 pub mod inspect;
 pub mod metrics;
+pub mod model;
 pub mod png_out;
 pub mod progress;
 pub mod render;

@@ -1,0 +1,109 @@
+//! Inference on whole frames: one fixed sequence (pad to a multiple of 4 by edge replication ->
+//! network -> crop), optionally in overlapping tiles so memory stays bounded on large frames.
+
+use crate::batch::{frames_to_batch, pad_frame, to_vec};
+use crate::config::UserDecomposition;
+use crate::frame::{crop_plane, Frame};
+use crate::model::Model;
+use anyhow::{bail, Result};
+use burn::prelude::*;
+
+/// The U-Net has 3 scales: inputs must be multiples of 4.
+pub const SIZE_MULTIPLE: usize = 4;
+
+/// Per-leaf images of a denoised frame, each `[3, H, W]`.
+#[derive(Debug, Clone)]
+pub struct LeafImages {
+    pub noisy: Vec<f32>,
+    pub mask: Option<Vec<f32>>,
+    pub denoised: Vec<f32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Denoised {
+    pub width: usize,
+    pub height: usize,
+    /// `[3, H, W]` linear radiance.
+    pub image: Vec<f32>,
+    pub leaves: Vec<LeafImages>,
+}
+
+/// Tiling: square tiles of `tile` pixels, of which `overlap` on each side are discarded.
+#[derive(Debug, Clone, Copy)]
+pub struct Tiling {
+    pub tile: usize,
+    pub overlap: usize,
+}
+
+/// Denoise a frame of any size >= 1x1. With `tiling`, frames larger than a tile are cut into
+/// overlapping tiles whose centres are stitched together.
+pub fn denoise_frame(model: &Model, frame: &Frame, user: UserDecomposition, device: &Device, tiling: Option<Tiling>) -> Result<Denoised> {
+    match tiling {
+        Some(t) if frame.width > t.tile || frame.height > t.tile => denoise_tiled(model, frame, user, device, t),
+        _ => denoise_whole(model, frame, user, device),
+    }
+}
+
+fn denoise_whole(model: &Model, frame: &Frame, user: UserDecomposition, device: &Device) -> Result<Denoised> {
+    let padded = pad_frame(frame, SIZE_MULTIPLE);
+    let batch = frames_to_batch(&[&padded], user, device)?;
+    let out = model.forward(&batch);
+    let (pw, ph, w, h) = (padded.width, padded.height, frame.width, frame.height);
+    let crop = |t: Tensor<4>| crop_plane(&to_vec(t), 3, pw, ph, 0, 0, w, h);
+    Ok(Denoised {
+        width: w,
+        height: h,
+        image: crop(out.image),
+        leaves: out
+            .leaves
+            .into_iter()
+            .map(|l| LeafImages { noisy: crop(l.noisy), mask: l.mask.map(crop), denoised: crop(l.denoised) })
+            .collect(),
+    })
+}
+
+fn denoise_tiled(model: &Model, frame: &Frame, user: UserDecomposition, device: &Device, t: Tiling) -> Result<Denoised> {
+    if t.tile % SIZE_MULTIPLE != 0 || t.overlap % SIZE_MULTIPLE != 0 || t.tile <= 2 * t.overlap {
+        bail!("tile {} and overlap {}: both must be multiples of 4 and tile > 2 * overlap", t.tile, t.overlap);
+    }
+    let (w, h) = (frame.width, frame.height);
+    let core = t.tile - 2 * t.overlap;
+    let mut out: Option<Denoised> = None;
+    for cy in (0..h).step_by(core) {
+        for cx in (0..w).step_by(core) {
+            let (x0, y0) = (cx.saturating_sub(t.overlap), cy.saturating_sub(t.overlap));
+            let (x1, y1) = ((cx + core + t.overlap).min(w), (cy + core + t.overlap).min(h));
+            let tile = denoise_whole(model, &frame.crop(x0, y0, x1 - x0, y1 - y0), user, device)?;
+            let acc = out.get_or_insert_with(|| Denoised {
+                width: w,
+                height: h,
+                image: vec![0.0; 3 * w * h],
+                leaves: tile
+                    .leaves
+                    .iter()
+                    .map(|l| LeafImages { noisy: vec![0.0; 3 * w * h], mask: l.mask.as_ref().map(|_| vec![0.0; 3 * w * h]), denoised: vec![0.0; 3 * w * h] })
+                    .collect(),
+            });
+            let (tw, th) = (x1 - x0, y1 - y0);
+            let (ex, ey) = ((cx + core).min(w), (cy + core).min(h));
+            let paste = |dst: &mut [f32], src: &[f32]| {
+                for c in 0..3 {
+                    for y in cy..ey {
+                        for x in cx..ex {
+                            dst[c * w * h + y * w + x] = src[c * tw * th + (y - y0) * tw + (x - x0)];
+                        }
+                    }
+                }
+            };
+            paste(&mut acc.image, &tile.image);
+            for (a, l) in acc.leaves.iter_mut().zip(&tile.leaves) {
+                paste(&mut a.noisy, &l.noisy);
+                paste(&mut a.denoised, &l.denoised);
+                if let (Some(am), Some(lm)) = (a.mask.as_mut(), l.mask.as_ref()) {
+                    paste(am, lm);
+                }
+            }
+        }
+    }
+    out.ok_or_else(|| anyhow::anyhow!("empty frame"))
+}

@@ -1,0 +1,68 @@
+//! The shared KPAL denoising module (supplemental 2.1): a U-Net backbone on (log component
+//! colour, component features) predicting softmax-normalised k x k kernels at up to 3 scales
+//! and per-pixel blend weights alpha; the kernels filter the component's linear radiance.
+
+use super::blocks::{conv1, UNet};
+use super::kernels::{apply_kernels, combine_scales, down_avg};
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+use burn::tensor::activation::{sigmoid, softmax};
+
+#[derive(Module, Debug)]
+pub struct KpalDenoiser {
+    backbone: UNet,
+    /// One 1x1 kernel head per scale, on the U-Net decoder output of that scale.
+    kernel_heads: Vec<Conv2d>,
+    /// One 1x1 alpha head per scale but the coarsest.
+    alpha_heads: Vec<Conv2d>,
+    #[module(skip)]
+    kernel_size: usize,
+}
+
+/// The intermediate results of one reconstruction, for tests and inspection.
+pub struct KpalOut {
+    /// `[B, 3, H, W]`
+    pub output: Tensor<4>,
+    /// Per scale: `[B, k*k, H/2^s, W/2^s]`, each pixel's taps summing to 1.
+    pub kernels: Vec<Tensor<4>>,
+    /// Per scale but the coarsest: `[B, 1, H/2^s, W/2^s]`.
+    pub alphas: Vec<Tensor<4>>,
+}
+
+impl KpalDenoiser {
+    /// `features`: channels of the component feature maps; `width`: U-Net base width.
+    pub fn new(features: usize, width: usize, kernel_size: usize, scales: usize, device: &Device) -> Self {
+        let ch = [width, 2 * width, 4 * width];
+        KpalDenoiser {
+            backbone: UNet::new(3 + features, width, device),
+            kernel_heads: (0..scales).map(|s| conv1(ch[s], kernel_size * kernel_size, device)).collect(),
+            alpha_heads: (0..scales.saturating_sub(1)).map(|s| conv1(ch[s], 1, device)).collect(),
+            kernel_size,
+        }
+    }
+
+    pub fn scales(&self) -> usize {
+        self.kernel_heads.len()
+    }
+
+    /// `color`: linear radiance `[B, 3, H, W]`; `features`: `[B, F, H, W]` -> denoised `[B, 3, H, W]`.
+    pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> KpalOut {
+        let net_in = Tensor::cat(vec![color.clone().log1p(), features], 1);
+        let u = self.backbone.forward(net_in);
+        let feats = [u.full, u.half, u.quarter];
+        let mut radiance = color;
+        let mut filtered = Vec::new();
+        let mut kernels = Vec::new();
+        for (s, head) in self.kernel_heads.iter().enumerate() {
+            if s > 0 {
+                radiance = down_avg(radiance);
+            }
+            let w = softmax(head.forward(feats[s].clone()), 1);
+            filtered.push(apply_kernels(radiance.clone(), w.clone(), self.kernel_size));
+            kernels.push(w);
+        }
+        let alphas: Vec<Tensor<4>> = self.alpha_heads.iter().enumerate().map(|(s, h)| sigmoid(h.forward(feats[s].clone()))).collect();
+        let output = combine_scales(filtered, alphas.clone());
+        KpalOut { output, kernels, alphas }
+    }
+}

@@ -1,0 +1,181 @@
+//! The pixel-based models: feature encoder, U-Net, decomposition tree, shared KPAL denoiser,
+//! variance penalty, and the methods built from them (KPAL-C, KPAL-DS/DI, Ours-CK).
+
+pub mod blocks;
+pub mod decomposition;
+pub mod kernels;
+pub mod kpal;
+pub mod penalty;
+pub mod tree;
+
+use crate::config::{MethodKind, ModelConfig, UserDecomposition};
+use anyhow::{bail, Result};
+use blocks::FeatureEncoder;
+use burn::prelude::*;
+use decomposition::DecompositionModule;
+use kpal::KpalDenoiser;
+use tree::Topology;
+
+/// A batch of noisy pixel buffers (the network's inputs), all `[B, C, H, W]` on one device.
+#[derive(Debug, Clone)]
+pub struct PixelBatch {
+    /// Linear noisy radiance `[B, 3, H, W]`.
+    pub color: Tensor<4>,
+    /// `[B, 3, H, W]` in [0, 1].
+    pub albedo: Tensor<4>,
+    /// `[B, 3, H, W]` in [-1, 1].
+    pub normal: Tensor<4>,
+    /// `[B, 1, H, W]`, normalised per image to [0, 1].
+    pub depth: Tensor<4>,
+    /// The user-defined components (KPAL-DS/DI): two `[B, 3, H, W]` that sum to `color`.
+    pub components: Option<[Tensor<4>; 2]>,
+}
+
+/// One leaf of a forward pass, kept for inspection (eval and denoise write them out).
+#[derive(Debug, Clone)]
+pub struct Leaf {
+    /// The noisy component `[B, 3, H, W]`.
+    pub noisy: Tensor<4>,
+    /// Its effective mask (product along the tree path) `[B, 3, H, W]`; None for user components.
+    pub mask: Option<Tensor<4>>,
+    /// The denoised component `[B, 3, H, W]`.
+    pub denoised: Tensor<4>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Output {
+    /// Sum of the denoised components `[B, 3, H, W]`.
+    pub image: Tensor<4>,
+    pub leaves: Vec<Leaf>,
+}
+
+/// Every pixel method: an optional decomposition in front of one shared KPAL denoiser.
+#[derive(Module, Debug)]
+pub struct Model {
+    encoder: FeatureEncoder,
+    /// Decomposition modules in heap order (node i at index i-1); empty for KPAL.
+    decomposers: Vec<DecompositionModule>,
+    denoiser: KpalDenoiser,
+    #[module(skip)]
+    method: MethodKind,
+    #[module(skip)]
+    user: UserDecomposition,
+    #[module(skip)]
+    k: usize,
+}
+
+impl Model {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Result<Model> {
+        let w = cfg.width;
+        let modules = match cfg.method {
+            MethodKind::Kpal => 0,
+            MethodKind::Ours => cfg.components - 1,
+            MethodKind::Sld => bail!("S-LD is not a pixel model"),
+        };
+        Ok(Model {
+            encoder: FeatureEncoder::new(w, device),
+            decomposers: (0..modules).map(|_| DecompositionModule::new(w, device)).collect(),
+            denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
+            method: cfg.method,
+            user: cfg.user_decomposition,
+            k: cfg.components,
+        })
+    }
+
+    pub fn topology(&self) -> Topology {
+        Topology::new(self.k)
+    }
+
+    pub fn needs_components(&self) -> bool {
+        self.method == MethodKind::Kpal && self.user != UserDecomposition::None
+    }
+
+    /// Named parameter counts of the parts, for `decompdn model`.
+    pub fn parts(&self) -> Vec<(String, usize)> {
+        let mut v = vec![("feature encoder".to_string(), self.encoder.num_params())];
+        for (i, d) in self.decomposers.iter().enumerate() {
+            let t = self.topology();
+            v.push((format!("decomposition module {} (depth {}, position {})", i + 1, t.depth(i + 1), t.position(i + 1)), d.num_params()));
+        }
+        v.push(("shared KPAL denoiser".to_string(), self.denoiser.num_params()));
+        v
+    }
+
+    fn encode(&self, color: &Tensor<4>, b: &PixelBatch) -> Tensor<4> {
+        let x = Tensor::cat(vec![color.clone().log1p(), b.albedo.clone(), b.normal.clone(), b.depth.clone()], 1);
+        self.encoder.forward(x)
+    }
+
+    /// The components to denoise with their features and masks.
+    fn decompose(&self, b: &PixelBatch) -> Vec<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)> {
+        match (self.method, &b.components) {
+            (MethodKind::Kpal, None) => vec![(b.color.clone(), self.encode(&b.color, b), None)],
+            (MethodKind::Kpal, Some(cs)) => cs.iter().map(|c| (c.clone(), self.encode(c, b), None)).collect(),
+            _ => {
+                let t = self.topology();
+                // nodes[i] = (colour, features, effective mask) of heap node i.
+                let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> = vec![None; 2 * self.k];
+                nodes[1] = Some((b.color.clone(), self.encode(&b.color, b), None));
+                for i in t.internal() {
+                    let (c, f, m_path) = nodes[i].take().expect("parents come first in heap order");
+                    let split = self.decomposers[i - 1].forward(c, f);
+                    let (ml, mr) = match m_path {
+                        None => (split.mask.clone(), split.mask.ones_like() - split.mask),
+                        Some(p) => (p.clone() * split.mask.clone(), p.clone() - p * split.mask),
+                    };
+                    nodes[2 * i] = Some((split.left.0, split.left.1, Some(ml)));
+                    nodes[2 * i + 1] = Some((split.right.0, split.right.1, Some(mr)));
+                }
+                t.leaves().map(|i| nodes[i].take().expect("every leaf is filled")).collect()
+            }
+        }
+    }
+
+    /// Denoise a batch. H and W must be multiples of 4 (see [`crate::infer`] for padding).
+    pub fn forward(&self, b: &PixelBatch) -> Output {
+        let parts = self.decompose(b);
+        let n = parts.len();
+        let batch = b.color.dims()[0];
+        // All components through the shared denoiser as one batch.
+        let colors: Vec<Tensor<4>> = parts.iter().map(|p| p.0.clone()).collect();
+        let feats: Vec<Tensor<4>> = parts.iter().map(|p| p.1.clone()).collect();
+        let denoised = self.denoiser.forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0)).output; // [n*B, 3, H, W]
+        let mut image: Option<Tensor<4>> = None;
+        let mut leaves = Vec::with_capacity(n);
+        for (i, (noisy, _, mask)) in parts.into_iter().enumerate() {
+            let d = denoised.clone().narrow(0, i * batch, batch);
+            image = Some(match image {
+                Some(acc) => acc + d.clone(),
+                None => d.clone(),
+            });
+            leaves.push(Leaf { noisy, mask, denoised: d });
+        }
+        Output { image: image.expect("at least one component"), leaves }
+    }
+
+    /// The variance penalty of this output (zero tensor for methods without learned masks).
+    pub fn penalty(&self, out: &Output) -> Option<Tensor<1>> {
+        let masks: Vec<Tensor<4>> = out.leaves.iter().filter_map(|l| l.mask.clone()).collect();
+        (masks.len() == self.k && self.method == MethodKind::Ours).then(|| penalty::variance_penalty(&masks, &self.topology()))
+    }
+}
+
+/// SMAPE (epsilon 0.01) as a differentiable loss: mean of |d-r| / (|d|+|r|+0.01).
+pub fn smape_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
+    let num = (d.clone() - r.clone()).abs();
+    let den = d.abs() + r.abs() + crate::metrics::SMAPE_EPS;
+    (num / den).mean()
+}
+
+/// relMSE (epsilon 0.01) as a loss: mean of (d-r)^2 / (r^2 + 0.01).
+pub fn relmse_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
+    let den = r.clone().powi_scalar(2) + crate::metrics::RELMSE_EPS;
+    ((d - r).powi_scalar(2) / den).mean()
+}
+
+pub fn l1_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
+    (d - r).abs().mean()
+}
+
+#[cfg(test)]
+mod tests;
