@@ -14,6 +14,34 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Train a method from a TOML config (no --data: the built-in procedural dataset).
+    Train {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+        sets: Vec<String>,
+        /// Dataset folder (overrides data.path of the config).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Run folder (default: runs/<config file name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue the run in --out from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+        /// Stop after this many completed steps, leaving a run that --resume continues.
+        #[arg(long)]
+        until: Option<usize>,
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: crate::backend::BackendChoice,
+    },
+    /// Print every module of a config's model with its parameter count.
+    Model {
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+        sets: Vec<String>,
+    },
     /// Render a procedural dataset (train/val/test scenes, references, noisy renders, per-sample files).
     Render(RenderArgs),
     /// Describe an EXR file (size, channels with min/max/mean, NaN/Inf counts) or a dataset folder.
@@ -112,6 +140,38 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Inspect { path } => {
             print!("{}", crate::inspect::inspect(&path)?);
+        }
+        Command::Train { config, sets, data, out, resume, until, backend } => {
+            let cfg = Config::load(&config, &sets)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(config.file_stem().unwrap_or_default()));
+            let name = cfg.method_name();
+            let report = crate::train::train(crate::train::TrainArgs {
+                config: cfg,
+                data,
+                out: out.clone(),
+                resume,
+                until,
+                device: crate::backend::device(backend)?,
+                quiet: false,
+            })?;
+            println!("{name}: {} steps in {:.1} s; run folder {}", report.steps, report.seconds, out.display());
+            if let Some(v) = report.final_val {
+                println!("validation SMAPE: model {v:.4} (best {:.4}), noisy input {:.4}", report.best_val.unwrap_or(v), report.noisy_val);
+            }
+            if report.skipped > 0 {
+                println!("{} steps were skipped for a non-finite loss or gradient", report.skipped);
+            }
+        }
+        Command::Model { config, sets } => {
+            let cfg = Config::load(&config, &sets)?;
+            let model = crate::model::Model::new(&cfg.model, &crate::backend::cpu())?;
+            println!("{} ({}), width {}", cfg.method_name(), config.display(), cfg.model.width);
+            let mut total = 0;
+            for (name, n) in model.parts() {
+                println!("  {name:<48} {n:>12}");
+                total += n;
+            }
+            println!("  {:<48} {:>12}", "total", total);
         }
         Command::Config { config, sets } => {
             let c = Config::load(&config, &sets)?;

@@ -12,6 +12,8 @@ pub mod infer;
 pub mod inspect;
 pub mod metrics;
 pub mod model;
+pub mod plot;
 pub mod png_out;
 pub mod progress;
 pub mod render;
+pub mod train;

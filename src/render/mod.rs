@@ -245,3 +245,6 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
     std::fs::write(out.join("dataset.toml"), text).with_context(|| format!("writing {}", out.join("dataset.toml").display()))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,211 @@
+//! Training and validation data in memory: random crops with the 8 flips/rotations of the
+//! square (normals fixed up), the spp of each example drawn from the configured levels. The
+//! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
+
+use crate::batch::{check_buffers, frames_to_batch};
+use crate::channels::Buffer;
+use crate::config::{Config, UserDecomposition};
+use crate::dataset::{Dataset, Scene};
+use crate::frame::Frame;
+use crate::model::PixelBatch;
+use crate::render::math::{hash, Rng};
+use anyhow::{bail, Context, Result};
+use burn::prelude::*;
+
+/// One scene's noisy renders (of the configured spp levels, all seeds) and its reference.
+pub struct SceneData {
+    pub name: String,
+    pub noisy: Vec<(u32, Frame)>,
+    pub reference: Frame,
+}
+
+pub struct TrainData {
+    pub scenes: Vec<SceneData>,
+    pub user: UserDecomposition,
+}
+
+fn load_checked(path: &std::path::Path, user: UserDecomposition, warnings: &mut Vec<String>) -> Result<Frame> {
+    let (f, report) = Frame::load(path)?;
+    warnings.extend(report.warnings(path));
+    check_buffers(&f, user, path)?;
+    Ok(f)
+}
+
+fn load_reference(scene: &Scene, like: &Frame, warnings: &mut Vec<String>) -> Result<Frame> {
+    let (r, report) = Frame::load(&scene.reference)?;
+    warnings.extend(report.warnings(&scene.reference));
+    if (r.width, r.height) != (like.width, like.height) {
+        bail!(
+            "{}: reference is {}x{} but the noisy renders of {} are {}x{}; re-render one of them at the same size",
+            scene.reference.display(),
+            r.width,
+            r.height,
+            scene.name,
+            like.width,
+            like.height
+        );
+    }
+    Ok(r)
+}
+
+impl TrainData {
+    /// Load the `split` of `ds` at the given spp levels (`seed_limit`: only seeds < limit).
+    pub fn load(ds: &Dataset, split: &str, spp: &[u32], seed_limit: Option<u32>, user: UserDecomposition, warnings: &mut Vec<String>) -> Result<TrainData> {
+        let split = ds.split(split)?;
+        let mut scenes = Vec::new();
+        for scene in &split.scenes {
+            let mut noisy = Vec::new();
+            for n in &scene.noisy {
+                if spp.contains(&n.spp) && seed_limit.is_none_or(|l| n.seed < l) {
+                    noisy.push((n.spp, load_checked(&n.path, user, warnings)?));
+                }
+            }
+            if noisy.is_empty() {
+                bail!(
+                    "{}: no noisy render at spp {:?} (has {:?}); set data.spp to levels the dataset has",
+                    scene.dir.display(),
+                    spp,
+                    scene.spp_levels()
+                );
+            }
+            let reference = load_reference(scene, &noisy[0].1, warnings)?;
+            for (_, f) in &noisy {
+                if (f.width, f.height) != (reference.width, reference.height) {
+                    bail!("{}: noisy renders differ in size", scene.dir.display());
+                }
+            }
+            scenes.push(SceneData { name: scene.name.clone(), noisy, reference });
+        }
+        Ok(TrainData { scenes, user })
+    }
+
+    pub fn min_size(&self) -> usize {
+        self.scenes.iter().map(|s| s.reference.width.min(s.reference.height)).min().unwrap_or(0)
+    }
+
+    /// The random training batch of `step`: (inputs, target colour).
+    pub fn batch(&self, cfg: &Config, step: usize, device: &Device) -> Result<(PixelBatch, Tensor<4>)> {
+        let mut rng = Rng::new(hash(&[cfg.train.seed, step as u64, 0xDA7A]));
+        let levels = &cfg.data.spp;
+        let p = cfg.train.patch_size;
+        let mut inputs = Vec::new();
+        let mut targets = Vec::new();
+        for _ in 0..cfg.train.batch_size {
+            let scene = &self.scenes[rng.below(self.scenes.len())];
+            let spp = levels[rng.below(levels.len())];
+            let candidates: Vec<&Frame> = scene.noisy.iter().filter(|(s, _)| *s == spp).map(|(_, f)| f).collect();
+            let noisy = if candidates.is_empty() { &scene.noisy[rng.below(scene.noisy.len())].1 } else { candidates[rng.below(candidates.len())] };
+            let (w, h) = (noisy.width, noisy.height);
+            let x0 = rng.below(w - p + 1);
+            let y0 = rng.below(h - p + 1);
+            let t = rng.below(8);
+            inputs.push(augment(&noisy.crop(x0, y0, p, p), t));
+            targets.push(augment(&scene.reference.crop(x0, y0, p, p), t));
+        }
+        let refs: Vec<&Frame> = inputs.iter().collect();
+        let batch = frames_to_batch(&refs, self.user, device)?;
+        let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
+        let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
+        Ok((batch, target))
+    }
+
+    /// Whole images at one spp (seed 0) for validation: (input frame, reference colour).
+    pub fn validation_set(&self, spp: u32) -> Vec<(&Frame, &Frame)> {
+        self.scenes
+            .iter()
+            .filter_map(|s| s.noisy.iter().find(|(l, _)| *l == spp).map(|(_, f)| (f, &s.reference)))
+            .collect()
+    }
+}
+
+/// One of the 8 symmetries of the square: bit 0 = flip x, bit 1 = flip y, bit 2 = transpose.
+/// Normals follow the image: flip x negates n.x, flip y negates n.y, transpose swaps n.x, n.y
+/// (exact for camera-space normals; the convention of S-LD's training code).
+pub fn augment(f: &Frame, t: usize) -> Frame {
+    if t == 0 {
+        return f.clone();
+    }
+    let (w, h) = (f.width, f.height);
+    let transpose = t & 4 != 0;
+    let (ow, oh) = if transpose { (h, w) } else { (w, h) };
+    let mut out = Frame::new(ow, oh);
+    for (b, plane) in &f.buffers {
+        let c = b.channels();
+        let mut p = vec![0f32; c * w * h];
+        for ch in 0..c {
+            for y in 0..oh {
+                for x in 0..ow {
+                    let (mut sx, mut sy) = if transpose { (y, x) } else { (x, y) };
+                    if t & 1 != 0 {
+                        sx = w - 1 - sx;
+                    }
+                    if t & 2 != 0 {
+                        sy = h - 1 - sy;
+                    }
+                    p[ch * ow * oh + y * ow + x] = plane[ch * w * h + sy * w + sx];
+                }
+            }
+        }
+        if *b == Buffer::Normal {
+            let n = ow * oh;
+            if t & 1 != 0 {
+                p[..n].iter_mut().for_each(|v| *v = -*v);
+            }
+            if t & 2 != 0 {
+                p[n..2 * n].iter_mut().for_each(|v| *v = -*v);
+            }
+            if transpose {
+                let (a, rest) = p.split_at_mut(n);
+                a.swap_with_slice(&mut rest[..n]);
+            }
+        }
+        out.buffers.insert(*b, p);
+    }
+    out
+}
+
+/// Resolve the dataset of a run: `--data`, else `data.path`, else the built-in default
+/// dataset (rendered into the cache on first use).
+pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Result<Dataset> {
+    if let Some(p) = cli_data.or(cfg.data.path.as_deref()) {
+        return Dataset::open(p);
+    }
+    let dir = default_dataset_dir()?;
+    if !dir.join("dataset.toml").exists() {
+        let spec = crate::render::RenderSpec::default_dataset();
+        eprintln!(
+            "no --data given: rendering the built-in default dataset ({} train / {} val / {} test scenes, {}x{} px) into {} (once; reused afterwards)",
+            spec.train,
+            spec.val,
+            spec.test,
+            spec.size,
+            spec.size,
+            dir.display()
+        );
+        let tmp = dir.with_extension("partial");
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
+        }
+        crate::render::render_dataset(&tmp, &spec, false)?;
+        std::fs::rename(&tmp, &dir).with_context(|| format!("moving {} to {}", tmp.display(), dir.display()))?;
+    } else {
+        eprintln!("using the built-in default dataset at {}", dir.display());
+    }
+    Dataset::open(&dir)
+}
+
+/// `$DECOMPDN_CACHE`, else `$XDG_CACHE_HOME/decompdn`, else `~/.cache/decompdn`; one folder per
+/// generator version.
+pub fn default_dataset_dir() -> Result<std::path::PathBuf> {
+    let base = if let Some(p) = std::env::var_os("DECOMPDN_CACHE") {
+        std::path::PathBuf::from(p)
+    } else if let Some(p) = std::env::var_os("XDG_CACHE_HOME") {
+        std::path::PathBuf::from(p).join("decompdn")
+    } else if let Some(h) = std::env::var_os("HOME") {
+        std::path::PathBuf::from(h).join(".cache").join("decompdn")
+    } else {
+        bail!("cannot find a cache folder: set DECOMPDN_CACHE or pass --data");
+    };
+    std::fs::create_dir_all(&base).with_context(|| format!("creating cache folder {}", base.display()))?;
+    Ok(base.join(format!("default-v{}", crate::render::GENERATOR_VERSION)))
+}

@@ -1,0 +1,327 @@
+//! `decompdn train`: one loop for every pixel method (Adam, schedules, variance-penalty
+//! schedule, validation, best/last checkpoints, exact resume, CSV log and loss plot).
+
+pub mod checkpoint;
+pub mod data;
+
+use crate::batch::{frames_to_batch, pad_frame, to_vec};
+use crate::config::{Config, LossKind, Schedule};
+use crate::metrics;
+use crate::model::{l1_loss, relmse_loss, smape_loss, Model};
+use anyhow::{bail, Context, Result};
+use burn::grad_clipping::GradientClippingConfig;
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use checkpoint::{ckpt_dir, prune, read_state, write_atomic, TrainState};
+use data::{resolve_dataset, TrainData};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub struct TrainArgs {
+    pub config: Config,
+    pub data: Option<PathBuf>,
+    pub out: PathBuf,
+    pub resume: bool,
+    /// Stop after this many completed steps (a resumable partial run).
+    pub until: Option<usize>,
+    pub device: Device,
+    pub quiet: bool,
+}
+
+/// Learning rate at `step` (0-based) of `total` steps.
+pub fn learning_rate(cfg: &Config, step: usize) -> f64 {
+    let t = &cfg.train;
+    match &t.schedule {
+        Schedule::Constant => t.learning_rate,
+        Schedule::Step { at, factor } => {
+            let passed = at.iter().filter(|&&f| step as f64 >= f * t.steps as f64).count();
+            t.learning_rate * factor.powi(passed as i32)
+        }
+        Schedule::Halve { every } => t.learning_rate * 0.5f64.powi((step / every) as i32),
+    }
+}
+
+/// Weight of the variance penalty at `step` (supplemental 2.2: 10 until step 16384, then 0).
+pub fn penalty_weight(cfg: &Config, step: usize) -> f64 {
+    let p = &cfg.train.variance_penalty;
+    if step < p.until_step { p.weight } else { 0.0 }
+}
+
+fn loss_fn(kind: LossKind, d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
+    match kind {
+        LossKind::Smape => smape_loss(d, r),
+        LossKind::Relmse => relmse_loss(d, r),
+        LossKind::L1 => l1_loss(d, r),
+    }
+}
+
+/// Are all gradients of `model` in `grads` finite?
+struct FiniteGrads<'a> {
+    grads: &'a GradientsParams,
+    finite: bool,
+}
+impl ModuleVisitor for FiniteGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        if !self.finite {
+            return;
+        }
+        if let Some(g) = self.grads.get::<D>(p.id) {
+            let s: f32 = g.abs().sum().into_scalar();
+            if !s.is_finite() {
+                self.finite = false;
+            }
+        }
+    }
+}
+
+/// Mean SMAPE of the model on whole validation images, and of the noisy inputs.
+pub fn validate(model: &Model, val: &[(&crate::frame::Frame, &crate::frame::Frame)], cfg: &Config, device: &Device) -> Result<(f64, f64)> {
+    let (mut s, mut n) = (0.0, 0.0);
+    for (noisy, reference) in val {
+        let padded = pad_frame(noisy, crate::infer::SIZE_MULTIPLE);
+        let batch = frames_to_batch(&[&padded], cfg.model.user_decomposition, device)?;
+        let out = crate::frame::crop_plane(&to_vec(model.forward(&batch).image), 3, padded.width, padded.height, 0, 0, noisy.width, noisy.height);
+        s += metrics::smape(&out, reference.color());
+        n += metrics::smape(noisy.color(), reference.color());
+    }
+    let k = val.len().max(1) as f64;
+    Ok((s / k, n / k))
+}
+
+pub struct TrainReport {
+    pub steps: usize,
+    pub final_val: Option<f64>,
+    pub noisy_val: f64,
+    pub best_val: Option<f64>,
+    pub skipped: usize,
+    pub seconds: f64,
+}
+
+pub fn train(args: TrainArgs) -> Result<TrainReport> {
+    let cfg = &args.config;
+    let run = &args.out;
+    let config_path = run.join("config.toml");
+    if args.resume {
+        if !run.join("last.json").exists() {
+            bail!("{}: no checkpoint to resume (last.json missing); start a new run without --resume", run.display());
+        }
+        let stored = Config::load(&config_path, &[])?;
+        if stored.model != cfg.model {
+            bail!("{}: the run was trained with a different [model] section; resume with the run's own config ({})", run.display(), config_path.display());
+        }
+    } else if run.exists() {
+        bail!("{}: run folder exists; pass --resume to continue it, or choose another --out", run.display());
+    }
+    std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
+    // The resolved config first: the run folder is self-contained from its first moment.
+    write_atomic(&config_path, cfg.to_toml().as_bytes())?;
+
+    let ds = resolve_dataset(args.data.as_deref(), cfg)?;
+    let mut warnings = Vec::new();
+    let train_data = TrainData::load(&ds, "train", &cfg.data.spp, None, cfg.model.user_decomposition, &mut warnings)?;
+    let val_data = TrainData::load(&ds, "val", &[cfg.data.val_spp], Some(1), cfg.model.user_decomposition, &mut warnings)?;
+    for w in warnings.iter().take(10) {
+        eprintln!("warning: {w}");
+    }
+    if train_data.min_size() < cfg.train.patch_size {
+        bail!(
+            "train.patch_size = {} is larger than the smallest training image ({} px); lower it (--set train.patch_size=N, a multiple of 4)",
+            cfg.train.patch_size,
+            train_data.min_size()
+        );
+    }
+    let val_set = val_data.validation_set(cfg.data.val_spp);
+    let eval_device = args.device.clone();
+    let device = args.device.clone().autodiff();
+
+    device.seed(cfg.train.seed);
+    let mut model = Model::new(&cfg.model, &device)?;
+    let mut adam = AdamConfig::new();
+    if let Some(n) = cfg.train.grad_clip_norm {
+        adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(n as f32)));
+    }
+    if let Some(v) = cfg.train.grad_clip_value {
+        adam = adam.with_grad_clipping(Some(GradientClippingConfig::Value(v as f32)));
+    }
+    let mut optim = adam.init();
+    let mut state = TrainState { step: 0, best_val: None, best_step: None, skipped: 0, elapsed_s: 0.0, dir: String::new() };
+    if args.resume {
+        state = read_state(&run.join("last.json"))?;
+        let dir = run.join(&state.dir);
+        model = model
+            .try_load_file(dir.join("model.bpk"))
+            .map_err(|e| anyhow::anyhow!("{}: cannot load model: {e:?}", dir.display()))?;
+        optim = optim.load(dir.join("optim.bpk")).map_err(|e| anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display()))?;
+        eprintln!("resuming {} at step {}", run.display(), state.step);
+    }
+
+    let log_path = run.join("log.csv");
+    let mut rows = read_log(&log_path, state.step)?;
+    let (_, noisy_val) = validate(&model.valid(), &val_set, cfg, &eval_device)?;
+    let stop = args.until.unwrap_or(cfg.train.steps).min(cfg.train.steps);
+    let pb = crate::progress::bar((stop.saturating_sub(state.step)) as u64, "train");
+    if args.quiet {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let start = Instant::now();
+    let base_elapsed = state.elapsed_s;
+    let log_every = (cfg.train.validate_every / 10).max(1);
+    let (mut loss_acc, mut loss_n) = (0.0f64, 0usize);
+    let mut last_val = None;
+    while state.step < stop {
+        let step = state.step;
+        let lr = learning_rate(cfg, step);
+        let pw = penalty_weight(cfg, step);
+        let (batch, target) = train_data.batch(cfg, step, &device)?;
+        let out = model.forward(&batch);
+        let mut loss = loss_fn(cfg.train.loss, out.image.clone(), target);
+        if pw > 0.0 {
+            if let Some(p) = model.penalty(&out) {
+                loss = loss + p.mul_scalar(pw);
+            }
+        }
+        let loss_value: f32 = loss.clone().into_scalar();
+        let mut skipped = !loss_value.is_finite();
+        if !skipped {
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let mut check = FiniteGrads { grads: &grads, finite: true };
+            model.visit(&mut check);
+            if check.finite {
+                model = optim.step(lr, model, grads);
+                loss_acc += loss_value as f64;
+                loss_n += 1;
+            } else {
+                skipped = true;
+            }
+        }
+        if skipped {
+            state.skipped += 1;
+            pb.println(format!("step {step}: non-finite loss or gradient, step skipped (weights untouched; {} so far)", state.skipped));
+        }
+        state.step += 1;
+        state.elapsed_s = base_elapsed + start.elapsed().as_secs_f64();
+        pb.inc(1);
+        pb.set_message(format!("step {} loss {:.4} lr {:.1e}", state.step, loss_value, lr));
+
+        let validate_now = state.step % cfg.train.validate_every == 0 || state.step == cfg.train.steps;
+        let mut val = None;
+        if validate_now {
+            let (v, _) = validate(&model.valid(), &val_set, cfg, &eval_device)?;
+            val = Some(v);
+            last_val = Some(v);
+            if state.best_val.is_none_or(|b| v < b) {
+                state.best_val = Some(v);
+                state.best_step = Some(state.step);
+                let best = run.join("best");
+                std::fs::create_dir_all(&best)?;
+                save_model(&model, &best.join("model.bpk"))?;
+                write_atomic(&run.join("best.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
+            }
+        }
+        if state.step % log_every == 0 || validate_now {
+            let train_loss = if loss_n > 0 { loss_acc / loss_n as f64 } else { f64::NAN };
+            rows.push(LogRow { step: state.step, train_loss, val_smape: val, lr, penalty_weight: pw, elapsed_s: state.elapsed_s });
+            (loss_acc, loss_n) = (0.0, 0);
+            write_log(&log_path, &rows)?;
+            if validate_now {
+                plot_log(&run.join("loss.png"), &rows)?;
+            }
+        }
+        if state.step % cfg.train.checkpoint_every == 0 || state.step == stop {
+            save_checkpoint(run, &model, &optim, &mut state)?;
+        }
+    }
+    pb.finish_and_clear();
+    Ok(TrainReport { steps: state.step, final_val: last_val, noisy_val, best_val: state.best_val, skipped: state.skipped, seconds: state.elapsed_s })
+}
+
+fn save_model(model: &Model, path: &Path) -> Result<()> {
+    let tmp = path.with_extension("bpk.tmp");
+    model.clone().save_file(&tmp).map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
+}
+
+fn save_checkpoint(run: &Path, model: &Model, optim: &burn::optim::ModuleOptimizer, state: &mut TrainState) -> Result<()> {
+    let dir = ckpt_dir(run, state.step);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir)?;
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    save_model(model, &dir.join("model.bpk"))?;
+    optim.save(dir.join("optim.bpk")).map_err(|e| anyhow::anyhow!("writing optimizer state in {}: {e:?}", dir.display()))?;
+    state.dir = dir.file_name().unwrap().to_string_lossy().to_string();
+    write_atomic(&run.join("last.json"), serde_json::to_string_pretty(state)?.as_bytes())?;
+    prune(run, &state.dir)
+}
+
+#[derive(Debug, Clone)]
+pub struct LogRow {
+    pub step: usize,
+    pub train_loss: f64,
+    pub val_smape: Option<f64>,
+    pub lr: f64,
+    pub penalty_weight: f64,
+    pub elapsed_s: f64,
+}
+
+const LOG_HEADER: &str = "step,train_loss,val_smape,lr,penalty_weight,elapsed_s";
+
+/// Read an existing log, dropping rows after `upto` (written after the checkpoint we resume).
+fn read_log(path: &Path, upto: usize) -> Result<Vec<LogRow>> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(Vec::new()) };
+    let mut rows = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 6 {
+            continue;
+        }
+        let step: usize = f[0].parse().unwrap_or(usize::MAX);
+        if step > upto {
+            continue;
+        }
+        rows.push(LogRow {
+            step,
+            train_loss: f[1].parse().unwrap_or(f64::NAN),
+            val_smape: f[2].parse().ok(),
+            lr: f[3].parse().unwrap_or(f64::NAN),
+            penalty_weight: f[4].parse().unwrap_or(f64::NAN),
+            elapsed_s: f[5].parse().unwrap_or(f64::NAN),
+        });
+    }
+    Ok(rows)
+}
+
+fn write_log(path: &Path, rows: &[LogRow]) -> Result<()> {
+    let mut s = Vec::new();
+    writeln!(s, "{LOG_HEADER}")?;
+    for r in rows {
+        writeln!(
+            s,
+            "{},{:.6},{},{:.3e},{},{:.2}",
+            r.step,
+            r.train_loss,
+            r.val_smape.map(|v| format!("{v:.6}")).unwrap_or_default(),
+            r.lr,
+            r.penalty_weight,
+            r.elapsed_s
+        )?;
+    }
+    write_atomic(path, &s)
+}
+
+/// Training loss (blue, moving average over 5 rows) and validation SMAPE (orange) vs step.
+fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
+    let train: Vec<(f64, f64)> = rows
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let lo = i.saturating_sub(4);
+            let w: Vec<f64> = rows[lo..=i].iter().map(|r| r.train_loss).filter(|v| v.is_finite()).collect();
+            (r.step as f64, w.iter().sum::<f64>() / w.len().max(1) as f64)
+        })
+        .collect();
+    let val: Vec<(f64, f64)> = rows.iter().filter_map(|r| r.val_smape.map(|v| (r.step as f64, v))).collect();
+    crate::plot::plot(path, &[crate::plot::Series { points: &train, color: crate::plot::COLORS[0] }, crate::plot::Series { points: &val, color: crate::plot::COLORS[1] }], false)
+}
