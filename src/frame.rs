@@ -282,3 +282,35 @@ pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
         _ => {}
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exr_round_trip_is_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut f = Frame::new(5, 3);
+        for (i, b) in Buffer::ALL.iter().enumerate() {
+            let plane: Vec<f32> = (0..b.channels() * 15).map(|k| (k as f32 * 0.37 + i as f32).sin().abs() * if b.is_radiance() { 10.0 } else { 1.0 }).collect();
+            f.buffers.insert(*b, plane);
+        }
+        let path = dir.path().join("rt.exr");
+        f.save(&path).unwrap();
+        let (g, report) = Frame::load(&path).unwrap();
+        assert_eq!(report, LoadReport::default());
+        assert_eq!(f, g);
+    }
+
+    #[test]
+    fn sanitize_counts_and_clamps() {
+        let mut r = LoadReport::default();
+        let mut c = vec![f32::NAN, -1.0, 2.0, f32::INFINITY];
+        sanitize(Buffer::Color, &mut c, &mut r);
+        assert_eq!(c, vec![0.0, 0.0, 2.0, 0.0]);
+        assert_eq!((r.non_finite, r.negative_clamped), (2, 1));
+        let mut a = vec![1.5, -0.1, 0.5];
+        sanitize(Buffer::Albedo, &mut a, &mut r);
+        assert_eq!(a, vec![1.0, 0.0, 0.5]);
+    }
+}

@@ -120,7 +120,7 @@ impl RenderSpec {
     }
     /// The built-in default dataset that `train` renders on first use (see README for timing).
     pub fn default_dataset() -> RenderSpec {
-        RenderSpec { train: 24, val: 4, test: 6, size: 64, spp: vec![2, 4, 8, 16, 32], train_seeds: 1, test_seeds: 3, ref_spp: 1024, samples_spp: 8, seed: 0 }
+        RenderSpec { train: 24, val: 4, test: 6, size: 64, spp: vec![2, 4, 8, 16, 32], train_seeds: 1, test_seeds: 3, ref_spp: 2048, samples_spp: 8, seed: 0 }
     }
     /// The full-size defaults of `decompdn render` with no preset.
     pub fn full() -> RenderSpec {

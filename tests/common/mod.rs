@@ -1,0 +1,45 @@
+//! Helpers for the CLI tests: the built binary, and tiny data made by the project itself.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+pub fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_decompdn"))
+}
+
+/// Run the binary; returns (success, stdout, stderr).
+pub fn run(args: &[&str]) -> (bool, String, String) {
+    let out: Output = bin().args(args).output().expect("run decompdn");
+    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+/// Assert a clean failure: non-zero exit, no panic, message containing every `needles`.
+pub fn assert_fails(args: &[&str], needles: &[&str]) -> String {
+    let (ok, _, err) = run(args);
+    assert!(!ok, "expected failure: {args:?}");
+    assert!(!err.contains("panicked"), "panic for {args:?}: {err}");
+    for n in needles {
+        assert!(err.contains(n), "message for {args:?} lacks {n:?}: {err}");
+    }
+    err
+}
+
+/// A fresh scratch folder under target/tmp.
+pub fn scratch(name: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(&p).unwrap();
+    p
+}
+
+/// The `--preset tiny` dataset, rendered once per test binary.
+pub fn tiny_dataset() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = scratch("tiny-data").join("data");
+        decompdn::render::render_dataset(&dir, &decompdn::render::RenderSpec::tiny(), true).unwrap();
+        dir
+    })
+}
