@@ -38,12 +38,22 @@ pub fn check_buffers(frame: &Frame, user: UserDecomposition, source: &Path) -> R
 /// Depth normalised per image to [0, 1] (its scale differs between scenes and renderers).
 pub fn normalized_depth(depth: &[f32]) -> Vec<f32> {
     let max = depth.iter().copied().fold(0.0f32, f32::max);
-    if max > 0.0 { depth.iter().map(|d| d / max).collect() } else { depth.to_vec() }
+    if max > 0.0 {
+        depth.iter().map(|d| d / max).collect()
+    } else {
+        depth.to_vec()
+    }
 }
 
 /// Stack equally sized frames into a batch. Frames must have the buffers of `user`.
-pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
-    let Some(first) = frames.first() else { bail!("internal: empty batch") };
+pub fn frames_to_batch(
+    frames: &[&Frame],
+    user: UserDecomposition,
+    device: &Device,
+) -> Result<PixelBatch> {
+    let Some(first) = frames.first() else {
+        bail!("internal: empty batch")
+    };
     let (w, h) = (first.width, first.height);
     let stack = |b: Buffer, f: &dyn Fn(&Frame) -> Vec<f32>| -> Result<Tensor<4>> {
         let mut data = Vec::with_capacity(frames.len() * b.channels() * w * h);
@@ -53,9 +63,18 @@ pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Devi
             }
             data.extend(f(fr));
         }
-        Ok(Tensor::from_data(TensorData::new(data, [frames.len(), b.channels(), h, w]), device))
+        Ok(Tensor::from_data(
+            TensorData::new(data, [frames.len(), b.channels(), h, w]),
+            device,
+        ))
     };
-    let plain = |b: Buffer| move |fr: &Frame| fr.get(b).map(|v| v.to_vec()).unwrap_or_else(|| vec![0.0; b.channels() * fr.pixels()]);
+    let plain = |b: Buffer| {
+        move |fr: &Frame| {
+            fr.get(b)
+                .map(|v| v.to_vec())
+                .unwrap_or_else(|| vec![0.0; b.channels() * fr.pixels()])
+        }
+    };
     let components = match user_pair(user) {
         None => None,
         Some([a, b]) => Some([stack(a, &plain(a))?, stack(b, &plain(b))?]),
@@ -64,14 +83,19 @@ pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Devi
         color: stack(Buffer::Color, &plain(Buffer::Color))?,
         albedo: stack(Buffer::Albedo, &plain(Buffer::Albedo))?,
         normal: stack(Buffer::Normal, &plain(Buffer::Normal))?,
-        depth: stack(Buffer::Depth, &|fr: &Frame| normalized_depth(fr.get(Buffer::Depth).unwrap_or(&vec![0.0; fr.pixels()])))?,
+        depth: stack(Buffer::Depth, &|fr: &Frame| {
+            normalized_depth(fr.get(Buffer::Depth).unwrap_or(&vec![0.0; fr.pixels()]))
+        })?,
         components,
     })
 }
 
 /// A `[B, C, H, W]` tensor as a flat vector.
 pub fn to_vec(t: Tensor<4>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor data")
 }
 
 /// Pad a frame by edge replication so both sides are multiples of `m`. Returns the frame.
@@ -89,7 +113,8 @@ pub fn pad_frame(f: &Frame, m: usize) -> Frame {
                 let sy = y.min(f.height - 1);
                 for x in 0..w2 {
                     let sx = x.min(f.width - 1);
-                    p[ch * w2 * h2 + y * w2 + x] = plane[ch * f.width * f.height + sy * f.width + sx];
+                    p[ch * w2 * h2 + y * w2 + x] =
+                        plane[ch * f.width * f.height + sy * f.width + sx];
                 }
             }
         }

@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
-#[command(name = "decompdn", version, about = "Train, evaluate and run neural denoisers for Monte Carlo renderings (Deep Compositional Denoising, EGSR 2021, and baselines)")]
+#[command(
+    name = "decompdn",
+    version,
+    about = "Train, evaluate and run neural denoisers for Monte Carlo renderings (Deep Compositional Denoising, EGSR 2021, and baselines)"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -32,6 +36,65 @@ pub enum Command {
         /// Stop after this many completed steps, leaving a run that --resume continues.
         #[arg(long)]
         until: Option<usize>,
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: crate::backend::BackendChoice,
+    },
+    /// Score runs on a test split: SMAPE/relMSE/PSNR tables, multi-seed variance, plots, images.
+    Eval {
+        /// A dataset split folder, e.g. DATA/test.
+        #[arg(long)]
+        data: PathBuf,
+        /// Run folders (repeatable).
+        #[arg(long = "run", required = true)]
+        runs: Vec<PathBuf>,
+        /// spp levels (default: all the split has).
+        #[arg(long, value_delimiter = ',')]
+        spp: Option<Vec<u32>>,
+        /// Seeds per spp level; > 1 adds the multi-seed variance study.
+        #[arg(long, default_value_t = 1)]
+        seeds: u32,
+        #[arg(long, value_enum, default_value = "table")]
+        format: crate::eval::Format,
+        /// Folder for results.json, plots, denoised EXRs and PNG strips.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "best")]
+        checkpoint: crate::run::Checkpoint,
+        /// Leave degenerate outputs out of the means.
+        #[arg(long)]
+        exclude_degenerate: bool,
+        #[arg(long, value_enum, default_value = "cpu")]
+        backend: crate::backend::BackendChoice,
+    },
+    /// Denoise one frame (a multi-layer EXR, or OIDN-style NAME.hdr.exr + .alb/.nrm files).
+    Denoise {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        output: PathBuf,
+        #[arg(long)]
+        albedo: Option<PathBuf>,
+        #[arg(long)]
+        normal: Option<PathBuf>,
+        #[arg(long)]
+        depth: Option<PathBuf>,
+        /// Write every leaf's noisy component, mask and denoised component here.
+        #[arg(long)]
+        components: Option<PathBuf>,
+        /// Write a PNG: noisy | denoised.
+        #[arg(long)]
+        preview: Option<PathBuf>,
+        /// Tile side for large frames (multiple of 4).
+        #[arg(long, default_value_t = 512)]
+        tile: usize,
+        /// Pixels of context on each side of a tile (multiple of 4); about the networks'
+        /// receptive field keeps seams below float noise.
+        #[arg(long, default_value_t = 64)]
+        overlap: usize,
+        #[arg(long, value_enum, default_value = "best")]
+        checkpoint: crate::run::Checkpoint,
         #[arg(long, value_enum, default_value = "cpu")]
         backend: crate::backend::BackendChoice,
     },
@@ -141,9 +204,19 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Inspect { path } => {
             print!("{}", crate::inspect::inspect(&path)?);
         }
-        Command::Train { config, sets, data, out, resume, until, backend } => {
+        Command::Train {
+            config,
+            sets,
+            data,
+            out,
+            resume,
+            until,
+            backend,
+        } => {
             let cfg = Config::load(&config, &sets)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(config.file_stem().unwrap_or_default()));
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("runs").join(config.file_stem().unwrap_or_default())
+            });
             let name = cfg.method_name();
             let report = crate::train::train(crate::train::TrainArgs {
                 config: cfg,
@@ -154,18 +227,101 @@ pub fn run(cli: Cli) -> Result<()> {
                 device: crate::backend::device(backend)?,
                 quiet: false,
             })?;
-            println!("{name}: {} steps in {:.1} s; run folder {}", report.steps, report.seconds, out.display());
+            println!(
+                "{name}: {} steps in {:.1} s; run folder {}",
+                report.steps,
+                report.seconds,
+                out.display()
+            );
             if let Some(v) = report.final_val {
-                println!("validation SMAPE: model {v:.4} (best {:.4}), noisy input {:.4}", report.best_val.unwrap_or(v), report.noisy_val);
+                println!(
+                    "validation SMAPE: model {v:.4} (best {:.4}), noisy input {:.4}",
+                    report.best_val.unwrap_or(v),
+                    report.noisy_val
+                );
             }
             if report.skipped > 0 {
-                println!("{} steps were skipped for a non-finite loss or gradient", report.skipped);
+                println!(
+                    "{} steps were skipped for a non-finite loss or gradient",
+                    report.skipped
+                );
             }
+        }
+        Command::Eval {
+            data,
+            runs,
+            spp,
+            seeds,
+            format,
+            out,
+            checkpoint,
+            exclude_degenerate,
+            backend,
+        } => {
+            let args = crate::eval::EvalArgs {
+                data,
+                runs,
+                spp,
+                seeds,
+                checkpoint,
+                exclude_degenerate,
+                out: out.clone(),
+                tiling: None,
+                device: crate::backend::device(backend)?,
+            };
+            let res = crate::eval::evaluate(&args)?;
+            print!("{}", crate::eval::format(&res, format)?);
+            if let Some(o) = out {
+                eprintln!("wrote results.json, plots and images to {}", o.display());
+            }
+        }
+        Command::Denoise {
+            run,
+            input,
+            output,
+            albedo,
+            normal,
+            depth,
+            components,
+            preview,
+            tile,
+            overlap,
+            checkpoint,
+            backend,
+        } => {
+            let t = std::time::Instant::now();
+            let args = crate::denoise::DenoiseArgs {
+                run,
+                checkpoint,
+                input,
+                output: output.clone(),
+                albedo,
+                normal,
+                depth,
+                components,
+                preview,
+                tiling: crate::infer::Tiling { tile, overlap },
+                device: crate::backend::device(backend)?,
+            };
+            let (w, h) = crate::denoise::denoise(&args)?;
+            println!(
+                "denoised {w}x{h} into {} in {:.2} s, peak memory {}",
+                output.display(),
+                t.elapsed().as_secs_f64(),
+                crate::denoise::peak_memory_mib()
+                    .map(|m| format!("{m:.0} MiB"))
+                    .unwrap_or_else(|| "unknown".into())
+            );
         }
         Command::Model { config, sets } => {
             let cfg = Config::load(&config, &sets)?;
             let model = crate::model::Model::new(&cfg.model, &crate::backend::cpu())?;
-            println!("{} ({}), width {}", cfg.method_name(), config.display(), cfg.model.width);
+            println!(
+                "{} ({}), width {}",
+                cfg.method_name(),
+                config.display(),
+                cfg.model.width
+            );
             let mut total = 0;
             for (name, n) in model.parts() {
                 println!("  {name:<48} {n:>12}");
@@ -175,7 +331,11 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Config { config, sets } => {
             let c = Config::load(&config, &sets)?;
-            println!("# resolved config of {} ({})", config.display(), c.method_name());
+            println!(
+                "# resolved config of {} ({})",
+                config.display(),
+                c.method_name()
+            );
             print!("{}", c.to_toml());
         }
     }

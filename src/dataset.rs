@@ -35,7 +35,11 @@ impl Scene {
         v
     }
     pub fn seeds(&self, spp: u32) -> Vec<u32> {
-        self.noisy.iter().filter(|n| n.spp == spp).map(|n| n.seed).collect()
+        self.noisy
+            .iter()
+            .filter(|n| n.spp == spp)
+            .map(|n| n.seed)
+            .collect()
     }
 }
 
@@ -54,7 +58,8 @@ impl Split {
             bail!("{}: no such folder; pass a dataset split such as DATA/test (make one with `decompdn render --out DATA`)", dir.display());
         }
         let mut scenes = Vec::new();
-        let entries = std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
+        let entries =
+            std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
         for e in entries {
             let e = e?;
             if !e.file_type()?.is_dir() {
@@ -64,10 +69,15 @@ impl Split {
             let name = e.file_name().to_string_lossy().to_string();
             let reference = sdir.join("ref.exr");
             if !reference.exists() {
-                bail!("{}: scene folder has no ref.exr (every scene needs a converged reference)", sdir.display());
+                bail!(
+                    "{}: scene folder has no ref.exr (every scene needs a converged reference)",
+                    sdir.display()
+                );
             }
             let mut noisy = Vec::new();
-            for f in std::fs::read_dir(&sdir).with_context(|| format!("listing {}", sdir.display()))? {
+            for f in
+                std::fs::read_dir(&sdir).with_context(|| format!("listing {}", sdir.display()))?
+            {
                 let f = f?;
                 let fname = f.file_name().to_string_lossy().to_string();
                 if let Some((spp, seed)) = parse_noisy_name(&fname) {
@@ -81,14 +91,26 @@ impl Split {
                 }
             }
             noisy.sort_by_key(|n| (n.spp, n.seed));
-            scenes.push(Scene { name, dir: sdir, reference, noisy });
+            scenes.push(Scene {
+                name,
+                dir: sdir,
+                reference,
+                noisy,
+            });
         }
         if scenes.is_empty() {
             bail!("{}: the split is empty (no SCENE/ folders with ref.exr); render data with `decompdn render --out DATA`", dir.display());
         }
         scenes.sort_by(|a, b| a.name.cmp(&b.name));
-        let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
-        Ok(Split { name, dir: dir.to_path_buf(), scenes })
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        Ok(Split {
+            name,
+            dir: dir.to_path_buf(),
+            scenes,
+        })
     }
 }
 
@@ -102,7 +124,11 @@ pub struct Dataset {
 impl Dataset {
     pub fn open(root: &Path) -> Result<Dataset> {
         if !root.is_dir() {
-            bail!("{}: dataset folder does not exist; make one with `decompdn render --out {}`", root.display(), root.display());
+            bail!(
+                "{}: dataset folder does not exist; make one with `decompdn render --out {}`",
+                root.display(),
+                root.display()
+            );
         }
         let mut splits = Vec::new();
         for s in SPLITS {
@@ -114,13 +140,27 @@ impl Dataset {
         if splits.is_empty() {
             bail!("{}: no train/, val/ or test/ folder; a dataset is DIR/{{train,val,test}}/SCENE/ref.exr (see README)", root.display());
         }
-        Ok(Dataset { root: root.to_path_buf(), splits })
+        Ok(Dataset {
+            root: root.to_path_buf(),
+            splits,
+        })
     }
 
     pub fn split(&self, name: &str) -> Result<&Split> {
-        self.splits.iter().find(|s| s.name == name).with_context(|| {
-            format!("{}: has no {name}/ split; it has: {}", self.root.display(), self.splits.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", "))
-        })
+        self.splits
+            .iter()
+            .find(|s| s.name == name)
+            .with_context(|| {
+                format!(
+                    "{}: has no {name}/ split; it has: {}",
+                    self.root.display(),
+                    self.splits
+                        .iter()
+                        .map(|s| s.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })
     }
 }
 

@@ -34,13 +34,25 @@ impl LoadReport {
     pub fn warnings(&self, path: &Path) -> Vec<String> {
         let mut w = Vec::new();
         if self.non_finite > 0 {
-            w.push(format!("{}: {} NaN/Inf values replaced by 0", path.display(), self.non_finite));
+            w.push(format!(
+                "{}: {} NaN/Inf values replaced by 0",
+                path.display(),
+                self.non_finite
+            ));
         }
         if self.negative_clamped > 0 {
-            w.push(format!("{}: {} negative radiance values clamped to 0", path.display(), self.negative_clamped));
+            w.push(format!(
+                "{}: {} negative radiance values clamped to 0",
+                path.display(),
+                self.negative_clamped
+            ));
         }
         if self.albedo_clamped > 0 {
-            w.push(format!("{}: {} albedo values clamped to [0,1]", path.display(), self.albedo_clamped));
+            w.push(format!(
+                "{}: {} albedo values clamped to [0,1]",
+                path.display(),
+                self.albedo_clamped
+            ));
         }
         if self.normal_decoded {
             w.push(format!(
@@ -61,7 +73,11 @@ impl LoadReport {
 
 impl Frame {
     pub fn new(width: usize, height: usize) -> Self {
-        Frame { width, height, buffers: BTreeMap::new() }
+        Frame {
+            width,
+            height,
+            buffers: BTreeMap::new(),
+        }
     }
 
     pub fn pixels(&self) -> usize {
@@ -73,7 +89,9 @@ impl Frame {
     }
 
     pub fn color(&self) -> &[f32] {
-        self.buffers.get(&Buffer::Color).expect("a Frame always has color")
+        self.buffers
+            .get(&Buffer::Color)
+            .expect("a Frame always has color")
     }
 
     /// The buffer, or an error naming the file, the missing channels and what is present.
@@ -129,10 +147,21 @@ impl Frame {
     ) -> Result<(Frame, LoadReport)> {
         let (mut frame, mut report) = Self::load(color)?;
         let stem = oidn_stem(color);
-        let guess = |suffix: &str| stem.as_ref().map(|s| PathBuf::from(format!("{s}.{suffix}.exr")));
-        let albedo = albedo.map(Path::to_path_buf).or_else(|| guess("alb").filter(|p| p.exists()));
-        let normal = normal.map(Path::to_path_buf).or_else(|| guess("nrm").filter(|p| p.exists()));
-        for (b, file) in [(Buffer::Albedo, albedo), (Buffer::Normal, normal), (Buffer::Depth, depth.map(Path::to_path_buf))] {
+        let guess = |suffix: &str| {
+            stem.as_ref()
+                .map(|s| PathBuf::from(format!("{s}.{suffix}.exr")))
+        };
+        let albedo = albedo
+            .map(Path::to_path_buf)
+            .or_else(|| guess("alb").filter(|p| p.exists()));
+        let normal = normal
+            .map(Path::to_path_buf)
+            .or_else(|| guess("nrm").filter(|p| p.exists()));
+        for (b, file) in [
+            (Buffer::Albedo, albedo),
+            (Buffer::Normal, normal),
+            (Buffer::Depth, depth.map(Path::to_path_buf)),
+        ] {
             let Some(file) = file else { continue };
             let exr = read_exr(&file)?;
             if (exr.width, exr.height) != (frame.width, frame.height) {
@@ -182,7 +211,10 @@ impl Frame {
     pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Frame {
         let mut out = Frame::new(w, h);
         for (b, plane) in &self.buffers {
-            out.buffers.insert(*b, crop_plane(plane, b.channels(), self.width, self.height, x0, y0, w, h));
+            out.buffers.insert(
+                *b,
+                crop_plane(plane, b.channels(), self.width, self.height, x0, y0, w, h),
+            );
         }
         out
     }
@@ -190,7 +222,16 @@ impl Frame {
 
 /// Crop a `[C, H, W]` plane.
 #[allow(clippy::too_many_arguments)]
-pub fn crop_plane(plane: &[f32], c: usize, width: usize, height: usize, x0: usize, y0: usize, w: usize, h: usize) -> Vec<f32> {
+pub fn crop_plane(
+    plane: &[f32],
+    c: usize,
+    width: usize,
+    height: usize,
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+) -> Vec<f32> {
     debug_assert!(x0 + w <= width && y0 + h <= height);
     let mut out = Vec::with_capacity(c * w * h);
     for ch in 0..c {
@@ -292,7 +333,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut f = Frame::new(5, 3);
         for (i, b) in Buffer::ALL.iter().enumerate() {
-            let plane: Vec<f32> = (0..b.channels() * 15).map(|k| (k as f32 * 0.37 + i as f32).sin().abs() * if b.is_radiance() { 10.0 } else { 1.0 }).collect();
+            let plane: Vec<f32> = (0..b.channels() * 15)
+                .map(|k| {
+                    (k as f32 * 0.37 + i as f32).sin().abs()
+                        * if b.is_radiance() { 10.0 } else { 1.0 }
+                })
+                .collect();
             f.buffers.insert(*b, plane);
         }
         let path = dir.path().join("rt.exr");

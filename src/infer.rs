@@ -37,14 +37,27 @@ pub struct Tiling {
 
 /// Denoise a frame of any size >= 1x1. With `tiling`, frames larger than a tile are cut into
 /// overlapping tiles whose centres are stitched together.
-pub fn denoise_frame(model: &Model, frame: &Frame, user: UserDecomposition, device: &Device, tiling: Option<Tiling>) -> Result<Denoised> {
+pub fn denoise_frame(
+    model: &Model,
+    frame: &Frame,
+    user: UserDecomposition,
+    device: &Device,
+    tiling: Option<Tiling>,
+) -> Result<Denoised> {
     match tiling {
-        Some(t) if frame.width > t.tile || frame.height > t.tile => denoise_tiled(model, frame, user, device, t),
+        Some(t) if frame.width > t.tile || frame.height > t.tile => {
+            denoise_tiled(model, frame, user, device, t)
+        }
         _ => denoise_whole(model, frame, user, device),
     }
 }
 
-fn denoise_whole(model: &Model, frame: &Frame, user: UserDecomposition, device: &Device) -> Result<Denoised> {
+fn denoise_whole(
+    model: &Model,
+    frame: &Frame,
+    user: UserDecomposition,
+    device: &Device,
+) -> Result<Denoised> {
     let padded = pad_frame(frame, SIZE_MULTIPLE);
     let batch = frames_to_batch(&[&padded], user, device)?;
     let out = model.forward(&batch);
@@ -57,14 +70,28 @@ fn denoise_whole(model: &Model, frame: &Frame, user: UserDecomposition, device: 
         leaves: out
             .leaves
             .into_iter()
-            .map(|l| LeafImages { noisy: crop(l.noisy), mask: l.mask.map(crop), denoised: crop(l.denoised) })
+            .map(|l| LeafImages {
+                noisy: crop(l.noisy),
+                mask: l.mask.map(crop),
+                denoised: crop(l.denoised),
+            })
             .collect(),
     })
 }
 
-fn denoise_tiled(model: &Model, frame: &Frame, user: UserDecomposition, device: &Device, t: Tiling) -> Result<Denoised> {
+fn denoise_tiled(
+    model: &Model,
+    frame: &Frame,
+    user: UserDecomposition,
+    device: &Device,
+    t: Tiling,
+) -> Result<Denoised> {
     if t.tile % SIZE_MULTIPLE != 0 || t.overlap % SIZE_MULTIPLE != 0 || t.tile <= 2 * t.overlap {
-        bail!("tile {} and overlap {}: both must be multiples of 4 and tile > 2 * overlap", t.tile, t.overlap);
+        bail!(
+            "tile {} and overlap {}: both must be multiples of 4 and tile > 2 * overlap",
+            t.tile,
+            t.overlap
+        );
     }
     let (w, h) = (frame.width, frame.height);
     let core = t.tile - 2 * t.overlap;
@@ -72,7 +99,10 @@ fn denoise_tiled(model: &Model, frame: &Frame, user: UserDecomposition, device: 
     for cy in (0..h).step_by(core) {
         for cx in (0..w).step_by(core) {
             let (x0, y0) = (cx.saturating_sub(t.overlap), cy.saturating_sub(t.overlap));
-            let (x1, y1) = ((cx + core + t.overlap).min(w), (cy + core + t.overlap).min(h));
+            let (x1, y1) = (
+                (cx + core + t.overlap).min(w),
+                (cy + core + t.overlap).min(h),
+            );
             let tile = denoise_whole(model, &frame.crop(x0, y0, x1 - x0, y1 - y0), user, device)?;
             let acc = out.get_or_insert_with(|| Denoised {
                 width: w,
@@ -81,7 +111,11 @@ fn denoise_tiled(model: &Model, frame: &Frame, user: UserDecomposition, device: 
                 leaves: tile
                     .leaves
                     .iter()
-                    .map(|l| LeafImages { noisy: vec![0.0; 3 * w * h], mask: l.mask.as_ref().map(|_| vec![0.0; 3 * w * h]), denoised: vec![0.0; 3 * w * h] })
+                    .map(|l| LeafImages {
+                        noisy: vec![0.0; 3 * w * h],
+                        mask: l.mask.as_ref().map(|_| vec![0.0; 3 * w * h]),
+                        denoised: vec![0.0; 3 * w * h],
+                    })
                     .collect(),
             });
             let (tw, th) = (x1 - x0, y1 - y0);
@@ -90,7 +124,8 @@ fn denoise_tiled(model: &Model, frame: &Frame, user: UserDecomposition, device: 
                 for c in 0..3 {
                     for y in cy..ey {
                         for x in cx..ex {
-                            dst[c * w * h + y * w + x] = src[c * tw * th + (y - y0) * tw + (x - x0)];
+                            dst[c * w * h + y * w + x] =
+                                src[c * tw * th + (y - y0) * tw + (x - x0)];
                         }
                     }
                 }

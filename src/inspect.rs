@@ -24,10 +24,22 @@ pub fn inspect(path: &Path) -> Result<String> {
 pub fn inspect_file(path: &Path) -> Result<String> {
     let exr = read_exr(path)?;
     let mut out = String::new();
-    writeln!(out, "{}: {}x{}, {} channels", path.display(), exr.width, exr.height, exr.channels.len())?;
-    writeln!(out, "{:<16} {:>12} {:>12} {:>12} {:>8} {:>8}", "channel", "min", "max", "mean", "NaN", "Inf")?;
+    writeln!(
+        out,
+        "{}: {}x{}, {} channels",
+        path.display(),
+        exr.width,
+        exr.height,
+        exr.channels.len()
+    )?;
+    writeln!(
+        out,
+        "{:<16} {:>12} {:>12} {:>12} {:>8} {:>8}",
+        "channel", "min", "max", "mean", "NaN", "Inf"
+    )?;
     for (name, v) in &exr.channels {
-        let (mut min, mut max, mut sum, mut n, mut nan, mut inf) = (f32::INFINITY, f32::NEG_INFINITY, 0f64, 0usize, 0, 0);
+        let (mut min, mut max, mut sum, mut n, mut nan, mut inf) =
+            (f32::INFINITY, f32::NEG_INFINITY, 0f64, 0usize, 0, 0);
         for &x in v {
             if x.is_nan() {
                 nan += 1;
@@ -41,14 +53,29 @@ pub fn inspect_file(path: &Path) -> Result<String> {
             }
         }
         let mean = if n > 0 { sum / n as f64 } else { f64::NAN };
-        writeln!(out, "{name:<16} {min:>12.5} {max:>12.5} {mean:>12.5} {nan:>8} {inf:>8}")?;
+        writeln!(
+            out,
+            "{name:<16} {min:>12.5} {max:>12.5} {mean:>12.5} {nan:>8} {inf:>8}"
+        )?;
     }
     let present: Vec<&str> = Buffer::ALL
         .iter()
-        .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
+        .filter(|b| {
+            b.channel_names()
+                .iter()
+                .all(|c| exr.channels.contains_key(*c))
+        })
         .map(|b| b.name())
         .collect();
-    writeln!(out, "decompdn buffers found: {}", if present.is_empty() { "none".to_string() } else { present.join(", ") })?;
+    writeln!(
+        out,
+        "decompdn buffers found: {}",
+        if present.is_empty() {
+            "none".to_string()
+        } else {
+            present.join(", ")
+        }
+    )?;
     Ok(out)
 }
 
@@ -71,22 +98,52 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
     let mut spp: Vec<u32> = split.scenes.iter().flat_map(|s| s.spp_levels()).collect();
     spp.sort();
     spp.dedup();
-    let mut seeds: Vec<u32> = split.scenes.iter().flat_map(|s| s.noisy.iter().map(|n| n.seed)).collect();
+    let mut seeds: Vec<u32> = split
+        .scenes
+        .iter()
+        .flat_map(|s| s.noisy.iter().map(|n| n.seed))
+        .collect();
     seeds.sort();
     seeds.dedup();
-    let with_samples = split.scenes.iter().filter(|s| s.noisy.iter().any(|n| n.samples.is_some())).count();
-    writeln!(out, "split {}: {} scenes; spp levels {:?}; seeds {:?}; per-sample files in {} scenes", split.name, split.scenes.len(), spp, seeds, with_samples)?;
+    let with_samples = split
+        .scenes
+        .iter()
+        .filter(|s| s.noisy.iter().any(|n| n.samples.is_some()))
+        .count();
+    writeln!(
+        out,
+        "split {}: {} scenes; spp levels {:?}; seeds {:?}; per-sample files in {} scenes",
+        split.name,
+        split.scenes.len(),
+        spp,
+        seeds,
+        with_samples
+    )?;
     // Buffers: read the header channels of the first scene's first noisy render and reference.
     if let Some(scene) = split.scenes.first() {
-        for (what, file) in [("reference", Some(&scene.reference)), ("noisy", scene.noisy.first().map(|n| &n.path))] {
+        for (what, file) in [
+            ("reference", Some(&scene.reference)),
+            ("noisy", scene.noisy.first().map(|n| &n.path)),
+        ] {
             let Some(file) = file else { continue };
             let exr = read_exr(file)?;
             let present: Vec<&str> = Buffer::ALL
                 .iter()
-                .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
+                .filter(|b| {
+                    b.channel_names()
+                        .iter()
+                        .all(|c| exr.channels.contains_key(*c))
+                })
                 .map(|b| b.name())
                 .collect();
-            writeln!(out, "  {what} buffers ({}): {} [{}x{}]", file.file_name().unwrap().to_string_lossy(), present.join(", "), exr.width, exr.height)?;
+            writeln!(
+                out,
+                "  {what} buffers ({}): {} [{}x{}]",
+                file.file_name().unwrap().to_string_lossy(),
+                present.join(", "),
+                exr.width,
+                exr.height
+            )?;
         }
     }
     for scene in &split.scenes {

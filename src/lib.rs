@@ -3,9 +3,12 @@
 pub mod backend;
 pub mod batch;
 pub mod channels;
+pub mod classical;
 pub mod cli;
 pub mod config;
 pub mod dataset;
+pub mod denoise;
+pub mod eval;
 pub mod exr_io;
 pub mod frame;
 pub mod infer;
@@ -16,4 +19,5 @@ pub mod plot;
 pub mod png_out;
 pub mod progress;
 pub mod render;
+pub mod run;
 pub mod train;

@@ -6,7 +6,16 @@ use crate::png_out::Rgb8;
 use anyhow::Result;
 use std::path::Path;
 
-pub const COLORS: [[u8; 3]; 8] = [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127]];
+pub const COLORS: [[u8; 3]; 8] = [
+    [31, 119, 180],
+    [255, 127, 14],
+    [44, 160, 44],
+    [214, 39, 40],
+    [148, 103, 189],
+    [140, 86, 75],
+    [227, 119, 194],
+    [127, 127, 127],
+];
 
 pub struct Series<'a> {
     pub points: &'a [(f64, f64)],
@@ -17,7 +26,11 @@ pub struct Series<'a> {
 pub fn plot(path: &Path, series: &[Series], log_x: bool) -> Result<()> {
     let (w, h, m) = (640usize, 400usize, 40usize);
     let mut img = Rgb8::new(w, h, [255, 255, 255]);
-    let pts: Vec<(f64, f64)> = series.iter().flat_map(|s| s.points.iter().copied()).filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite()).collect();
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite())
+        .collect();
     let fx = |x: f64| if log_x { x.max(1e-12).log10() } else { x };
     if pts.is_empty() {
         return img.save(path);
@@ -58,14 +71,30 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool) -> Result<()> {
         img.set(m, y, [0, 0, 0]);
     }
     for (i, s) in series.iter().enumerate() {
-        let valid: Vec<(f64, f64)> = s.points.iter().copied().filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite()).collect();
+        let valid: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite())
+            .collect();
         for pair in valid.windows(2) {
-            line(&mut img, px(pair[0].0), py(pair[0].1), px(pair[1].0), py(pair[1].1), s.color);
+            line(
+                &mut img,
+                px(pair[0].0),
+                py(pair[0].1),
+                px(pair[1].0),
+                py(pair[1].1),
+                s.color,
+            );
         }
         for &(x, y) in &valid {
             for dy in 0..3 {
                 for dx in 0..3 {
-                    img.set((px(x) as usize + dx).saturating_sub(1), (py(y) as usize + dy).saturating_sub(1), s.color);
+                    img.set(
+                        (px(x) as usize + dx).saturating_sub(1),
+                        (py(y) as usize + dy).saturating_sub(1),
+                        s.color,
+                    );
                 }
             }
         }
@@ -82,6 +111,10 @@ fn line(img: &mut Rgb8, x0: f64, y0: f64, x1: f64, y1: f64, c: [u8; 3]) {
     let n = ((x1 - x0).abs().max((y1 - y0).abs()) as usize).max(1);
     for i in 0..=n {
         let t = i as f64 / n as f64;
-        img.set((x0 + (x1 - x0) * t) as usize, (y0 + (y1 - y0) * t) as usize, c);
+        img.set(
+            (x0 + (x1 - x0) * t) as usize,
+            (y0 + (y1 - y0) * t) as usize,
+            c,
+        );
     }
 }

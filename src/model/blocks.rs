@@ -11,7 +11,9 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 /// 3x3 convolution with padding 1 (size preserving).
 pub fn conv3(cin: usize, cout: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device)
+    Conv2dConfig::new([cin, cout], [3, 3])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .init(device)
 }
 
 /// 1x1 convolution (the mask, kernel and alpha heads).
@@ -21,13 +23,18 @@ pub fn conv1(cin: usize, cout: usize, device: &Device) -> Conv2d {
 
 /// 2x2 stride-2 convolution (the U-Net's down-sampling).
 pub fn down2(cin: usize, cout: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [2, 2]).with_stride([2, 2]).init(device)
+    Conv2dConfig::new([cin, cout], [2, 2])
+        .with_stride([2, 2])
+        .init(device)
 }
 
 /// Nearest-neighbour 2x up-sampling. `[B, C, H, W] -> [B, C, 2H, 2W]`
 pub fn up2(x: Tensor<4>) -> Tensor<4> {
     let [_, _, h, w] = x.dims();
-    interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]))
+    interpolate(
+        x,
+        InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]),
+    )
 }
 
 /// Residual block (He et al. 2016): `relu(x + conv(relu(conv(x))))`, channels preserved.
@@ -39,7 +46,10 @@ pub struct ResBlock {
 
 impl ResBlock {
     pub fn new(channels: usize, device: &Device) -> Self {
-        ResBlock { a: conv3(channels, channels, device), b: conv3(channels, channels, device) }
+        ResBlock {
+            a: conv3(channels, channels, device),
+            b: conv3(channels, channels, device),
+        }
     }
 
     /// `[B, C, H, W] -> [B, C, H, W]`
@@ -58,7 +68,10 @@ pub struct DoubleConv {
 
 impl DoubleConv {
     pub fn new(cin: usize, cout: usize, device: &Device) -> Self {
-        DoubleConv { a: conv3(cin, cout, device), b: conv3(cout, cout, device) }
+        DoubleConv {
+            a: conv3(cin, cout, device),
+            b: conv3(cout, cout, device),
+        }
     }
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         relu(self.b.forward(relu(self.a.forward(x))))
@@ -104,10 +117,20 @@ impl UNet {
     pub fn forward(&self, x: Tensor<4>) -> UNetOut {
         let e0 = self.enc0.forward(x); // [B, w, H, W]
         let e1 = self.enc1.forward(relu(self.down0.forward(e0.clone()))); // [B, 2w, H/2, W/2]
-        let quarter = self.bottleneck.forward(relu(self.down1.forward(e1.clone()))); // [B, 4w, H/4, W/4]
-        let half = self.dec1.forward(Tensor::cat(vec![up2(quarter.clone()), e1], 1)); // [B, 2w, H/2, W/2]
-        let full = self.dec0.forward(Tensor::cat(vec![up2(half.clone()), e0], 1)); // [B, w, H, W]
-        UNetOut { full, half, quarter }
+        let quarter = self
+            .bottleneck
+            .forward(relu(self.down1.forward(e1.clone()))); // [B, 4w, H/4, W/4]
+        let half = self
+            .dec1
+            .forward(Tensor::cat(vec![up2(quarter.clone()), e1], 1)); // [B, 2w, H/2, W/2]
+        let full = self
+            .dec0
+            .forward(Tensor::cat(vec![up2(half.clone()), e0], 1)); // [B, w, H, W]
+        UNetOut {
+            full,
+            half,
+            quarter,
+        }
     }
 }
 
@@ -124,7 +147,10 @@ pub const ENCODER_INPUT: usize = 10;
 
 impl FeatureEncoder {
     pub fn new(width: usize, device: &Device) -> Self {
-        FeatureEncoder { lift: conv3(ENCODER_INPUT, width, device), res: (0..2).map(|_| ResBlock::new(width, device)).collect() }
+        FeatureEncoder {
+            lift: conv3(ENCODER_INPUT, width, device),
+            res: (0..2).map(|_| ResBlock::new(width, device)).collect(),
+        }
     }
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut f = relu(self.lift.forward(x));

@@ -74,7 +74,9 @@ impl Model {
         };
         Ok(Model {
             encoder: FeatureEncoder::new(w, device),
-            decomposers: (0..modules).map(|_| DecompositionModule::new(w, device)).collect(),
+            decomposers: (0..modules)
+                .map(|_| DecompositionModule::new(w, device))
+                .collect(),
             denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
             method: cfg.method,
             user: cfg.user_decomposition,
@@ -95,14 +97,33 @@ impl Model {
         let mut v = vec![("feature encoder".to_string(), self.encoder.num_params())];
         for (i, d) in self.decomposers.iter().enumerate() {
             let t = self.topology();
-            v.push((format!("decomposition module {} (depth {}, position {})", i + 1, t.depth(i + 1), t.position(i + 1)), d.num_params()));
+            v.push((
+                format!(
+                    "decomposition module {} (depth {}, position {})",
+                    i + 1,
+                    t.depth(i + 1),
+                    t.position(i + 1)
+                ),
+                d.num_params(),
+            ));
         }
-        v.push(("shared KPAL denoiser".to_string(), self.denoiser.num_params()));
+        v.push((
+            "shared KPAL denoiser".to_string(),
+            self.denoiser.num_params(),
+        ));
         v
     }
 
     fn encode(&self, color: &Tensor<4>, b: &PixelBatch) -> Tensor<4> {
-        let x = Tensor::cat(vec![color.clone().log1p(), b.albedo.clone(), b.normal.clone(), b.depth.clone()], 1);
+        let x = Tensor::cat(
+            vec![
+                color.clone().log1p(),
+                b.albedo.clone(),
+                b.normal.clone(),
+                b.depth.clone(),
+            ],
+            1,
+        );
         self.encoder.forward(x)
     }
 
@@ -110,11 +131,15 @@ impl Model {
     fn decompose(&self, b: &PixelBatch) -> Vec<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)> {
         match (self.method, &b.components) {
             (MethodKind::Kpal, None) => vec![(b.color.clone(), self.encode(&b.color, b), None)],
-            (MethodKind::Kpal, Some(cs)) => cs.iter().map(|c| (c.clone(), self.encode(c, b), None)).collect(),
+            (MethodKind::Kpal, Some(cs)) => cs
+                .iter()
+                .map(|c| (c.clone(), self.encode(c, b), None))
+                .collect(),
             _ => {
                 let t = self.topology();
                 // nodes[i] = (colour, features, effective mask) of heap node i.
-                let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> = vec![None; 2 * self.k];
+                let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> =
+                    vec![None; 2 * self.k];
                 nodes[1] = Some((b.color.clone(), self.encode(&b.color, b), None));
                 for i in t.internal() {
                     let (c, f, m_path) = nodes[i].take().expect("parents come first in heap order");
@@ -126,7 +151,9 @@ impl Model {
                     nodes[2 * i] = Some((split.left.0, split.left.1, Some(ml)));
                     nodes[2 * i + 1] = Some((split.right.0, split.right.1, Some(mr)));
                 }
-                t.leaves().map(|i| nodes[i].take().expect("every leaf is filled")).collect()
+                t.leaves()
+                    .map(|i| nodes[i].take().expect("every leaf is filled"))
+                    .collect()
             }
         }
     }
@@ -139,7 +166,10 @@ impl Model {
         // All components through the shared denoiser as one batch.
         let colors: Vec<Tensor<4>> = parts.iter().map(|p| p.0.clone()).collect();
         let feats: Vec<Tensor<4>> = parts.iter().map(|p| p.1.clone()).collect();
-        let denoised = self.denoiser.forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0)).output; // [n*B, 3, H, W]
+        let denoised = self
+            .denoiser
+            .forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0))
+            .output; // [n*B, 3, H, W]
         let mut image: Option<Tensor<4>> = None;
         let mut leaves = Vec::with_capacity(n);
         for (i, (noisy, _, mask)) in parts.into_iter().enumerate() {
@@ -148,15 +178,23 @@ impl Model {
                 Some(acc) => acc + d.clone(),
                 None => d.clone(),
             });
-            leaves.push(Leaf { noisy, mask, denoised: d });
+            leaves.push(Leaf {
+                noisy,
+                mask,
+                denoised: d,
+            });
         }
-        Output { image: image.expect("at least one component"), leaves }
+        Output {
+            image: image.expect("at least one component"),
+            leaves,
+        }
     }
 
     /// The variance penalty of this output (zero tensor for methods without learned masks).
     pub fn penalty(&self, out: &Output) -> Option<Tensor<1>> {
         let masks: Vec<Tensor<4>> = out.leaves.iter().filter_map(|l| l.mask.clone()).collect();
-        (masks.len() == self.k && self.method == MethodKind::Ours).then(|| penalty::variance_penalty(&masks, &self.topology()))
+        (masks.len() == self.k && self.method == MethodKind::Ours)
+            .then(|| penalty::variance_penalty(&masks, &self.topology()))
     }
 }
 

@@ -15,7 +15,11 @@ pub fn variance_penalty(masks: &[Tensor<4>], topology: &Topology) -> Tensor<1> {
         .zip(masks)
         .map(|(leaf, m)| {
             let s = topology.penalty_scale(leaf);
-            if s == 1.0 { m.clone() } else { m.clone().mul_scalar(s) }
+            if s == 1.0 {
+                m.clone()
+            } else {
+                m.clone().mul_scalar(s)
+            }
         })
         .collect();
     let stacked = Tensor::stack::<5>(scaled, 0); // [K, B, 3, H, W]

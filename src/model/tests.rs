@@ -22,17 +22,41 @@ fn pseudo(n: usize, seed: u32) -> Vec<f32> {
 }
 
 fn cfg(method: MethodKind, k: usize, user: UserDecomposition) -> ModelConfig {
-    ModelConfig { method, components: k, user_decomposition: user, width: 4, kernel_size: 3, kernel_scales: 3, ..Default::default() }
+    ModelConfig {
+        method,
+        components: k,
+        user_decomposition: user,
+        width: 4,
+        kernel_size: 3,
+        kernel_scales: 3,
+        ..Default::default()
+    }
 }
 
 fn batch(b: usize, h: usize, w: usize, dev: &Device, with_components: bool) -> PixelBatch {
-    let color = t4(pseudo(b * 3 * h * w, 1).iter().map(|x| x * 4.0).collect(), [b, 3, h, w], dev);
+    let color = t4(
+        pseudo(b * 3 * h * w, 1).iter().map(|x| x * 4.0).collect(),
+        [b, 3, h, w],
+        dev,
+    );
     let split = t4(pseudo(b * 3 * h * w, 9), [b, 3, h, w], dev);
     PixelBatch {
-        components: with_components.then(|| [color.clone() * split.clone(), color.clone() - color.clone() * split]),
+        components: with_components.then(|| {
+            [
+                color.clone() * split.clone(),
+                color.clone() - color.clone() * split,
+            ]
+        }),
         color,
         albedo: t4(pseudo(b * 3 * h * w, 2), [b, 3, h, w], dev),
-        normal: t4(pseudo(b * 3 * h * w, 3).iter().map(|x| x * 2.0 - 1.0).collect(), [b, 3, h, w], dev),
+        normal: t4(
+            pseudo(b * 3 * h * w, 3)
+                .iter()
+                .map(|x| x * 2.0 - 1.0)
+                .collect(),
+            [b, 3, h, w],
+            dev,
+        ),
         depth: t4(pseudo(b * h * w, 4), [b, 1, h, w], dev),
     }
 }
@@ -50,7 +74,8 @@ fn naive_apply(img: &[f32], wts: &[f32], c: usize, h: usize, w: usize, k: usize)
                         let t = ((dy + r) * k as i64 + (dx + r)) as usize;
                         let sy = (y + dy).clamp(0, h as i64 - 1) as usize;
                         let sx = (x + dx).clamp(0, w as i64 - 1) as usize;
-                        acc += wts[t * h * w + y as usize * w + x as usize] * img[ch * h * w + sy * w + sx];
+                        acc += wts[t * h * w + y as usize * w + x as usize]
+                            * img[ch * h * w + sy * w + sx];
                     }
                 }
                 out[ch * h * w + y as usize * w + x as usize] = acc;
@@ -66,7 +91,11 @@ fn kernel_application_matches_naive_loop() {
     let (c, h, w, k) = (3, 7, 9, 5);
     let img = pseudo(c * h * w, 11);
     let wts = pseudo(k * k * h * w, 12);
-    let got = v(apply_kernels(t4(img.clone(), [1, c, h, w], &dev), t4(wts.clone(), [1, k * k, h, w], &dev), k));
+    let got = v(apply_kernels(
+        t4(img.clone(), [1, c, h, w], &dev),
+        t4(wts.clone(), [1, k * k, h, w], &dev),
+        k,
+    ));
     let want = naive_apply(&img, &wts, c, h, w, k);
     for (a, b) in got.iter().zip(&want) {
         assert!((a - b).abs() < 1e-5, "{a} vs {b}");
@@ -81,11 +110,18 @@ fn delta_kernel_returns_input_and_softmax_kernels_sum_to_one() {
     let mut delta = vec![0f32; k * k * h * w];
     let centre = (k / 2) * k + k / 2;
     delta[centre * h * w..(centre + 1) * h * w].fill(1.0);
-    let got = v(apply_kernels(t4(img.clone(), [1, 3, h, w], &dev), t4(delta, [1, k * k, h, w], &dev), k));
+    let got = v(apply_kernels(
+        t4(img.clone(), [1, 3, h, w], &dev),
+        t4(delta, [1, k * k, h, w], &dev),
+        k,
+    ));
     assert!(got.iter().zip(&img).all(|(a, b)| (a - b).abs() < 1e-6));
     // The denoiser's kernels: softmax over taps sums to 1 at every pixel (tolerance 1e-5).
     let den = kpal::KpalDenoiser::new(4, 4, k, 3, &dev);
-    let out = den.forward(t4(img, [1, 3, h, w], &dev), t4(pseudo(4 * h * w, 6), [1, 4, h, w], &dev));
+    let out = den.forward(
+        t4(img, [1, 3, h, w], &dev),
+        t4(pseudo(4 * h * w, 6), [1, 4, h, w], &dev),
+    );
     assert_eq!(out.kernels.len(), 3);
     for kern in out.kernels {
         let sums = v(kern.sum_dim(1));
@@ -99,20 +135,36 @@ fn alpha_zero_gives_finest_scale() {
     let fine = t4(pseudo(3 * 8 * 8, 1), [1, 3, 8, 8], &dev);
     let mid = t4(pseudo(3 * 4 * 4, 2), [1, 3, 4, 4], &dev);
     let coarse = t4(pseudo(3 * 2 * 2, 3), [1, 3, 2, 2], &dev);
-    let zeros = vec![Tensor::zeros([1, 1, 8, 8], &dev), Tensor::zeros([1, 1, 4, 4], &dev)];
+    let zeros = vec![
+        Tensor::zeros([1, 1, 8, 8], &dev),
+        Tensor::zeros([1, 1, 4, 4], &dev),
+    ];
     let out = combine_scales(vec![fine.clone(), mid.clone(), coarse.clone()], zeros);
-    assert!(v(out).iter().zip(v(fine.clone())).all(|(a, b)| (a - b).abs() < 1e-6));
+    assert!(v(out)
+        .iter()
+        .zip(v(fine.clone()))
+        .all(|(a, b)| (a - b).abs() < 1e-6));
     // alpha = 1 swaps the low band: down(out) equals down(up(mid-level result)) = mid-level result.
-    let ones = vec![Tensor::ones([1, 1, 8, 8], &dev), Tensor::zeros([1, 1, 4, 4], &dev)];
+    let ones = vec![
+        Tensor::ones([1, 1, 8, 8], &dev),
+        Tensor::zeros([1, 1, 4, 4], &dev),
+    ];
     let out = combine_scales(vec![fine, mid.clone(), coarse], ones);
-    assert!(v(down_avg(out)).iter().zip(v(mid)).all(|(a, b)| (a - b).abs() < 1e-5));
+    assert!(v(down_avg(out))
+        .iter()
+        .zip(v(mid))
+        .all(|(a, b)| (a - b).abs() < 1e-5));
 }
 
 #[test]
 fn shapes_for_every_k() {
     let dev = cpu();
     for k in 1..=6 {
-        let c = if k == 1 { cfg(MethodKind::Kpal, 1, UserDecomposition::None) } else { cfg(MethodKind::Ours, k, UserDecomposition::None) };
+        let c = if k == 1 {
+            cfg(MethodKind::Kpal, 1, UserDecomposition::None)
+        } else {
+            cfg(MethodKind::Ours, k, UserDecomposition::None)
+        };
         let m = Model::new(&c, &dev).unwrap();
         let out = m.forward(&batch(2, 12, 8, &dev, false));
         assert_eq!(out.image.dims(), [2, 3, 12, 8], "K={k}");
@@ -121,7 +173,11 @@ fn shapes_for_every_k() {
             assert_eq!(l.denoised.dims(), [2, 3, 12, 8]);
         }
     }
-    let m = Model::new(&cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular), &dev).unwrap();
+    let m = Model::new(
+        &cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular),
+        &dev,
+    )
+    .unwrap();
     assert_eq!(m.forward(&batch(1, 8, 8, &dev, true)).leaves.len(), 2);
 }
 
@@ -147,14 +203,36 @@ fn components_sum_to_input() {
         let m = Model::new(&cfg(MethodKind::Ours, k, UserDecomposition::None), &dev).unwrap();
         let b = batch(1, 8, 8, &dev, false);
         let out = m.forward(&b);
-        let sum = out.leaves.iter().map(|l| l.noisy.clone()).reduce(|a, b| a + b).unwrap();
-        let masks = out.leaves.iter().map(|l| l.mask.clone().unwrap()).reduce(|a, b| a + b).unwrap();
-        assert!(v(sum).iter().zip(v(b.color.clone())).all(|(a, b)| (a - b).abs() < 1e-5 * (1.0 + b.abs())), "K={k}");
-        assert!(v(masks).iter().all(|s| (s - 1.0).abs() < 1e-5), "K={k} masks sum to 1");
+        let sum = out
+            .leaves
+            .iter()
+            .map(|l| l.noisy.clone())
+            .reduce(|a, b| a + b)
+            .unwrap();
+        let masks = out
+            .leaves
+            .iter()
+            .map(|l| l.mask.clone().unwrap())
+            .reduce(|a, b| a + b)
+            .unwrap();
+        assert!(
+            v(sum)
+                .iter()
+                .zip(v(b.color.clone()))
+                .all(|(a, b)| (a - b).abs() < 1e-5 * (1.0 + b.abs())),
+            "K={k}"
+        );
+        assert!(
+            v(masks).iter().all(|s| (s - 1.0).abs() < 1e-5),
+            "K={k} masks sum to 1"
+        );
         // Each leaf's noisy component is its effective mask times the colour.
         for l in &out.leaves {
             let want = l.mask.clone().unwrap() * b.color.clone();
-            assert!(v(l.noisy.clone()).iter().zip(v(want)).all(|(a, b)| (a - b).abs() < 1e-5));
+            assert!(v(l.noisy.clone())
+                .iter()
+                .zip(v(want))
+                .all(|(a, b)| (a - b).abs() < 1e-5));
         }
     }
 }
@@ -162,11 +240,22 @@ fn components_sum_to_input() {
 #[test]
 fn variance_penalty_by_hand() {
     let dev = cpu();
-    let px = |vals: [f32; 2]| t4(vec![vals[0], vals[0], vals[0], vals[1], vals[1], vals[1]], [1, 3, 1, 2], &dev);
+    let px = |vals: [f32; 2]| {
+        t4(
+            vec![vals[0], vals[0], vals[0], vals[1], vals[1], vals[1]],
+            [1, 3, 1, 2],
+            &dev,
+        )
+    };
     // K = 4 (no scaling): pixel 0 masks (0.1, 0.2, 0.3, 0.4), pixel 1 all 0.25.
     // mean 0.25; squared deviations 0.0225+0.0025+0.0025+0.0225 = 0.05 per channel at pixel 0.
     // R = (3 * 0.05) / (2 pixels * 3 channels * 4 leaves) = 0.00625
-    let masks = vec![px([0.1, 0.25]), px([0.2, 0.25]), px([0.3, 0.25]), px([0.4, 0.25])];
+    let masks = vec![
+        px([0.1, 0.25]),
+        px([0.2, 0.25]),
+        px([0.3, 0.25]),
+        px([0.4, 0.25]),
+    ];
     let r: f32 = variance_penalty(&masks, &Topology::new(4)).into_scalar();
     assert!((r - 0.00625).abs() < 1e-7, "{r}");
     // K = 3: leaves 3 (depth 1), 4, 5 (depth 2, scaled by 2).
@@ -207,23 +296,42 @@ impl burn::module::ModuleVisitor for GradMass<'_> {
 fn gradients_reach_every_module() {
     let dev = cpu().autodiff();
     dev.seed(7);
-    let m = Model::new(&ModelConfig { width: 8, ..cfg(MethodKind::Ours, 4, UserDecomposition::None) }, &dev).unwrap();
+    let m = Model::new(
+        &ModelConfig {
+            width: 8,
+            ..cfg(MethodKind::Ours, 4, UserDecomposition::None)
+        },
+        &dev,
+    )
+    .unwrap();
     let b = batch(1, 8, 8, &dev, false);
     let out = m.forward(&b);
     let target = b.color.clone().mul_scalar(0.5);
     let loss = smape_loss(out.image.clone(), target) + m.penalty(&out).unwrap().mul_scalar(10.0);
     let grads = loss.backward();
     let check = |name: &str, module: &dyn Fn(&mut GradMass)| {
-        let mut gm = GradMass { grads: &grads, total: 0.0, count: 0, zero: 0 };
+        let mut gm = GradMass {
+            grads: &grads,
+            total: 0.0,
+            count: 0,
+            zero: 0,
+        };
         module(&mut gm);
         assert!(gm.count > 0 && gm.total > 0.0, "{name}: no gradient");
         // A ReLU unit can be dead at a random init, which zeroes its weights' gradient exactly;
         // with width 8 that is rare, so at most 10% of a module's tensors may have none.
-        assert!(gm.zero * 10 <= gm.count, "{name}: {} of {} parameter tensors have zero gradient", gm.zero, gm.count);
+        assert!(
+            gm.zero * 10 <= gm.count,
+            "{name}: {} of {} parameter tensors have zero gradient",
+            gm.zero,
+            gm.count
+        );
     };
     check("encoder", &|gm| m.encoder.visit(gm));
     for (i, d) in m.decomposers.iter().enumerate() {
-        check(&format!("decomposition module {}", i + 1), &|gm| d.visit(gm));
+        check(&format!("decomposition module {}", i + 1), &|gm| {
+            d.visit(gm)
+        });
     }
     check("denoiser", &|gm| m.denoiser.visit(gm));
     assert_eq!(m.decomposers.len(), 3);

@@ -46,7 +46,11 @@ impl Topology {
     /// before the variance penalty.
     pub fn penalty_scale(&self, leaf: usize) -> f32 {
         let deepest = self.levels() - 1;
-        if !self.k.is_power_of_two() && self.depth(leaf) == deepest { 2.0 } else { 1.0 }
+        if !self.k.is_power_of_two() && self.depth(leaf) == deepest {
+            2.0
+        } else {
+            1.0
+        }
     }
 }
 
@@ -67,8 +71,16 @@ mod tests {
         for &(k, modules, depths, parents) in table {
             let t = Topology::new(k);
             assert_eq!(t.modules(), modules, "K={k}");
-            assert_eq!(t.leaves().map(|i| t.depth(i)).collect::<Vec<_>>(), depths, "K={k}");
-            assert_eq!((2..2 * k).map(|i| t.parent(i).unwrap()).collect::<Vec<_>>(), parents, "K={k}");
+            assert_eq!(
+                t.leaves().map(|i| t.depth(i)).collect::<Vec<_>>(),
+                depths,
+                "K={k}"
+            );
+            assert_eq!(
+                (2..2 * k).map(|i| t.parent(i).unwrap()).collect::<Vec<_>>(),
+                parents,
+                "K={k}"
+            );
             // D = ceil(log2 K) + 1
             assert_eq!(t.levels(), (k as f64).log2().ceil() as usize + 1, "K={k}");
             // Supplemental eq. (1): parent of the l-th node at depth d is the floor((l+1)/2)-th at d-1.

@@ -10,7 +10,11 @@ pub const FAMILIES: [&str; 3] = ["objects", "field", "room"];
 pub const HELD_OUT: &str = "motion-grid";
 
 fn color(rng: &mut Rng) -> Vec3 {
-    v3(rng.range(0.05, 0.95), rng.range(0.05, 0.95), rng.range(0.05, 0.95))
+    v3(
+        rng.range(0.05, 0.95),
+        rng.range(0.05, 0.95),
+        rng.range(0.05, 0.95),
+    )
 }
 
 /// A texture for objects and floors; `allow_grid` = false keeps fine grids off backgrounds.
@@ -18,21 +22,53 @@ fn texture(rng: &mut Rng, allow_grid: bool) -> Texture {
     let (a, b) = (color(rng), color(rng));
     match rng.below(if allow_grid { 5 } else { 4 }) {
         0 => Texture::Solid(a),
-        1 => Texture::Checker { a, b, scale: rng.range(1.0, 6.0) },
-        2 => Texture::Stripes { a, b, scale: rng.range(2.0, 10.0) },
-        3 => Texture::Noise { a, b, scale: rng.range(1.0, 8.0) },
-        _ => Texture::Grid { line: a * 0.3, bg: b, scale: rng.range(6.0, 14.0), width: 0.08 },
+        1 => Texture::Checker {
+            a,
+            b,
+            scale: rng.range(1.0, 6.0),
+        },
+        2 => Texture::Stripes {
+            a,
+            b,
+            scale: rng.range(2.0, 10.0),
+        },
+        3 => Texture::Noise {
+            a,
+            b,
+            scale: rng.range(1.0, 8.0),
+        },
+        _ => Texture::Grid {
+            line: a * 0.3,
+            bg: b,
+            scale: rng.range(6.0, 14.0),
+            width: 0.08,
+        },
     }
 }
 
 fn material(rng: &mut Rng) -> Material {
     match rng.below(8) {
-        0 | 1 => Material::Diffuse { albedo: texture(rng, true) },
-        2 | 3 => Material::Plastic { albedo: texture(rng, true), roughness: [0.05, 0.15, 0.3, 0.5][rng.below(4)] },
-        4 => Material::Metal { tint: color(rng) * 0.5 + Vec3::splat(0.45), roughness: [0.02, 0.1, 0.25, 0.4][rng.below(4)] },
-        5 => Material::Mirror { tint: Vec3::splat(rng.range(0.8, 0.98)) },
-        6 => Material::Glass { ior: rng.range(1.3, 1.7), tint: Vec3::ONE.lerp(color(rng), 0.2) },
-        _ => Material::Diffuse { albedo: Texture::Solid(color(rng)) },
+        0 | 1 => Material::Diffuse {
+            albedo: texture(rng, true),
+        },
+        2 | 3 => Material::Plastic {
+            albedo: texture(rng, true),
+            roughness: [0.05, 0.15, 0.3, 0.5][rng.below(4)],
+        },
+        4 => Material::Metal {
+            tint: color(rng) * 0.5 + Vec3::splat(0.45),
+            roughness: [0.02, 0.1, 0.25, 0.4][rng.below(4)],
+        },
+        5 => Material::Mirror {
+            tint: Vec3::splat(rng.range(0.8, 0.98)),
+        },
+        6 => Material::Glass {
+            ior: rng.range(1.3, 1.7),
+            tint: Vec3::ONE.lerp(color(rng), 0.2),
+        },
+        _ => Material::Diffuse {
+            albedo: Texture::Solid(color(rng)),
+        },
     }
 }
 
@@ -41,37 +77,83 @@ fn quad_light(center: Vec3, size: f32, power: f32, rng: &mut Rng) -> Object {
     let v = v3(0.0, 0.0, size);
     // Facing down: u x v = (size,0,0) x (0,0,size) = (0,-size^2,0).
     let tint = Vec3::ONE.lerp(color(rng), 0.3);
-    Object { shape: Shape::Quad { origin: center - (u + v) * 0.5, u, v }, material: Material::Emitter { radiance: tint * power } }
+    Object {
+        shape: Shape::Quad {
+            origin: center - (u + v) * 0.5,
+            u,
+            v,
+        },
+        material: Material::Emitter {
+            radiance: tint * power,
+        },
+    }
 }
 
 fn sphere_light(center: Vec3, radius: f32, power: f32, rng: &mut Rng) -> Object {
     let tint = Vec3::ONE.lerp(color(rng), 0.3);
-    Object { shape: Shape::Sphere { center, radius, velocity: Vec3::ZERO }, material: Material::Emitter { radiance: tint * power } }
+    Object {
+        shape: Shape::Sphere {
+            center,
+            radius,
+            velocity: Vec3::ZERO,
+        },
+        material: Material::Emitter {
+            radiance: tint * power,
+        },
+    }
 }
 
 fn floor(size: f32, y: f32, tex: Texture) -> Object {
     Object {
-        shape: Shape::Quad { origin: v3(-size, y, size), u: v3(2.0 * size, 0.0, 0.0), v: v3(0.0, 0.0, -2.0 * size) },
+        shape: Shape::Quad {
+            origin: v3(-size, y, size),
+            u: v3(2.0 * size, 0.0, 0.0),
+            v: v3(0.0, 0.0, -2.0 * size),
+        },
         material: Material::Diffuse { albedo: tex },
     }
 }
 
 fn sky(rng: &mut Rng, scale: f32) -> Environment {
     let k = rng.range(0.2, 1.2) * scale;
-    Environment::Gradient { ground: v3(0.2, 0.18, 0.15) * k, horizon: v3(0.9, 0.85, 0.8) * k, zenith: v3(0.35, 0.5, 0.9) * k }
+    Environment::Gradient {
+        ground: v3(0.2, 0.18, 0.15) * k,
+        horizon: v3(0.9, 0.85, 0.8) * k,
+        zenith: v3(0.35, 0.5, 0.9) * k,
+    }
 }
 
 fn velocity(rng: &mut Rng, p: f32) -> Vec3 {
-    if rng.chance(p) { v3(rng.range(-0.6, 0.6), rng.range(-0.1, 0.3), rng.range(-0.3, 0.3)) } else { Vec3::ZERO }
+    if rng.chance(p) {
+        v3(
+            rng.range(-0.6, 0.6),
+            rng.range(-0.1, 0.3),
+            rng.range(-0.3, 0.3),
+        )
+    } else {
+        Vec3::ZERO
+    }
 }
 
 fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
     let material = material(rng);
     let shape = if rng.chance(0.6) {
-        Shape::Sphere { center: at + v3(0.0, size, 0.0), radius: size, velocity: velocity(rng, moving) }
+        Shape::Sphere {
+            center: at + v3(0.0, size, 0.0),
+            radius: size,
+            velocity: velocity(rng, moving),
+        }
     } else {
-        let h = v3(size * rng.range(0.6, 1.0), size * rng.range(0.6, 1.4), size * rng.range(0.6, 1.0));
-        Shape::Cuboid { min: at - v3(h.x, 0.0, h.z), max: at + v3(h.x, 2.0 * h.y, h.z), velocity: velocity(rng, moving) }
+        let h = v3(
+            size * rng.range(0.6, 1.0),
+            size * rng.range(0.6, 1.4),
+            size * rng.range(0.6, 1.0),
+        );
+        Shape::Cuboid {
+            min: at - v3(h.x, 0.0, h.z),
+            max: at + v3(h.x, 2.0 * h.y, h.z),
+            velocity: velocity(rng, moving),
+        }
     };
     Object { shape, material }
 }
@@ -79,13 +161,27 @@ fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
 fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
     let n = 1 + rng.below(2);
     for _ in 0..n {
-        let c = v3(rng.range(-2.0, 2.0), rng.range(2.5, 4.0), rng.range(-2.0, 1.5));
+        let c = v3(
+            rng.range(-2.0, 2.0),
+            rng.range(2.5, 4.0),
+            rng.range(-2.0, 1.5),
+        );
         if rng.chance(0.35) {
             // Small and bright: fireflies through glossy/specular paths.
-            objects.push(sphere_light(c, rng.range(0.05, 0.12), rng.range(150.0, 400.0), rng));
+            objects.push(sphere_light(
+                c,
+                rng.range(0.05, 0.12),
+                rng.range(150.0, 400.0),
+                rng,
+            ));
         } else {
             let s = rng.range(0.5, 1.5);
-            objects.push(quad_light(c, s, rng.range(3.0, 10.0) / (s * s).max(0.5), rng));
+            objects.push(quad_light(
+                c,
+                s,
+                rng.range(3.0, 10.0) / (s * s).max(0.5),
+                rng,
+            ));
         }
     }
 }
@@ -93,7 +189,11 @@ fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
 fn camera(target: Vec3, dist: f32, rng: &mut Rng) -> Camera {
     let ang = rng.range(-0.6, 0.6);
     let origin = v3(dist * ang.sin(), rng.range(0.8, 2.2), dist * ang.cos());
-    let aperture = if rng.chance(0.3) { rng.range(0.02, 0.08) } else { 0.0 };
+    let aperture = if rng.chance(0.3) {
+        rng.range(0.02, 0.08)
+    } else {
+        0.0
+    };
     Camera::look_at(origin, target, rng.range(35.0, 50.0), aperture)
 }
 
@@ -109,8 +209,14 @@ pub fn generate(family: &str, seed: u64) -> Scene {
             objects.push(floor(8.0, 0.0, texture(rng, false)));
             if rng.chance(0.5) {
                 objects.push(Object {
-                    shape: Shape::Quad { origin: v3(-8.0, 0.0, -3.0), u: v3(16.0, 0.0, 0.0), v: v3(0.0, 6.0, 0.0) },
-                    material: Material::Diffuse { albedo: texture(rng, false) },
+                    shape: Shape::Quad {
+                        origin: v3(-8.0, 0.0, -3.0),
+                        u: v3(16.0, 0.0, 0.0),
+                        v: v3(0.0, 6.0, 0.0),
+                    },
+                    material: Material::Diffuse {
+                        albedo: texture(rng, false),
+                    },
                 });
             }
             for _ in 0..3 + rng.below(5) {
@@ -125,7 +231,11 @@ pub fn generate(family: &str, seed: u64) -> Scene {
             let n = 4 + rng.below(3);
             for i in 0..n {
                 for j in 0..n {
-                    let at = v3(-1.8 + 3.6 * i as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15), 0.0, -1.8 + 3.6 * j as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15));
+                    let at = v3(
+                        -1.8 + 3.6 * i as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15),
+                        0.0,
+                        -1.8 + 3.6 * j as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15),
+                    );
                     objects.push(random_object(at, rng.range(0.1, 0.22), 0.1, rng));
                 }
             }
@@ -135,34 +245,100 @@ pub fn generate(family: &str, seed: u64) -> Scene {
         "room" => {
             // A closed-on-five-sides room lit mostly by a ceiling light: strong indirect light.
             let (w, h, d) = (2.5f32, 3.0f32, 2.5f32);
-            let wall = |rng: &mut Rng| Material::Diffuse { albedo: Texture::Solid(color(rng) * 0.8 + Vec3::splat(0.1)) };
+            let wall = |rng: &mut Rng| Material::Diffuse {
+                albedo: Texture::Solid(color(rng) * 0.8 + Vec3::splat(0.1)),
+            };
             objects.push(floor(w, 0.0, texture(rng, false)));
-            objects.push(Object { shape: Shape::Quad { origin: v3(-w, h, -d), u: v3(2.0 * w, 0.0, 0.0), v: v3(0.0, 0.0, 2.0 * d) }, material: wall(rng) });
-            objects.push(Object { shape: Shape::Quad { origin: v3(-w, 0.0, -d), u: v3(2.0 * w, 0.0, 0.0), v: v3(0.0, h, 0.0) }, material: wall(rng) });
-            objects.push(Object { shape: Shape::Quad { origin: v3(-w, 0.0, -d), u: v3(0.0, h, 0.0), v: v3(0.0, 0.0, 2.0 * d) }, material: wall(rng) });
-            objects.push(Object { shape: Shape::Quad { origin: v3(w, 0.0, -d), u: v3(0.0, 0.0, 2.0 * d), v: v3(0.0, h, 0.0) }, material: wall(rng) });
+            objects.push(Object {
+                shape: Shape::Quad {
+                    origin: v3(-w, h, -d),
+                    u: v3(2.0 * w, 0.0, 0.0),
+                    v: v3(0.0, 0.0, 2.0 * d),
+                },
+                material: wall(rng),
+            });
+            objects.push(Object {
+                shape: Shape::Quad {
+                    origin: v3(-w, 0.0, -d),
+                    u: v3(2.0 * w, 0.0, 0.0),
+                    v: v3(0.0, h, 0.0),
+                },
+                material: wall(rng),
+            });
+            objects.push(Object {
+                shape: Shape::Quad {
+                    origin: v3(-w, 0.0, -d),
+                    u: v3(0.0, h, 0.0),
+                    v: v3(0.0, 0.0, 2.0 * d),
+                },
+                material: wall(rng),
+            });
+            objects.push(Object {
+                shape: Shape::Quad {
+                    origin: v3(w, 0.0, -d),
+                    u: v3(0.0, 0.0, 2.0 * d),
+                    v: v3(0.0, h, 0.0),
+                },
+                material: wall(rng),
+            });
             for _ in 0..2 + rng.below(3) {
                 let at = v3(rng.range(-1.5, 1.5), 0.0, rng.range(-1.5, 1.0));
                 objects.push(random_object(at, rng.range(0.25, 0.55), 0.2, rng));
             }
             let s = rng.range(0.4, 1.0);
-            objects.push(quad_light(v3(rng.range(-0.5, 0.5), h - 1e-3, rng.range(-0.8, 0.3)), s, rng.range(6.0, 15.0), rng));
+            objects.push(quad_light(
+                v3(rng.range(-0.5, 0.5), h - 1e-3, rng.range(-0.8, 0.3)),
+                s,
+                rng.range(6.0, 15.0),
+                rng,
+            ));
             environment = sky(rng, 0.3);
             target = v3(0.0, 1.0, -0.5);
-            let cam = Camera::look_at(v3(rng.range(-0.5, 0.5), rng.range(1.0, 1.8), d + 2.0), target, rng.range(45.0, 55.0), 0.0);
+            let cam = Camera::look_at(
+                v3(rng.range(-0.5, 0.5), rng.range(1.0, 1.8), d + 2.0),
+                target,
+                rng.range(45.0, 55.0),
+                0.0,
+            );
             return finish(objects, environment, cam, family);
         }
         HELD_OUT => {
             objects.push(floor(8.0, 0.0, Texture::Solid(color(rng) * 0.6)));
             objects.push(Object {
-                shape: Shape::Quad { origin: v3(-8.0, 0.0, -2.0), u: v3(16.0, 0.0, 0.0), v: v3(0.0, 8.0, 0.0) },
-                material: Material::Diffuse { albedo: Texture::Grid { line: v3(0.05, 0.05, 0.05), bg: Vec3::splat(rng.range(0.6, 0.9)), scale: rng.range(8.0, 16.0), width: 0.1 } },
+                shape: Shape::Quad {
+                    origin: v3(-8.0, 0.0, -2.0),
+                    u: v3(16.0, 0.0, 0.0),
+                    v: v3(0.0, 8.0, 0.0),
+                },
+                material: Material::Diffuse {
+                    albedo: Texture::Grid {
+                        line: v3(0.05, 0.05, 0.05),
+                        bg: Vec3::splat(rng.range(0.6, 0.9)),
+                        scale: rng.range(8.0, 16.0),
+                        width: 0.1,
+                    },
+                },
             });
             for _ in 0..2 + rng.below(3) {
                 let r = rng.range(0.2, 0.45);
-                let c = v3(rng.range(-1.5, 1.5), r + rng.range(0.0, 1.0), rng.range(-1.0, 1.0));
-                let v = v3(rng.range(0.5, 1.2) * if rng.chance(0.5) { 1.0 } else { -1.0 }, rng.range(-0.2, 0.2), 0.0);
-                objects.push(Object { shape: Shape::Sphere { center: c, radius: r, velocity: v }, material: material(rng) });
+                let c = v3(
+                    rng.range(-1.5, 1.5),
+                    r + rng.range(0.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                );
+                let v = v3(
+                    rng.range(0.5, 1.2) * if rng.chance(0.5) { 1.0 } else { -1.0 },
+                    rng.range(-0.2, 0.2),
+                    0.0,
+                );
+                objects.push(Object {
+                    shape: Shape::Sphere {
+                        center: c,
+                        radius: r,
+                        velocity: v,
+                    },
+                    material: material(rng),
+                });
             }
             lights(rng, &mut objects);
             target = v3(0.0, 0.8, 0.0);
@@ -174,6 +350,17 @@ pub fn generate(family: &str, seed: u64) -> Scene {
 }
 
 fn finish(objects: Vec<Object>, environment: Environment, camera: Camera, family: &str) -> Scene {
-    let lights = objects.iter().enumerate().filter(|(_, o)| matches!(o.material, Material::Emitter { .. })).map(|(i, _)| i).collect();
-    Scene { objects, lights, environment, camera, family: family.to_string() }
+    let lights = objects
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| matches!(o.material, Material::Emitter { .. }))
+        .map(|(i, _)| i)
+        .collect();
+    Scene {
+        objects,
+        lights,
+        environment,
+        camera,
+        family: family.to_string(),
+    }
 }

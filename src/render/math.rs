@@ -23,7 +23,11 @@ impl Vec3 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
     pub fn cross(self, o: Vec3) -> Vec3 {
-        v3(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
+        v3(
+            self.y * o.z - self.z * o.y,
+            self.z * o.x - self.x * o.z,
+            self.x * o.y - self.y * o.x,
+        )
     }
     pub fn length(self) -> f32 {
         self.dot(self).sqrt()
@@ -98,7 +102,9 @@ pub fn mix64(mut z: u64) -> u64 {
 
 /// Hash a list of integers into one stream key.
 pub fn hash(parts: &[u64]) -> u64 {
-    parts.iter().fold(0x5DEE_CE66_D1CE_4E5B, |h, &p| mix64(h ^ mix64(p)))
+    parts
+        .iter()
+        .fold(0x5DEE_CE66_D1CE_4E5B, |h, &p| mix64(h ^ mix64(p)))
 }
 
 /// PCG32 (O'Neill 2014): small, fast, and every (seed) gives an independent-looking stream.
@@ -110,7 +116,10 @@ pub struct Rng {
 
 impl Rng {
     pub fn new(seed: u64) -> Rng {
-        let mut r = Rng { state: 0, inc: (mix64(seed ^ 0xA5A5) << 1) | 1 };
+        let mut r = Rng {
+            state: 0,
+            inc: (mix64(seed ^ 0xA5A5) << 1) | 1,
+        };
         r.next_u32();
         r.state = r.state.wrapping_add(mix64(seed));
         r.next_u32();
@@ -118,7 +127,9 @@ impl Rng {
     }
     pub fn next_u32(&mut self) -> u32 {
         let old = self.state;
-        self.state = old.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(self.inc);
+        self.state = old
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(self.inc);
         let xorshifted = (((old >> 18) ^ old) >> 27) as u32;
         let rot = (old >> 59) as u32;
         xorshifted.rotate_right(rot)
@@ -143,7 +154,10 @@ pub fn onb(n: Vec3) -> (Vec3, Vec3) {
     let sign = 1.0f32.copysign(n.z);
     let a = -1.0 / (sign + n.z);
     let b = n.x * n.y * a;
-    (v3(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x), v3(b, sign + n.y * n.y * a, -n.y))
+    (
+        v3(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x),
+        v3(b, sign + n.y * n.y * a, -n.y),
+    )
 }
 
 /// Cosine-weighted direction around `n`; pdf = cos(theta) / pi.

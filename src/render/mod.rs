@@ -38,7 +38,14 @@ fn sample_value(s: &Sample, b: Buffer) -> [f32; 3] {
 
 /// Render `spp` samples per pixel from stream `stream`. Returns the pixel means and, when
 /// `keep_samples`, the per-sample frame (width * spp columns: sample s of pixel x at x*spp+s).
-pub fn render_image(scene: &Scene, width: usize, height: usize, spp: u32, stream: u64, keep_samples: bool) -> (Frame, Option<Frame>) {
+pub fn render_image(
+    scene: &Scene,
+    width: usize,
+    height: usize,
+    spp: u32,
+    stream: u64,
+    keep_samples: bool,
+) -> (Frame, Option<Frame>) {
     let rows: Vec<(Vec<[f32; 22]>, Vec<[f32; 22]>)> = (0..height)
         .into_par_iter()
         .map(|y| {
@@ -116,15 +123,48 @@ pub struct RenderSpec {
 impl RenderSpec {
     /// A few 16x16 scenes for tests (seconds).
     pub fn tiny() -> RenderSpec {
-        RenderSpec { train: 3, val: 1, test: 2, size: 16, spp: vec![2, 4, 8], train_seeds: 1, test_seeds: 2, ref_spp: 128, samples_spp: 4, seed: 0 }
+        RenderSpec {
+            train: 3,
+            val: 1,
+            test: 2,
+            size: 16,
+            spp: vec![2, 4, 8],
+            train_seeds: 1,
+            test_seeds: 2,
+            ref_spp: 128,
+            samples_spp: 4,
+            seed: 0,
+        }
     }
     /// The built-in default dataset that `train` renders on first use (see README for timing).
     pub fn default_dataset() -> RenderSpec {
-        RenderSpec { train: 24, val: 4, test: 6, size: 64, spp: vec![2, 4, 8, 16, 32], train_seeds: 1, test_seeds: 3, ref_spp: 2048, samples_spp: 8, seed: 0 }
+        RenderSpec {
+            train: 24,
+            val: 4,
+            test: 6,
+            size: 64,
+            spp: vec![2, 4, 8, 16, 32],
+            train_seeds: 1,
+            test_seeds: 3,
+            ref_spp: 2048,
+            samples_spp: 8,
+            seed: 0,
+        }
     }
     /// The full-size defaults of `decompdn render` with no preset.
     pub fn full() -> RenderSpec {
-        RenderSpec { train: 64, val: 8, test: 12, size: 128, spp: vec![2, 4, 8, 16, 32], train_seeds: 1, test_seeds: 3, ref_spp: 4096, samples_spp: 8, seed: 0 }
+        RenderSpec {
+            train: 64,
+            val: 8,
+            test: 12,
+            size: 128,
+            spp: vec![2, 4, 8, 16, 32],
+            train_seeds: 1,
+            test_seeds: 3,
+            ref_spp: 4096,
+            samples_spp: 8,
+            seed: 0,
+        }
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -132,7 +172,10 @@ impl RenderSpec {
             bail!("--size {} is too small (at least 4 pixels)", self.size);
         }
         if self.spp.is_empty() || self.spp.contains(&0) {
-            bail!("--spp {:?}: give a comma-separated list of positive sample counts, e.g. 2,4,8", self.spp);
+            bail!(
+                "--spp {:?}: give a comma-separated list of positive sample counts, e.g. 2,4,8",
+                self.spp
+            );
         }
         if self.ref_spp == 0 || self.train_seeds == 0 || self.test_seeds == 0 {
             bail!("--ref-spp and --seeds must be >= 1");
@@ -146,10 +189,18 @@ impl RenderSpec {
     /// (split, index, family, scene seed) of every scene.
     pub fn scenes(&self) -> Vec<(&'static str, usize, &'static str, u64)> {
         let mut out = Vec::new();
-        for (split, n, salt) in [("train", self.train, 1u64), ("val", self.val, 2), ("test", self.test, 3)] {
+        for (split, n, salt) in [
+            ("train", self.train, 1u64),
+            ("val", self.val, 2),
+            ("test", self.test, 3),
+        ] {
             for i in 0..n {
                 let sseed = hash(&[self.seed, salt, i as u64]);
-                let family = if split == "test" && i % 3 == 0 { generate::HELD_OUT } else { generate::FAMILIES[(sseed % 3) as usize] };
+                let family = if split == "test" && i % 3 == 0 {
+                    generate::HELD_OUT
+                } else {
+                    generate::FAMILIES[(sseed % 3) as usize]
+                };
                 out.push((split, i, family, sseed));
             }
         }
@@ -157,7 +208,11 @@ impl RenderSpec {
     }
 
     fn seeds_for(&self, split: &str) -> u32 {
-        if split == "test" { self.test_seeds } else { self.train_seeds }
+        if split == "test" {
+            self.test_seeds
+        } else {
+            self.train_seeds
+        }
     }
 
     /// Sample counts this spec traces in all (for progress bars and timing).
@@ -165,7 +220,11 @@ impl RenderSpec {
         let px = (self.size * self.size) as u64;
         self.scenes()
             .iter()
-            .map(|(split, ..)| px * (self.ref_spp as u64 + self.seeds_for(split) as u64 * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>()))
+            .map(|(split, ..)| {
+                px * (self.ref_spp as u64
+                    + self.seeds_for(split) as u64
+                        * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
+            })
             .sum()
     }
 
@@ -218,7 +277,14 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         for spp in spec.spp_levels() {
             for s in 0..spec.seeds_for(split) {
                 let keep = spp == spec.samples_spp;
-                let (frame, samples) = render_image(&scene, w, h, spp, hash(&[sseed, 0x5EED, spp as u64, s as u64]), keep);
+                let (frame, samples) = render_image(
+                    &scene,
+                    w,
+                    h,
+                    spp,
+                    hash(&[sseed, 0x5EED, spp as u64, s as u64]),
+                    keep,
+                );
                 frame.save(&dir.join(noisy_name(spp, s)))?;
                 if let Some(samples) = samples {
                     samples.save(&dir.join(samples_name(spp, s)))?;
@@ -226,7 +292,11 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
                 pb.inc((w * h) as u64 * spp as u64);
             }
         }
-        entries.push(SceneEntry { split: split.into(), name, family: family.into() });
+        entries.push(SceneEntry {
+            split: split.into(),
+            name,
+            family: family.into(),
+        });
     }
     pb.finish_and_clear();
     let meta = DatasetToml {
@@ -242,7 +312,8 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         ],
     };
     let text = toml::to_string_pretty(&meta).context("serialising dataset.toml")?;
-    std::fs::write(out.join("dataset.toml"), text).with_context(|| format!("writing {}", out.join("dataset.toml").display()))?;
+    std::fs::write(out.join("dataset.toml"), text)
+        .with_context(|| format!("writing {}", out.join("dataset.toml").display()))?;
     Ok(())
 }
 

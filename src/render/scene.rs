@@ -12,9 +12,17 @@ pub struct Ray {
 
 #[derive(Debug, Clone)]
 pub enum Shape {
-    Sphere { center: Vec3, radius: f32, velocity: Vec3 },
+    Sphere {
+        center: Vec3,
+        radius: f32,
+        velocity: Vec3,
+    },
     /// Axis-aligned box.
-    Cuboid { min: Vec3, max: Vec3, velocity: Vec3 },
+    Cuboid {
+        min: Vec3,
+        max: Vec3,
+        velocity: Vec3,
+    },
     /// Parallelogram `origin + s*u + t*v`, s, t in [0,1]; one-sided for emission (front = u x v).
     Quad { origin: Vec3, u: Vec3, v: Vec3 },
 }
@@ -22,12 +30,29 @@ pub enum Shape {
 #[derive(Debug, Clone)]
 pub enum Texture {
     Solid(Vec3),
-    Checker { a: Vec3, b: Vec3, scale: f32 },
-    Stripes { a: Vec3, b: Vec3, scale: f32 },
+    Checker {
+        a: Vec3,
+        b: Vec3,
+        scale: f32,
+    },
+    Stripes {
+        a: Vec3,
+        b: Vec3,
+        scale: f32,
+    },
     /// Thin lines of colour `line` every 1/scale units on a `bg` background (a fine regular grid).
-    Grid { line: Vec3, bg: Vec3, scale: f32, width: f32 },
+    Grid {
+        line: Vec3,
+        bg: Vec3,
+        scale: f32,
+        width: f32,
+    },
     /// Value noise blending two colours.
-    Noise { a: Vec3, b: Vec3, scale: f32 },
+    Noise {
+        a: Vec3,
+        b: Vec3,
+        scale: f32,
+    },
 }
 
 impl Texture {
@@ -37,20 +62,38 @@ impl Texture {
             Texture::Solid(c) => c,
             Texture::Checker { a, b, scale } => {
                 let s = (p.x * scale).floor() + (p.y * scale).floor() + (p.z * scale).floor();
-                if (s as i64).rem_euclid(2) == 0 { a } else { b }
+                if (s as i64).rem_euclid(2) == 0 {
+                    a
+                } else {
+                    b
+                }
             }
             Texture::Stripes { a, b, scale } => {
-                if ((p.x + p.y * 0.5) * scale).floor() as i64 % 2 == 0 { a } else { b }
+                if ((p.x + p.y * 0.5) * scale).floor() as i64 % 2 == 0 {
+                    a
+                } else {
+                    b
+                }
             }
-            Texture::Grid { line, bg, scale, width } => {
+            Texture::Grid {
+                line,
+                bg,
+                scale,
+                width,
+            } => {
                 let near = |x: f32| {
                     let f = (x * scale).rem_euclid(1.0);
                     f < width || f > 1.0 - width
                 };
-                if near(p.x) || near(p.y) || near(p.z) { line } else { bg }
+                if near(p.x) || near(p.y) || near(p.z) {
+                    line
+                } else {
+                    bg
+                }
             }
             Texture::Noise { a, b, scale } => {
-                let n = 0.6 * value_noise(p * scale) + 0.4 * value_noise(p * (scale * 2.7) + Vec3::splat(7.3));
+                let n = 0.6 * value_noise(p * scale)
+                    + 0.4 * value_noise(p * (scale * 2.7) + Vec3::splat(7.3));
                 a.lerp(b, n.clamp(0.0, 1.0))
             }
         }
@@ -71,7 +114,9 @@ fn value_noise(p: Vec3) -> f32 {
     for dz in 0..2 {
         for dy in 0..2 {
             for dx in 0..2 {
-                let w = (if dx == 1 { tx } else { 1.0 - tx }) * (if dy == 1 { ty } else { 1.0 - ty }) * (if dz == 1 { tz } else { 1.0 - tz });
+                let w = (if dx == 1 { tx } else { 1.0 - tx })
+                    * (if dy == 1 { ty } else { 1.0 - ty })
+                    * (if dz == 1 { tz } else { 1.0 - tz });
                 acc += w * lattice(x + dx, y + dy, z + dz);
             }
         }
@@ -100,7 +145,9 @@ impl Material {
     pub fn albedo_feature(&self, p: Vec3) -> Vec3 {
         match self {
             Material::Diffuse { albedo } | Material::Plastic { albedo, .. } => albedo.eval(p),
-            Material::Metal { tint, .. } | Material::Mirror { tint } | Material::Glass { tint, .. } => *tint,
+            Material::Metal { tint, .. }
+            | Material::Mirror { tint }
+            | Material::Glass { tint, .. } => *tint,
             Material::Emitter { radiance } => *radiance / radiance.max_comp().max(1e-6),
         }
     }
@@ -117,15 +164,27 @@ pub enum Environment {
     /// The same radiance in every direction (white-furnace tests).
     Uniform(Vec3),
     /// Sky gradient: `ground` below the horizon, blending horizon -> zenith above.
-    Gradient { ground: Vec3, horizon: Vec3, zenith: Vec3 },
+    Gradient {
+        ground: Vec3,
+        horizon: Vec3,
+        zenith: Vec3,
+    },
 }
 
 impl Environment {
     pub fn radiance(&self, d: Vec3) -> Vec3 {
         match *self {
             Environment::Uniform(c) => c,
-            Environment::Gradient { ground, horizon, zenith } => {
-                if d.y < 0.0 { ground } else { horizon.lerp(zenith, d.y.sqrt()) }
+            Environment::Gradient {
+                ground,
+                horizon,
+                zenith,
+            } => {
+                if d.y < 0.0 {
+                    ground
+                } else {
+                    horizon.lerp(zenith, d.y.sqrt())
+                }
             }
         }
     }
@@ -148,7 +207,15 @@ impl Camera {
         let forward = (target - origin).normalize();
         let right = forward.cross(v3(0.0, 1.0, 0.0)).normalize();
         let up = right.cross(forward);
-        Camera { origin, forward, right, up, tan_half: (vfov_deg.to_radians() * 0.5).tan(), aperture, focus: (target - origin).length() }
+        Camera {
+            origin,
+            forward,
+            right,
+            up,
+            tan_half: (vfov_deg.to_radians() * 0.5).tan(),
+            aperture,
+            focus: (target - origin).length(),
+        }
     }
 
     /// A ray through image position (px, py) in [0,1]^2 (y down), lens sample (u1, u2).
@@ -157,12 +224,20 @@ impl Camera {
         let sy = (1.0 - 2.0 * py) * self.tan_half;
         let d = (self.forward + self.right * sx + self.up * sy).normalize();
         if self.aperture <= 0.0 {
-            return Ray { o: self.origin, d, time };
+            return Ray {
+                o: self.origin,
+                d,
+                time,
+            };
         }
         let focus_point = self.origin + d * (self.focus / d.dot(self.forward));
         let (lx, ly) = unit_disk(u1, u2);
         let o = self.origin + self.right * (lx * self.aperture) + self.up * (ly * self.aperture);
-        Ray { o, d: (focus_point - o).normalize(), time }
+        Ray {
+            o,
+            d: (focus_point - o).normalize(),
+            time,
+        }
     }
 }
 
@@ -192,7 +267,11 @@ const T_MIN: f32 = 1e-4;
 impl Shape {
     pub fn intersect(&self, r: &Ray, t_max: f32) -> Option<(f32, Vec3, Vec3)> {
         match *self {
-            Shape::Sphere { center, radius, velocity } => {
+            Shape::Sphere {
+                center,
+                radius,
+                velocity,
+            } => {
                 let c = center + velocity * r.time;
                 let oc = r.o - c;
                 let b = oc.dot(r.d);
@@ -245,7 +324,11 @@ impl Shape {
                 let p = r.o + r.d * t;
                 let mid = (lo + hi) * 0.5;
                 let mut n = Vec3::ZERO;
-                let s = if p.get(axis) > mid.get(axis) { 1.0 } else { -1.0 };
+                let s = if p.get(axis) > mid.get(axis) {
+                    1.0
+                } else {
+                    -1.0
+                };
                 match axis {
                     0 => n.x = s,
                     1 => n.y = s,
@@ -283,12 +366,20 @@ impl Shape {
                 let n = u.cross(v);
                 (origin + u * u1 + v * u2, n.normalize(), n.length())
             }
-            Shape::Sphere { center, radius, velocity } => {
+            Shape::Sphere {
+                center,
+                radius,
+                velocity,
+            } => {
                 let z = 1.0 - 2.0 * u1;
                 let r = (1.0 - z * z).max(0.0).sqrt();
                 let phi = 2.0 * std::f32::consts::PI * u2;
                 let n = v3(r * phi.cos(), r * phi.sin(), z);
-                (center + velocity * time + n * radius, n, 4.0 * std::f32::consts::PI * radius * radius)
+                (
+                    center + velocity * time + n * radius,
+                    n,
+                    4.0 * std::f32::consts::PI * radius * radius,
+                )
             }
             Shape::Cuboid { .. } => unreachable!("cuboid emitters are not generated"),
         }
@@ -302,13 +393,21 @@ impl Scene {
         for (i, o) in self.objects.iter().enumerate() {
             if let Some((t, n, local)) = o.shape.intersect(r, closest) {
                 closest = t;
-                best = Some(Hit { t, p: r.o + r.d * t, n, local, object: i });
+                best = Some(Hit {
+                    t,
+                    p: r.o + r.d * t,
+                    n,
+                    local,
+                    object: i,
+                });
             }
         }
         best
     }
 
     pub fn occluded(&self, r: &Ray, t_max: f32) -> bool {
-        self.objects.iter().any(|o| o.shape.intersect(r, t_max).is_some())
+        self.objects
+            .iter()
+            .any(|o| o.shape.intersect(r, t_max).is_some())
     }
 }

@@ -7,13 +7,25 @@ use crate::channels::Buffer;
 
 fn furnace_scene(albedo: f32, with_floor: bool) -> Scene {
     let mut objects = vec![Object {
-        shape: Shape::Sphere { center: v3(0.0, 0.0, 0.0), radius: 1.0, velocity: Vec3::ZERO },
-        material: Material::Diffuse { albedo: Texture::Solid(Vec3::splat(albedo)) },
+        shape: Shape::Sphere {
+            center: v3(0.0, 0.0, 0.0),
+            radius: 1.0,
+            velocity: Vec3::ZERO,
+        },
+        material: Material::Diffuse {
+            albedo: Texture::Solid(Vec3::splat(albedo)),
+        },
     }];
     if with_floor {
         objects.push(Object {
-            shape: Shape::Quad { origin: v3(-3.0, -1.0, 3.0), u: v3(6.0, 0.0, 0.0), v: v3(0.0, 0.0, -6.0) },
-            material: Material::Diffuse { albedo: Texture::Solid(Vec3::splat(albedo)) },
+            shape: Shape::Quad {
+                origin: v3(-3.0, -1.0, 3.0),
+                u: v3(6.0, 0.0, 0.0),
+                v: v3(0.0, 0.0, -6.0),
+            },
+            material: Material::Diffuse {
+                albedo: Texture::Solid(Vec3::splat(albedo)),
+            },
         });
     }
     Scene {
@@ -48,7 +60,11 @@ fn white_furnace_convex() {
         }
         // Pixel at the image centre sees only the sphere.
         let centre = 8 * 16 + 8;
-        assert!((f.color()[centre] - albedo).abs() < 1e-5, "centre {}", f.color()[centre]);
+        assert!(
+            (f.color()[centre] - albedo).abs() < 1e-5,
+            "centre {}",
+            f.color()[centre]
+        );
     }
 }
 
@@ -66,9 +82,15 @@ fn white_furnace_with_interreflection() {
 
 fn assert_sums(f: &crate::frame::Frame) {
     let c = f.color();
-    for (a, b) in [(Buffer::Diffuse, Buffer::Specular), (Buffer::Direct, Buffer::Indirect)] {
+    for (a, b) in [
+        (Buffer::Diffuse, Buffer::Specular),
+        (Buffer::Direct, Buffer::Indirect),
+    ] {
         for (i, ((x, y), z)) in plane(f, a).iter().zip(plane(f, b)).zip(c).enumerate() {
-            assert!((x + y - z).abs() <= 1e-4 * (1.0 + z.abs()), "{a:?}+{b:?} at {i}: {x}+{y} != {z}");
+            assert!(
+                (x + y - z).abs() <= 1e-4 * (1.0 + z.abs()),
+                "{a:?}+{b:?} at {i}: {x}+{y} != {z}"
+            );
         }
     }
 }
@@ -85,24 +107,60 @@ fn components_sum_to_colour_in_every_family() {
 
 #[test]
 fn mirror_and_glass_are_specular_only() {
-    for material in [Material::Mirror { tint: Vec3::splat(0.9) }, Material::Glass { ior: 1.5, tint: Vec3::ONE }] {
+    for material in [
+        Material::Mirror {
+            tint: Vec3::splat(0.9),
+        },
+        Material::Glass {
+            ior: 1.5,
+            tint: Vec3::ONE,
+        },
+    ] {
         let scene = Scene {
             objects: vec![
-                Object { shape: Shape::Sphere { center: v3(0.0, 0.0, 0.0), radius: 1.0, velocity: Vec3::ZERO }, material },
                 Object {
-                    shape: Shape::Quad { origin: v3(-5.0, -1.0, 5.0), u: v3(10.0, 0.0, 0.0), v: v3(0.0, 0.0, -10.0) },
-                    material: Material::Diffuse { albedo: Texture::Checker { a: Vec3::splat(0.8), b: Vec3::splat(0.2), scale: 2.0 } },
+                    shape: Shape::Sphere {
+                        center: v3(0.0, 0.0, 0.0),
+                        radius: 1.0,
+                        velocity: Vec3::ZERO,
+                    },
+                    material,
+                },
+                Object {
+                    shape: Shape::Quad {
+                        origin: v3(-5.0, -1.0, 5.0),
+                        u: v3(10.0, 0.0, 0.0),
+                        v: v3(0.0, 0.0, -10.0),
+                    },
+                    material: Material::Diffuse {
+                        albedo: Texture::Checker {
+                            a: Vec3::splat(0.8),
+                            b: Vec3::splat(0.2),
+                            scale: 2.0,
+                        },
+                    },
                 },
             ],
             lights: vec![],
-            environment: Environment::Gradient { ground: Vec3::splat(0.2), horizon: Vec3::ONE, zenith: v3(0.3, 0.5, 1.0) },
+            environment: Environment::Gradient {
+                ground: Vec3::splat(0.2),
+                horizon: Vec3::ONE,
+                zenith: v3(0.3, 0.5, 1.0),
+            },
             // Close enough that the sphere fills the whole view.
             camera: Camera::look_at(v3(0.0, 0.0, 1.6), v3(0.0, 0.0, 0.0), 20.0, 0.0),
             family: "specular".into(),
         };
         let (f, _) = render_image(&scene, 8, 8, 16, 5, false);
-        assert!(plane(&f, Buffer::Diffuse).iter().all(|&d| d == 0.0), "first hit is delta: no diffuse");
-        assert!(f.color().iter().zip(plane(&f, Buffer::Specular)).all(|(c, s)| c == s));
+        assert!(
+            plane(&f, Buffer::Diffuse).iter().all(|&d| d == 0.0),
+            "first hit is delta: no diffuse"
+        );
+        assert!(f
+            .color()
+            .iter()
+            .zip(plane(&f, Buffer::Specular))
+            .all(|(c, s)| c == s));
         assert!(f.color().iter().any(|&c| c > 0.0));
     }
 }
@@ -121,8 +179,16 @@ fn deterministic_and_seeds_independent() {
     let (b, _) = render_image(&scene, 16, 16, 4, 100, false);
     assert_eq!(a, b, "same stream, same image");
     let (c, _) = render_image(&scene, 16, 16, 4, 101, false);
-    let differ = a.color().iter().zip(c.color()).filter(|(x, y)| x != y).count();
-    assert!(differ > a.color().len() / 2, "different seeds give different noise ({differ} differ)");
+    let differ = a
+        .color()
+        .iter()
+        .zip(c.color())
+        .filter(|(x, y)| x != y)
+        .count();
+    assert!(
+        differ > a.color().len() / 2,
+        "different seeds give different noise ({differ} differ)"
+    );
 }
 
 #[test]
@@ -135,9 +201,13 @@ fn noisy_mean_converges_to_reference() {
         let scene = generate::generate(fam, 1234 + i as u64);
         let (w, h) = (8, 8);
         let n = 48;
-        let means: Vec<crate::frame::Frame> = (0..n).map(|s| render_image(&scene, w, h, 8, 5000 + s, false).0).collect();
+        let means: Vec<crate::frame::Frame> = (0..n)
+            .map(|s| render_image(&scene, w, h, 8, 5000 + s, false).0)
+            .collect();
         let (reference, _) = render_image(&scene, w, h, 4096, 99, false);
-        let img_mean = |f: &crate::frame::Frame| f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64;
+        let img_mean = |f: &crate::frame::Frame| {
+            f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64
+        };
         let per: Vec<f64> = means.iter().map(img_mean).collect();
         let m = per.iter().sum::<f64>() / n as f64;
         let var = per.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
@@ -146,6 +216,9 @@ fn noisy_mean_converges_to_reference() {
         let se_ref = (var * 8.0 / 4096.0).sqrt();
         let se = (se_noisy.powi(2) + se_ref.powi(2)).sqrt();
         let r = img_mean(&reference);
-        assert!((m - r).abs() < 4.0 * se + 1e-6, "{fam}: noisy mean {m} vs reference {r} (se {se})");
+        assert!(
+            (m - r).abs() < 4.0 * se + 1e-6,
+            "{fam}: noisy mean {m} vs reference {r} (se {se})"
+        );
     }
 }

@@ -36,8 +36,16 @@ impl Sample {
             return;
         }
         self.color += c;
-        if first_specular { self.specular += c } else { self.diffuse += c }
-        if vertices <= 1 { self.direct += c } else { self.indirect += c }
+        if first_specular {
+            self.specular += c
+        } else {
+            self.diffuse += c
+        }
+        if vertices <= 1 {
+            self.direct += c
+        } else {
+            self.indirect += c
+        }
     }
 }
 
@@ -110,7 +118,11 @@ fn pick_lobe(m: &Material, rng: &mut Rng) -> (Lobe, f32) {
     match m {
         Material::Diffuse { .. } => (Lobe::Lambert, 1.0),
         Material::Plastic { .. } => {
-            if rng.chance(PLASTIC_COAT_PROB) { (Lobe::Ggx, PLASTIC_COAT_PROB) } else { (Lobe::Lambert, 1.0 - PLASTIC_COAT_PROB) }
+            if rng.chance(PLASTIC_COAT_PROB) {
+                (Lobe::Ggx, PLASTIC_COAT_PROB)
+            } else {
+                (Lobe::Lambert, 1.0 - PLASTIC_COAT_PROB)
+            }
         }
         Material::Metal { .. } => (Lobe::Ggx, 1.0),
         Material::Mirror { .. } | Material::Glass { .. } => (Lobe::Delta, 1.0),
@@ -143,7 +155,15 @@ fn lobe_eval(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, wi: Vec3)
 }
 
 /// Sample a direction from a lobe: (wi, throughput weight = f cos / pdf).
-fn lobe_sample(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, outward: Vec3, rng: &mut Rng) -> Option<(Vec3, Vec3)> {
+fn lobe_sample(
+    m: &Material,
+    lobe: Lobe,
+    local: Vec3,
+    n: Vec3,
+    wo: Vec3,
+    outward: Vec3,
+    rng: &mut Rng,
+) -> Option<(Vec3, Vec3)> {
     match lobe {
         Lobe::Lambert => {
             let wi = cosine_hemisphere(n, rng.f32(), rng.f32());
@@ -152,7 +172,9 @@ fn lobe_sample(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, outward
         }
         Lobe::Ggx => {
             let alpha = match m {
-                Material::Plastic { roughness, .. } | Material::Metal { roughness, .. } => *roughness,
+                Material::Plastic { roughness, .. } | Material::Metal { roughness, .. } => {
+                    *roughness
+                }
                 _ => unreachable!(),
             };
             let h = ggx_sample_h(n, alpha, rng.f32(), rng.f32());
@@ -164,7 +186,11 @@ fn lobe_sample(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, outward
             Material::Mirror { tint } => Some((reflect(-wo, n), *tint)),
             Material::Glass { ior, tint } => {
                 let entering = outward.dot(wo) > 0.0;
-                let (nn, eta) = if entering { (outward, *ior) } else { (-outward, 1.0 / *ior) };
+                let (nn, eta) = if entering {
+                    (outward, *ior)
+                } else {
+                    (-outward, 1.0 / *ior)
+                };
                 let cos_i = nn.dot(wo).clamp(0.0, 1.0);
                 let f = fresnel_dielectric(cos_i, eta);
                 if rng.chance(f) {
@@ -188,7 +214,9 @@ fn sample_light(scene: &Scene, p: Vec3, time: f32, rng: &mut Rng) -> Option<(Vec
     }
     let li = scene.lights[rng.below(scene.lights.len())];
     let obj = &scene.objects[li];
-    let Material::Emitter { radiance } = obj.material else { unreachable!() };
+    let Material::Emitter { radiance } = obj.material else {
+        unreachable!()
+    };
     let (q, nl, area) = obj.shape.sample_point(rng.f32(), rng.f32(), time);
     let to = q - p;
     let dist2 = to.dot(to);
@@ -215,7 +243,11 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
     let mut after_delta = true; // the camera "bounce" counts emission like a delta bounce
     loop {
         let Some(hit) = scene.intersect(&ray, f32::INFINITY) else {
-            s.add(beta.mul(scene.environment.radiance(ray.d)), vertices, first_specular);
+            s.add(
+                beta.mul(scene.environment.radiance(ray.d)),
+                vertices,
+                first_specular,
+            );
             break;
         };
         let obj = &scene.objects[hit.object];
@@ -242,10 +274,17 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
         if lobe != Lobe::Delta {
             if let Some((wi, le_over_pdf)) = sample_light(scene, hit.p + n * 1e-4, ray.time, rng) {
                 let (f, _) = lobe_eval(&obj.material, lobe, hit.local, n, wo, wi);
-                s.add(beta.mul(f).mul(le_over_pdf) / p_lobe, vertices, first_specular);
+                s.add(
+                    beta.mul(f).mul(le_over_pdf) / p_lobe,
+                    vertices,
+                    first_specular,
+                );
             }
         }
-        let Some((wi, weight)) = lobe_sample(&obj.material, lobe, hit.local, n, wo, hit.n, rng) else { break };
+        let Some((wi, weight)) = lobe_sample(&obj.material, lobe, hit.local, n, wo, hit.n, rng)
+        else {
+            break;
+        };
         beta = beta.mul(weight) / p_lobe;
         after_delta = lobe == Lobe::Delta;
         if vertices >= MAX_VERTICES || beta.max_comp() <= 0.0 {
@@ -259,13 +298,26 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
             beta = beta / q;
         }
         let side = if wi.dot(hit.n) > 0.0 { hit.n } else { -hit.n };
-        ray = Ray { o: hit.p + side * 1e-4, d: wi, time: ray.time };
+        ray = Ray {
+            o: hit.p + side * 1e-4,
+            d: wi,
+            time: ray.time,
+        };
     }
     s
 }
 
 /// Render `spp` samples of pixel (x, y) from the random stream `stream`; calls `f` per sample.
-pub fn render_pixel(scene: &Scene, x: usize, y: usize, width: usize, height: usize, spp: u32, stream: u64, mut f: impl FnMut(&Sample)) {
+pub fn render_pixel(
+    scene: &Scene,
+    x: usize,
+    y: usize,
+    width: usize,
+    height: usize,
+    spp: u32,
+    stream: u64,
+    mut f: impl FnMut(&Sample),
+) {
     let mut rng = Rng::new(hash(&[stream, (y * width + x) as u64]));
     let aspect = width as f32 / height as f32;
     for _ in 0..spp {

@@ -24,7 +24,11 @@ pub struct TrainData {
     pub user: UserDecomposition,
 }
 
-fn load_checked(path: &std::path::Path, user: UserDecomposition, warnings: &mut Vec<String>) -> Result<Frame> {
+fn load_checked(
+    path: &std::path::Path,
+    user: UserDecomposition,
+    warnings: &mut Vec<String>,
+) -> Result<Frame> {
     let (f, report) = Frame::load(path)?;
     warnings.extend(report.warnings(path));
     check_buffers(&f, user, path)?;
@@ -50,7 +54,14 @@ fn load_reference(scene: &Scene, like: &Frame, warnings: &mut Vec<String>) -> Re
 
 impl TrainData {
     /// Load the `split` of `ds` at the given spp levels (`seed_limit`: only seeds < limit).
-    pub fn load(ds: &Dataset, split: &str, spp: &[u32], seed_limit: Option<u32>, user: UserDecomposition, warnings: &mut Vec<String>) -> Result<TrainData> {
+    pub fn load(
+        ds: &Dataset,
+        split: &str,
+        spp: &[u32],
+        seed_limit: Option<u32>,
+        user: UserDecomposition,
+        warnings: &mut Vec<String>,
+    ) -> Result<TrainData> {
         let split = ds.split(split)?;
         let mut scenes = Vec::new();
         for scene in &split.scenes {
@@ -74,17 +85,30 @@ impl TrainData {
                     bail!("{}: noisy renders differ in size", scene.dir.display());
                 }
             }
-            scenes.push(SceneData { name: scene.name.clone(), noisy, reference });
+            scenes.push(SceneData {
+                name: scene.name.clone(),
+                noisy,
+                reference,
+            });
         }
         Ok(TrainData { scenes, user })
     }
 
     pub fn min_size(&self) -> usize {
-        self.scenes.iter().map(|s| s.reference.width.min(s.reference.height)).min().unwrap_or(0)
+        self.scenes
+            .iter()
+            .map(|s| s.reference.width.min(s.reference.height))
+            .min()
+            .unwrap_or(0)
     }
 
     /// The random training batch of `step`: (inputs, target colour).
-    pub fn batch(&self, cfg: &Config, step: usize, device: &Device) -> Result<(PixelBatch, Tensor<4>)> {
+    pub fn batch(
+        &self,
+        cfg: &Config,
+        step: usize,
+        device: &Device,
+    ) -> Result<(PixelBatch, Tensor<4>)> {
         let mut rng = Rng::new(hash(&[cfg.train.seed, step as u64, 0xDA7A]));
         let levels = &cfg.data.spp;
         let p = cfg.train.patch_size;
@@ -93,8 +117,17 @@ impl TrainData {
         for _ in 0..cfg.train.batch_size {
             let scene = &self.scenes[rng.below(self.scenes.len())];
             let spp = levels[rng.below(levels.len())];
-            let candidates: Vec<&Frame> = scene.noisy.iter().filter(|(s, _)| *s == spp).map(|(_, f)| f).collect();
-            let noisy = if candidates.is_empty() { &scene.noisy[rng.below(scene.noisy.len())].1 } else { candidates[rng.below(candidates.len())] };
+            let candidates: Vec<&Frame> = scene
+                .noisy
+                .iter()
+                .filter(|(s, _)| *s == spp)
+                .map(|(_, f)| f)
+                .collect();
+            let noisy = if candidates.is_empty() {
+                &scene.noisy[rng.below(scene.noisy.len())].1
+            } else {
+                candidates[rng.below(candidates.len())]
+            };
             let (w, h) = (noisy.width, noisy.height);
             let x0 = rng.below(w - p + 1);
             let y0 = rng.below(h - p + 1);
@@ -105,7 +138,10 @@ impl TrainData {
         let refs: Vec<&Frame> = inputs.iter().collect();
         let batch = frames_to_batch(&refs, self.user, device)?;
         let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
-        let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
+        let target = Tensor::from_data(
+            TensorData::new(target_data, [targets.len(), 3, p, p]),
+            device,
+        );
         Ok((batch, target))
     }
 
@@ -113,7 +149,12 @@ impl TrainData {
     pub fn validation_set(&self, spp: u32) -> Vec<(&Frame, &Frame)> {
         self.scenes
             .iter()
-            .filter_map(|s| s.noisy.iter().find(|(l, _)| *l == spp).map(|(_, f)| (f, &s.reference)))
+            .filter_map(|s| {
+                s.noisy
+                    .iter()
+                    .find(|(l, _)| *l == spp)
+                    .map(|(_, f)| (f, &s.reference))
+            })
             .collect()
     }
 }
@@ -187,7 +228,8 @@ pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Resu
             std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
         }
         crate::render::render_dataset(&tmp, &spec, false)?;
-        std::fs::rename(&tmp, &dir).with_context(|| format!("moving {} to {}", tmp.display(), dir.display()))?;
+        std::fs::rename(&tmp, &dir)
+            .with_context(|| format!("moving {} to {}", tmp.display(), dir.display()))?;
     } else {
         eprintln!("using the built-in default dataset at {}", dir.display());
     }
@@ -206,6 +248,7 @@ pub fn default_dataset_dir() -> Result<std::path::PathBuf> {
     } else {
         bail!("cannot find a cache folder: set DECOMPDN_CACHE or pass --data");
     };
-    std::fs::create_dir_all(&base).with_context(|| format!("creating cache folder {}", base.display()))?;
+    std::fs::create_dir_all(&base)
+        .with_context(|| format!("creating cache folder {}", base.display()))?;
     Ok(base.join(format!("default-v{}", crate::render::GENERATOR_VERSION)))
 }

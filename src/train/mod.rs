@@ -36,7 +36,10 @@ pub fn learning_rate(cfg: &Config, step: usize) -> f64 {
     match &t.schedule {
         Schedule::Constant => t.learning_rate,
         Schedule::Step { at, factor } => {
-            let passed = at.iter().filter(|&&f| step as f64 >= f * t.steps as f64).count();
+            let passed = at
+                .iter()
+                .filter(|&&f| step as f64 >= f * t.steps as f64)
+                .count();
             t.learning_rate * factor.powi(passed as i32)
         }
         Schedule::Halve { every } => t.learning_rate * 0.5f64.powi((step / every) as i32),
@@ -46,7 +49,11 @@ pub fn learning_rate(cfg: &Config, step: usize) -> f64 {
 /// Weight of the variance penalty at `step` (supplemental 2.2: 10 until step 16384, then 0).
 pub fn penalty_weight(cfg: &Config, step: usize) -> f64 {
     let p = &cfg.train.variance_penalty;
-    if step < p.until_step { p.weight } else { 0.0 }
+    if step < p.until_step {
+        p.weight
+    } else {
+        0.0
+    }
 }
 
 fn loss_fn(kind: LossKind, d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
@@ -77,12 +84,26 @@ impl ModuleVisitor for FiniteGrads<'_> {
 }
 
 /// Mean SMAPE of the model on whole validation images, and of the noisy inputs.
-pub fn validate(model: &Model, val: &[(&crate::frame::Frame, &crate::frame::Frame)], cfg: &Config, device: &Device) -> Result<(f64, f64)> {
+pub fn validate(
+    model: &Model,
+    val: &[(&crate::frame::Frame, &crate::frame::Frame)],
+    cfg: &Config,
+    device: &Device,
+) -> Result<(f64, f64)> {
     let (mut s, mut n) = (0.0, 0.0);
     for (noisy, reference) in val {
         let padded = pad_frame(noisy, crate::infer::SIZE_MULTIPLE);
         let batch = frames_to_batch(&[&padded], cfg.model.user_decomposition, device)?;
-        let out = crate::frame::crop_plane(&to_vec(model.forward(&batch).image), 3, padded.width, padded.height, 0, 0, noisy.width, noisy.height);
+        let out = crate::frame::crop_plane(
+            &to_vec(model.forward(&batch).image),
+            3,
+            padded.width,
+            padded.height,
+            0,
+            0,
+            noisy.width,
+            noisy.height,
+        );
         s += metrics::smape(&out, reference.color());
         n += metrics::smape(noisy.color(), reference.color());
     }
@@ -105,14 +126,20 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let config_path = run.join("config.toml");
     if args.resume {
         if !run.join("last.json").exists() {
-            bail!("{}: no checkpoint to resume (last.json missing); start a new run without --resume", run.display());
+            bail!(
+                "{}: no checkpoint to resume (last.json missing); start a new run without --resume",
+                run.display()
+            );
         }
         let stored = Config::load(&config_path, &[])?;
         if stored.model != cfg.model {
             bail!("{}: the run was trained with a different [model] section; resume with the run's own config ({})", run.display(), config_path.display());
         }
     } else if run.exists() {
-        bail!("{}: run folder exists; pass --resume to continue it, or choose another --out", run.display());
+        bail!(
+            "{}: run folder exists; pass --resume to continue it, or choose another --out",
+            run.display()
+        );
     }
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     // The resolved config first: the run folder is self-contained from its first moment.
@@ -120,8 +147,22 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
 
     let ds = resolve_dataset(args.data.as_deref(), cfg)?;
     let mut warnings = Vec::new();
-    let train_data = TrainData::load(&ds, "train", &cfg.data.spp, None, cfg.model.user_decomposition, &mut warnings)?;
-    let val_data = TrainData::load(&ds, "val", &[cfg.data.val_spp], Some(1), cfg.model.user_decomposition, &mut warnings)?;
+    let train_data = TrainData::load(
+        &ds,
+        "train",
+        &cfg.data.spp,
+        None,
+        cfg.model.user_decomposition,
+        &mut warnings,
+    )?;
+    let val_data = TrainData::load(
+        &ds,
+        "val",
+        &[cfg.data.val_spp],
+        Some(1),
+        cfg.model.user_decomposition,
+        &mut warnings,
+    )?;
     for w in warnings.iter().take(10) {
         eprintln!("warning: {w}");
     }
@@ -146,14 +187,23 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         adam = adam.with_grad_clipping(Some(GradientClippingConfig::Value(v as f32)));
     }
     let mut optim = adam.init();
-    let mut state = TrainState { step: 0, best_val: None, best_step: None, skipped: 0, elapsed_s: 0.0, dir: String::new() };
+    let mut state = TrainState {
+        step: 0,
+        best_val: None,
+        best_step: None,
+        skipped: 0,
+        elapsed_s: 0.0,
+        dir: String::new(),
+    };
     if args.resume {
         state = read_state(&run.join("last.json"))?;
         let dir = run.join(&state.dir);
         model = model
             .try_load_file(dir.join("model.bpk"))
             .map_err(|e| anyhow::anyhow!("{}: cannot load model: {e:?}", dir.display()))?;
-        optim = optim.load(dir.join("optim.bpk")).map_err(|e| anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display()))?;
+        optim = optim.load(dir.join("optim.bpk")).map_err(|e| {
+            anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display())
+        })?;
         eprintln!("resuming {} at step {}", run.display(), state.step);
     }
 
@@ -186,7 +236,10 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         let mut skipped = !loss_value.is_finite();
         if !skipped {
             let grads = GradientsParams::from_grads(loss.backward(), &model);
-            let mut check = FiniteGrads { grads: &grads, finite: true };
+            let mut check = FiniteGrads {
+                grads: &grads,
+                finite: true,
+            };
             model.visit(&mut check);
             if check.finite {
                 model = optim.step(lr, model, grads);
@@ -203,9 +256,13 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         state.step += 1;
         state.elapsed_s = base_elapsed + start.elapsed().as_secs_f64();
         pb.inc(1);
-        pb.set_message(format!("step {} loss {:.4} lr {:.1e}", state.step, loss_value, lr));
+        pb.set_message(format!(
+            "step {} loss {:.4} lr {:.1e}",
+            state.step, loss_value, lr
+        ));
 
-        let validate_now = state.step % cfg.train.validate_every == 0 || state.step == cfg.train.steps;
+        let validate_now =
+            state.step % cfg.train.validate_every == 0 || state.step == cfg.train.steps;
         let mut val = None;
         if validate_now {
             let (v, _) = validate(&model.valid(), &val_set, cfg, &eval_device)?;
@@ -217,12 +274,26 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
                 let best = run.join("best");
                 std::fs::create_dir_all(&best)?;
                 save_model(&model, &best.join("model.bpk"))?;
-                write_atomic(&run.join("best.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
+                write_atomic(
+                    &run.join("best.json"),
+                    serde_json::to_string_pretty(&state)?.as_bytes(),
+                )?;
             }
         }
         if state.step % log_every == 0 || validate_now {
-            let train_loss = if loss_n > 0 { loss_acc / loss_n as f64 } else { f64::NAN };
-            rows.push(LogRow { step: state.step, train_loss, val_smape: val, lr, penalty_weight: pw, elapsed_s: state.elapsed_s });
+            let train_loss = if loss_n > 0 {
+                loss_acc / loss_n as f64
+            } else {
+                f64::NAN
+            };
+            rows.push(LogRow {
+                step: state.step,
+                train_loss,
+                val_smape: val,
+                lr,
+                penalty_weight: pw,
+                elapsed_s: state.elapsed_s,
+            });
             (loss_acc, loss_n) = (0.0, 0);
             write_log(&log_path, &rows)?;
             if validate_now {
@@ -234,25 +305,45 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         }
     }
     pb.finish_and_clear();
-    Ok(TrainReport { steps: state.step, final_val: last_val, noisy_val, best_val: state.best_val, skipped: state.skipped, seconds: state.elapsed_s })
+    Ok(TrainReport {
+        steps: state.step,
+        final_val: last_val,
+        noisy_val,
+        best_val: state.best_val,
+        skipped: state.skipped,
+        seconds: state.elapsed_s,
+    })
 }
 
 fn save_model(model: &Model, path: &Path) -> Result<()> {
     let tmp = path.with_extension("bpk.tmp");
-    model.clone().save_file(&tmp).map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.display()))?;
+    model
+        .clone()
+        .save_file(&tmp)
+        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
 }
 
-fn save_checkpoint(run: &Path, model: &Model, optim: &burn::optim::ModuleOptimizer, state: &mut TrainState) -> Result<()> {
+fn save_checkpoint(
+    run: &Path,
+    model: &Model,
+    optim: &burn::optim::ModuleOptimizer,
+    state: &mut TrainState,
+) -> Result<()> {
     let dir = ckpt_dir(run, state.step);
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
     }
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     save_model(model, &dir.join("model.bpk"))?;
-    optim.save(dir.join("optim.bpk")).map_err(|e| anyhow::anyhow!("writing optimizer state in {}: {e:?}", dir.display()))?;
+    optim
+        .save(dir.join("optim.bpk"))
+        .map_err(|e| anyhow::anyhow!("writing optimizer state in {}: {e:?}", dir.display()))?;
     state.dir = dir.file_name().unwrap().to_string_lossy().to_string();
-    write_atomic(&run.join("last.json"), serde_json::to_string_pretty(state)?.as_bytes())?;
+    write_atomic(
+        &run.join("last.json"),
+        serde_json::to_string_pretty(state)?.as_bytes(),
+    )?;
     prune(run, &state.dir)
 }
 
@@ -270,7 +361,9 @@ const LOG_HEADER: &str = "step,train_loss,val_smape,lr,penalty_weight,elapsed_s"
 
 /// Read an existing log, dropping rows after `upto` (written after the checkpoint we resume).
 fn read_log(path: &Path, upto: usize) -> Result<Vec<LogRow>> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Ok(Vec::new()) };
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(Vec::new());
+    };
     let mut rows = Vec::new();
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
@@ -318,10 +411,30 @@ fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
         .enumerate()
         .map(|(i, r)| {
             let lo = i.saturating_sub(4);
-            let w: Vec<f64> = rows[lo..=i].iter().map(|r| r.train_loss).filter(|v| v.is_finite()).collect();
+            let w: Vec<f64> = rows[lo..=i]
+                .iter()
+                .map(|r| r.train_loss)
+                .filter(|v| v.is_finite())
+                .collect();
             (r.step as f64, w.iter().sum::<f64>() / w.len().max(1) as f64)
         })
         .collect();
-    let val: Vec<(f64, f64)> = rows.iter().filter_map(|r| r.val_smape.map(|v| (r.step as f64, v))).collect();
-    crate::plot::plot(path, &[crate::plot::Series { points: &train, color: crate::plot::COLORS[0] }, crate::plot::Series { points: &val, color: crate::plot::COLORS[1] }], false)
+    let val: Vec<(f64, f64)> = rows
+        .iter()
+        .filter_map(|r| r.val_smape.map(|v| (r.step as f64, v)))
+        .collect();
+    crate::plot::plot(
+        path,
+        &[
+            crate::plot::Series {
+                points: &train,
+                color: crate::plot::COLORS[0],
+            },
+            crate::plot::Series {
+                points: &val,
+                color: crate::plot::COLORS[1],
+            },
+        ],
+        false,
+    )
 }

@@ -12,7 +12,11 @@ pub fn bin() -> Command {
 /// Run the binary; returns (success, stdout, stderr).
 pub fn run(args: &[&str]) -> (bool, String, String) {
     let out: Output = bin().args(args).output().expect("run decompdn");
-    (out.status.success(), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 /// Assert a clean failure: non-zero exit, no panic, message containing every `needles`.
@@ -39,7 +43,8 @@ pub fn tiny_dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = scratch("tiny-data").join("data");
-        decompdn::render::render_dataset(&dir, &decompdn::render::RenderSpec::tiny(), true).unwrap();
+        decompdn::render::render_dataset(&dir, &decompdn::render::RenderSpec::tiny(), true)
+            .unwrap();
         dir
     })
 }

@@ -1,0 +1,64 @@
+//! Opening a run folder for inference: its own config and the chosen checkpoint, nothing else.
+
+use crate::config::Config;
+use crate::model::Model;
+use anyhow::{bail, Result};
+use burn::module::Module;
+use burn::prelude::*;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Default)]
+pub enum Checkpoint {
+    /// The checkpoint with the best validation SMAPE.
+    #[default]
+    Best,
+    /// The last checkpoint.
+    Last,
+}
+
+pub struct TrainedRun {
+    pub dir: PathBuf,
+    pub config: Config,
+    pub model: Model,
+    /// The method's name in tables.
+    pub name: String,
+}
+
+impl TrainedRun {
+    pub fn open(dir: &Path, which: Checkpoint, device: &Device) -> Result<TrainedRun> {
+        let cfg_path = dir.join("config.toml");
+        if !cfg_path.exists() {
+            bail!(
+                "{}: not a run folder (no config.toml); pass a folder made by `decompdn train`",
+                dir.display()
+            );
+        }
+        let config = Config::load(&cfg_path, &[])?;
+        let weights = match which {
+            Checkpoint::Best => dir.join("best/model.bpk"),
+            Checkpoint::Last => {
+                let state = crate::train::checkpoint::read_state(&dir.join("last.json"))?;
+                dir.join(state.dir).join("model.bpk")
+            }
+        };
+        if !weights.exists() {
+            bail!(
+                "{}: no checkpoint ({} missing); train the run until its first validation",
+                dir.display(),
+                weights.display()
+            );
+        }
+        let model = Model::new(&config.model, device)?
+            .try_load_file(&weights)
+            .map_err(|e| {
+                anyhow::anyhow!("{}: cannot load the weights: {e:?}", weights.display())
+            })?;
+        let name = config.method_name();
+        Ok(TrainedRun {
+            dir: dir.to_path_buf(),
+            config,
+            model,
+            name,
+        })
+    }
+}

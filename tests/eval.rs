@@ -1,0 +1,345 @@
+//! eval and denoise on tiny data with two tiny runs.
+
+mod common;
+use common::*;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// Two tiny runs (KPAL-C and Ours-C2, 3 steps, width 4), trained once per test binary.
+fn runs() -> &'static (PathBuf, PathBuf) {
+    static RUNS: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
+    RUNS.get_or_init(|| {
+        let d = scratch("eval-runs");
+        let mut out = Vec::new();
+        for c in ["kpal-c", "ours-c2"] {
+            let run = d.join(c);
+            let cfg = format!("configs/cpu/{c}.toml");
+            let (ok, _, err) = run_args(&[
+                "train",
+                "--config",
+                &cfg,
+                "--data",
+                tiny_dataset().to_str().unwrap(),
+                "--out",
+                run.to_str().unwrap(),
+                "--set",
+                "train.steps=3",
+                "--set",
+                "train.patch_size=16",
+                "--set",
+                "model.width=4",
+                "--set",
+                "data.spp=[2, 4, 8]",
+                "--set",
+                "data.val_spp=4",
+                "--set",
+                "train.validate_every=3",
+            ]);
+            assert!(ok, "{err}");
+            out.push(run);
+        }
+        (out[0].clone(), out[1].clone())
+    })
+}
+
+fn run_args(a: &[&str]) -> (bool, String, String) {
+    run(a)
+}
+
+#[test]
+fn eval_gives_every_row_and_column_and_json() {
+    let (a, b) = runs();
+    let test = tiny_dataset().join("test");
+    let out = scratch("eval-out");
+    let (ok, table, err) = run(&[
+        "eval",
+        "--data",
+        test.to_str().unwrap(),
+        "--run",
+        a.to_str().unwrap(),
+        "--run",
+        b.to_str().unwrap(),
+        "--seeds",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    for row in ["Noisy input", "Cross-bilateral", "KPAL-C", "Ours-C2"] {
+        assert!(
+            table.lines().filter(|l| l.starts_with(row)).count() >= 4,
+            "row {row} missing: {table}"
+        );
+    }
+    for col in [
+        "2 spp",
+        "4 spp",
+        "8 spp",
+        "Multi-seed relative variance",
+        "SMAPE on 000_motion-grid",
+        "smape: mean over pixels",
+    ] {
+        assert!(table.contains(col), "{col} missing: {table}");
+    }
+    for f in [
+        "results.json",
+        "smape_vs_spp.png",
+        "variance_vs_spp.png",
+        "images/000_motion-grid_spp0004.png",
+        "images/001_objects/KPAL-C_spp0008_seed01.exr",
+    ] {
+        assert!(out.join(f).exists(), "{f} not written");
+    }
+    let (ok, json, err) = run(&[
+        "eval",
+        "--data",
+        test.to_str().unwrap(),
+        "--run",
+        a.to_str().unwrap(),
+        "--run",
+        b.to_str().unwrap(),
+        "--spp",
+        "2,8",
+        "--format",
+        "json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["methods"].as_array().unwrap().len(), 4);
+    assert_eq!(v["spp"], serde_json::json!([2, 8]));
+    assert_eq!(v["summary"].as_array().unwrap().len(), 4 * 2);
+    assert_eq!(v["records"].as_array().unwrap().len(), 4 * 2 * 2); // methods x spp x scenes
+    for k in [
+        "method",
+        "scene",
+        "spp",
+        "seed",
+        "smape",
+        "relmse",
+        "psnr",
+        "degenerate",
+    ] {
+        assert!(v["records"][0].get(k).is_some(), "record field {k}");
+    }
+    for k in [
+        "data",
+        "seeds",
+        "checkpoint",
+        "exclude_degenerate",
+        "definitions",
+        "variance",
+        "degenerate",
+    ] {
+        assert!(v.get(k).is_some(), "field {k}");
+    }
+    // The noisy row scores the input itself: check one SMAPE by hand.
+    let rec = v["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["method"] == "Noisy input" && r["spp"] == 2 && r["scene"] == "001_objects")
+        .unwrap();
+    let scene = test.join("001_objects");
+    let (n, _) = decompdn::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
+    let (r, _) = decompdn::frame::Frame::load(&scene.join("ref.exr")).unwrap();
+    assert!(
+        (rec["smape"].as_f64().unwrap() - decompdn::metrics::smape(n.color(), r.color())).abs()
+            < 1e-9
+    );
+    let csv = run(&[
+        "eval",
+        "--data",
+        test.to_str().unwrap(),
+        "--run",
+        a.to_str().unwrap(),
+        "--spp",
+        "4",
+        "--format",
+        "csv",
+    ])
+    .1;
+    assert_eq!(csv.lines().count(), 1 + 3 * 2);
+}
+
+#[test]
+fn eval_and_denoise_bad_inputs() {
+    let (a, _) = runs();
+    let d = scratch("eval-bad");
+    assert_fails(
+        &[
+            "eval",
+            "--data",
+            d.join("nothing").to_str().unwrap(),
+            "--run",
+            a.to_str().unwrap(),
+        ],
+        &["nothing", "no such folder"],
+    );
+    assert_fails(
+        &[
+            "eval",
+            "--data",
+            tiny_dataset().join("test").to_str().unwrap(),
+            "--run",
+            d.to_str().unwrap(),
+        ],
+        &["not a run folder"],
+    );
+    assert_fails(
+        &[
+            "eval",
+            "--data",
+            tiny_dataset().join("test").to_str().unwrap(),
+            "--run",
+            a.to_str().unwrap(),
+            "--spp",
+            "64",
+        ],
+        &["spp 64", "has spp"],
+    );
+    // A colour-only input lacks the features the model needs.
+    let col = d.join("colour_only.exr");
+    let c = vec![1.0f32; 16];
+    decompdn::exr_io::write_exr(
+        &col,
+        4,
+        4,
+        &[("R".into(), &c), ("G".into(), &c), ("B".into(), &c)],
+    )
+    .unwrap();
+    assert_fails(
+        &[
+            "denoise",
+            "--run",
+            a.to_str().unwrap(),
+            "--input",
+            col.to_str().unwrap(),
+            "--output",
+            d.join("o.exr").to_str().unwrap(),
+        ],
+        &["colour_only.exr", "albedo", "--albedo"],
+    );
+    let junk = d.join("junk.exr");
+    std::fs::write(&junk, b"junk").unwrap();
+    assert_fails(
+        &[
+            "denoise",
+            "--run",
+            a.to_str().unwrap(),
+            "--input",
+            junk.to_str().unwrap(),
+            "--output",
+            d.join("o.exr").to_str().unwrap(),
+        ],
+        &["junk.exr"],
+    );
+}
+
+#[test]
+fn denoise_writes_image_components_and_preview() {
+    let (_, b) = runs();
+    let d = scratch("denoise");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let out = d.join("clean.exr");
+    let (ok, stdout, err) = run(&[
+        "denoise",
+        "--run",
+        b.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+        "--components",
+        d.join("comp").to_str().unwrap(),
+        "--preview",
+        d.join("p.png").to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        stdout.contains("peak memory") && stdout.contains("16x16"),
+        "{stdout}"
+    );
+    let (f, _) = decompdn::frame::Frame::load(&out).unwrap();
+    assert_eq!((f.width, f.height), (16, 16));
+    for leaf in 0..2 {
+        for k in ["noisy", "mask", "denoised"] {
+            assert!(d.join(format!("comp/leaf{leaf}_{k}.exr")).exists());
+        }
+    }
+    // The leaves' noisy components sum to the input colour.
+    let (n, _) = decompdn::frame::Frame::load(&input).unwrap();
+    let (l0, _) = decompdn::frame::Frame::load(&d.join("comp/leaf0_noisy.exr")).unwrap();
+    let (l1, _) = decompdn::frame::Frame::load(&d.join("comp/leaf1_noisy.exr")).unwrap();
+    for i in 0..n.color().len() {
+        assert!((l0.color()[i] + l1.color()[i] - n.color()[i]).abs() < 1e-4 * (1.0 + n.color()[i]));
+    }
+    assert!(d.join("p.png").exists());
+}
+
+#[test]
+fn tiled_equals_untiled() {
+    use decompdn::channels::Buffer;
+    use decompdn::config::{MethodKind, ModelConfig, UserDecomposition};
+    use decompdn::infer::{denoise_frame, Tiling};
+    let dev = decompdn::backend::cpu();
+    dev.seed(3);
+    let cfg = ModelConfig {
+        method: MethodKind::Kpal,
+        components: 1,
+        width: 4,
+        kernel_size: 3,
+        ..Default::default()
+    };
+    let model = decompdn::model::Model::new(&cfg, &dev).unwrap();
+    let (w, h) = (150, 98);
+    let mut f = decompdn::frame::Frame::new(w, h);
+    let mut rng = decompdn::render::math::Rng::new(5);
+    for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
+        f.buffers
+            .insert(b, (0..b.channels() * w * h).map(|_| rng.f32()).collect());
+    }
+    let whole = denoise_frame(&model, &f, UserDecomposition::None, &dev, None).unwrap();
+    // The KPAL-C receptive field is < 64 px: an overlap of 64 makes tiles exact.
+    let tiled = denoise_frame(
+        &model,
+        &f,
+        UserDecomposition::None,
+        &dev,
+        Some(Tiling {
+            tile: 136,
+            overlap: 64,
+        }),
+    )
+    .unwrap();
+    let diff = whole
+        .image
+        .iter()
+        .zip(&tiled.image)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    eprintln!("tiled diff {diff}");
+    assert!(diff < 1e-5, "tiled differs from whole by {diff}");
+    // With too little context the seams show: the comparison above can fail.
+    let seamy = denoise_frame(
+        &model,
+        &f,
+        UserDecomposition::None,
+        &dev,
+        Some(Tiling {
+            tile: 40,
+            overlap: 4,
+        }),
+    )
+    .unwrap();
+    let diff = whole
+        .image
+        .iter()
+        .zip(&seamy.image)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    eprintln!("seamy diff {diff}");
+    assert!(diff > 1e-5, "{diff}");
+}
+
+#[allow(dead_code)]
+fn unused(_: &Path) {}
