@@ -5,17 +5,10 @@ use decompdn::render::{generate, render_image};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let out = args
-        .get(1)
-        .cloned()
-        .unwrap_or_else(|| "families.png".into());
+    let out = args.get(1).cloned().unwrap_or_else(|| "families.png".into());
     let size: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(96);
     let spp: u32 = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(256);
-    let fams: Vec<&str> = generate::FAMILIES
-        .iter()
-        .copied()
-        .chain([generate::HELD_OUT])
-        .collect();
+    let fams: Vec<&str> = generate::FAMILIES.iter().copied().chain([generate::HELD_OUT]).collect();
     let rows = 3;
     let mut strip = Rgb8::new(size * fams.len(), size * rows, [0, 0, 0]);
     let t = std::time::Instant::now();
@@ -23,11 +16,7 @@ fn main() -> anyhow::Result<()> {
         for r in 0..rows {
             let scene = generate::generate(fam, 1000 + r as u64 * 7 + i as u64);
             let (f, _) = render_image(&scene, size, size, spp, 1, false);
-            strip.blit(
-                &Rgb8::from_linear(f.color(), size, size),
-                i * size,
-                r * size,
-            );
+            strip.blit(&Rgb8::from_linear(f.color(), size, size), i * size, r * size);
         }
     }
     let paths = (fams.len() * rows * size * size) as f64 * spp as f64;

@@ -46,11 +46,7 @@ pub fn normalized_depth(depth: &[f32]) -> Vec<f32> {
 }
 
 /// Stack equally sized frames into a batch. Frames must have the buffers of `user`.
-pub fn frames_to_batch(
-    frames: &[&Frame],
-    user: UserDecomposition,
-    device: &Device,
-) -> Result<PixelBatch> {
+pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
     let Some(first) = frames.first() else {
         bail!("internal: empty batch")
     };
@@ -63,10 +59,7 @@ pub fn frames_to_batch(
             }
             data.extend(f(fr));
         }
-        Ok(Tensor::from_data(
-            TensorData::new(data, [frames.len(), b.channels(), h, w]),
-            device,
-        ))
+        Ok(Tensor::from_data(TensorData::new(data, [frames.len(), b.channels(), h, w]), device))
     };
     let plain = |b: Buffer| {
         move |fr: &Frame| {
@@ -92,10 +85,7 @@ pub fn frames_to_batch(
 
 /// A `[B, C, H, W]` tensor as a flat vector.
 pub fn to_vec(t: Tensor<4>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor data")
+    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
 }
 
 /// Pad a frame by edge replication so both sides are multiples of `m`. Returns the frame.
@@ -113,12 +103,148 @@ pub fn pad_frame(f: &Frame, m: usize) -> Frame {
                 let sy = y.min(f.height - 1);
                 for x in 0..w2 {
                     let sx = x.min(f.width - 1);
-                    p[ch * w2 * h2 + y * w2 + x] =
-                        plane[ch * f.width * f.height + sy * f.width + sx];
+                    p[ch * w2 * h2 + y * w2 + x] = plane[ch * f.width * f.height + sy * f.width + sx];
                 }
             }
         }
         out.buffers.insert(*b, p);
     }
     out
+}
+
+/// A noisy render: its pixel buffers and, for sample-based methods, its samples (one frame per
+/// sample index, each W x H).
+#[derive(Debug, Clone)]
+pub struct Render {
+    pub frame: Frame,
+    pub samples: Option<Vec<Frame>>,
+}
+
+impl Render {
+    pub fn pixels_only(frame: Frame) -> Render {
+        Render { frame, samples: None }
+    }
+
+    /// Load a pixel file and, when `samples` is given, its per-sample file (width = W * S).
+    pub fn load(path: &Path, samples: Option<&Path>, warnings: &mut Vec<String>) -> Result<Render> {
+        let (frame, report) = Frame::load(path)?;
+        warnings.extend(report.warnings(path));
+        let samples = match samples {
+            None => None,
+            Some(sp) => {
+                let (wide, report) = Frame::load(sp)?;
+                warnings.extend(report.warnings(sp));
+                if wide.height != frame.height || wide.width % frame.width != 0 || wide.width == 0 {
+                    bail!(
+                        "{}: a per-sample file must be (W*S)x{} for the {}x{} render {}; it is {}x{}",
+                        sp.display(),
+                        frame.height,
+                        frame.width,
+                        frame.height,
+                        path.display(),
+                        wide.width,
+                        wide.height
+                    );
+                }
+                Some(split_samples(&wide, wide.width / frame.width))
+            }
+        };
+        Ok(Render { frame, samples })
+    }
+
+    pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Render {
+        Render {
+            frame: self.frame.crop(x0, y0, w, h),
+            samples: self.samples.as_ref().map(|s| s.iter().map(|f| f.crop(x0, y0, w, h)).collect()),
+        }
+    }
+
+    pub fn pad(&self, m: usize) -> Render {
+        Render {
+            frame: pad_frame(&self.frame, m),
+            samples: self.samples.as_ref().map(|s| s.iter().map(|f| pad_frame(f, m)).collect()),
+        }
+    }
+
+    pub fn augment(&self, t: usize) -> Render {
+        use crate::train::data::augment;
+        Render {
+            frame: augment(&self.frame, t),
+            samples: self.samples.as_ref().map(|s| s.iter().map(|f| augment(f, t)).collect()),
+        }
+    }
+}
+
+/// Split a per-sample frame (width W*S, sample s of pixel x at column x*S + s) into S frames.
+pub fn split_samples(wide: &Frame, s: usize) -> Vec<Frame> {
+    let w = wide.width / s;
+    let h = wide.height;
+    (0..s)
+        .map(|k| {
+            let mut f = Frame::new(w, h);
+            for (b, plane) in &wide.buffers {
+                let c = b.channels();
+                let mut p = vec![0f32; c * w * h];
+                for ch in 0..c {
+                    for y in 0..h {
+                        for x in 0..w {
+                            p[ch * w * h + y * w + x] = plane[ch * wide.width * h + y * wide.width + x * s + k];
+                        }
+                    }
+                }
+                f.buffers.insert(*b, p);
+            }
+            f
+        })
+        .collect()
+}
+
+/// Build the inputs of a model from renders of equal size.
+pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: bool, device: &Device) -> Result<crate::model::Inputs> {
+    use crate::model::{sld::SampleBatch, Inputs};
+    if !sample_based {
+        let frames: Vec<&Frame> = renders.iter().map(|r| &r.frame).collect();
+        return Ok(Inputs::Pixel(frames_to_batch(&frames, user, device)?));
+    }
+    let Some(first) = renders.first() else {
+        bail!("internal: empty batch")
+    };
+    let s = first.samples.as_ref().map(|v| v.len()).unwrap_or(0);
+    let (w, h) = (first.frame.width, first.frame.height);
+    let (mut rad, mut feat) = (Vec::new(), Vec::new());
+    for r in renders {
+        let Some(samples) = &r.samples else {
+            bail!("internal: a sample-based model got a render without samples")
+        };
+        if samples.len() != s {
+            bail!(
+                "per-sample files of one batch have different sample counts ({} and {s}); train on one spp level (data.spp)",
+                samples.len()
+            );
+        }
+        // Depth normalised by the image's maximum over all samples.
+        let dmax = samples
+            .iter()
+            .flat_map(|f| f.get(Buffer::Depth).unwrap_or(&[]).iter().copied())
+            .fold(0f32, f32::max);
+        for f in samples {
+            rad.extend_from_slice(f.color());
+            for b in [Buffer::Albedo, Buffer::Normal] {
+                match f.get(b) {
+                    Some(v) => feat.extend_from_slice(v),
+                    None => feat.extend(std::iter::repeat_n(0.0, 3 * w * h)),
+                }
+            }
+            match f.get(Buffer::Depth) {
+                Some(d) if dmax > 0.0 => feat.extend(d.iter().map(|v| v / dmax)),
+                Some(d) => feat.extend_from_slice(d),
+                None => feat.extend(std::iter::repeat_n(0.0, w * h)),
+            }
+        }
+    }
+    let b = renders.len();
+    Ok(Inputs::Sample(SampleBatch {
+        radiance: Tensor::from_data(TensorData::new(rad, [b, s, 3, h, w]), device),
+        features: Tensor::from_data(TensorData::new(feat, [b, s, 7, h, w]), device),
+    }))
 }

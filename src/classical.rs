@@ -44,11 +44,7 @@ impl CrossBilateral {
             1.0 / (2.0 * self.sigma_normal.powi(2)),
             1.0 / (2.0 * self.sigma_depth.powi(2)),
         );
-        let dist3 = |p: &[f32], i: usize, j: usize| {
-            (0..3)
-                .map(|k| (p[k * hw + i] - p[k * hw + j]).powi(2))
-                .sum::<f32>()
-        };
+        let dist3 = |p: &[f32], i: usize, j: usize| (0..3).map(|k| (p[k * hw + i] - p[k * hw + j]).powi(2)).sum::<f32>();
         let mut out = vec![0f32; 3 * hw];
         for y in 0..h as i64 {
             for x in 0..w as i64 {
@@ -103,9 +99,6 @@ mod tests {
         g.buffers.insert(Buffer::Color, color);
         g.buffers.insert(Buffer::Albedo, albedo);
         let out = CrossBilateral::default().apply(&g);
-        assert!(
-            (out[3] - 1.0).abs() < 1e-3 && (out[4] - 5.0).abs() < 1e-3,
-            "{out:?}"
-        );
+        assert!((out[3] - 1.0).abs() < 1e-3 && (out[4] - 5.0).abs() < 1e-3, "{out:?}");
     }
 }

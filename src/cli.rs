@@ -80,6 +80,9 @@ pub enum Command {
         normal: Option<PathBuf>,
         #[arg(long)]
         depth: Option<PathBuf>,
+        /// Per-sample file of the input, for sample-based runs (default: INPUT.samples.exr).
+        #[arg(long)]
+        samples: Option<PathBuf>,
         /// Write every leaf's noisy component, mask and denoised component here.
         #[arg(long)]
         components: Option<PathBuf>,
@@ -214,9 +217,7 @@ pub fn run(cli: Cli) -> Result<()> {
             backend,
         } => {
             let cfg = Config::load(&config, &sets)?;
-            let out = out.unwrap_or_else(|| {
-                PathBuf::from("runs").join(config.file_stem().unwrap_or_default())
-            });
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(config.file_stem().unwrap_or_default()));
             let name = cfg.method_name();
             let report = crate::train::train(crate::train::TrainArgs {
                 config: cfg,
@@ -241,10 +242,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 );
             }
             if report.skipped > 0 {
-                println!(
-                    "{} steps were skipped for a non-finite loss or gradient",
-                    report.skipped
-                );
+                println!("{} steps were skipped for a non-finite loss or gradient", report.skipped);
             }
         }
         Command::Eval {
@@ -282,6 +280,7 @@ pub fn run(cli: Cli) -> Result<()> {
             albedo,
             normal,
             depth,
+            samples,
             components,
             preview,
             tile,
@@ -298,6 +297,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 albedo,
                 normal,
                 depth,
+                samples,
                 components,
                 preview,
                 tiling: crate::infer::Tiling { tile, overlap },
@@ -315,13 +315,8 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Model { config, sets } => {
             let cfg = Config::load(&config, &sets)?;
-            let model = crate::model::Model::new(&cfg.model, &crate::backend::cpu())?;
-            println!(
-                "{} ({}), width {}",
-                cfg.method_name(),
-                config.display(),
-                cfg.model.width
-            );
+            let model = crate::model::Denoiser::new(&cfg.model, &crate::backend::cpu())?;
+            println!("{} ({}), width {}", cfg.method_name(), config.display(), cfg.model.width);
             let mut total = 0;
             for (name, n) in model.parts() {
                 println!("  {name:<48} {n:>12}");
@@ -331,11 +326,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Config { config, sets } => {
             let c = Config::load(&config, &sets)?;
-            println!(
-                "# resolved config of {} ({})",
-                config.display(),
-                c.method_name()
-            );
+            println!("# resolved config of {} ({})", config.display(), c.method_name());
             print!("{}", c.to_toml());
         }
     }

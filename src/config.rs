@@ -122,7 +122,7 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Seeds weight init and the data order.
     pub seed: u64,
-    /// Clip the global gradient norm to this value (optional).
+    /// Clip the global gradient norm to this value (optional; applied after value clipping).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grad_clip_norm: Option<f64>,
     /// Clip every gradient value to [-v, v] (optional).
@@ -180,31 +180,20 @@ impl Default for DataConfig {
 impl Config {
     /// Load `path`, apply `--set` overrides, validate.
     pub fn load(path: &Path, sets: &[String]) -> Result<Config> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading config {}: check the path", path.display()))?;
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading config {}: check the path", path.display()))?;
         Self::from_str_with(&text, &path.display().to_string(), sets)
     }
 
     pub fn from_str_with(text: &str, origin: &str, sets: &[String]) -> Result<Config> {
-        let mut table: toml::Table =
-            toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+        let mut table: toml::Table = toml::from_str(text).map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
         for set in sets {
             apply_set(&mut table, set)?;
         }
         let config: Config = table.try_into().map_err(|e: toml::de::Error| {
             let msg = e.to_string();
-            anyhow::anyhow!(
-                "{origin}{}: {msg}",
-                if sets.is_empty() {
-                    ""
-                } else {
-                    " (with --set overrides)"
-                }
-            )
+            anyhow::anyhow!("{origin}{}: {msg}", if sets.is_empty() { "" } else { " (with --set overrides)" })
         })?;
-        config
-            .validate()
-            .with_context(|| format!("invalid config {origin}"))?;
+        config.validate().with_context(|| format!("invalid config {origin}"))?;
         Ok(config)
     }
 
@@ -218,11 +207,7 @@ impl Config {
         let t = &self.train;
         match m.method {
             MethodKind::Kpal => {
-                let want = if m.user_decomposition == UserDecomposition::None {
-                    1
-                } else {
-                    2
-                };
+                let want = if m.user_decomposition == UserDecomposition::None { 1 } else { 2 };
                 if m.components != want {
                     bail!(
                         "model.components = {} but method \"kpal\" with user_decomposition = {:?} has {want} \
@@ -234,7 +219,10 @@ impl Config {
             }
             MethodKind::Ours => {
                 if m.components < 2 {
-                    bail!("model.components = {} but method \"ours\" needs K >= 2 (use method = \"kpal\" for K = 1)", m.components);
+                    bail!(
+                        "model.components = {} but method \"ours\" needs K >= 2 (use method = \"kpal\" for K = 1)",
+                        m.components
+                    );
                 }
                 if m.user_decomposition != UserDecomposition::None {
                     bail!(
@@ -244,32 +232,25 @@ impl Config {
                 }
             }
             MethodKind::Sld => {
-                bail!(
-                    "model.method = \"sld\": the sample-based S-LD denoiser is not implemented in this build; \
-                     allowed: \"kpal\", \"ours\""
-                );
+                if m.components < 1 {
+                    bail!("model.components = 0: S-LD needs at least one layer");
+                }
+                if m.user_decomposition != UserDecomposition::None {
+                    bail!("model.user_decomposition must be \"none\" for method = \"sld\"");
+                }
             }
         }
         if m.components > 64 {
-            bail!(
-                "model.components = {} is too large (at most 64)",
-                m.components
-            );
+            bail!("model.components = {} is too large (at most 64)", m.components);
         }
         if m.width == 0 || m.width > 1024 {
             bail!("model.width = {} must be in 1..=1024", m.width);
         }
         if m.kernel_size % 2 == 0 || m.kernel_size == 0 || m.kernel_size > 21 {
-            bail!(
-                "model.kernel_size = {} must be odd, in 1..=21 (paper: 5)",
-                m.kernel_size
-            );
+            bail!("model.kernel_size = {} must be odd, in 1..=21 (paper: 5)", m.kernel_size);
         }
         if !(1..=3).contains(&m.kernel_scales) {
-            bail!(
-                "model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)",
-                m.kernel_scales
-            );
+            bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);
         }
         if t.steps == 0 {
             bail!("train.steps must be >= 1");
@@ -278,16 +259,10 @@ impl Config {
             bail!("train.batch_size must be >= 1");
         }
         if t.patch_size < 8 || t.patch_size % 4 != 0 {
-            bail!(
-                "train.patch_size = {} must be a multiple of 4 and >= 8",
-                t.patch_size
-            );
+            bail!("train.patch_size = {} must be a multiple of 4 and >= 8", t.patch_size);
         }
         if !(t.learning_rate > 0.0 && t.learning_rate.is_finite()) {
-            bail!(
-                "train.learning_rate = {} must be a positive number",
-                t.learning_rate
-            );
+            bail!("train.learning_rate = {} must be a positive number", t.learning_rate);
         }
         match &t.schedule {
             Schedule::Step { at, factor } => {
@@ -321,14 +296,8 @@ impl Config {
                 }
             }
         }
-        if t.grad_clip_norm.is_some() && t.grad_clip_value.is_some() {
-            bail!("train.grad_clip_norm and train.grad_clip_value: choose one of the two");
-        }
         if self.data.spp.is_empty() || self.data.spp.contains(&0) {
-            bail!(
-                "data.spp = {:?} must be a non-empty list of positive sample counts",
-                self.data.spp
-            );
+            bail!("data.spp = {:?} must be a non-empty list of positive sample counts", self.data.spp);
         }
         Ok(())
     }
@@ -344,11 +313,7 @@ impl Config {
             (MethodKind::Sld, _) => format!(
                 "S-LD-C{}{}",
                 m.components,
-                if m.sld_variant == SldVariant::Original {
-                    " (original)"
-                } else {
-                    ""
-                }
+                if m.sld_variant == SldVariant::Original { " (original)" } else { "" }
             ),
         }
     }
@@ -371,9 +336,7 @@ fn apply_set(table: &mut toml::Table, set: &str) -> Result<()> {
         .unwrap_or_else(|| toml::Value::String(value.trim().to_string()));
     let mut cur = table;
     for p in &parts[..parts.len() - 1] {
-        let entry = cur
-            .entry(p.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = match entry {
             toml::Value::Table(t) => t,
             _ => bail!("--set {set}: {p} is not a section"),
@@ -391,12 +354,7 @@ mod tests {
 
     #[test]
     fn loads_and_overrides() {
-        let c = Config::from_str_with(
-            BASE,
-            "t.toml",
-            &["train.steps=2".into(), "data.spp=[4, 8]".into()],
-        )
-        .unwrap();
+        let c = Config::from_str_with(BASE, "t.toml", &["train.steps=2".into(), "data.spp=[4, 8]".into()]).unwrap();
         assert_eq!(c.train.steps, 2);
         assert_eq!(c.data.spp, vec![4, 8]);
         assert_eq!(c.method_name(), "Ours-C4");
@@ -415,23 +373,13 @@ mod tests {
 
     #[test]
     fn wrong_type_and_bad_value() {
-        let e = Config::from_str_with(
-            &BASE.replace("steps = 10", "steps = \"ten\""),
-            "my.toml",
-            &[],
-        )
-        .unwrap_err();
+        let e = Config::from_str_with(&BASE.replace("steps = 10", "steps = \"ten\""), "my.toml", &[]).unwrap_err();
         let s = format!("{e:#}");
         assert!(s.contains("my.toml") && s.contains("steps"), "{s}");
-        let e =
-            Config::from_str_with(BASE, "my.toml", &["model.method=\"unet\"".into()]).unwrap_err();
+        let e = Config::from_str_with(BASE, "my.toml", &["model.method=\"unet\"".into()]).unwrap_err();
         let s = format!("{e:#}");
-        assert!(
-            s.contains("kpal") && s.contains("ours"),
-            "allowed values listed: {s}"
-        );
-        let e =
-            Config::from_str_with(BASE, "my.toml", &["train.patch_size=18".into()]).unwrap_err();
+        assert!(s.contains("kpal") && s.contains("ours"), "allowed values listed: {s}");
+        let e = Config::from_str_with(BASE, "my.toml", &["train.patch_size=18".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("patch_size"));
     }
 }

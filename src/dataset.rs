@@ -35,11 +35,7 @@ impl Scene {
         v
     }
     pub fn seeds(&self, spp: u32) -> Vec<u32> {
-        self.noisy
-            .iter()
-            .filter(|n| n.spp == spp)
-            .map(|n| n.seed)
-            .collect()
+        self.noisy.iter().filter(|n| n.spp == spp).map(|n| n.seed).collect()
     }
 }
 
@@ -55,11 +51,13 @@ impl Split {
     /// Open a split folder (`DIR/test`). An empty split is an error.
     pub fn open(dir: &Path) -> Result<Split> {
         if !dir.is_dir() {
-            bail!("{}: no such folder; pass a dataset split such as DATA/test (make one with `decompdn render --out DATA`)", dir.display());
+            bail!(
+                "{}: no such folder; pass a dataset split such as DATA/test (make one with `decompdn render --out DATA`)",
+                dir.display()
+            );
         }
         let mut scenes = Vec::new();
-        let entries =
-            std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
+        let entries = std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
         for e in entries {
             let e = e?;
             if !e.file_type()?.is_dir() {
@@ -75,9 +73,7 @@ impl Split {
                 );
             }
             let mut noisy = Vec::new();
-            for f in
-                std::fs::read_dir(&sdir).with_context(|| format!("listing {}", sdir.display()))?
-            {
+            for f in std::fs::read_dir(&sdir).with_context(|| format!("listing {}", sdir.display()))? {
                 let f = f?;
                 let fname = f.file_name().to_string_lossy().to_string();
                 if let Some((spp, seed)) = parse_noisy_name(&fname) {
@@ -99,13 +95,13 @@ impl Split {
             });
         }
         if scenes.is_empty() {
-            bail!("{}: the split is empty (no SCENE/ folders with ref.exr); render data with `decompdn render --out DATA`", dir.display());
+            bail!(
+                "{}: the split is empty (no SCENE/ folders with ref.exr); render data with `decompdn render --out DATA`",
+                dir.display()
+            );
         }
         scenes.sort_by(|a, b| a.name.cmp(&b.name));
-        let name = dir
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
+        let name = dir.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
         Ok(Split {
             name,
             dir: dir.to_path_buf(),
@@ -138,7 +134,10 @@ impl Dataset {
             }
         }
         if splits.is_empty() {
-            bail!("{}: no train/, val/ or test/ folder; a dataset is DIR/{{train,val,test}}/SCENE/ref.exr (see README)", root.display());
+            bail!(
+                "{}: no train/, val/ or test/ folder; a dataset is DIR/{{train,val,test}}/SCENE/ref.exr (see README)",
+                root.display()
+            );
         }
         Ok(Dataset {
             root: root.to_path_buf(),
@@ -147,20 +146,13 @@ impl Dataset {
     }
 
     pub fn split(&self, name: &str) -> Result<&Split> {
-        self.splits
-            .iter()
-            .find(|s| s.name == name)
-            .with_context(|| {
-                format!(
-                    "{}: has no {name}/ split; it has: {}",
-                    self.root.display(),
-                    self.splits
-                        .iter()
-                        .map(|s| s.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            })
+        self.splits.iter().find(|s| s.name == name).with_context(|| {
+            format!(
+                "{}: has no {name}/ split; it has: {}",
+                self.root.display(),
+                self.splits.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+            )
+        })
     }
 }
 

@@ -17,6 +17,8 @@ pub struct DenoiseArgs {
     pub albedo: Option<PathBuf>,
     pub normal: Option<PathBuf>,
     pub depth: Option<PathBuf>,
+    /// The per-sample file of the input (sample-based methods); default: INPUT.samples.exr.
+    pub samples: Option<PathBuf>,
     pub components: Option<PathBuf>,
     pub preview: Option<PathBuf>,
     pub tiling: Tiling,
@@ -33,17 +35,9 @@ pub fn peak_memory_mib() -> Option<f64> {
 
 pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     let run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
-    let separate = a.albedo.is_some()
-        || a.normal.is_some()
-        || a.depth.is_some()
-        || a.input.to_string_lossy().ends_with(".hdr.exr");
+    let separate = a.albedo.is_some() || a.normal.is_some() || a.depth.is_some() || a.input.to_string_lossy().ends_with(".hdr.exr");
     let (frame, report) = if separate {
-        Frame::load_separate(
-            &a.input,
-            a.albedo.as_deref(),
-            a.normal.as_deref(),
-            a.depth.as_deref(),
-        )?
+        Frame::load_separate(&a.input, a.albedo.as_deref(), a.normal.as_deref(), a.depth.as_deref())?
     } else {
         Frame::load(&a.input)?
     };
@@ -64,7 +58,26 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
             );
         }
     }
-    let out = denoise_frame(&run.model, &frame, user, &a.device, Some(a.tiling))?;
+    let samples = if run.model.is_sample_based() {
+        let p = a.samples.clone().unwrap_or_else(|| a.input.with_extension("samples.exr"));
+        if !p.exists() {
+            bail!(
+                "{}: {} is sample-based and needs the per-sample file of the input; pass --samples FILE (not found: {})",
+                a.input.display(),
+                run.name,
+                p.display()
+            );
+        }
+        let mut warnings = Vec::new();
+        let r = crate::batch::Render::load(&a.input, Some(&p), &mut warnings)?;
+        warnings.iter().for_each(|w| eprintln!("warning: {w}"));
+        r.samples
+    } else {
+        None
+    };
+    let render = crate::batch::Render { frame, samples };
+    let out = denoise_frame(&run.model, &render, user, &a.device, Some(a.tiling))?;
+    let frame = render.frame;
     let mut f = Frame::new(out.width, out.height);
     f.buffers.insert(Buffer::Color, out.image.clone());
     f.save(&a.output)?;

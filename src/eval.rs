@@ -89,11 +89,23 @@ pub struct EvalResults {
 
 pub fn definitions() -> BTreeMap<String, String> {
     [
-        ("smape", "mean over pixels and channels of |d-r| / (|d| + |r| + 0.01), linear radiance"),
+        (
+            "smape",
+            "mean over pixels and channels of |d-r| / (|d| + |r| + 0.01), linear radiance",
+        ),
         ("relmse", "mean of (d-r)^2 / (r^2 + 0.01), linear radiance"),
-        ("psnr", "10 log10(1 / MSE) of tonemapped images, tonemap (x/(1+x))^(1/2.2) clamped to [0,1]"),
-        ("variance", "per-pixel variance across seeds of the denoised images, averaged; relative: divided by r^2 + 0.01 per pixel"),
-        ("degenerate", "a learned output with a non-finite pixel or a SMAPE above the noisy input's on the same image"),
+        (
+            "psnr",
+            "10 log10(1 / MSE) of tonemapped images, tonemap (x/(1+x))^(1/2.2) clamped to [0,1]",
+        ),
+        (
+            "variance",
+            "per-pixel variance across seeds of the denoised images, averaged; relative: divided by r^2 + 0.01 per pixel",
+        ),
+        (
+            "degenerate",
+            "a learned output with a non-finite pixel or a SMAPE above the noisy input's on the same image",
+        ),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v.to_string()))
@@ -102,13 +114,7 @@ pub fn definitions() -> BTreeMap<String, String> {
 
 fn slug(name: &str) -> String {
     name.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
         .collect()
 }
 
@@ -123,10 +129,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     for r in &runs {
         let mut n = r.name.clone();
         if names.contains(&n) {
-            n = format!(
-                "{n} ({})",
-                r.dir.file_name().unwrap_or_default().to_string_lossy()
-            );
+            n = format!("{n} ({})", r.dir.file_name().unwrap_or_default().to_string_lossy());
         }
         names.push(n);
     }
@@ -159,10 +162,24 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                         scene.seeds(level)
                     );
                 };
-                let (noisy, report) = Frame::load(&render.path)?;
-                for w in report.warnings(&render.path) {
+                let need_samples = runs.iter().any(|r| r.model.is_sample_based());
+                if need_samples && render.samples.is_none() {
+                    bail!(
+                        "{}: a sample-based run needs the per-sample file {} (render with --samples-spp {level}, or evaluate that run at the spp that has per-sample files)",
+                        render.path.display(),
+                        crate::dataset::samples_name(level, seed)
+                    );
+                }
+                let mut warnings = Vec::new();
+                let input = crate::batch::Render::load(
+                    &render.path,
+                    if need_samples { render.samples.as_deref() } else { None },
+                    &mut warnings,
+                )?;
+                for w in warnings {
                     pb.println(format!("warning: {w}"));
                 }
+                let noisy = &input.frame;
                 if (noisy.width, noisy.height) != (reference.width, reference.height) {
                     bail!(
                         "{}: is {}x{} but its reference {} is {}x{}",
@@ -177,17 +194,8 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                 let noisy_smape = metrics::smape(noisy.color(), r);
                 let mut outs = vec![noisy.color().to_vec(), classical.apply(&noisy)];
                 for run in &runs {
-                    check_buffers(&noisy, run.config.model.user_decomposition, &render.path)?;
-                    outs.push(
-                        denoise_frame(
-                            &run.model,
-                            &noisy,
-                            run.config.model.user_decomposition,
-                            &args.device,
-                            args.tiling,
-                        )?
-                        .image,
-                    );
+                    check_buffers(noisy, run.config.model.user_decomposition, &render.path)?;
+                    outs.push(denoise_frame(&run.model, &input, run.config.model.user_decomposition, &args.device, args.tiling)?.image);
                 }
                 for (m, out) in outs.into_iter().enumerate() {
                     let learned = m >= 2;
@@ -197,9 +205,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                     } else if out.iter().any(|v| !v.is_finite()) {
                         Some("non-finite pixels".to_string())
                     } else if s > noisy_smape {
-                        Some(format!(
-                            "SMAPE {s:.4} above the noisy input's {noisy_smape:.4}"
-                        ))
+                        Some(format!("SMAPE {s:.4} above the noisy input's {noisy_smape:.4}"))
                     } else {
                         None
                     };
@@ -216,12 +222,12 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                     if let Some(dir) = &args.out {
                         if learned {
                             let mut f = Frame::new(noisy.width, noisy.height);
-                            f.buffers
-                                .insert(crate::channels::Buffer::Color, out.clone());
-                            f.save(&dir.join("images").join(&scene.name).join(format!(
-                                "{}_spp{level:04}_seed{seed:02}.exr",
-                                slug(&methods[m])
-                            )))?;
+                            f.buffers.insert(crate::channels::Buffer::Color, out.clone());
+                            f.save(
+                                &dir.join("images")
+                                    .join(&scene.name)
+                                    .join(format!("{}_spp{level:04}_seed{seed:02}.exr", slug(&methods[m]))),
+                            )?;
                         }
                     }
                     outputs[m].push(out);
@@ -246,15 +252,8 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                     for (m, outs) in outputs.iter().enumerate() {
                         strip.blit(&Rgb8::from_linear(&outs[0], w, h).upscale(k), m * w * k, 0);
                     }
-                    strip.blit(
-                        &Rgb8::from_linear(r, w, h).upscale(k),
-                        methods.len() * w * k,
-                        0,
-                    );
-                    strip.save(
-                        &dir.join("images")
-                            .join(format!("{}_spp{level:04}.png", scene.name)),
-                    )?;
+                    strip.blit(&Rgb8::from_linear(r, w, h).upscale(k), methods.len() * w * k, 0);
+                    strip.save(&dir.join("images").join(format!("{}_spp{level:04}.png", scene.name)))?;
                 }
             }
         }
@@ -265,11 +264,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
         for &level in &spp {
             let sel: Vec<&Record> = records
                 .iter()
-                .filter(|x| {
-                    &x.method == m
-                        && x.spp == level
-                        && !(args.exclude_degenerate && x.degenerate.is_some())
-                })
+                .filter(|x| &x.method == m && x.spp == level && !(args.exclude_degenerate && x.degenerate.is_some()))
                 .collect();
             let n = sel.len().max(1) as f64;
             summary.push(Summary {
@@ -291,11 +286,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
             relative_variance: rv / n as f64,
         })
         .collect::<Vec<_>>();
-    let degenerate = records
-        .iter()
-        .filter(|r| r.degenerate.is_some())
-        .cloned()
-        .collect();
+    let degenerate = records.iter().filter(|r| r.degenerate.is_some()).cloned().collect();
     let results = EvalResults {
         data: args.data.display().to_string(),
         methods,
@@ -311,10 +302,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     };
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        crate::train::checkpoint::write_atomic(
-            &dir.join("results.json"),
-            serde_json::to_string_pretty(&results)?.as_bytes(),
-        )?;
+        crate::train::checkpoint::write_atomic(&dir.join("results.json"), serde_json::to_string_pretty(&results)?.as_bytes())?;
         write_plots(dir, &results)?;
     }
     Ok(results)
@@ -326,11 +314,7 @@ pub fn seed_variance(outs: &[Vec<f32>], r: &[f32]) -> (f64, f64) {
     let (mut v, mut rv) = (0.0, 0.0);
     for i in 0..r.len() {
         let mean = outs.iter().map(|o| o[i] as f64).sum::<f64>() / n;
-        let var = outs
-            .iter()
-            .map(|o| (o[i] as f64 - mean).powi(2))
-            .sum::<f64>()
-            / n;
+        let var = outs.iter().map(|o| (o[i] as f64 - mean).powi(2)).sum::<f64>() / n;
         v += var;
         rv += var / ((r[i] as f64).powi(2) + 0.01);
     }
@@ -413,24 +397,14 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
         }
         Format::Table | Format::Md => {
             let md = fmt == Format::Md;
-            let width = res
-                .methods
-                .iter()
-                .map(|m| m.len())
-                .max()
-                .unwrap_or(6)
-                .max(8);
+            let width = res.methods.iter().map(|m| m.len()).max().unwrap_or(6).max(8);
             let header = |s: &mut String, title: &str| -> std::fmt::Result {
                 writeln!(s, "\n{title}")?;
                 if md {
                     writeln!(
                         s,
                         "| method | {} |",
-                        res.spp
-                            .iter()
-                            .map(|p| format!("{p} spp"))
-                            .collect::<Vec<_>>()
-                            .join(" | ")
+                        res.spp.iter().map(|p| format!("{p} spp")).collect::<Vec<_>>().join(" | ")
                     )?;
                     writeln!(s, "|---|{}", "---:|".repeat(res.spp.len()))
                 } else {
@@ -438,40 +412,26 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
                         s,
                         "{:<width$} {}",
                         "method",
-                        res.spp
-                            .iter()
-                            .map(|p| format!("{:>10}", format!("{p} spp")))
-                            .collect::<String>()
+                        res.spp.iter().map(|p| format!("{:>10}", format!("{p} spp"))).collect::<String>()
                     )
                 }
             };
-            let row =
-                |s: &mut String, name: &str, vals: Vec<f64>, prec: usize| -> std::fmt::Result {
-                    if md {
-                        writeln!(
-                            s,
-                            "| {name} | {} |",
-                            vals.iter()
-                                .map(|v| format!("{v:.prec$}"))
-                                .collect::<Vec<_>>()
-                                .join(" | ")
-                        )
-                    } else {
-                        writeln!(
-                            s,
-                            "{name:<width$} {}",
-                            vals.iter()
-                                .map(|v| format!("{v:>10.prec$}"))
-                                .collect::<String>()
-                        )
-                    }
-                };
-            let get = |m: &str, p: u32| {
-                res.summary
-                    .iter()
-                    .find(|x| x.method == m && x.spp == p)
-                    .unwrap()
+            let row = |s: &mut String, name: &str, vals: Vec<f64>, prec: usize| -> std::fmt::Result {
+                if md {
+                    writeln!(
+                        s,
+                        "| {name} | {} |",
+                        vals.iter().map(|v| format!("{v:.prec$}")).collect::<Vec<_>>().join(" | ")
+                    )
+                } else {
+                    writeln!(
+                        s,
+                        "{name:<width$} {}",
+                        vals.iter().map(|v| format!("{v:>10.prec$}")).collect::<String>()
+                    )
+                }
             };
+            let get = |m: &str, p: u32| res.summary.iter().find(|x| x.method == m && x.spp == p).unwrap();
             for (title, f, prec) in [
                 ("SMAPE (lower is better)", 0usize, 4usize),
                 ("relMSE (lower is better)", 1, 4),
@@ -489,10 +449,7 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
             if !res.variance.is_empty() {
                 header(
                     &mut s,
-                    &format!(
-                        "Multi-seed relative variance across {} seeds (lower is more stable)",
-                        res.seeds
-                    ),
+                    &format!("Multi-seed relative variance across {} seeds (lower is more stable)", res.seeds),
                 )?;
                 for m in &res.methods {
                     let vals = res.spp.iter().map(|&p| {
@@ -540,7 +497,11 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
                 res.seeds,
                 res.checkpoint,
                 res.degenerate.len(),
-                if res.exclude_degenerate { "excluded from the means" } else { "included in the means; --exclude-degenerate drops them" }
+                if res.exclude_degenerate {
+                    "excluded from the means"
+                } else {
+                    "included in the means; --exclude-degenerate drops them"
+                }
             )?;
             for d in &res.degenerate {
                 writeln!(

@@ -80,20 +80,11 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
 
 /// Write `channels` (name, row-major plane) as one single-part float EXR, ZIP compressed.
 /// The output is a deterministic function of the input (same channels, same bytes).
-pub fn write_exr(
-    path: &Path,
-    width: usize,
-    height: usize,
-    channels: &[(String, &[f32])],
-) -> Result<()> {
+pub fn write_exr(path: &Path, width: usize, height: usize, channels: &[(String, &[f32])]) -> Result<()> {
     use exr::prelude::*;
     for (name, data) in channels {
         if data.len() != width * height {
-            bail!(
-                "internal: channel {name} has {} values, expected {}",
-                data.len(),
-                width * height
-            );
+            bail!("internal: channel {name} has {} values, expected {}", data.len(), width * height);
         }
     }
     let list: SmallVec<[AnyChannel<FlatSamples>; 4]> = channels
@@ -118,7 +109,6 @@ pub fn write_exr(
         .non_parallel()
         .to_file(&tmp)
         .map_err(|e| anyhow::anyhow!("writing {}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     Ok(())
 }

@@ -34,11 +34,7 @@ impl LoadReport {
     pub fn warnings(&self, path: &Path) -> Vec<String> {
         let mut w = Vec::new();
         if self.non_finite > 0 {
-            w.push(format!(
-                "{}: {} NaN/Inf values replaced by 0",
-                path.display(),
-                self.non_finite
-            ));
+            w.push(format!("{}: {} NaN/Inf values replaced by 0", path.display(), self.non_finite));
         }
         if self.negative_clamped > 0 {
             w.push(format!(
@@ -89,9 +85,7 @@ impl Frame {
     }
 
     pub fn color(&self) -> &[f32] {
-        self.buffers
-            .get(&Buffer::Color)
-            .expect("a Frame always has color")
+        self.buffers.get(&Buffer::Color).expect("a Frame always has color")
     }
 
     /// The buffer, or an error naming the file, the missing channels and what is present.
@@ -139,24 +133,12 @@ impl Frame {
 
     /// Load OIDN-style separate files: `NAME.hdr.exr` (colour) with optional `NAME.alb.exr` and
     /// `NAME.nrm.exr` beside it, or explicit feature files.
-    pub fn load_separate(
-        color: &Path,
-        albedo: Option<&Path>,
-        normal: Option<&Path>,
-        depth: Option<&Path>,
-    ) -> Result<(Frame, LoadReport)> {
+    pub fn load_separate(color: &Path, albedo: Option<&Path>, normal: Option<&Path>, depth: Option<&Path>) -> Result<(Frame, LoadReport)> {
         let (mut frame, mut report) = Self::load(color)?;
         let stem = oidn_stem(color);
-        let guess = |suffix: &str| {
-            stem.as_ref()
-                .map(|s| PathBuf::from(format!("{s}.{suffix}.exr")))
-        };
-        let albedo = albedo
-            .map(Path::to_path_buf)
-            .or_else(|| guess("alb").filter(|p| p.exists()));
-        let normal = normal
-            .map(Path::to_path_buf)
-            .or_else(|| guess("nrm").filter(|p| p.exists()));
+        let guess = |suffix: &str| stem.as_ref().map(|s| PathBuf::from(format!("{s}.{suffix}.exr")));
+        let albedo = albedo.map(Path::to_path_buf).or_else(|| guess("alb").filter(|p| p.exists()));
+        let normal = normal.map(Path::to_path_buf).or_else(|| guess("nrm").filter(|p| p.exists()));
         for (b, file) in [
             (Buffer::Albedo, albedo),
             (Buffer::Normal, normal),
@@ -211,10 +193,8 @@ impl Frame {
     pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Frame {
         let mut out = Frame::new(w, h);
         for (b, plane) in &self.buffers {
-            out.buffers.insert(
-                *b,
-                crop_plane(plane, b.channels(), self.width, self.height, x0, y0, w, h),
-            );
+            out.buffers
+                .insert(*b, crop_plane(plane, b.channels(), self.width, self.height, x0, y0, w, h));
         }
         out
     }
@@ -222,16 +202,7 @@ impl Frame {
 
 /// Crop a `[C, H, W]` plane.
 #[allow(clippy::too_many_arguments)]
-pub fn crop_plane(
-    plane: &[f32],
-    c: usize,
-    width: usize,
-    height: usize,
-    x0: usize,
-    y0: usize,
-    w: usize,
-    h: usize,
-) -> Vec<f32> {
+pub fn crop_plane(plane: &[f32], c: usize, width: usize, height: usize, x0: usize, y0: usize, w: usize, h: usize) -> Vec<f32> {
     debug_assert!(x0 + w <= width && y0 + h <= height);
     let mut out = Vec::with_capacity(c * w * h);
     for ch in 0..c {
@@ -335,8 +306,12 @@ mod tests {
         for (i, b) in Buffer::ALL.iter().enumerate() {
             let plane: Vec<f32> = (0..b.channels() * 15)
                 .map(|k| {
-                    (k as f32 * 0.37 + i as f32).sin().abs()
-                        * if b.is_radiance() { 10.0 } else { 1.0 }
+                    let v = (k as f32 * 0.37 + i as f32).sin();
+                    match b {
+                        Buffer::Normal => v,
+                        _ if b.is_radiance() => v.abs() * 10.0,
+                        _ => v.abs(),
+                    }
                 })
                 .collect();
             f.buffers.insert(*b, plane);

@@ -1,10 +1,10 @@
 //! Inference on whole frames: one fixed sequence (pad to a multiple of 4 by edge replication ->
 //! network -> crop), optionally in overlapping tiles so memory stays bounded on large frames.
 
-use crate::batch::{frames_to_batch, pad_frame, to_vec};
+use crate::batch::{to_inputs, to_vec, Render};
 use crate::config::UserDecomposition;
-use crate::frame::{crop_plane, Frame};
-use crate::model::Model;
+use crate::frame::crop_plane;
+use crate::model::Denoiser;
 use anyhow::{bail, Result};
 use burn::prelude::*;
 
@@ -38,30 +38,24 @@ pub struct Tiling {
 /// Denoise a frame of any size >= 1x1. With `tiling`, frames larger than a tile are cut into
 /// overlapping tiles whose centres are stitched together.
 pub fn denoise_frame(
-    model: &Model,
-    frame: &Frame,
+    model: &Denoiser,
+    render: &Render,
     user: UserDecomposition,
     device: &Device,
     tiling: Option<Tiling>,
 ) -> Result<Denoised> {
+    let frame = &render.frame;
     match tiling {
-        Some(t) if frame.width > t.tile || frame.height > t.tile => {
-            denoise_tiled(model, frame, user, device, t)
-        }
-        _ => denoise_whole(model, frame, user, device),
+        Some(t) if frame.width > t.tile || frame.height > t.tile => denoise_tiled(model, render, user, device, t),
+        _ => denoise_whole(model, render, user, device),
     }
 }
 
-fn denoise_whole(
-    model: &Model,
-    frame: &Frame,
-    user: UserDecomposition,
-    device: &Device,
-) -> Result<Denoised> {
-    let padded = pad_frame(frame, SIZE_MULTIPLE);
-    let batch = frames_to_batch(&[&padded], user, device)?;
-    let out = model.forward(&batch);
-    let (pw, ph, w, h) = (padded.width, padded.height, frame.width, frame.height);
+fn denoise_whole(model: &Denoiser, render: &Render, user: UserDecomposition, device: &Device) -> Result<Denoised> {
+    let padded = render.pad(SIZE_MULTIPLE);
+    let inputs = to_inputs(&[&padded], user, model.is_sample_based(), device)?;
+    let out = model.forward(&inputs);
+    let (pw, ph, w, h) = (padded.frame.width, padded.frame.height, render.frame.width, render.frame.height);
     let crop = |t: Tensor<4>| crop_plane(&to_vec(t), 3, pw, ph, 0, 0, w, h);
     Ok(Denoised {
         width: w,
@@ -79,13 +73,7 @@ fn denoise_whole(
     })
 }
 
-fn denoise_tiled(
-    model: &Model,
-    frame: &Frame,
-    user: UserDecomposition,
-    device: &Device,
-    t: Tiling,
-) -> Result<Denoised> {
+fn denoise_tiled(model: &Denoiser, render: &Render, user: UserDecomposition, device: &Device, t: Tiling) -> Result<Denoised> {
     if t.tile % SIZE_MULTIPLE != 0 || t.overlap % SIZE_MULTIPLE != 0 || t.tile <= 2 * t.overlap {
         bail!(
             "tile {} and overlap {}: both must be multiples of 4 and tile > 2 * overlap",
@@ -93,17 +81,14 @@ fn denoise_tiled(
             t.overlap
         );
     }
-    let (w, h) = (frame.width, frame.height);
+    let (w, h) = (render.frame.width, render.frame.height);
     let core = t.tile - 2 * t.overlap;
     let mut out: Option<Denoised> = None;
     for cy in (0..h).step_by(core) {
         for cx in (0..w).step_by(core) {
             let (x0, y0) = (cx.saturating_sub(t.overlap), cy.saturating_sub(t.overlap));
-            let (x1, y1) = (
-                (cx + core + t.overlap).min(w),
-                (cy + core + t.overlap).min(h),
-            );
-            let tile = denoise_whole(model, &frame.crop(x0, y0, x1 - x0, y1 - y0), user, device)?;
+            let (x1, y1) = ((cx + core + t.overlap).min(w), (cy + core + t.overlap).min(h));
+            let tile = denoise_whole(model, &render.crop(x0, y0, x1 - x0, y1 - y0), user, device)?;
             let acc = out.get_or_insert_with(|| Denoised {
                 width: w,
                 height: h,
@@ -124,8 +109,7 @@ fn denoise_tiled(
                 for c in 0..3 {
                     for y in cy..ey {
                         for x in cx..ex {
-                            dst[c * w * h + y * w + x] =
-                                src[c * tw * th + (y - y0) * tw + (x - x0)];
+                            dst[c * w * h + y * w + x] = src[c * tw * th + (y - y0) * tw + (x - x0)];
                         }
                     }
                 }

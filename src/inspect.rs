@@ -38,8 +38,7 @@ pub fn inspect_file(path: &Path) -> Result<String> {
         "channel", "min", "max", "mean", "NaN", "Inf"
     )?;
     for (name, v) in &exr.channels {
-        let (mut min, mut max, mut sum, mut n, mut nan, mut inf) =
-            (f32::INFINITY, f32::NEG_INFINITY, 0f64, 0usize, 0, 0);
+        let (mut min, mut max, mut sum, mut n, mut nan, mut inf) = (f32::INFINITY, f32::NEG_INFINITY, 0f64, 0usize, 0, 0);
         for &x in v {
             if x.is_nan() {
                 nan += 1;
@@ -53,18 +52,11 @@ pub fn inspect_file(path: &Path) -> Result<String> {
             }
         }
         let mean = if n > 0 { sum / n as f64 } else { f64::NAN };
-        writeln!(
-            out,
-            "{name:<16} {min:>12.5} {max:>12.5} {mean:>12.5} {nan:>8} {inf:>8}"
-        )?;
+        writeln!(out, "{name:<16} {min:>12.5} {max:>12.5} {mean:>12.5} {nan:>8} {inf:>8}")?;
     }
     let present: Vec<&str> = Buffer::ALL
         .iter()
-        .filter(|b| {
-            b.channel_names()
-                .iter()
-                .all(|c| exr.channels.contains_key(*c))
-        })
+        .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
         .map(|b| b.name())
         .collect();
     writeln!(
@@ -98,18 +90,10 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
     let mut spp: Vec<u32> = split.scenes.iter().flat_map(|s| s.spp_levels()).collect();
     spp.sort();
     spp.dedup();
-    let mut seeds: Vec<u32> = split
-        .scenes
-        .iter()
-        .flat_map(|s| s.noisy.iter().map(|n| n.seed))
-        .collect();
+    let mut seeds: Vec<u32> = split.scenes.iter().flat_map(|s| s.noisy.iter().map(|n| n.seed)).collect();
     seeds.sort();
     seeds.dedup();
-    let with_samples = split
-        .scenes
-        .iter()
-        .filter(|s| s.noisy.iter().any(|n| n.samples.is_some()))
-        .count();
+    let with_samples = split.scenes.iter().filter(|s| s.noisy.iter().any(|n| n.samples.is_some())).count();
     writeln!(
         out,
         "split {}: {} scenes; spp levels {:?}; seeds {:?}; per-sample files in {} scenes",
@@ -129,11 +113,7 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
             let exr = read_exr(file)?;
             let present: Vec<&str> = Buffer::ALL
                 .iter()
-                .filter(|b| {
-                    b.channel_names()
-                        .iter()
-                        .all(|c| exr.channels.contains_key(*c))
-                })
+                .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
                 .map(|b| b.name())
                 .collect();
             writeln!(

@@ -51,11 +51,7 @@ pub fn psnr(d: &[f32], r: &[f32]) -> f64 {
 /// Mean absolute error: mean of `|d - r|`.
 pub fn l1(d: &[f32], r: &[f32]) -> f64 {
     assert_eq!(d.len(), r.len());
-    d.iter()
-        .zip(r)
-        .map(|(&d, &r)| (d - r).abs() as f64)
-        .sum::<f64>()
-        / d.len().max(1) as f64
+    d.iter().zip(r).map(|(&d, &r)| (d - r).abs() as f64).sum::<f64>() / d.len().max(1) as f64
 }
 
 #[cfg(test)]

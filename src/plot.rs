@@ -78,14 +78,7 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool) -> Result<()> {
             .filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite())
             .collect();
         for pair in valid.windows(2) {
-            line(
-                &mut img,
-                px(pair[0].0),
-                py(pair[0].1),
-                px(pair[1].0),
-                py(pair[1].1),
-                s.color,
-            );
+            line(&mut img, px(pair[0].0), py(pair[0].1), px(pair[1].0), py(pair[1].1), s.color);
         }
         for &(x, y) in &valid {
             for dy in 0..3 {
@@ -111,10 +104,6 @@ fn line(img: &mut Rgb8, x0: f64, y0: f64, x1: f64, y1: f64, c: [u8; 3]) {
     let n = ((x1 - x0).abs().max((y1 - y0).abs()) as usize).max(1);
     for i in 0..=n {
         let t = i as f64 / n as f64;
-        img.set(
-            (x0 + (x1 - x0) * t) as usize,
-            (y0 + (y1 - y0) * t) as usize,
-            c,
-        );
+        img.set((x0 + (x1 - x0) * t) as usize, (y0 + (y1 - y0) * t) as usize, c);
     }
 }

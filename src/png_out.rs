@@ -26,17 +26,10 @@ impl Rgb8 {
         let mut data = Vec::with_capacity(3 * hw);
         for i in 0..hw {
             for c in 0..3 {
-                data.push(
-                    (crate::metrics::tonemap(plane[c * hw + i]).clamp(0.0, 1.0) * 255.0 + 0.5)
-                        as u8,
-                );
+                data.push((crate::metrics::tonemap(plane[c * hw + i]).clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
             }
         }
-        Rgb8 {
-            width,
-            height,
-            data,
-        }
+        Rgb8 { width, height, data }
     }
 
     pub fn set(&mut self, x: usize, y: usize, c: [u8; 3]) {
@@ -51,11 +44,7 @@ impl Rgb8 {
         for y in 0..other.height {
             for x in 0..other.width {
                 let i = 3 * (y * other.width + x);
-                self.set(
-                    x0 + x,
-                    y0 + y,
-                    [other.data[i], other.data[i + 1], other.data[i + 2]],
-                );
+                self.set(x0 + x, y0 + y, [other.data[i], other.data[i + 1], other.data[i + 2]]);
             }
         }
     }
@@ -75,24 +64,16 @@ impl Rgb8 {
     pub fn save(&self, path: &Path) -> Result<()> {
         if let Some(dir) = path.parent() {
             if !dir.as_os_str().is_empty() {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
             }
         }
         let tmp = path.with_extension("png.tmp");
         {
-            let file = std::fs::File::create(&tmp)
-                .with_context(|| format!("creating {}", tmp.display()))?;
-            let mut enc = png::Encoder::new(
-                std::io::BufWriter::new(file),
-                self.width as u32,
-                self.height as u32,
-            );
+            let file = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+            let mut enc = png::Encoder::new(std::io::BufWriter::new(file), self.width as u32, self.height as u32);
             enc.set_color(png::ColorType::Rgb);
             enc.set_depth(png::BitDepth::Eight);
-            let mut w = enc
-                .write_header()
-                .with_context(|| format!("writing {}", tmp.display()))?;
+            let mut w = enc.write_header().with_context(|| format!("writing {}", tmp.display()))?;
             w.write_image_data(&self.data)
                 .with_context(|| format!("writing {}", tmp.display()))?;
         }

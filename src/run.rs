@@ -1,7 +1,7 @@
 //! Opening a run folder for inference: its own config and the chosen checkpoint, nothing else.
 
 use crate::config::Config;
-use crate::model::Model;
+use crate::model::Denoiser;
 use anyhow::{bail, Result};
 use burn::module::Module;
 use burn::prelude::*;
@@ -19,7 +19,7 @@ pub enum Checkpoint {
 pub struct TrainedRun {
     pub dir: PathBuf,
     pub config: Config,
-    pub model: Model,
+    pub model: Denoiser,
     /// The method's name in tables.
     pub name: String,
 }
@@ -48,11 +48,9 @@ impl TrainedRun {
                 weights.display()
             );
         }
-        let model = Model::new(&config.model, device)?
+        let model = Denoiser::new(&config.model, device)?
             .try_load_file(&weights)
-            .map_err(|e| {
-                anyhow::anyhow!("{}: cannot load the weights: {e:?}", weights.display())
-            })?;
+            .map_err(|e| anyhow::anyhow!("{}: cannot load the weights: {e:?}", weights.display()))?;
         let name = config.method_name();
         Ok(TrainedRun {
             dir: dir.to_path_buf(),

@@ -9,20 +9,13 @@ use std::path::Path;
 /// with channels R,G,B / X,Y,Z / Z), with the exr crate directly, not through decompdn.
 fn write_foreign_exr(path: &Path, w: usize, h: usize) {
     use exr::prelude::*;
-    let ch = |name: &str, f: &dyn Fn(usize) -> f32| {
-        AnyChannel::new(name, FlatSamples::F32((0..w * h).map(f).collect()))
-    };
+    let ch = |name: &str, f: &dyn Fn(usize) -> f32| AnyChannel::new(name, FlatSamples::F32((0..w * h).map(f).collect()));
     let layer = |name: Option<&str>, chans: SmallVec<[AnyChannel<FlatSamples>; 4]>| {
         let attrs = match name {
             Some(n) => LayerAttributes::named(n),
             None => LayerAttributes::default(),
         };
-        Layer::new(
-            (w, h),
-            attrs,
-            Encoding::FAST_LOSSLESS,
-            AnyChannels::sort(chans),
-        )
+        Layer::new((w, h), attrs, Encoding::FAST_LOSSLESS, AnyChannels::sort(chans))
     };
     let layers = vec![
         layer(
@@ -35,32 +28,18 @@ fn write_foreign_exr(path: &Path, w: usize, h: usize) {
         ),
         layer(
             Some("albedo"),
-            SmallVec::from_vec(vec![
-                ch("R", &|_| 0.2),
-                ch("G", &|_| 0.3),
-                ch("B", &|_| 1.5),
-            ]),
+            SmallVec::from_vec(vec![ch("R", &|_| 0.2), ch("G", &|_| 0.3), ch("B", &|_| 1.5)]),
         ),
         layer(
             Some("normal"),
-            SmallVec::from_vec(vec![
-                ch("X", &|_| 0.0),
-                ch("Y", &|_| 1.0),
-                ch("Z", &|_| -0.5),
-            ]),
+            SmallVec::from_vec(vec![ch("X", &|_| 0.0), ch("Y", &|_| 1.0), ch("Z", &|_| -0.5)]),
         ),
-        layer(
-            Some("depth"),
-            SmallVec::from_vec(vec![ch("Z", &|i| 2.0 + i as f32)]),
-        ),
+        layer(Some("depth"), SmallVec::from_vec(vec![ch("Z", &|i| 2.0 + i as f32)])),
     ];
-    Image::from_layers(
-        ImageAttributes::new(IntegerBounds::from_dimensions((w, h))),
-        layers,
-    )
-    .write()
-    .to_file(path)
-    .unwrap();
+    Image::from_layers(ImageAttributes::new(IntegerBounds::from_dimensions((w, h))), layers)
+        .write()
+        .to_file(path)
+        .unwrap();
 }
 
 #[test]
@@ -121,8 +100,7 @@ fn oidn_style_file_set() {
         let (ok, out, err) = run(&["inspect", d.join(f).to_str().unwrap()]);
         assert!(ok && out.contains("4x4"), "{err}");
     }
-    let (frame, report) =
-        decompdn::frame::Frame::load_separate(&d.join("view.hdr.exr"), None, None, None).unwrap();
+    let (frame, report) = decompdn::frame::Frame::load_separate(&d.join("view.hdr.exr"), None, None, None).unwrap();
     assert!(report.normal_decoded);
     assert_eq!(frame.get(Buffer::Albedo).unwrap()[0], 0.5);
     let n = frame.get(Buffer::Normal).unwrap();
@@ -198,13 +176,7 @@ fn walk(p: &Path) -> Vec<std::path::PathBuf> {
 
 #[test]
 fn config_prints_resolved_and_applies_set() {
-    let (ok, out, err) = run(&[
-        "config",
-        "--config",
-        "configs/cpu/ours-c4.toml",
-        "--set",
-        "train.steps=2",
-    ]);
+    let (ok, out, err) = run(&["config", "--config", "configs/cpu/ours-c4.toml", "--set", "train.steps=2"]);
     assert!(ok, "{err}");
     assert!(
         out.contains("steps = 2") && out.contains("method = \"ours\"") && out.contains("Ours-C4"),
@@ -223,38 +195,16 @@ fn bad_config_inputs() {
     );
     let wrong = d.join("wrong.toml");
     std::fs::write(&wrong, "[train]\nsteps = \"many\"\n").unwrap();
+    assert_fails(&["config", "--config", wrong.to_str().unwrap()], &["wrong.toml", "steps"]);
     assert_fails(
-        &["config", "--config", wrong.to_str().unwrap()],
-        &["wrong.toml", "steps"],
-    );
-    assert_fails(
-        &[
-            "config",
-            "--config",
-            "configs/cpu/ours-c4.toml",
-            "--set",
-            "train.stepz=3",
-        ],
+        &["config", "--config", "configs/cpu/ours-c4.toml", "--set", "train.stepz=3"],
         &["stepz"],
     );
     assert_fails(
-        &[
-            "config",
-            "--config",
-            "configs/cpu/ours-c4.toml",
-            "--set",
-            "model.method=\"unet\"",
-        ],
+        &["config", "--config", "configs/cpu/ours-c4.toml", "--set", "model.method=\"unet\""],
         &["kpal", "ours"],
     );
-    assert_fails(
-        &[
-            "config",
-            "--config",
-            d.join("missing.toml").to_str().unwrap(),
-        ],
-        &["missing.toml"],
-    );
+    assert_fails(&["config", "--config", d.join("missing.toml").to_str().unwrap()], &["missing.toml"]);
 }
 
 #[test]
@@ -262,10 +212,7 @@ fn bad_exr_inputs() {
     let d = scratch("badexr");
     let not_exr = d.join("notes.exr");
     std::fs::write(&not_exr, b"this is not an image").unwrap();
-    assert_fails(
-        &["inspect", not_exr.to_str().unwrap()],
-        &["notes.exr", "not a readable OpenEXR"],
-    );
+    assert_fails(&["inspect", not_exr.to_str().unwrap()], &["notes.exr", "not a readable OpenEXR"]);
     // Truncated: the first half of a real file.
     let real = tiny_dataset().join("train/000_objects/ref.exr");
     let bytes = std::fs::read(&real).unwrap();
@@ -283,11 +230,7 @@ fn bad_exr_inputs() {
         &only,
         2,
         2,
-        &[
-            ("albedo.R".into(), &a),
-            ("albedo.G".into(), &a),
-            ("albedo.B".into(), &a),
-        ],
+        &[("albedo.R".into(), &a), ("albedo.G".into(), &a), ("albedo.B".into(), &a)],
     )
     .unwrap();
     let e = format!("{:#}", decompdn::frame::Frame::load(&only).unwrap_err());
@@ -300,16 +243,10 @@ fn bad_exr_inputs() {
 #[test]
 fn bad_dataset_inputs() {
     let d = scratch("badds");
-    assert_fails(
-        &["inspect", d.join("nowhere").to_str().unwrap()],
-        &["nowhere"],
-    );
+    assert_fails(&["inspect", d.join("nowhere").to_str().unwrap()], &["nowhere"]);
     // An empty split.
     std::fs::create_dir_all(d.join("empty/train")).unwrap();
-    assert_fails(
-        &["inspect", d.join("empty").to_str().unwrap()],
-        &["train", "empty"],
-    );
+    assert_fails(&["inspect", d.join("empty").to_str().unwrap()], &["train", "empty"]);
     // Training on a dataset folder that does not exist.
     assert_fails(
         &[

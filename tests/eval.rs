@@ -109,16 +109,7 @@ fn eval_gives_every_row_and_column_and_json() {
     assert_eq!(v["spp"], serde_json::json!([2, 8]));
     assert_eq!(v["summary"].as_array().unwrap().len(), 4 * 2);
     assert_eq!(v["records"].as_array().unwrap().len(), 4 * 2 * 2); // methods x spp x scenes
-    for k in [
-        "method",
-        "scene",
-        "spp",
-        "seed",
-        "smape",
-        "relmse",
-        "psnr",
-        "degenerate",
-    ] {
+    for k in ["method", "scene", "spp", "seed", "smape", "relmse", "psnr", "degenerate"] {
         assert!(v["records"][0].get(k).is_some(), "record field {k}");
     }
     for k in [
@@ -142,10 +133,7 @@ fn eval_gives_every_row_and_column_and_json() {
     let scene = test.join("001_objects");
     let (n, _) = decompdn::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
     let (r, _) = decompdn::frame::Frame::load(&scene.join("ref.exr")).unwrap();
-    assert!(
-        (rec["smape"].as_f64().unwrap() - decompdn::metrics::smape(n.color(), r.color())).abs()
-            < 1e-9
-    );
+    assert!((rec["smape"].as_f64().unwrap() - decompdn::metrics::smape(n.color(), r.color())).abs() < 1e-9);
     let csv = run(&[
         "eval",
         "--data",
@@ -166,13 +154,7 @@ fn eval_and_denoise_bad_inputs() {
     let (a, _) = runs();
     let d = scratch("eval-bad");
     assert_fails(
-        &[
-            "eval",
-            "--data",
-            d.join("nothing").to_str().unwrap(),
-            "--run",
-            a.to_str().unwrap(),
-        ],
+        &["eval", "--data", d.join("nothing").to_str().unwrap(), "--run", a.to_str().unwrap()],
         &["nothing", "no such folder"],
     );
     assert_fails(
@@ -200,13 +182,7 @@ fn eval_and_denoise_bad_inputs() {
     // A colour-only input lacks the features the model needs.
     let col = d.join("colour_only.exr");
     let c = vec![1.0f32; 16];
-    decompdn::exr_io::write_exr(
-        &col,
-        4,
-        4,
-        &[("R".into(), &c), ("G".into(), &c), ("B".into(), &c)],
-    )
-    .unwrap();
+    decompdn::exr_io::write_exr(&col, 4, 4, &[("R".into(), &c), ("G".into(), &c), ("B".into(), &c)]).unwrap();
     assert_fails(
         &[
             "denoise",
@@ -255,10 +231,7 @@ fn denoise_writes_image_components_and_preview() {
         d.join("p.png").to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    assert!(
-        stdout.contains("peak memory") && stdout.contains("16x16"),
-        "{stdout}"
-    );
+    assert!(stdout.contains("peak memory") && stdout.contains("16x16"), "{stdout}");
     let (f, _) = decompdn::frame::Frame::load(&out).unwrap();
     assert_eq!((f.width, f.height), (16, 16));
     for leaf in 0..2 {
@@ -290,27 +263,17 @@ fn tiled_equals_untiled() {
         kernel_size: 3,
         ..Default::default()
     };
-    let model = decompdn::model::Model::new(&cfg, &dev).unwrap();
+    let model = decompdn::model::Denoiser::new(&cfg, &dev).unwrap();
     let (w, h) = (150, 98);
     let mut f = decompdn::frame::Frame::new(w, h);
     let mut rng = decompdn::render::math::Rng::new(5);
     for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
-        f.buffers
-            .insert(b, (0..b.channels() * w * h).map(|_| rng.f32()).collect());
+        f.buffers.insert(b, (0..b.channels() * w * h).map(|_| rng.f32()).collect());
     }
+    let f = decompdn::batch::Render::pixels_only(f);
     let whole = denoise_frame(&model, &f, UserDecomposition::None, &dev, None).unwrap();
     // The KPAL-C receptive field is < 64 px: an overlap of 64 makes tiles exact.
-    let tiled = denoise_frame(
-        &model,
-        &f,
-        UserDecomposition::None,
-        &dev,
-        Some(Tiling {
-            tile: 136,
-            overlap: 64,
-        }),
-    )
-    .unwrap();
+    let tiled = denoise_frame(&model, &f, UserDecomposition::None, &dev, Some(Tiling { tile: 136, overlap: 64 })).unwrap();
     let diff = whole
         .image
         .iter()
@@ -320,17 +283,7 @@ fn tiled_equals_untiled() {
     eprintln!("tiled diff {diff}");
     assert!(diff < 1e-5, "tiled differs from whole by {diff}");
     // With too little context the seams show: the comparison above can fail.
-    let seamy = denoise_frame(
-        &model,
-        &f,
-        UserDecomposition::None,
-        &dev,
-        Some(Tiling {
-            tile: 40,
-            overlap: 4,
-        }),
-    )
-    .unwrap();
+    let seamy = denoise_frame(&model, &f, UserDecomposition::None, &dev, Some(Tiling { tile: 40, overlap: 4 })).unwrap();
     let diff = whole
         .image
         .iter()
@@ -343,3 +296,80 @@ fn tiled_equals_untiled() {
 
 #[allow(dead_code)]
 fn unused(_: &Path) {}
+
+#[test]
+fn sample_based_run_evaluates_and_denoises() {
+    let d = scratch("sld-eval");
+    let run_dir = d.join("sld");
+    let (ok, _, err) = run(&[
+        "train",
+        "--config",
+        "configs/cpu/sld-c2-original.toml",
+        "--data",
+        tiny_dataset().to_str().unwrap(),
+        "--out",
+        run_dir.to_str().unwrap(),
+        "--set",
+        "train.steps=2",
+        "--set",
+        "train.patch_size=16",
+        "--set",
+        "data.spp=[4]",
+        "--set",
+        "data.val_spp=4",
+        "--set",
+        "train.validate_every=2",
+    ]);
+    assert!(ok, "{err}");
+    let test = tiny_dataset().join("test");
+    let (ok, table, err) = run(&[
+        "eval",
+        "--data",
+        test.to_str().unwrap(),
+        "--run",
+        run_dir.to_str().unwrap(),
+        "--spp",
+        "4",
+        "--seeds",
+        "2",
+    ]);
+    assert!(ok, "{err}");
+    assert!(table.lines().any(|l| l.starts_with("S-LD-C2 (original)")), "{table}");
+    // At a level without per-sample files the error says what is missing.
+    assert_fails(
+        &[
+            "eval",
+            "--data",
+            test.to_str().unwrap(),
+            "--run",
+            run_dir.to_str().unwrap(),
+            "--spp",
+            "2",
+        ],
+        &["per-sample file", "spp0002_seed00.samples.exr"],
+    );
+    let input = test.join("001_objects/spp0004_seed00.exr");
+    let (ok, out, err) = run(&[
+        "denoise",
+        "--run",
+        run_dir.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        d.join("o.exr").to_str().unwrap(),
+    ]);
+    assert!(ok && out.contains("16x16"), "{err}");
+    let no_samples = test.join("001_objects/spp0002_seed00.exr");
+    assert_fails(
+        &[
+            "denoise",
+            "--run",
+            run_dir.to_str().unwrap(),
+            "--input",
+            no_samples.to_str().unwrap(),
+            "--output",
+            d.join("o.exr").to_str().unwrap(),
+        ],
+        &["--samples"],
+    );
+}

@@ -28,7 +28,7 @@ fn cpu_configs() -> Vec<PathBuf> {
 fn every_cpu_config_trains_two_steps() {
     let d = scratch("every");
     let configs = cpu_configs();
-    assert!(configs.len() >= 7, "{configs:?}");
+    assert!(configs.len() >= 14, "{configs:?}");
     for c in configs {
         let out = d.join(c.file_stem().unwrap());
         let mut args = vec![
@@ -45,17 +45,14 @@ fn every_cpu_config_trains_two_steps() {
         for t in TINY {
             args.extend(["--set", t]);
         }
-        // 8 spp configs train on data.spp = [8], which the tiny set has.
+        // Sample-based configs need per-sample files: the tiny set has them at 4 spp.
+        if c.file_stem().unwrap().to_string_lossy().starts_with("sld") {
+            args.extend(["--set", "data.spp=[4]"]);
+        }
         let (ok, stdout, err) = run(&args);
         assert!(ok, "{}: {err}", c.display());
         assert!(stdout.contains("2 steps"), "{stdout}");
-        for f in [
-            "config.toml",
-            "last.json",
-            "best/model.bpk",
-            "log.csv",
-            "loss.png",
-        ] {
+        for f in ["config.toml", "last.json", "best/model.bpk", "log.csv", "loss.png"] {
             assert!(out.join(f).exists(), "{}: no {f}", c.display());
         }
         let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
@@ -88,24 +85,15 @@ fn args(cfg: Config, out: &Path, resume: bool, until: Option<usize>) -> TrainArg
 fn weights(run: &Path) -> Vec<f32> {
     struct Collect(Vec<f32>);
     impl burn::module::ModuleVisitor for Collect {
-        fn visit_float<const D: usize>(
-            &mut self,
-            p: &burn::module::Param<burn::prelude::Tensor<D>>,
-        ) {
-            self.0.extend(
-                p.val()
-                    .into_data()
-                    .convert::<f32>()
-                    .try_into_vec::<f32>()
-                    .unwrap(),
-            );
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<burn::prelude::Tensor<D>>) {
+            self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
         }
     }
     use burn::module::Module;
     let state = read_state(&run.join("last.json")).unwrap();
     let cfg = Config::load(&run.join("config.toml"), &[]).unwrap();
     let dev = decompdn::backend::cpu();
-    let m = decompdn::model::Model::new(&cfg.model, &dev)
+    let m = decompdn::model::Denoiser::new(&cfg.model, &dev)
         .unwrap()
         .try_load_file(run.join(&state.dir).join("model.bpk"))
         .unwrap();
@@ -122,19 +110,13 @@ fn resume_is_exact() {
     let r = train(args(tiny_config(n), &d.join("halves"), false, Some(n / 2))).unwrap();
     assert_eq!(r.steps, n / 2);
     // A second run in the same folder without --resume is refused.
-    let e = train(args(tiny_config(n), &d.join("halves"), false, None))
-        .err()
-        .expect("refused");
+    let e = train(args(tiny_config(n), &d.join("halves"), false, None)).err().expect("refused");
     assert!(format!("{e:#}").contains("--resume"));
     let r = train(args(tiny_config(n), &d.join("halves"), true, None)).unwrap();
     assert_eq!(r.steps, n);
     let (a, b) = (weights(&d.join("whole")), weights(&d.join("halves")));
     assert_eq!(a.len(), b.len());
-    let max = a
-        .iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0f32, f32::max);
+    let max = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
     assert!(max < 1e-6, "weights differ by {max}");
     // The logs agree too (same steps, same losses).
     let la = std::fs::read_to_string(d.join("whole/log.csv")).unwrap();
@@ -170,16 +152,9 @@ fn sigkill_then_resume() {
     .map(|s| s.to_string())
     .collect();
     for t in TINY {
-        args.extend([
-            "--set".to_string(),
-            t.replace("validate_every=1", "validate_every=5"),
-        ]);
+        args.extend(["--set".to_string(), t.replace("validate_every=1", "validate_every=5")]);
     }
-    let mut child = bin()
-        .args(&args)
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = bin().args(&args).stderr(std::process::Stdio::null()).spawn().unwrap();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
     // Wait for a few checkpoints, then kill at an arbitrary moment.
     while std::time::Instant::now() < deadline {

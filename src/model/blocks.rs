@@ -23,9 +23,7 @@ pub fn conv1(cin: usize, cout: usize, device: &Device) -> Conv2d {
 
 /// 2x2 stride-2 convolution (the U-Net's down-sampling).
 pub fn down2(cin: usize, cout: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [2, 2])
-        .with_stride([2, 2])
-        .init(device)
+    Conv2dConfig::new([cin, cout], [2, 2]).with_stride([2, 2]).init(device)
 }
 
 /// Nearest-neighbour 2x up-sampling. `[B, C, H, W] -> [B, C, 2H, 2W]`
@@ -117,20 +115,10 @@ impl UNet {
     pub fn forward(&self, x: Tensor<4>) -> UNetOut {
         let e0 = self.enc0.forward(x); // [B, w, H, W]
         let e1 = self.enc1.forward(relu(self.down0.forward(e0.clone()))); // [B, 2w, H/2, W/2]
-        let quarter = self
-            .bottleneck
-            .forward(relu(self.down1.forward(e1.clone()))); // [B, 4w, H/4, W/4]
-        let half = self
-            .dec1
-            .forward(Tensor::cat(vec![up2(quarter.clone()), e1], 1)); // [B, 2w, H/2, W/2]
-        let full = self
-            .dec0
-            .forward(Tensor::cat(vec![up2(half.clone()), e0], 1)); // [B, w, H, W]
-        UNetOut {
-            full,
-            half,
-            quarter,
-        }
+        let quarter = self.bottleneck.forward(relu(self.down1.forward(e1.clone()))); // [B, 4w, H/4, W/4]
+        let half = self.dec1.forward(Tensor::cat(vec![up2(quarter.clone()), e1], 1)); // [B, 2w, H/2, W/2]
+        let full = self.dec0.forward(Tensor::cat(vec![up2(half.clone()), e0], 1)); // [B, w, H, W]
+        UNetOut { full, half, quarter }
     }
 }
 

@@ -36,10 +36,7 @@ impl DecompositionModule {
 
     /// `color [B, 3, H, W]` (linear), `features [B, w, H, W]` -> Split.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> Split {
-        let u = self
-            .unet
-            .forward(Tensor::cat(vec![color.clone().log1p(), features], 1))
-            .full; // [B, w, H, W]
+        let u = self.unet.forward(Tensor::cat(vec![color.clone().log1p(), features], 1)).full; // [B, w, H, W]
         let mask = sigmoid(self.mask_head.forward(u.clone()));
         let left_c = mask.clone() * color.clone();
         let right_c = color - left_c.clone();

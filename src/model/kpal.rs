@@ -31,22 +31,12 @@ pub struct KpalOut {
 
 impl KpalDenoiser {
     /// `features`: channels of the component feature maps; `width`: U-Net base width.
-    pub fn new(
-        features: usize,
-        width: usize,
-        kernel_size: usize,
-        scales: usize,
-        device: &Device,
-    ) -> Self {
+    pub fn new(features: usize, width: usize, kernel_size: usize, scales: usize, device: &Device) -> Self {
         let ch = [width, 2 * width, 4 * width];
         KpalDenoiser {
             backbone: UNet::new(3 + features, width, device),
-            kernel_heads: (0..scales)
-                .map(|s| conv1(ch[s], kernel_size * kernel_size, device))
-                .collect(),
-            alpha_heads: (0..scales.saturating_sub(1))
-                .map(|s| conv1(ch[s], 1, device))
-                .collect(),
+            kernel_heads: (0..scales).map(|s| conv1(ch[s], kernel_size * kernel_size, device)).collect(),
+            alpha_heads: (0..scales.saturating_sub(1)).map(|s| conv1(ch[s], 1, device)).collect(),
             kernel_size,
         }
     }
@@ -78,10 +68,6 @@ impl KpalDenoiser {
             .map(|(s, h)| sigmoid(h.forward(feats[s].clone())))
             .collect();
         let output = combine_scales(filtered, alphas.clone());
-        KpalOut {
-            output,
-            kernels,
-            alphas,
-        }
+        KpalOut { output, kernels, alphas }
     }
 }

@@ -6,6 +6,7 @@ pub mod decomposition;
 pub mod kernels;
 pub mod kpal;
 pub mod penalty;
+pub mod sld;
 pub mod tree;
 
 use crate::config::{MethodKind, ModelConfig, UserDecomposition};
@@ -70,13 +71,11 @@ impl Model {
         let modules = match cfg.method {
             MethodKind::Kpal => 0,
             MethodKind::Ours => cfg.components - 1,
-            MethodKind::Sld => bail!("S-LD is not a pixel model"),
+            MethodKind::Sld => bail!("S-LD is not a pixel model: build it with Denoiser::new"),
         };
         Ok(Model {
             encoder: FeatureEncoder::new(w, device),
-            decomposers: (0..modules)
-                .map(|_| DecompositionModule::new(w, device))
-                .collect(),
+            decomposers: (0..modules).map(|_| DecompositionModule::new(w, device)).collect(),
             denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
             method: cfg.method,
             user: cfg.user_decomposition,
@@ -107,23 +106,12 @@ impl Model {
                 d.num_params(),
             ));
         }
-        v.push((
-            "shared KPAL denoiser".to_string(),
-            self.denoiser.num_params(),
-        ));
+        v.push(("shared KPAL denoiser".to_string(), self.denoiser.num_params()));
         v
     }
 
     fn encode(&self, color: &Tensor<4>, b: &PixelBatch) -> Tensor<4> {
-        let x = Tensor::cat(
-            vec![
-                color.clone().log1p(),
-                b.albedo.clone(),
-                b.normal.clone(),
-                b.depth.clone(),
-            ],
-            1,
-        );
+        let x = Tensor::cat(vec![color.clone().log1p(), b.albedo.clone(), b.normal.clone(), b.depth.clone()], 1);
         self.encoder.forward(x)
     }
 
@@ -131,15 +119,11 @@ impl Model {
     fn decompose(&self, b: &PixelBatch) -> Vec<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)> {
         match (self.method, &b.components) {
             (MethodKind::Kpal, None) => vec![(b.color.clone(), self.encode(&b.color, b), None)],
-            (MethodKind::Kpal, Some(cs)) => cs
-                .iter()
-                .map(|c| (c.clone(), self.encode(c, b), None))
-                .collect(),
+            (MethodKind::Kpal, Some(cs)) => cs.iter().map(|c| (c.clone(), self.encode(c, b), None)).collect(),
             _ => {
                 let t = self.topology();
                 // nodes[i] = (colour, features, effective mask) of heap node i.
-                let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> =
-                    vec![None; 2 * self.k];
+                let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> = vec![None; 2 * self.k];
                 nodes[1] = Some((b.color.clone(), self.encode(&b.color, b), None));
                 for i in t.internal() {
                     let (c, f, m_path) = nodes[i].take().expect("parents come first in heap order");
@@ -151,9 +135,7 @@ impl Model {
                     nodes[2 * i] = Some((split.left.0, split.left.1, Some(ml)));
                     nodes[2 * i + 1] = Some((split.right.0, split.right.1, Some(mr)));
                 }
-                t.leaves()
-                    .map(|i| nodes[i].take().expect("every leaf is filled"))
-                    .collect()
+                t.leaves().map(|i| nodes[i].take().expect("every leaf is filled")).collect()
             }
         }
     }
@@ -166,10 +148,7 @@ impl Model {
         // All components through the shared denoiser as one batch.
         let colors: Vec<Tensor<4>> = parts.iter().map(|p| p.0.clone()).collect();
         let feats: Vec<Tensor<4>> = parts.iter().map(|p| p.1.clone()).collect();
-        let denoised = self
-            .denoiser
-            .forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0))
-            .output; // [n*B, 3, H, W]
+        let denoised = self.denoiser.forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0)).output; // [n*B, 3, H, W]
         let mut image: Option<Tensor<4>> = None;
         let mut leaves = Vec::with_capacity(n);
         for (i, (noisy, _, mask)) in parts.into_iter().enumerate() {
@@ -178,11 +157,7 @@ impl Model {
                 Some(acc) => acc + d.clone(),
                 None => d.clone(),
             });
-            leaves.push(Leaf {
-                noisy,
-                mask,
-                denoised: d,
-            });
+            leaves.push(Leaf { noisy, mask, denoised: d });
         }
         Output {
             image: image.expect("at least one component"),
@@ -193,8 +168,57 @@ impl Model {
     /// The variance penalty of this output (zero tensor for methods without learned masks).
     pub fn penalty(&self, out: &Output) -> Option<Tensor<1>> {
         let masks: Vec<Tensor<4>> = out.leaves.iter().filter_map(|l| l.mask.clone()).collect();
-        (masks.len() == self.k && self.method == MethodKind::Ours)
-            .then(|| penalty::variance_penalty(&masks, &self.topology()))
+        (masks.len() == self.k && self.method == MethodKind::Ours).then(|| penalty::variance_penalty(&masks, &self.topology()))
+    }
+}
+
+/// Any method: a pixel model or the sample-based S-LD.
+#[derive(Module, Debug)]
+pub enum Denoiser {
+    Pixel(Model),
+    Sample(sld::SldModel),
+}
+
+/// The inputs of a [`Denoiser`].
+#[derive(Debug, Clone)]
+pub enum Inputs {
+    Pixel(PixelBatch),
+    Sample(sld::SampleBatch),
+}
+
+impl Denoiser {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
+        Ok(match cfg.method {
+            MethodKind::Sld => Denoiser::Sample(sld::SldModel::new(cfg, device)),
+            _ => Denoiser::Pixel(Model::new(cfg, device)?),
+        })
+    }
+
+    pub fn is_sample_based(&self) -> bool {
+        matches!(self, Denoiser::Sample(_))
+    }
+
+    /// Denoise. The inputs must match the model kind (pixel or per-sample).
+    pub fn forward(&self, x: &Inputs) -> Output {
+        match (self, x) {
+            (Denoiser::Pixel(m), Inputs::Pixel(b)) => m.forward(b),
+            (Denoiser::Sample(m), Inputs::Sample(b)) => m.forward(b),
+            _ => panic!("internal: inputs do not match the model kind"),
+        }
+    }
+
+    pub fn penalty(&self, out: &Output) -> Option<Tensor<1>> {
+        match self {
+            Denoiser::Pixel(m) => m.penalty(out),
+            Denoiser::Sample(_) => None,
+        }
+    }
+
+    pub fn parts(&self) -> Vec<(String, usize)> {
+        match self {
+            Denoiser::Pixel(m) => m.parts(),
+            Denoiser::Sample(m) => m.parts(),
+        }
     }
 }
 
@@ -217,3 +241,6 @@ pub fn l1_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
 
 #[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod sld_tests;

@@ -34,29 +34,13 @@ fn cfg(method: MethodKind, k: usize, user: UserDecomposition) -> ModelConfig {
 }
 
 fn batch(b: usize, h: usize, w: usize, dev: &Device, with_components: bool) -> PixelBatch {
-    let color = t4(
-        pseudo(b * 3 * h * w, 1).iter().map(|x| x * 4.0).collect(),
-        [b, 3, h, w],
-        dev,
-    );
+    let color = t4(pseudo(b * 3 * h * w, 1).iter().map(|x| x * 4.0).collect(), [b, 3, h, w], dev);
     let split = t4(pseudo(b * 3 * h * w, 9), [b, 3, h, w], dev);
     PixelBatch {
-        components: with_components.then(|| {
-            [
-                color.clone() * split.clone(),
-                color.clone() - color.clone() * split,
-            ]
-        }),
+        components: with_components.then(|| [color.clone() * split.clone(), color.clone() - color.clone() * split]),
         color,
         albedo: t4(pseudo(b * 3 * h * w, 2), [b, 3, h, w], dev),
-        normal: t4(
-            pseudo(b * 3 * h * w, 3)
-                .iter()
-                .map(|x| x * 2.0 - 1.0)
-                .collect(),
-            [b, 3, h, w],
-            dev,
-        ),
+        normal: t4(pseudo(b * 3 * h * w, 3).iter().map(|x| x * 2.0 - 1.0).collect(), [b, 3, h, w], dev),
         depth: t4(pseudo(b * h * w, 4), [b, 1, h, w], dev),
     }
 }
@@ -74,8 +58,7 @@ fn naive_apply(img: &[f32], wts: &[f32], c: usize, h: usize, w: usize, k: usize)
                         let t = ((dy + r) * k as i64 + (dx + r)) as usize;
                         let sy = (y + dy).clamp(0, h as i64 - 1) as usize;
                         let sx = (x + dx).clamp(0, w as i64 - 1) as usize;
-                        acc += wts[t * h * w + y as usize * w + x as usize]
-                            * img[ch * h * w + sy * w + sx];
+                        acc += wts[t * h * w + y as usize * w + x as usize] * img[ch * h * w + sy * w + sx];
                     }
                 }
                 out[ch * h * w + y as usize * w + x as usize] = acc;
@@ -118,10 +101,7 @@ fn delta_kernel_returns_input_and_softmax_kernels_sum_to_one() {
     assert!(got.iter().zip(&img).all(|(a, b)| (a - b).abs() < 1e-6));
     // The denoiser's kernels: softmax over taps sums to 1 at every pixel (tolerance 1e-5).
     let den = kpal::KpalDenoiser::new(4, 4, k, 3, &dev);
-    let out = den.forward(
-        t4(img, [1, 3, h, w], &dev),
-        t4(pseudo(4 * h * w, 6), [1, 4, h, w], &dev),
-    );
+    let out = den.forward(t4(img, [1, 3, h, w], &dev), t4(pseudo(4 * h * w, 6), [1, 4, h, w], &dev));
     assert_eq!(out.kernels.len(), 3);
     for kern in out.kernels {
         let sums = v(kern.sum_dim(1));
@@ -135,25 +115,13 @@ fn alpha_zero_gives_finest_scale() {
     let fine = t4(pseudo(3 * 8 * 8, 1), [1, 3, 8, 8], &dev);
     let mid = t4(pseudo(3 * 4 * 4, 2), [1, 3, 4, 4], &dev);
     let coarse = t4(pseudo(3 * 2 * 2, 3), [1, 3, 2, 2], &dev);
-    let zeros = vec![
-        Tensor::zeros([1, 1, 8, 8], &dev),
-        Tensor::zeros([1, 1, 4, 4], &dev),
-    ];
+    let zeros = vec![Tensor::zeros([1, 1, 8, 8], &dev), Tensor::zeros([1, 1, 4, 4], &dev)];
     let out = combine_scales(vec![fine.clone(), mid.clone(), coarse.clone()], zeros);
-    assert!(v(out)
-        .iter()
-        .zip(v(fine.clone()))
-        .all(|(a, b)| (a - b).abs() < 1e-6));
+    assert!(v(out).iter().zip(v(fine.clone())).all(|(a, b)| (a - b).abs() < 1e-6));
     // alpha = 1 swaps the low band: down(out) equals down(up(mid-level result)) = mid-level result.
-    let ones = vec![
-        Tensor::ones([1, 1, 8, 8], &dev),
-        Tensor::zeros([1, 1, 4, 4], &dev),
-    ];
+    let ones = vec![Tensor::ones([1, 1, 8, 8], &dev), Tensor::zeros([1, 1, 4, 4], &dev)];
     let out = combine_scales(vec![fine, mid.clone(), coarse], ones);
-    assert!(v(down_avg(out))
-        .iter()
-        .zip(v(mid))
-        .all(|(a, b)| (a - b).abs() < 1e-5));
+    assert!(v(down_avg(out)).iter().zip(v(mid)).all(|(a, b)| (a - b).abs() < 1e-5));
 }
 
 #[test]
@@ -173,24 +141,20 @@ fn shapes_for_every_k() {
             assert_eq!(l.denoised.dims(), [2, 3, 12, 8]);
         }
     }
-    let m = Model::new(
-        &cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular),
-        &dev,
-    )
-    .unwrap();
+    let m = Model::new(&cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular), &dev).unwrap();
     assert_eq!(m.forward(&batch(1, 8, 8, &dev, true)).leaves.len(), 2);
 }
 
 #[test]
 fn odd_sizes_are_padded_and_cropped() {
     let dev = cpu();
-    let m = Model::new(&cfg(MethodKind::Ours, 3, UserDecomposition::None), &dev).unwrap();
+    let m = Denoiser::new(&cfg(MethodKind::Ours, 3, UserDecomposition::None), &dev).unwrap();
     let mut f = crate::frame::Frame::new(13, 7);
     use crate::channels::Buffer;
     for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
         f.buffers.insert(b, pseudo(b.channels() * 13 * 7, 3));
     }
-    let out = crate::infer::denoise_frame(&m, &f, UserDecomposition::None, &dev, None).unwrap();
+    let out = crate::infer::denoise_frame(&m, &crate::batch::Render::pixels_only(f), UserDecomposition::None, &dev, None).unwrap();
     assert_eq!((out.width, out.height), (13, 7));
     assert_eq!(out.image.len(), 3 * 13 * 7);
     assert_eq!(out.leaves.len(), 3);
@@ -203,18 +167,8 @@ fn components_sum_to_input() {
         let m = Model::new(&cfg(MethodKind::Ours, k, UserDecomposition::None), &dev).unwrap();
         let b = batch(1, 8, 8, &dev, false);
         let out = m.forward(&b);
-        let sum = out
-            .leaves
-            .iter()
-            .map(|l| l.noisy.clone())
-            .reduce(|a, b| a + b)
-            .unwrap();
-        let masks = out
-            .leaves
-            .iter()
-            .map(|l| l.mask.clone().unwrap())
-            .reduce(|a, b| a + b)
-            .unwrap();
+        let sum = out.leaves.iter().map(|l| l.noisy.clone()).reduce(|a, b| a + b).unwrap();
+        let masks = out.leaves.iter().map(|l| l.mask.clone().unwrap()).reduce(|a, b| a + b).unwrap();
         assert!(
             v(sum)
                 .iter()
@@ -222,17 +176,11 @@ fn components_sum_to_input() {
                 .all(|(a, b)| (a - b).abs() < 1e-5 * (1.0 + b.abs())),
             "K={k}"
         );
-        assert!(
-            v(masks).iter().all(|s| (s - 1.0).abs() < 1e-5),
-            "K={k} masks sum to 1"
-        );
+        assert!(v(masks).iter().all(|s| (s - 1.0).abs() < 1e-5), "K={k} masks sum to 1");
         // Each leaf's noisy component is its effective mask times the colour.
         for l in &out.leaves {
             let want = l.mask.clone().unwrap() * b.color.clone();
-            assert!(v(l.noisy.clone())
-                .iter()
-                .zip(v(want))
-                .all(|(a, b)| (a - b).abs() < 1e-5));
+            assert!(v(l.noisy.clone()).iter().zip(v(want)).all(|(a, b)| (a - b).abs() < 1e-5));
         }
     }
 }
@@ -240,22 +188,11 @@ fn components_sum_to_input() {
 #[test]
 fn variance_penalty_by_hand() {
     let dev = cpu();
-    let px = |vals: [f32; 2]| {
-        t4(
-            vec![vals[0], vals[0], vals[0], vals[1], vals[1], vals[1]],
-            [1, 3, 1, 2],
-            &dev,
-        )
-    };
+    let px = |vals: [f32; 2]| t4(vec![vals[0], vals[0], vals[0], vals[1], vals[1], vals[1]], [1, 3, 1, 2], &dev);
     // K = 4 (no scaling): pixel 0 masks (0.1, 0.2, 0.3, 0.4), pixel 1 all 0.25.
     // mean 0.25; squared deviations 0.0225+0.0025+0.0025+0.0225 = 0.05 per channel at pixel 0.
     // R = (3 * 0.05) / (2 pixels * 3 channels * 4 leaves) = 0.00625
-    let masks = vec![
-        px([0.1, 0.25]),
-        px([0.2, 0.25]),
-        px([0.3, 0.25]),
-        px([0.4, 0.25]),
-    ];
+    let masks = vec![px([0.1, 0.25]), px([0.2, 0.25]), px([0.3, 0.25]), px([0.4, 0.25])];
     let r: f32 = variance_penalty(&masks, &Topology::new(4)).into_scalar();
     assert!((r - 0.00625).abs() < 1e-7, "{r}");
     // K = 3: leaves 3 (depth 1), 4, 5 (depth 2, scaled by 2).
@@ -329,9 +266,7 @@ fn gradients_reach_every_module() {
     };
     check("encoder", &|gm| m.encoder.visit(gm));
     for (i, d) in m.decomposers.iter().enumerate() {
-        check(&format!("decomposition module {}", i + 1), &|gm| {
-            d.visit(gm)
-        });
+        check(&format!("decomposition module {}", i + 1), &|gm| d.visit(gm));
     }
     check("denoiser", &|gm| m.denoiser.visit(gm));
     assert_eq!(m.decomposers.len(), 3);

@@ -71,16 +71,8 @@ mod tests {
         for &(k, modules, depths, parents) in table {
             let t = Topology::new(k);
             assert_eq!(t.modules(), modules, "K={k}");
-            assert_eq!(
-                t.leaves().map(|i| t.depth(i)).collect::<Vec<_>>(),
-                depths,
-                "K={k}"
-            );
-            assert_eq!(
-                (2..2 * k).map(|i| t.parent(i).unwrap()).collect::<Vec<_>>(),
-                parents,
-                "K={k}"
-            );
+            assert_eq!(t.leaves().map(|i| t.depth(i)).collect::<Vec<_>>(), depths, "K={k}");
+            assert_eq!((2..2 * k).map(|i| t.parent(i).unwrap()).collect::<Vec<_>>(), parents, "K={k}");
             // D = ceil(log2 K) + 1
             assert_eq!(t.levels(), (k as f64).log2().ceil() as usize + 1, "K={k}");
             // Supplemental eq. (1): parent of the l-th node at depth d is the floor((l+1)/2)-th at d-1.

@@ -10,11 +10,7 @@ pub const FAMILIES: [&str; 3] = ["objects", "field", "room"];
 pub const HELD_OUT: &str = "motion-grid";
 
 fn color(rng: &mut Rng) -> Vec3 {
-    v3(
-        rng.range(0.05, 0.95),
-        rng.range(0.05, 0.95),
-        rng.range(0.05, 0.95),
-    )
+    v3(rng.range(0.05, 0.95), rng.range(0.05, 0.95), rng.range(0.05, 0.95))
 }
 
 /// A texture for objects and floors; `allow_grid` = false keeps fine grids off backgrounds.
@@ -83,9 +79,7 @@ fn quad_light(center: Vec3, size: f32, power: f32, rng: &mut Rng) -> Object {
             u,
             v,
         },
-        material: Material::Emitter {
-            radiance: tint * power,
-        },
+        material: Material::Emitter { radiance: tint * power },
     }
 }
 
@@ -97,9 +91,7 @@ fn sphere_light(center: Vec3, radius: f32, power: f32, rng: &mut Rng) -> Object 
             radius,
             velocity: Vec3::ZERO,
         },
-        material: Material::Emitter {
-            radiance: tint * power,
-        },
+        material: Material::Emitter { radiance: tint * power },
     }
 }
 
@@ -125,11 +117,7 @@ fn sky(rng: &mut Rng, scale: f32) -> Environment {
 
 fn velocity(rng: &mut Rng, p: f32) -> Vec3 {
     if rng.chance(p) {
-        v3(
-            rng.range(-0.6, 0.6),
-            rng.range(-0.1, 0.3),
-            rng.range(-0.3, 0.3),
-        )
+        v3(rng.range(-0.6, 0.6), rng.range(-0.1, 0.3), rng.range(-0.3, 0.3))
     } else {
         Vec3::ZERO
     }
@@ -144,11 +132,7 @@ fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
             velocity: velocity(rng, moving),
         }
     } else {
-        let h = v3(
-            size * rng.range(0.6, 1.0),
-            size * rng.range(0.6, 1.4),
-            size * rng.range(0.6, 1.0),
-        );
+        let h = v3(size * rng.range(0.6, 1.0), size * rng.range(0.6, 1.4), size * rng.range(0.6, 1.0));
         Shape::Cuboid {
             min: at - v3(h.x, 0.0, h.z),
             max: at + v3(h.x, 2.0 * h.y, h.z),
@@ -161,27 +145,13 @@ fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
 fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
     let n = 1 + rng.below(2);
     for _ in 0..n {
-        let c = v3(
-            rng.range(-2.0, 2.0),
-            rng.range(2.5, 4.0),
-            rng.range(-2.0, 1.5),
-        );
+        let c = v3(rng.range(-2.0, 2.0), rng.range(2.5, 4.0), rng.range(-2.0, 1.5));
         if rng.chance(0.35) {
             // Small and bright: fireflies through glossy/specular paths.
-            objects.push(sphere_light(
-                c,
-                rng.range(0.05, 0.12),
-                rng.range(150.0, 400.0),
-                rng,
-            ));
+            objects.push(sphere_light(c, rng.range(0.05, 0.12), rng.range(150.0, 400.0), rng));
         } else {
             let s = rng.range(0.5, 1.5);
-            objects.push(quad_light(
-                c,
-                s,
-                rng.range(3.0, 10.0) / (s * s).max(0.5),
-                rng,
-            ));
+            objects.push(quad_light(c, s, rng.range(3.0, 10.0) / (s * s).max(0.5), rng));
         }
     }
 }
@@ -189,11 +159,7 @@ fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
 fn camera(target: Vec3, dist: f32, rng: &mut Rng) -> Camera {
     let ang = rng.range(-0.6, 0.6);
     let origin = v3(dist * ang.sin(), rng.range(0.8, 2.2), dist * ang.cos());
-    let aperture = if rng.chance(0.3) {
-        rng.range(0.02, 0.08)
-    } else {
-        0.0
-    };
+    let aperture = if rng.chance(0.3) { rng.range(0.02, 0.08) } else { 0.0 };
     Camera::look_at(origin, target, rng.range(35.0, 50.0), aperture)
 }
 
@@ -321,11 +287,7 @@ pub fn generate(family: &str, seed: u64) -> Scene {
             });
             for _ in 0..2 + rng.below(3) {
                 let r = rng.range(0.2, 0.45);
-                let c = v3(
-                    rng.range(-1.5, 1.5),
-                    r + rng.range(0.0, 1.0),
-                    rng.range(-1.0, 1.0),
-                );
+                let c = v3(rng.range(-1.5, 1.5), r + rng.range(0.0, 1.0), rng.range(-1.0, 1.0));
                 let v = v3(
                     rng.range(0.5, 1.2) * if rng.chance(0.5) { 1.0 } else { -1.0 },
                     rng.range(-0.2, 0.2),

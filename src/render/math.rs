@@ -102,9 +102,7 @@ pub fn mix64(mut z: u64) -> u64 {
 
 /// Hash a list of integers into one stream key.
 pub fn hash(parts: &[u64]) -> u64 {
-    parts
-        .iter()
-        .fold(0x5DEE_CE66_D1CE_4E5B, |h, &p| mix64(h ^ mix64(p)))
+    parts.iter().fold(0x5DEE_CE66_D1CE_4E5B, |h, &p| mix64(h ^ mix64(p)))
 }
 
 /// PCG32 (O'Neill 2014): small, fast, and every (seed) gives an independent-looking stream.
@@ -127,9 +125,7 @@ impl Rng {
     }
     pub fn next_u32(&mut self) -> u32 {
         let old = self.state;
-        self.state = old
-            .wrapping_mul(6_364_136_223_846_793_005)
-            .wrapping_add(self.inc);
+        self.state = old.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(self.inc);
         let xorshifted = (((old >> 18) ^ old) >> 27) as u32;
         let rot = (old >> 59) as u32;
         xorshifted.rotate_right(rot)

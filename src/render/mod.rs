@@ -38,14 +38,7 @@ fn sample_value(s: &Sample, b: Buffer) -> [f32; 3] {
 
 /// Render `spp` samples per pixel from stream `stream`. Returns the pixel means and, when
 /// `keep_samples`, the per-sample frame (width * spp columns: sample s of pixel x at x*spp+s).
-pub fn render_image(
-    scene: &Scene,
-    width: usize,
-    height: usize,
-    spp: u32,
-    stream: u64,
-    keep_samples: bool,
-) -> (Frame, Option<Frame>) {
+pub fn render_image(scene: &Scene, width: usize, height: usize, spp: u32, stream: u64, keep_samples: bool) -> (Frame, Option<Frame>) {
     let rows: Vec<(Vec<[f32; 22]>, Vec<[f32; 22]>)> = (0..height)
         .into_par_iter()
         .map(|y| {
@@ -189,11 +182,7 @@ impl RenderSpec {
     /// (split, index, family, scene seed) of every scene.
     pub fn scenes(&self) -> Vec<(&'static str, usize, &'static str, u64)> {
         let mut out = Vec::new();
-        for (split, n, salt) in [
-            ("train", self.train, 1u64),
-            ("val", self.val, 2),
-            ("test", self.test, 3),
-        ] {
+        for (split, n, salt) in [("train", self.train, 1u64), ("val", self.val, 2), ("test", self.test, 3)] {
             for i in 0..n {
                 let sseed = hash(&[self.seed, salt, i as u64]);
                 let family = if split == "test" && i % 3 == 0 {
@@ -221,9 +210,7 @@ impl RenderSpec {
         self.scenes()
             .iter()
             .map(|(split, ..)| {
-                px * (self.ref_spp as u64
-                    + self.seeds_for(split) as u64
-                        * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
+                px * (self.ref_spp as u64 + self.seeds_for(split) as u64 * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
             })
             .sum()
     }
@@ -277,14 +264,7 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         for spp in spec.spp_levels() {
             for s in 0..spec.seeds_for(split) {
                 let keep = spp == spec.samples_spp;
-                let (frame, samples) = render_image(
-                    &scene,
-                    w,
-                    h,
-                    spp,
-                    hash(&[sseed, 0x5EED, spp as u64, s as u64]),
-                    keep,
-                );
+                let (frame, samples) = render_image(&scene, w, h, spp, hash(&[sseed, 0x5EED, spp as u64, s as u64]), keep);
                 frame.save(&dir.join(noisy_name(spp, s)))?;
                 if let Some(samples) = samples {
                     samples.save(&dir.join(samples_name(spp, s)))?;
@@ -312,8 +292,7 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         ],
     };
     let text = toml::to_string_pretty(&meta).context("serialising dataset.toml")?;
-    std::fs::write(out.join("dataset.toml"), text)
-        .with_context(|| format!("writing {}", out.join("dataset.toml").display()))?;
+    std::fs::write(out.join("dataset.toml"), text).with_context(|| format!("writing {}", out.join("dataset.toml").display()))?;
     Ok(())
 }
 

@@ -24,7 +24,11 @@ pub enum Shape {
         velocity: Vec3,
     },
     /// Parallelogram `origin + s*u + t*v`, s, t in [0,1]; one-sided for emission (front = u x v).
-    Quad { origin: Vec3, u: Vec3, v: Vec3 },
+    Quad {
+        origin: Vec3,
+        u: Vec3,
+        v: Vec3,
+    },
 }
 
 #[derive(Debug, Clone)]
@@ -75,12 +79,7 @@ impl Texture {
                     b
                 }
             }
-            Texture::Grid {
-                line,
-                bg,
-                scale,
-                width,
-            } => {
+            Texture::Grid { line, bg, scale, width } => {
                 let near = |x: f32| {
                     let f = (x * scale).rem_euclid(1.0);
                     f < width || f > 1.0 - width
@@ -92,8 +91,7 @@ impl Texture {
                 }
             }
             Texture::Noise { a, b, scale } => {
-                let n = 0.6 * value_noise(p * scale)
-                    + 0.4 * value_noise(p * (scale * 2.7) + Vec3::splat(7.3));
+                let n = 0.6 * value_noise(p * scale) + 0.4 * value_noise(p * (scale * 2.7) + Vec3::splat(7.3));
                 a.lerp(b, n.clamp(0.0, 1.0))
             }
         }
@@ -114,9 +112,8 @@ fn value_noise(p: Vec3) -> f32 {
     for dz in 0..2 {
         for dy in 0..2 {
             for dx in 0..2 {
-                let w = (if dx == 1 { tx } else { 1.0 - tx })
-                    * (if dy == 1 { ty } else { 1.0 - ty })
-                    * (if dz == 1 { tz } else { 1.0 - tz });
+                let w =
+                    (if dx == 1 { tx } else { 1.0 - tx }) * (if dy == 1 { ty } else { 1.0 - ty }) * (if dz == 1 { tz } else { 1.0 - tz });
                 acc += w * lattice(x + dx, y + dy, z + dz);
             }
         }
@@ -145,9 +142,7 @@ impl Material {
     pub fn albedo_feature(&self, p: Vec3) -> Vec3 {
         match self {
             Material::Diffuse { albedo } | Material::Plastic { albedo, .. } => albedo.eval(p),
-            Material::Metal { tint, .. }
-            | Material::Mirror { tint }
-            | Material::Glass { tint, .. } => *tint,
+            Material::Metal { tint, .. } | Material::Mirror { tint } | Material::Glass { tint, .. } => *tint,
             Material::Emitter { radiance } => *radiance / radiance.max_comp().max(1e-6),
         }
     }
@@ -164,22 +159,14 @@ pub enum Environment {
     /// The same radiance in every direction (white-furnace tests).
     Uniform(Vec3),
     /// Sky gradient: `ground` below the horizon, blending horizon -> zenith above.
-    Gradient {
-        ground: Vec3,
-        horizon: Vec3,
-        zenith: Vec3,
-    },
+    Gradient { ground: Vec3, horizon: Vec3, zenith: Vec3 },
 }
 
 impl Environment {
     pub fn radiance(&self, d: Vec3) -> Vec3 {
         match *self {
             Environment::Uniform(c) => c,
-            Environment::Gradient {
-                ground,
-                horizon,
-                zenith,
-            } => {
+            Environment::Gradient { ground, horizon, zenith } => {
                 if d.y < 0.0 {
                     ground
                 } else {
@@ -224,11 +211,7 @@ impl Camera {
         let sy = (1.0 - 2.0 * py) * self.tan_half;
         let d = (self.forward + self.right * sx + self.up * sy).normalize();
         if self.aperture <= 0.0 {
-            return Ray {
-                o: self.origin,
-                d,
-                time,
-            };
+            return Ray { o: self.origin, d, time };
         }
         let focus_point = self.origin + d * (self.focus / d.dot(self.forward));
         let (lx, ly) = unit_disk(u1, u2);
@@ -267,11 +250,7 @@ const T_MIN: f32 = 1e-4;
 impl Shape {
     pub fn intersect(&self, r: &Ray, t_max: f32) -> Option<(f32, Vec3, Vec3)> {
         match *self {
-            Shape::Sphere {
-                center,
-                radius,
-                velocity,
-            } => {
+            Shape::Sphere { center, radius, velocity } => {
                 let c = center + velocity * r.time;
                 let oc = r.o - c;
                 let b = oc.dot(r.d);
@@ -324,11 +303,7 @@ impl Shape {
                 let p = r.o + r.d * t;
                 let mid = (lo + hi) * 0.5;
                 let mut n = Vec3::ZERO;
-                let s = if p.get(axis) > mid.get(axis) {
-                    1.0
-                } else {
-                    -1.0
-                };
+                let s = if p.get(axis) > mid.get(axis) { 1.0 } else { -1.0 };
                 match axis {
                     0 => n.x = s,
                     1 => n.y = s,
@@ -366,11 +341,7 @@ impl Shape {
                 let n = u.cross(v);
                 (origin + u * u1 + v * u2, n.normalize(), n.length())
             }
-            Shape::Sphere {
-                center,
-                radius,
-                velocity,
-            } => {
+            Shape::Sphere { center, radius, velocity } => {
                 let z = 1.0 - 2.0 * u1;
                 let r = (1.0 - z * z).max(0.0).sqrt();
                 let phi = 2.0 * std::f32::consts::PI * u2;
@@ -406,8 +377,6 @@ impl Scene {
     }
 
     pub fn occluded(&self, r: &Ray, t_max: f32) -> bool {
-        self.objects
-            .iter()
-            .any(|o| o.shape.intersect(r, t_max).is_some())
+        self.objects.iter().any(|o| o.shape.intersect(r, t_max).is_some())
     }
 }

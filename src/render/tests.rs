@@ -60,11 +60,7 @@ fn white_furnace_convex() {
         }
         // Pixel at the image centre sees only the sphere.
         let centre = 8 * 16 + 8;
-        assert!(
-            (f.color()[centre] - albedo).abs() < 1e-5,
-            "centre {}",
-            f.color()[centre]
-        );
+        assert!((f.color()[centre] - albedo).abs() < 1e-5, "centre {}", f.color()[centre]);
     }
 }
 
@@ -82,15 +78,9 @@ fn white_furnace_with_interreflection() {
 
 fn assert_sums(f: &crate::frame::Frame) {
     let c = f.color();
-    for (a, b) in [
-        (Buffer::Diffuse, Buffer::Specular),
-        (Buffer::Direct, Buffer::Indirect),
-    ] {
+    for (a, b) in [(Buffer::Diffuse, Buffer::Specular), (Buffer::Direct, Buffer::Indirect)] {
         for (i, ((x, y), z)) in plane(f, a).iter().zip(plane(f, b)).zip(c).enumerate() {
-            assert!(
-                (x + y - z).abs() <= 1e-4 * (1.0 + z.abs()),
-                "{a:?}+{b:?} at {i}: {x}+{y} != {z}"
-            );
+            assert!((x + y - z).abs() <= 1e-4 * (1.0 + z.abs()), "{a:?}+{b:?} at {i}: {x}+{y} != {z}");
         }
     }
 }
@@ -108,13 +98,8 @@ fn components_sum_to_colour_in_every_family() {
 #[test]
 fn mirror_and_glass_are_specular_only() {
     for material in [
-        Material::Mirror {
-            tint: Vec3::splat(0.9),
-        },
-        Material::Glass {
-            ior: 1.5,
-            tint: Vec3::ONE,
-        },
+        Material::Mirror { tint: Vec3::splat(0.9) },
+        Material::Glass { ior: 1.5, tint: Vec3::ONE },
     ] {
         let scene = Scene {
             objects: vec![
@@ -156,11 +141,7 @@ fn mirror_and_glass_are_specular_only() {
             plane(&f, Buffer::Diffuse).iter().all(|&d| d == 0.0),
             "first hit is delta: no diffuse"
         );
-        assert!(f
-            .color()
-            .iter()
-            .zip(plane(&f, Buffer::Specular))
-            .all(|(c, s)| c == s));
+        assert!(f.color().iter().zip(plane(&f, Buffer::Specular)).all(|(c, s)| c == s));
         assert!(f.color().iter().any(|&c| c > 0.0));
     }
 }
@@ -179,12 +160,7 @@ fn deterministic_and_seeds_independent() {
     let (b, _) = render_image(&scene, 16, 16, 4, 100, false);
     assert_eq!(a, b, "same stream, same image");
     let (c, _) = render_image(&scene, 16, 16, 4, 101, false);
-    let differ = a
-        .color()
-        .iter()
-        .zip(c.color())
-        .filter(|(x, y)| x != y)
-        .count();
+    let differ = a.color().iter().zip(c.color()).filter(|(x, y)| x != y).count();
     assert!(
         differ > a.color().len() / 2,
         "different seeds give different noise ({differ} differ)"
@@ -201,13 +177,9 @@ fn noisy_mean_converges_to_reference() {
         let scene = generate::generate(fam, 1234 + i as u64);
         let (w, h) = (8, 8);
         let n = 48;
-        let means: Vec<crate::frame::Frame> = (0..n)
-            .map(|s| render_image(&scene, w, h, 8, 5000 + s, false).0)
-            .collect();
+        let means: Vec<crate::frame::Frame> = (0..n).map(|s| render_image(&scene, w, h, 8, 5000 + s, false).0).collect();
         let (reference, _) = render_image(&scene, w, h, 4096, 99, false);
-        let img_mean = |f: &crate::frame::Frame| {
-            f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64
-        };
+        let img_mean = |f: &crate::frame::Frame| f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64;
         let per: Vec<f64> = means.iter().map(img_mean).collect();
         let m = per.iter().sum::<f64>() / n as f64;
         let var = per.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
@@ -216,9 +188,6 @@ fn noisy_mean_converges_to_reference() {
         let se_ref = (var * 8.0 / 4096.0).sqrt();
         let se = (se_noisy.powi(2) + se_ref.powi(2)).sqrt();
         let r = img_mean(&reference);
-        assert!(
-            (m - r).abs() < 4.0 * se + 1e-6,
-            "{fam}: noisy mean {m} vs reference {r} (se {se})"
-        );
+        assert!((m - r).abs() < 4.0 * se + 1e-6, "{fam}: noisy mean {m} vs reference {r} (se {se})");
     }
 }

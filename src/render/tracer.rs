@@ -155,15 +155,7 @@ fn lobe_eval(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, wi: Vec3)
 }
 
 /// Sample a direction from a lobe: (wi, throughput weight = f cos / pdf).
-fn lobe_sample(
-    m: &Material,
-    lobe: Lobe,
-    local: Vec3,
-    n: Vec3,
-    wo: Vec3,
-    outward: Vec3,
-    rng: &mut Rng,
-) -> Option<(Vec3, Vec3)> {
+fn lobe_sample(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, outward: Vec3, rng: &mut Rng) -> Option<(Vec3, Vec3)> {
     match lobe {
         Lobe::Lambert => {
             let wi = cosine_hemisphere(n, rng.f32(), rng.f32());
@@ -172,9 +164,7 @@ fn lobe_sample(
         }
         Lobe::Ggx => {
             let alpha = match m {
-                Material::Plastic { roughness, .. } | Material::Metal { roughness, .. } => {
-                    *roughness
-                }
+                Material::Plastic { roughness, .. } | Material::Metal { roughness, .. } => *roughness,
                 _ => unreachable!(),
             };
             let h = ggx_sample_h(n, alpha, rng.f32(), rng.f32());
@@ -186,11 +176,7 @@ fn lobe_sample(
             Material::Mirror { tint } => Some((reflect(-wo, n), *tint)),
             Material::Glass { ior, tint } => {
                 let entering = outward.dot(wo) > 0.0;
-                let (nn, eta) = if entering {
-                    (outward, *ior)
-                } else {
-                    (-outward, 1.0 / *ior)
-                };
+                let (nn, eta) = if entering { (outward, *ior) } else { (-outward, 1.0 / *ior) };
                 let cos_i = nn.dot(wo).clamp(0.0, 1.0);
                 let f = fresnel_dielectric(cos_i, eta);
                 if rng.chance(f) {
@@ -243,11 +229,7 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
     let mut after_delta = true; // the camera "bounce" counts emission like a delta bounce
     loop {
         let Some(hit) = scene.intersect(&ray, f32::INFINITY) else {
-            s.add(
-                beta.mul(scene.environment.radiance(ray.d)),
-                vertices,
-                first_specular,
-            );
+            s.add(beta.mul(scene.environment.radiance(ray.d)), vertices, first_specular);
             break;
         };
         let obj = &scene.objects[hit.object];
@@ -274,15 +256,10 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
         if lobe != Lobe::Delta {
             if let Some((wi, le_over_pdf)) = sample_light(scene, hit.p + n * 1e-4, ray.time, rng) {
                 let (f, _) = lobe_eval(&obj.material, lobe, hit.local, n, wo, wi);
-                s.add(
-                    beta.mul(f).mul(le_over_pdf) / p_lobe,
-                    vertices,
-                    first_specular,
-                );
+                s.add(beta.mul(f).mul(le_over_pdf) / p_lobe, vertices, first_specular);
             }
         }
-        let Some((wi, weight)) = lobe_sample(&obj.material, lobe, hit.local, n, wo, hit.n, rng)
-        else {
+        let Some((wi, weight)) = lobe_sample(&obj.material, lobe, hit.local, n, wo, hit.n, rng) else {
             break;
         };
         beta = beta.mul(weight) / p_lobe;
@@ -308,16 +285,7 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
 }
 
 /// Render `spp` samples of pixel (x, y) from the random stream `stream`; calls `f` per sample.
-pub fn render_pixel(
-    scene: &Scene,
-    x: usize,
-    y: usize,
-    width: usize,
-    height: usize,
-    spp: u32,
-    stream: u64,
-    mut f: impl FnMut(&Sample),
-) {
+pub fn render_pixel(scene: &Scene, x: usize, y: usize, width: usize, height: usize, spp: u32, stream: u64, mut f: impl FnMut(&Sample)) {
     let mut rng = Rng::new(hash(&[stream, (y * width + x) as u64]));
     let aspect = width as f32 / height as f32;
     for _ in 0..spp {

@@ -30,15 +30,12 @@ pub struct TrainState {
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
 pub fn read_state(path: &Path) -> Result<TrainState> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a decompdn checkpoint pointer", path.display()))
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a decompdn checkpoint pointer", path.display()))
 }
 
 pub fn ckpt_dir(run: &Path, step: usize) -> PathBuf {
@@ -51,8 +48,7 @@ pub fn prune(run: &Path, keep: &str) -> Result<()> {
         let e = e?;
         let name = e.file_name().to_string_lossy().to_string();
         if name.starts_with("ckpt-") && name != keep && e.file_type()?.is_dir() {
-            std::fs::remove_dir_all(e.path())
-                .with_context(|| format!("removing {}", e.path().display()))?;
+            std::fs::remove_dir_all(e.path()).with_context(|| format!("removing {}", e.path().display()))?;
         }
     }
     Ok(())

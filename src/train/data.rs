@@ -2,12 +2,12 @@
 //! square (normals fixed up), the spp of each example drawn from the configured levels. The
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
-use crate::batch::{check_buffers, frames_to_batch};
+use crate::batch::{check_buffers, to_inputs, Render};
 use crate::channels::Buffer;
 use crate::config::{Config, UserDecomposition};
 use crate::dataset::{Dataset, Scene};
 use crate::frame::Frame;
-use crate::model::PixelBatch;
+use crate::model::Inputs;
 use crate::render::math::{hash, Rng};
 use anyhow::{bail, Context, Result};
 use burn::prelude::*;
@@ -15,24 +15,34 @@ use burn::prelude::*;
 /// One scene's noisy renders (of the configured spp levels, all seeds) and its reference.
 pub struct SceneData {
     pub name: String,
-    pub noisy: Vec<(u32, Frame)>,
+    pub noisy: Vec<(u32, Render)>,
     pub reference: Frame,
 }
 
 pub struct TrainData {
     pub scenes: Vec<SceneData>,
     pub user: UserDecomposition,
+    /// Renders carry their per-sample files (sample-based methods).
+    pub samples: bool,
 }
 
-fn load_checked(
-    path: &std::path::Path,
-    user: UserDecomposition,
-    warnings: &mut Vec<String>,
-) -> Result<Frame> {
-    let (f, report) = Frame::load(path)?;
-    warnings.extend(report.warnings(path));
-    check_buffers(&f, user, path)?;
-    Ok(f)
+fn load_checked(n: &crate::dataset::NoisyRender, user: UserDecomposition, samples: bool, warnings: &mut Vec<String>) -> Result<Render> {
+    let sp = if samples {
+        match &n.samples {
+            Some(p) => Some(p.as_path()),
+            None => bail!(
+                "{}: a sample-based method needs its per-sample file {}; render the dataset with --samples-spp {} or set data.spp to the level that has per-sample files",
+                n.path.display(),
+                crate::dataset::samples_name(n.spp, n.seed),
+                n.spp
+            ),
+        }
+    } else {
+        None
+    };
+    let r = Render::load(&n.path, sp, warnings)?;
+    check_buffers(&r.frame, user, &n.path)?;
+    Ok(r)
 }
 
 fn load_reference(scene: &Scene, like: &Frame, warnings: &mut Vec<String>) -> Result<Frame> {
@@ -60,6 +70,7 @@ impl TrainData {
         spp: &[u32],
         seed_limit: Option<u32>,
         user: UserDecomposition,
+        samples: bool,
         warnings: &mut Vec<String>,
     ) -> Result<TrainData> {
         let split = ds.split(split)?;
@@ -68,7 +79,7 @@ impl TrainData {
             let mut noisy = Vec::new();
             for n in &scene.noisy {
                 if spp.contains(&n.spp) && seed_limit.is_none_or(|l| n.seed < l) {
-                    noisy.push((n.spp, load_checked(&n.path, user, warnings)?));
+                    noisy.push((n.spp, load_checked(n, user, samples, warnings)?));
                 }
             }
             if noisy.is_empty() {
@@ -79,8 +90,9 @@ impl TrainData {
                     scene.spp_levels()
                 );
             }
-            let reference = load_reference(scene, &noisy[0].1, warnings)?;
-            for (_, f) in &noisy {
+            let reference = load_reference(scene, &noisy[0].1.frame, warnings)?;
+            for (_, r) in &noisy {
+                let f = &r.frame;
                 if (f.width, f.height) != (reference.width, reference.height) {
                     bail!("{}: noisy renders differ in size", scene.dir.display());
                 }
@@ -91,7 +103,7 @@ impl TrainData {
                 reference,
             });
         }
-        Ok(TrainData { scenes, user })
+        Ok(TrainData { scenes, user, samples })
     }
 
     pub fn min_size(&self) -> usize {
@@ -103,12 +115,7 @@ impl TrainData {
     }
 
     /// The random training batch of `step`: (inputs, target colour).
-    pub fn batch(
-        &self,
-        cfg: &Config,
-        step: usize,
-        device: &Device,
-    ) -> Result<(PixelBatch, Tensor<4>)> {
+    pub fn batch(&self, cfg: &Config, step: usize, device: &Device) -> Result<(Inputs, Tensor<4>)> {
         let mut rng = Rng::new(hash(&[cfg.train.seed, step as u64, 0xDA7A]));
         let levels = &cfg.data.spp;
         let p = cfg.train.patch_size;
@@ -117,44 +124,31 @@ impl TrainData {
         for _ in 0..cfg.train.batch_size {
             let scene = &self.scenes[rng.below(self.scenes.len())];
             let spp = levels[rng.below(levels.len())];
-            let candidates: Vec<&Frame> = scene
-                .noisy
-                .iter()
-                .filter(|(s, _)| *s == spp)
-                .map(|(_, f)| f)
-                .collect();
+            let candidates: Vec<&Render> = scene.noisy.iter().filter(|(s, _)| *s == spp).map(|(_, f)| f).collect();
             let noisy = if candidates.is_empty() {
                 &scene.noisy[rng.below(scene.noisy.len())].1
             } else {
                 candidates[rng.below(candidates.len())]
             };
-            let (w, h) = (noisy.width, noisy.height);
+            let (w, h) = (noisy.frame.width, noisy.frame.height);
             let x0 = rng.below(w - p + 1);
             let y0 = rng.below(h - p + 1);
             let t = rng.below(8);
-            inputs.push(augment(&noisy.crop(x0, y0, p, p), t));
+            inputs.push(noisy.crop(x0, y0, p, p).augment(t));
             targets.push(augment(&scene.reference.crop(x0, y0, p, p), t));
         }
-        let refs: Vec<&Frame> = inputs.iter().collect();
-        let batch = frames_to_batch(&refs, self.user, device)?;
+        let refs: Vec<&Render> = inputs.iter().collect();
+        let batch = to_inputs(&refs, self.user, self.samples, device)?;
         let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
-        let target = Tensor::from_data(
-            TensorData::new(target_data, [targets.len(), 3, p, p]),
-            device,
-        );
+        let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
         Ok((batch, target))
     }
 
     /// Whole images at one spp (seed 0) for validation: (input frame, reference colour).
-    pub fn validation_set(&self, spp: u32) -> Vec<(&Frame, &Frame)> {
+    pub fn validation_set(&self, spp: u32) -> Vec<(&Render, &Frame)> {
         self.scenes
             .iter()
-            .filter_map(|s| {
-                s.noisy
-                    .iter()
-                    .find(|(l, _)| *l == spp)
-                    .map(|(_, f)| (f, &s.reference))
-            })
+            .filter_map(|s| s.noisy.iter().find(|(l, _)| *l == spp).map(|(_, f)| (f, &s.reference)))
             .collect()
     }
 }
@@ -228,8 +222,7 @@ pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Resu
             std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
         }
         crate::render::render_dataset(&tmp, &spec, false)?;
-        std::fs::rename(&tmp, &dir)
-            .with_context(|| format!("moving {} to {}", tmp.display(), dir.display()))?;
+        std::fs::rename(&tmp, &dir).with_context(|| format!("moving {} to {}", tmp.display(), dir.display()))?;
     } else {
         eprintln!("using the built-in default dataset at {}", dir.display());
     }
@@ -248,7 +241,6 @@ pub fn default_dataset_dir() -> Result<std::path::PathBuf> {
     } else {
         bail!("cannot find a cache folder: set DECOMPDN_CACHE or pass --data");
     };
-    std::fs::create_dir_all(&base)
-        .with_context(|| format!("creating cache folder {}", base.display()))?;
+    std::fs::create_dir_all(&base).with_context(|| format!("creating cache folder {}", base.display()))?;
     Ok(base.join(format!("default-v{}", crate::render::GENERATOR_VERSION)))
 }

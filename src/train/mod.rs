@@ -4,12 +4,10 @@
 pub mod checkpoint;
 pub mod data;
 
-use crate::batch::{frames_to_batch, pad_frame, to_vec};
 use crate::config::{Config, LossKind, Schedule};
 use crate::metrics;
-use crate::model::{l1_loss, relmse_loss, smape_loss, Model};
+use crate::model::{l1_loss, relmse_loss, smape_loss, Denoiser};
 use anyhow::{bail, Context, Result};
-use burn::grad_clipping::GradientClippingConfig;
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
@@ -36,10 +34,7 @@ pub fn learning_rate(cfg: &Config, step: usize) -> f64 {
     match &t.schedule {
         Schedule::Constant => t.learning_rate,
         Schedule::Step { at, factor } => {
-            let passed = at
-                .iter()
-                .filter(|&&f| step as f64 >= f * t.steps as f64)
-                .count();
+            let passed = at.iter().filter(|&&f| step as f64 >= f * t.steps as f64).count();
             t.learning_rate * factor.powi(passed as i32)
         }
         Schedule::Halve { every } => t.learning_rate * 0.5f64.powi((step / every) as i32),
@@ -83,29 +78,67 @@ impl ModuleVisitor for FiniteGrads<'_> {
     }
 }
 
+/// Clip every gradient value to [-value, value], then scale all gradients so that their global
+/// L2 norm is at most `norm` (S-LD's training code uses both: 0.25 and 0.001).
+pub fn clip_gradients(model: &Denoiser, mut grads: GradientsParams, value: Option<f64>, norm: Option<f64>) -> GradientsParams {
+    struct Clip<'a> {
+        grads: &'a mut GradientsParams,
+        value: Option<f32>,
+        scale: Option<f32>,
+        sum_sq: f64,
+    }
+    impl ModuleVisitor for Clip<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            if let Some(mut g) = self.grads.remove::<D>(p.id) {
+                if let Some(v) = self.value {
+                    g = g.clamp(-v, v);
+                }
+                if let Some(s) = self.scale {
+                    g = g.mul_scalar(s);
+                }
+                let sq: f32 = g.clone().powi_scalar(2).sum().into_scalar();
+                self.sum_sq += sq as f64;
+                self.grads.register(p.id, g);
+            }
+        }
+    }
+    if value.is_none() && norm.is_none() {
+        return grads;
+    }
+    let mut c = Clip {
+        grads: &mut grads,
+        value: value.map(|v| v as f32),
+        scale: None,
+        sum_sq: 0.0,
+    };
+    model.visit(&mut c);
+    if let Some(n) = norm {
+        let total = c.sum_sq.sqrt();
+        if total > n {
+            let mut s = Clip {
+                grads: &mut grads,
+                value: None,
+                scale: Some((n / total) as f32),
+                sum_sq: 0.0,
+            };
+            model.visit(&mut s);
+        }
+    }
+    grads
+}
+
 /// Mean SMAPE of the model on whole validation images, and of the noisy inputs.
 pub fn validate(
-    model: &Model,
-    val: &[(&crate::frame::Frame, &crate::frame::Frame)],
+    model: &Denoiser,
+    val: &[(&crate::batch::Render, &crate::frame::Frame)],
     cfg: &Config,
     device: &Device,
 ) -> Result<(f64, f64)> {
     let (mut s, mut n) = (0.0, 0.0);
     for (noisy, reference) in val {
-        let padded = pad_frame(noisy, crate::infer::SIZE_MULTIPLE);
-        let batch = frames_to_batch(&[&padded], cfg.model.user_decomposition, device)?;
-        let out = crate::frame::crop_plane(
-            &to_vec(model.forward(&batch).image),
-            3,
-            padded.width,
-            padded.height,
-            0,
-            0,
-            noisy.width,
-            noisy.height,
-        );
+        let out = crate::infer::denoise_frame(model, noisy, cfg.model.user_decomposition, device, None)?.image;
         s += metrics::smape(&out, reference.color());
-        n += metrics::smape(noisy.color(), reference.color());
+        n += metrics::smape(noisy.frame.color(), reference.color());
     }
     let k = val.len().max(1) as f64;
     Ok((s / k, n / k))
@@ -133,7 +166,11 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         }
         let stored = Config::load(&config_path, &[])?;
         if stored.model != cfg.model {
-            bail!("{}: the run was trained with a different [model] section; resume with the run's own config ({})", run.display(), config_path.display());
+            bail!(
+                "{}: the run was trained with a different [model] section; resume with the run's own config ({})",
+                run.display(),
+                config_path.display()
+            );
         }
     } else if run.exists() {
         bail!(
@@ -153,6 +190,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         &cfg.data.spp,
         None,
         cfg.model.user_decomposition,
+        cfg.model.method == crate::config::MethodKind::Sld,
         &mut warnings,
     )?;
     let val_data = TrainData::load(
@@ -161,6 +199,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         &[cfg.data.val_spp],
         Some(1),
         cfg.model.user_decomposition,
+        cfg.model.method == crate::config::MethodKind::Sld,
         &mut warnings,
     )?;
     for w in warnings.iter().take(10) {
@@ -178,15 +217,10 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let device = args.device.clone().autodiff();
 
     device.seed(cfg.train.seed);
-    let mut model = Model::new(&cfg.model, &device)?;
-    let mut adam = AdamConfig::new();
-    if let Some(n) = cfg.train.grad_clip_norm {
-        adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(n as f32)));
-    }
-    if let Some(v) = cfg.train.grad_clip_value {
-        adam = adam.with_grad_clipping(Some(GradientClippingConfig::Value(v as f32)));
-    }
-    let mut optim = adam.init();
+    let mut model = Denoiser::new(&cfg.model, &device)?;
+    // Clipping is done by `clip_gradients` (value, then global norm, as S-LD's training code),
+    // not by Burn's per-parameter clipping.
+    let mut optim = AdamConfig::new().init();
     let mut state = TrainState {
         step: 0,
         best_val: None,
@@ -201,9 +235,9 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         model = model
             .try_load_file(dir.join("model.bpk"))
             .map_err(|e| anyhow::anyhow!("{}: cannot load model: {e:?}", dir.display()))?;
-        optim = optim.load(dir.join("optim.bpk")).map_err(|e| {
-            anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display())
-        })?;
+        optim = optim
+            .load(dir.join("optim.bpk"))
+            .map_err(|e| anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display()))?;
         eprintln!("resuming {} at step {}", run.display(), state.step);
     }
 
@@ -242,6 +276,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
             };
             model.visit(&mut check);
             if check.finite {
+                let grads = clip_gradients(&model, grads, cfg.train.grad_clip_value, cfg.train.grad_clip_norm);
                 model = optim.step(lr, model, grads);
                 loss_acc += loss_value as f64;
                 loss_n += 1;
@@ -251,18 +286,17 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         }
         if skipped {
             state.skipped += 1;
-            pb.println(format!("step {step}: non-finite loss or gradient, step skipped (weights untouched; {} so far)", state.skipped));
+            pb.println(format!(
+                "step {step}: non-finite loss or gradient, step skipped (weights untouched; {} so far)",
+                state.skipped
+            ));
         }
         state.step += 1;
         state.elapsed_s = base_elapsed + start.elapsed().as_secs_f64();
         pb.inc(1);
-        pb.set_message(format!(
-            "step {} loss {:.4} lr {:.1e}",
-            state.step, loss_value, lr
-        ));
+        pb.set_message(format!("step {} loss {:.4} lr {:.1e}", state.step, loss_value, lr));
 
-        let validate_now =
-            state.step % cfg.train.validate_every == 0 || state.step == cfg.train.steps;
+        let validate_now = state.step % cfg.train.validate_every == 0 || state.step == cfg.train.steps;
         let mut val = None;
         if validate_now {
             let (v, _) = validate(&model.valid(), &val_set, cfg, &eval_device)?;
@@ -274,18 +308,11 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
                 let best = run.join("best");
                 std::fs::create_dir_all(&best)?;
                 save_model(&model, &best.join("model.bpk"))?;
-                write_atomic(
-                    &run.join("best.json"),
-                    serde_json::to_string_pretty(&state)?.as_bytes(),
-                )?;
+                write_atomic(&run.join("best.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
             }
         }
         if state.step % log_every == 0 || validate_now {
-            let train_loss = if loss_n > 0 {
-                loss_acc / loss_n as f64
-            } else {
-                f64::NAN
-            };
+            let train_loss = if loss_n > 0 { loss_acc / loss_n as f64 } else { f64::NAN };
             rows.push(LogRow {
                 step: state.step,
                 train_loss,
@@ -315,7 +342,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     })
 }
 
-fn save_model(model: &Model, path: &Path) -> Result<()> {
+fn save_model(model: &Denoiser, path: &Path) -> Result<()> {
     let tmp = path.with_extension("bpk.tmp");
     model
         .clone()
@@ -324,12 +351,7 @@ fn save_model(model: &Model, path: &Path) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
 }
 
-fn save_checkpoint(
-    run: &Path,
-    model: &Model,
-    optim: &burn::optim::ModuleOptimizer,
-    state: &mut TrainState,
-) -> Result<()> {
+fn save_checkpoint(run: &Path, model: &Denoiser, optim: &burn::optim::ModuleOptimizer, state: &mut TrainState) -> Result<()> {
     let dir = ckpt_dir(run, state.step);
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
@@ -340,10 +362,7 @@ fn save_checkpoint(
         .save(dir.join("optim.bpk"))
         .map_err(|e| anyhow::anyhow!("writing optimizer state in {}: {e:?}", dir.display()))?;
     state.dir = dir.file_name().unwrap().to_string_lossy().to_string();
-    write_atomic(
-        &run.join("last.json"),
-        serde_json::to_string_pretty(state)?.as_bytes(),
-    )?;
+    write_atomic(&run.join("last.json"), serde_json::to_string_pretty(state)?.as_bytes())?;
     prune(run, &state.dir)
 }
 
@@ -411,18 +430,11 @@ fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
         .enumerate()
         .map(|(i, r)| {
             let lo = i.saturating_sub(4);
-            let w: Vec<f64> = rows[lo..=i]
-                .iter()
-                .map(|r| r.train_loss)
-                .filter(|v| v.is_finite())
-                .collect();
+            let w: Vec<f64> = rows[lo..=i].iter().map(|r| r.train_loss).filter(|v| v.is_finite()).collect();
             (r.step as f64, w.iter().sum::<f64>() / w.len().max(1) as f64)
         })
         .collect();
-    let val: Vec<(f64, f64)> = rows
-        .iter()
-        .filter_map(|r| r.val_smape.map(|v| (r.step as f64, v)))
-        .collect();
+    let val: Vec<(f64, f64)> = rows.iter().filter_map(|r| r.val_smape.map(|v| (r.step as f64, v))).collect();
     crate::plot::plot(
         path,
         &[

@@ -43,8 +43,7 @@ pub fn tiny_dataset() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let dir = scratch("tiny-data").join("data");
-        decompdn::render::render_dataset(&dir, &decompdn::render::RenderSpec::tiny(), true)
-            .unwrap();
+        decompdn::render::render_dataset(&dir, &decompdn::render::RenderSpec::tiny(), true).unwrap();
         dir
     })
 }

@@ -1,0 +1,306 @@
+//! S-LD: the sample-based layer denoiser (Munkberg and Hasselgren 2020, "Neural Denoising with
+//! Layer Embeddings"), original and improved (Zhang et al. 2021, supplemental §3). Written from
+//! the method's description (shared/docs/paper-notes.md §3), not from its code.
+//!
+//! Original: per-sample encoder (1x1 convs) -> embeddings e_i; their mean over samples -> U-Net
+//! -> context; a per-sample partitioner (1x1 convs on (e_i, context)) -> softmax over L layers,
+//! divided by S -> weights w_ij. Per layer j: radiance R_j = sum_i w_ij L_i, alpha mass
+//! A_j = sum_i w_ij, embedding E_j = sum_i w_ij e_i and the mass "in or behind" N_j =
+//! sum_i sum_{k>=j} w_ik (layer 0 is the front). A kernel generator on (E_j, context) predicts
+//! per-pixel weights exp(w - max), max over all layers and taps; the kernels are applied in
+//! splat form (each source pixel spreads its value with its own kernel), normalised by the
+//! splatted N_j, and the layers are composited front to back with alpha.
+//!
+//! Improved: a smaller partitioner (one 1x1 encoder layer, one 1x1 partition head, half-width
+//! context U-Net) and a larger denoising module: the shared multi-scale KPAL denoiser of the
+//! pixel methods on each layer's radiance R_j, with layer features from (E_j, context). The
+//! layers are then **summed**, not alpha-composited: the R_j are an additive decomposition of
+//! the pixel's sample mean (sum_j R_j = mean_i L_i), and KPAL's kernels are normalised, so the
+//! sum is the right combination — exactly as in the pixel decomposition (Ours), which is what
+//! makes the comparison of supplemental §3 about pixel vs sample partitioning.
+
+use super::blocks::{conv1, UNet};
+use super::kpal::KpalDenoiser;
+use super::{Leaf, Output};
+use crate::config::{ModelConfig, SldVariant};
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+use burn::tensor::activation::{leaky_relu, relu, softmax};
+use burn::tensor::ops::PadMode;
+
+/// Per-sample inputs, all `[B, S, C, H, W]` on one device.
+#[derive(Debug, Clone)]
+pub struct SampleBatch {
+    /// Linear radiance of every sample `[B, S, 3, H, W]`.
+    pub radiance: Tensor<5>,
+    /// Features of every sample: albedo 3, normal 3, depth 1 (per-image normalised) `[B, S, 7, H, W]`.
+    pub features: Tensor<5>,
+}
+
+/// Channels of the per-sample network input: log1p radiance 3 + features 7.
+pub const SAMPLE_INPUT: usize = 10;
+/// Per-sample embedding width (the original uses 32).
+const EMBED: usize = 32;
+
+/// Apply per-pixel kernels in splat form: source pixel q adds `w[q, t] * x[q]` to pixel
+/// `q + d(t)`, tap `t = (dy + r) * k + (dx + r)`; nothing is splatted from outside the image.
+/// `x: [B, C, H, W]`, `w: [B, k*k, H, W]` -> `[B, C, H, W]`
+pub fn splat(x: Tensor<4>, w: Tensor<4>, k: usize) -> Tensor<4> {
+    let [b, c, h, wd] = x.dims();
+    let r = k / 2;
+    let mut out: Option<Tensor<4>> = None;
+    for dy in 0..k {
+        for dx in 0..k {
+            let t = dy * k + dx;
+            let y = x.clone() * w.clone().narrow(1, t, 1); // [B, C, H, W]
+            let padded = y.pad((r, r, r, r), PadMode::Constant(0.0)); // [B, C, H+2r, W+2r]
+                                                                      // Output p reads source q = p - d, at padded index p + r - d = p + (k - 1) - (d + r).
+            let (sy, sx) = (k - 1 - dy, k - 1 - dx);
+            let term = padded.slice([0..b, 0..c, sy..sy + h, sx..sx + wd]);
+            out = Some(match out {
+                Some(o) => o + term,
+                None => term,
+            });
+        }
+    }
+    out.expect("k >= 1")
+}
+
+/// `[B, S, C, H, W] -> [B*S, C, H, W]`
+fn flat(x: Tensor<5>) -> Tensor<4> {
+    let [b, s, c, h, w] = x.dims();
+    x.reshape([b * s, c, h, w])
+}
+
+/// `[B*S, C, H, W] -> [B, S, C, H, W]`
+fn unflat(x: Tensor<4>, b: usize) -> Tensor<5> {
+    let [bs, c, h, w] = x.dims();
+    x.reshape([b, bs / b, c, h, w])
+}
+
+#[derive(Module, Debug)]
+pub struct SldModel {
+    /// Per-sample encoder: 1x1 convs (original 10 -> 32 -> 32 -> 32; improved 10 -> 32).
+    encoder: Vec<Conv2d>,
+    /// Context U-Net on the mean embedding.
+    context: UNet,
+    /// Per-sample partitioner: 1x1 convs on (embedding, context) -> L logits.
+    partitioner: Vec<Conv2d>,
+    /// Original: kernel generator on (E_j, context) -> k*k splat weights.
+    kernel_gen: Vec<Conv2d>,
+    /// Improved: layer features for the shared KPAL denoiser.
+    layer_features: Vec<Conv2d>,
+    denoiser: Option<KpalDenoiser>,
+    #[module(skip)]
+    layers: usize,
+    #[module(skip)]
+    kernel_size: usize,
+    #[module(skip)]
+    variant: SldVariant,
+}
+
+impl SldModel {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> SldModel {
+        let w = cfg.width;
+        let layers = cfg.components;
+        match cfg.sld_variant {
+            SldVariant::Original => {
+                let ctx = 2 * w;
+                SldModel {
+                    encoder: vec![
+                        conv1(SAMPLE_INPUT, EMBED, device),
+                        conv1(EMBED, EMBED, device),
+                        conv1(EMBED, EMBED, device),
+                    ],
+                    context: UNet::new(EMBED, ctx, device),
+                    partitioner: vec![conv1(EMBED + ctx, 32, device), conv1(32, 16, device), conv1(16, layers, device)],
+                    kernel_gen: vec![
+                        conv1(EMBED + ctx, 4 * w, device),
+                        conv1(4 * w, 4 * w, device),
+                        conv1(4 * w, cfg.kernel_size * cfg.kernel_size, device),
+                    ],
+                    layer_features: vec![],
+                    denoiser: None,
+                    layers,
+                    kernel_size: cfg.kernel_size,
+                    variant: cfg.sld_variant,
+                }
+            }
+            SldVariant::Improved => {
+                let ctx = (w / 2).max(1);
+                SldModel {
+                    encoder: vec![conv1(SAMPLE_INPUT, EMBED, device)],
+                    context: UNet::new(EMBED, ctx, device),
+                    partitioner: vec![conv1(EMBED + ctx, layers, device)],
+                    kernel_gen: vec![],
+                    layer_features: vec![conv1(EMBED + ctx, w, device)],
+                    denoiser: Some(KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device)),
+                    layers,
+                    kernel_size: cfg.kernel_size,
+                    variant: cfg.sld_variant,
+                }
+            }
+        }
+    }
+
+    /// Named parameter counts of the parts.
+    pub fn parts(&self) -> Vec<(String, usize)> {
+        use burn::module::Module;
+        let count = |v: &Vec<Conv2d>| v.iter().map(|c| c.num_params()).sum::<usize>();
+        let mut v = vec![
+            ("per-sample encoder".to_string(), count(&self.encoder)),
+            ("context U-Net".to_string(), self.context.num_params()),
+            ("sample partitioner".to_string(), count(&self.partitioner)),
+        ];
+        if !self.kernel_gen.is_empty() {
+            v.push(("per-layer kernel generator".to_string(), count(&self.kernel_gen)));
+        }
+        if let Some(d) = &self.denoiser {
+            v.push(("layer features".to_string(), count(&self.layer_features)));
+            v.push(("shared KPAL denoiser".to_string(), d.num_params()));
+        }
+        v
+    }
+
+    /// Per-sample layer weights w_ij (softmax over layers, divided by S) and embeddings.
+    /// Returns (weights `[B, S, L, H, W]`, embeddings `[B, S, E, H, W]`, context `[B, ctx, H, W]`).
+    pub fn partition(&self, b: &SampleBatch) -> (Tensor<5>, Tensor<5>, Tensor<4>) {
+        let [bsz, s, _, h, w] = b.radiance.dims();
+        let x = flat(Tensor::cat(vec![b.radiance.clone().log1p(), b.features.clone()], 2)); // [B*S, 10, H, W]
+        let mut e = x;
+        for c in &self.encoder {
+            e = leaky_relu(c.forward(e), 0.01);
+        }
+        let emb = unflat(e, bsz); // [B, S, E, H, W]
+        let mean = emb.clone().mean_dim(1).squeeze_dim::<4>(1); // [B, E, H, W]
+        let context = self.context.forward(mean).full; // [B, ctx, H, W]
+        let ctx_ch = context.dims()[1];
+        let ctx_s = context.clone().unsqueeze_dim::<5>(1).expand([bsz, s, ctx_ch, h, w]);
+        let mut p = flat(Tensor::cat(vec![emb.clone(), ctx_s], 2)); // [B*S, E+ctx, H, W]
+        let n = self.partitioner.len();
+        for (i, c) in self.partitioner.iter().enumerate() {
+            p = c.forward(p);
+            if i + 1 < n {
+                p = leaky_relu(p, 0.01);
+            }
+        }
+        let weights = softmax(unflat(p, bsz), 2).div_scalar(s as f32); // [B, S, L, H, W]
+        (weights, emb, context)
+    }
+
+    pub fn forward(&self, b: &SampleBatch) -> Output {
+        let [bsz, _, _, h, w] = b.radiance.dims();
+        let (weights, emb, context) = self.partition(b);
+        let e_ch = emb.dims()[2];
+        // Per-layer sums over the samples.
+        let layer = |j: usize| weights.clone().narrow(2, j, 1); // [B, S, 1, H, W]
+        let radiance: Vec<Tensor<4>> = (0..self.layers)
+            .map(|j| (layer(j) * b.radiance.clone()).sum_dim(1).reshape([bsz, 3, h, w]))
+            .collect();
+        let alpha: Vec<Tensor<4>> = (0..self.layers).map(|j| layer(j).sum_dim(1).reshape([bsz, 1, h, w])).collect();
+        let embed: Vec<Tensor<4>> = (0..self.layers)
+            .map(|j| (layer(j) * emb.clone()).sum_dim(1).reshape([bsz, e_ch, h, w]))
+            .collect();
+        match (&self.denoiser, self.variant) {
+            (Some(den), SldVariant::Improved) => {
+                let feats: Vec<Tensor<4>> = embed
+                    .iter()
+                    .map(|e| relu(self.layer_features[0].forward(Tensor::cat(vec![e.clone(), context.clone()], 1))))
+                    .collect();
+                let out = den.forward(Tensor::cat(radiance.clone(), 0), Tensor::cat(feats, 0)).output; // [L*B, 3, H, W]
+                let mut leaves = Vec::new();
+                let mut image: Option<Tensor<4>> = None;
+                for (j, r) in radiance.into_iter().enumerate() {
+                    let d = out.clone().narrow(0, j * bsz, bsz);
+                    image = Some(match image {
+                        Some(a) => a + d.clone(),
+                        None => d.clone(),
+                    });
+                    leaves.push(Leaf {
+                        noisy: r,
+                        mask: Some(alpha[j].clone().repeat_dim(1, 3)),
+                        denoised: d,
+                    });
+                }
+                Output {
+                    image: image.expect("L >= 1"),
+                    leaves,
+                }
+            }
+            _ => {
+                // Kernel logits of every layer, exp(w - max) with the max over layers and taps.
+                let logits: Vec<Tensor<4>> = embed
+                    .iter()
+                    .map(|e| {
+                        let mut k = Tensor::cat(vec![e.clone(), context.clone()], 1);
+                        let n = self.kernel_gen.len();
+                        for (i, c) in self.kernel_gen.iter().enumerate() {
+                            k = c.forward(k);
+                            if i + 1 < n {
+                                k = leaky_relu(k, 0.01);
+                            }
+                        }
+                        k
+                    })
+                    .collect();
+                let all = Tensor::cat(logits.clone(), 1); // [B, L*k*k, H, W]
+                let max = all.max_dim(1).detach(); // [B, 1, H, W]; a constant shift, cancels in the ratios
+                let kernels: Vec<Tensor<4>> = logits.into_iter().map(|l| (l - max.clone()).exp()).collect();
+                let (image, contribs) = splat_composite(&radiance, &alpha, &kernels, self.kernel_size);
+                let leaves = contribs
+                    .into_iter()
+                    .enumerate()
+                    .map(|(j, c)| Leaf {
+                        noisy: radiance[j].clone(),
+                        mask: Some(alpha[j].clone().repeat_dim(1, 3)),
+                        denoised: c,
+                    })
+                    .collect();
+                Output { image, leaves }
+            }
+        }
+    }
+}
+
+/// Splat-filter every layer with its kernels, normalise by the splatted mass in or behind the
+/// layer, and composite front to back with alpha (layer 0 in front). Returns the image and each
+/// layer's contribution `T_j * R^_j`. `radiance[j]: [B, 3, H, W]`, `alpha[j]: [B, 1, H, W]`,
+/// `kernels[j]: [B, k*k, H, W]` (non-negative).
+pub fn splat_composite(radiance: &[Tensor<4>], alpha: &[Tensor<4>], kernels: &[Tensor<4>], k: usize) -> (Tensor<4>, Vec<Tensor<4>>) {
+    let layers = radiance.len();
+    // Mass in or behind layer j: N_j = sum_{l >= j} A_l.
+    let mut behind: Vec<Tensor<4>> = Vec::with_capacity(layers);
+    let mut acc: Option<Tensor<4>> = None;
+    for a in alpha.iter().rev() {
+        let next = match acc {
+            Some(x) => x + a.clone(),
+            None => a.clone(),
+        };
+        behind.push(next.clone());
+        acc = Some(next);
+    }
+    behind.reverse();
+    let mut transmittance: Option<Tensor<4>> = None;
+    let mut image: Option<Tensor<4>> = None;
+    let mut contribs = Vec::with_capacity(layers);
+    for j in 0..layers {
+        let n = splat(behind[j].clone(), kernels[j].clone(), k) + 1e-6;
+        let r_hat = splat(radiance[j].clone(), kernels[j].clone(), k) / n.clone();
+        let a_hat = splat(alpha[j].clone(), kernels[j].clone(), k) / n;
+        let contrib = match &transmittance {
+            Some(t) => r_hat * t.clone(),
+            None => r_hat,
+        };
+        image = Some(match image {
+            Some(i) => i + contrib.clone(),
+            None => contrib.clone(),
+        });
+        let one_minus = a_hat.ones_like() - a_hat;
+        transmittance = Some(match transmittance {
+            Some(t) => t * one_minus,
+            None => one_minus,
+        });
+        contribs.push(contrib);
+    }
+    (image.expect("at least one layer"), contribs)
+}
