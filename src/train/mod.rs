@@ -450,3 +450,67 @@ fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
         false,
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{MethodKind, ModelConfig};
+
+    fn config(sets: &[&str]) -> Config {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::from_str_with("[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n", "t", &sets).unwrap()
+    }
+
+    #[test]
+    fn schedules() {
+        let c = config(&["train.learning_rate=1.0"]);
+        assert_eq!(learning_rate(&c, 0), 1.0);
+        assert_eq!(learning_rate(&c, 79), 1.0);
+        assert!((learning_rate(&c, 80) - 0.1).abs() < 1e-12);
+        assert!((learning_rate(&c, 95) - 0.01).abs() < 1e-12);
+        let c = config(&["train.learning_rate=1.0", "train.schedule={ kind = \"halve\", every = 10 }"]);
+        assert_eq!(learning_rate(&c, 9), 1.0);
+        assert_eq!(learning_rate(&c, 10), 0.5);
+        assert_eq!(learning_rate(&c, 35), 0.125);
+        let c = config(&["train.variance_penalty={ weight = 10.0, until_step = 5 }"]);
+        assert_eq!((penalty_weight(&c, 4), penalty_weight(&c, 5)), (10.0, 0.0));
+    }
+
+    #[test]
+    fn gradient_clipping_by_value_and_norm() {
+        struct Stats<'a>(&'a GradientsParams, f32, f64);
+        impl ModuleVisitor for Stats<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                if let Some(g) = self.0.get::<D>(p.id) {
+                    let m: f32 = g.clone().abs().max().into_scalar();
+                    let s: f32 = g.powi_scalar(2).sum().into_scalar();
+                    self.1 = self.1.max(m);
+                    self.2 += s as f64;
+                }
+            }
+        }
+        let dev = crate::backend::cpu().autodiff();
+        let cfg = ModelConfig { method: MethodKind::Kpal, components: 1, width: 4, ..Default::default() };
+        let model = Denoiser::new(&cfg, &dev).unwrap();
+        let grads_of = || {
+            let r = crate::batch::Render::pixels_only({
+                let mut f = crate::frame::Frame::new(8, 8);
+                for b in crate::channels::Buffer::ALL {
+                    f.buffers.insert(b, (0..b.channels() * 64).map(|i| (i % 7) as f32 * 0.3).collect());
+                }
+                f
+            });
+            let x = crate::batch::to_inputs(&[&r], cfg.user_decomposition, false, &dev).unwrap();
+            let loss = smape_loss(model.forward(&x).image, Tensor::ones([1, 3, 8, 8], &dev));
+            GradientsParams::from_grads(loss.backward(), &model)
+        };
+        let g = clip_gradients(&model, grads_of(), Some(1e-4), None);
+        let mut s = Stats(&g, 0.0, 0.0);
+        model.visit(&mut s);
+        assert!(s.1 <= 1e-4 + 1e-9 && s.1 > 0.0, "max |g| {}", s.1);
+        let g = clip_gradients(&model, grads_of(), None, Some(1e-3));
+        let mut s = Stats(&g, 0.0, 0.0);
+        model.visit(&mut s);
+        assert!((s.2.sqrt() - 1e-3).abs() < 1e-6, "norm {}", s.2.sqrt());
+    }
+}
