@@ -322,7 +322,7 @@ pub fn seed_variance(outs: &[Vec<f32>], r: &[f32]) -> (f64, f64) {
 }
 
 fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
-    use crate::plot::{plot, Series, COLORS};
+    use crate::plot::{plot, Labels, Series, COLORS};
     let pts = |m: &str, f: &dyn Fn(&Summary) -> f64| {
         res.summary
             .iter()
@@ -337,9 +337,19 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
         .map(|(i, p)| Series {
             points: p,
             color: COLORS[i % COLORS.len()],
+            label: &res.methods[i],
         })
         .collect();
-    plot(&dir.join("smape_vs_spp.png"), &series, true)?;
+    plot(
+        &dir.join("smape_vs_spp.png"),
+        &series,
+        true,
+        &Labels {
+            title: "SMAPE vs spp",
+            x: "spp",
+            y: "SMAPE",
+        },
+    )?;
     if !res.variance.is_empty() {
         let var: Vec<Vec<(f64, f64)>> = res
             .methods
@@ -358,9 +368,19 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
             .map(|(i, p)| Series {
                 points: p,
                 color: COLORS[i % COLORS.len()],
+                label: &res.methods[i],
             })
             .collect();
-        plot(&dir.join("variance_vs_spp.png"), &series, true)?;
+        plot(
+            &dir.join("variance_vs_spp.png"),
+            &series,
+            true,
+            &Labels {
+                title: "multi-seed relative variance",
+                x: "spp",
+                y: "rel. variance",
+            },
+        )?;
     }
     Ok(())
 }

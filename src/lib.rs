@@ -10,6 +10,7 @@ pub mod dataset;
 pub mod denoise;
 pub mod eval;
 pub mod exr_io;
+pub mod font;
 pub mod frame;
 pub mod infer;
 pub mod inspect;

@@ -1,6 +1,6 @@
-//! Line plots as PNG (loss curves, SMAPE vs spp), drawn by hand: axes, a light grid at each
-//! decade of a log-scale y axis, one coloured polyline per series, and a colour key drawn as
-//! short bars in the top-right corner in series order. Labels go into the caller's CSV/README.
+//! Line plots as PNG (loss curves, SMAPE vs spp), drawn by hand: axes with tick labels, a light
+//! grid at 1, 2, 5 x 10^k of the log-scale y axis, one coloured polyline per series, a title and
+//! a legend, in the 3x5 font of [`crate::font`].
 
 use crate::png_out::Rgb8;
 use anyhow::Result;
@@ -20,12 +20,38 @@ pub const COLORS: [[u8; 3]; 8] = [
 pub struct Series<'a> {
     pub points: &'a [(f64, f64)],
     pub color: [u8; 3],
+    pub label: &'a str,
+}
+
+/// Axis and title text of a plot.
+pub struct Labels<'a> {
+    pub title: &'a str,
+    pub x: &'a str,
+    pub y: &'a str,
+}
+
+fn tick(v: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let a = v.abs();
+    if (1e-3..1e5).contains(&a) {
+        let s = format!("{v:.4}");
+        let s = s.trim_end_matches('0').trim_end_matches('.');
+        s.to_string()
+    } else {
+        format!("{v:.0e}")
+    }
 }
 
 /// Plot series with a log-scale y axis (and log-scale x when `log_x`).
-pub fn plot(path: &Path, series: &[Series], log_x: bool) -> Result<()> {
-    let (w, h, m) = (640usize, 400usize, 40usize);
+pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Result<()> {
+    use crate::font::{draw, width};
+    let (w, h, m) = (720usize, 450usize, 60usize);
     let mut img = Rgb8::new(w, h, [255, 255, 255]);
+    draw(&mut img, labels.title, (w - width(labels.title, 2)) / 2, 10, 2, [0, 0, 0]);
+    draw(&mut img, labels.x, (w - width(labels.x, 2)) / 2, h - 18, 2, [0, 0, 0]);
+    draw(&mut img, labels.y, 4, 10, 2, [0, 0, 0]);
     let pts: Vec<(f64, f64)> = series
         .iter()
         .flat_map(|s| s.points.iter().copied())
@@ -60,12 +86,37 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool) -> Result<()> {
                 for x in m..w - m {
                     img.set(x, yy, [shade, shade, shade]);
                 }
+                let t = tick(y);
+                draw(
+                    &mut img,
+                    &t,
+                    m.saturating_sub(width(&t, 1) + 4),
+                    yy.saturating_sub(2),
+                    1,
+                    [60, 60, 60],
+                );
             }
         }
         d += 1;
     }
     for x in m..w - m {
         img.set(x, h - m, [0, 0, 0]);
+    }
+    // x ticks: the data's x values when few (spp levels), else 5 evenly spaced.
+    let mut xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
+    xs.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    xs.dedup();
+    if xs.len() > 8 {
+        let (lo, hi) = (xs[0], xs[xs.len() - 1]);
+        xs = (0..5).map(|i| lo + (hi - lo) * i as f64 / 4.0).collect();
+    }
+    for &x in &xs {
+        let t = tick(x);
+        let xx = px(x) as usize;
+        for d in 0..4 {
+            img.set(xx, h - m + d, [0, 0, 0]);
+        }
+        draw(&mut img, &t, xx.saturating_sub(width(&t, 1) / 2), h - m + 7, 1, [60, 60, 60]);
     }
     for y in m..h - m + 1 {
         img.set(m, y, [0, 0, 0]);
@@ -91,11 +142,14 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool) -> Result<()> {
                 }
             }
         }
-        for x in 0..20 {
-            for t in 0..4 {
-                img.set(w - m - 30 + x, m / 2 + i * 8 + t, s.color);
+        let lx = w - m - 200;
+        let ly = m + 6 + i * 14;
+        for x in 0..16 {
+            for t in 0..3 {
+                img.set(lx + x, ly + 3 + t, s.color);
             }
         }
+        draw(&mut img, s.label, lx + 22, ly, 2, [0, 0, 0]);
     }
     img.save(path)
 }

@@ -435,19 +435,27 @@ fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
         })
         .collect();
     let val: Vec<(f64, f64)> = rows.iter().filter_map(|r| r.val_smape.map(|v| (r.step as f64, v))).collect();
-    crate::plot::plot(
+    use crate::plot::{plot, Labels, Series, COLORS};
+    plot(
         path,
         &[
-            crate::plot::Series {
+            Series {
                 points: &train,
-                color: crate::plot::COLORS[0],
+                color: COLORS[0],
+                label: "train loss",
             },
-            crate::plot::Series {
+            Series {
                 points: &val,
-                color: crate::plot::COLORS[1],
+                color: COLORS[1],
+                label: "val SMAPE",
             },
         ],
         false,
+        &Labels {
+            title: "training and validation loss",
+            x: "step",
+            y: "loss",
+        },
     )
 }
 
@@ -458,7 +466,12 @@ mod tests {
 
     fn config(sets: &[&str]) -> Config {
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        Config::from_str_with("[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n", "t", &sets).unwrap()
+        Config::from_str_with(
+            "[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n",
+            "t",
+            &sets,
+        )
+        .unwrap()
     }
 
     #[test]
@@ -490,7 +503,12 @@ mod tests {
             }
         }
         let dev = crate::backend::cpu().autodiff();
-        let cfg = ModelConfig { method: MethodKind::Kpal, components: 1, width: 4, ..Default::default() };
+        let cfg = ModelConfig {
+            method: MethodKind::Kpal,
+            components: 1,
+            width: 4,
+            ..Default::default()
+        };
         let model = Denoiser::new(&cfg, &dev).unwrap();
         let grads_of = || {
             let r = crate::batch::Render::pixels_only({
