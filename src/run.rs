@@ -3,7 +3,6 @@
 use crate::config::Config;
 use crate::model::Denoiser;
 use anyhow::{bail, Result};
-use burn::module::Module;
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -48,9 +47,7 @@ impl TrainedRun {
                 weights.display()
             );
         }
-        let model = Denoiser::new(&config.model, device)?
-            .try_load_file(&weights)
-            .map_err(|e| anyhow::anyhow!("{}: cannot load the weights: {e:?}", weights.display()))?;
+        let model = Denoiser::new(&config.model, device)?.load_weights(&weights)?;
         let name = config.method_name();
         Ok(TrainedRun {
             dir: dir.to_path_buf(),

@@ -95,7 +95,7 @@ fn weights(run: &Path) -> Vec<f32> {
     let dev = decompdn::backend::cpu();
     let m = decompdn::model::Denoiser::new(&cfg.model, &dev)
         .unwrap()
-        .try_load_file(run.join(&state.dir).join("model.bpk"))
+        .load_weights(&run.join(&state.dir).join("model.bpk"))
         .unwrap();
     let mut c = Collect(Vec::new());
     m.visit(&mut c);

@@ -220,6 +220,35 @@ impl Denoiser {
             Denoiser::Sample(m) => m.parts(),
         }
     }
+
+    /// Save the weights of the inner model (paths like `encoder.lift.weight`, independent of
+    /// this enum), as a burnpack file.
+    pub fn save_weights(&self, path: &std::path::Path) -> Result<()> {
+        let r = match self {
+            Denoiser::Pixel(m) => m.clone().save_file(path),
+            Denoiser::Sample(m) => m.clone().save_file(path),
+        };
+        r.map_err(|e| anyhow::anyhow!("writing {}: {e:?}", path.display()))
+    }
+
+    /// Load weights written by [`Denoiser::save_weights`] into a model of the same config.
+    pub fn load_weights(self, path: &std::path::Path) -> Result<Denoiser> {
+        let short = |e: burn::store::RecordError| {
+            let mut s = format!("{e:?}");
+            if s.len() > 300 {
+                s.truncate(300);
+                s.push_str("...");
+            }
+            anyhow::anyhow!(
+                "{}: cannot load the weights ({s}); the file does not match the model of the run's config.toml (was it written by another version of decompdn?)",
+                path.display()
+            )
+        };
+        Ok(match self {
+            Denoiser::Pixel(m) => Denoiser::Pixel(m.try_load_file(path).map_err(short)?),
+            Denoiser::Sample(m) => Denoiser::Sample(m.try_load_file(path).map_err(short)?),
+        })
+    }
 }
 
 /// SMAPE (epsilon 0.01) as a differentiable loss: mean of |d-r| / (|d|+|r|+0.01).

@@ -232,9 +232,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     if args.resume {
         state = read_state(&run.join("last.json"))?;
         let dir = run.join(&state.dir);
-        model = model
-            .try_load_file(dir.join("model.bpk"))
-            .map_err(|e| anyhow::anyhow!("{}: cannot load model: {e:?}", dir.display()))?;
+        model = model.load_weights(&dir.join("model.bpk"))?;
         optim = optim
             .load(dir.join("optim.bpk"))
             .map_err(|e| anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display()))?;
@@ -344,10 +342,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
 
 fn save_model(model: &Denoiser, path: &Path) -> Result<()> {
     let tmp = path.with_extension("bpk.tmp");
-    model
-        .clone()
-        .save_file(&tmp)
-        .map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.display()))?;
+    model.save_weights(&tmp)?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
 }
 
