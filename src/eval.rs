@@ -330,20 +330,22 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
             .map(|s| (s.spp as f64, f(s)))
             .collect::<Vec<_>>()
     };
+    let draw = |file: &str, points: &[Vec<(f64, f64)>], labels: &Labels| {
+        let series: Vec<Series> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| Series {
+                points: p,
+                color: COLORS[i % COLORS.len()],
+                label: &res.methods[i],
+            })
+            .collect();
+        plot(&dir.join(file), &series, true, labels)
+    };
     let smape: Vec<Vec<(f64, f64)>> = res.methods.iter().map(|m| pts(m, &|s| s.smape)).collect();
-    let series: Vec<Series> = smape
-        .iter()
-        .enumerate()
-        .map(|(i, p)| Series {
-            points: p,
-            color: COLORS[i % COLORS.len()],
-            label: &res.methods[i],
-        })
-        .collect();
-    plot(
-        &dir.join("smape_vs_spp.png"),
-        &series,
-        true,
+    draw(
+        "smape_vs_spp.png",
+        &smape,
         &Labels {
             title: "SMAPE vs spp",
             x: "spp",
@@ -362,19 +364,9 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
                     .collect()
             })
             .collect();
-        let series: Vec<Series> = var
-            .iter()
-            .enumerate()
-            .map(|(i, p)| Series {
-                points: p,
-                color: COLORS[i % COLORS.len()],
-                label: &res.methods[i],
-            })
-            .collect();
-        plot(
-            &dir.join("variance_vs_spp.png"),
-            &series,
-            true,
+        draw(
+            "variance_vs_spp.png",
+            &var,
             &Labels {
                 title: "multi-seed relative variance",
                 x: "spp",

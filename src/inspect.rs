@@ -2,7 +2,7 @@
 
 use crate::channels::Buffer;
 use crate::dataset::{Dataset, Split};
-use crate::exr_io::read_exr;
+use crate::exr_io::{read_exr, ExrChannels};
 use anyhow::Result;
 use std::fmt::Write;
 use std::path::Path;
@@ -54,11 +54,7 @@ pub fn inspect_file(path: &Path) -> Result<String> {
         let mean = if n > 0 { sum / n as f64 } else { f64::NAN };
         writeln!(out, "{name:<16} {min:>12.5} {max:>12.5} {mean:>12.5} {nan:>8} {inf:>8}")?;
     }
-    let present: Vec<&str> = Buffer::ALL
-        .iter()
-        .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
-        .map(|b| b.name())
-        .collect();
+    let present = buffers_present(&exr);
     writeln!(
         out,
         "decompdn buffers found: {}",
@@ -111,11 +107,7 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
         ] {
             let Some(file) = file else { continue };
             let exr = read_exr(file)?;
-            let present: Vec<&str> = Buffer::ALL
-                .iter()
-                .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
-                .map(|b| b.name())
-                .collect();
+            let present = buffers_present(&exr);
             writeln!(
                 out,
                 "  {what} buffers ({}): {} [{}x{}]",
@@ -130,4 +122,13 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
         writeln!(out, "  {}: {} noisy renders", scene.name, scene.noisy.len())?;
     }
     Ok(())
+}
+
+/// The decompdn buffers whose channels are all in the file.
+fn buffers_present(exr: &ExrChannels) -> Vec<&'static str> {
+    Buffer::ALL
+        .iter()
+        .filter(|b| b.channel_names().iter().all(|c| exr.channels.contains_key(*c)))
+        .map(|b| b.name())
+        .collect()
 }
