@@ -78,6 +78,41 @@ impl ModuleVisitor for FiniteGrads<'_> {
     }
 }
 
+/// One optimisation step. Returns the updated model and the loss, or the untouched model and
+/// `None` when the loss or any gradient is not finite (the step is skipped).
+pub fn train_step(
+    model: Denoiser,
+    optim: &mut burn::optim::ModuleOptimizer,
+    batch: &crate::model::Inputs,
+    target: Tensor<4>,
+    cfg: &Config,
+    lr: f64,
+    penalty_weight: f64,
+) -> (Denoiser, Option<f32>) {
+    let out = model.forward(batch);
+    let mut loss = loss_fn(cfg.train.loss, out.image.clone(), target);
+    if penalty_weight > 0.0 {
+        if let Some(p) = model.penalty(&out) {
+            loss = loss + p.mul_scalar(penalty_weight);
+        }
+    }
+    let loss_value: f32 = loss.clone().into_scalar();
+    if !loss_value.is_finite() {
+        return (model, None);
+    }
+    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    let mut check = FiniteGrads {
+        grads: &grads,
+        finite: true,
+    };
+    model.visit(&mut check);
+    if !check.finite {
+        return (model, None);
+    }
+    let grads = clip_gradients(&model, grads, cfg.train.grad_clip_value, cfg.train.grad_clip_norm);
+    (optim.step(lr, model, grads), Some(loss_value))
+}
+
 /// Clip every gradient value to [-value, value], then scale all gradients so that their global
 /// L2 norm is at most `norm` (S-LD's training code uses both: 0.25 and 0.001).
 pub fn clip_gradients(model: &Denoiser, mut grads: GradientsParams, value: Option<f64>, norm: Option<f64>) -> GradientsParams {
@@ -257,31 +292,14 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         let lr = learning_rate(cfg, step);
         let pw = penalty_weight(cfg, step);
         let (batch, target) = train_data.batch(cfg, step, &device)?;
-        let out = model.forward(&batch);
-        let mut loss = loss_fn(cfg.train.loss, out.image.clone(), target);
-        if pw > 0.0 {
-            if let Some(p) = model.penalty(&out) {
-                loss = loss + p.mul_scalar(pw);
-            }
+        let (next, loss_value) = train_step(model, &mut optim, &batch, target, cfg, lr, pw);
+        model = next;
+        let skipped = loss_value.is_none();
+        if let Some(l) = loss_value {
+            loss_acc += l as f64;
+            loss_n += 1;
         }
-        let loss_value: f32 = loss.clone().into_scalar();
-        let mut skipped = !loss_value.is_finite();
-        if !skipped {
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            let mut check = FiniteGrads {
-                grads: &grads,
-                finite: true,
-            };
-            model.visit(&mut check);
-            if check.finite {
-                let grads = clip_gradients(&model, grads, cfg.train.grad_clip_value, cfg.train.grad_clip_norm);
-                model = optim.step(lr, model, grads);
-                loss_acc += loss_value as f64;
-                loss_n += 1;
-            } else {
-                skipped = true;
-            }
-        }
+        let loss_value = loss_value.unwrap_or(f32::NAN);
         if skipped {
             state.skipped += 1;
             pb.println(format!(
@@ -482,6 +500,38 @@ mod tests {
         assert_eq!(learning_rate(&c, 35), 0.125);
         let c = config(&["train.variance_penalty={ weight = 10.0, until_step = 5 }"]);
         assert_eq!((penalty_weight(&c, 4), penalty_weight(&c, 5)), (10.0, 0.0));
+    }
+
+    #[test]
+    fn non_finite_loss_skips_the_step() {
+        struct Collect(Vec<f32>);
+        impl ModuleVisitor for Collect {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+            }
+        }
+        let dev = crate::backend::cpu().autodiff();
+        let cfg = config(&["model.method=\"kpal\"", "model.components=1"]);
+        let model = Denoiser::new(&cfg.model, &dev).unwrap();
+        let mut optim = AdamConfig::new().init();
+        let mut f = crate::frame::Frame::new(8, 8);
+        for b in crate::channels::Buffer::ALL {
+            f.buffers.insert(b, vec![0.5; b.channels() * 64]);
+        }
+        let x = crate::batch::to_inputs(&[&crate::batch::Render::pixels_only(f)], cfg.model.user_decomposition, false, &dev).unwrap();
+        let mut before = Collect(Vec::new());
+        model.visit(&mut before);
+        let nan: Tensor<4> = Tensor::ones([1, 3, 8, 8], &dev).mul_scalar(f32::NAN);
+        let (model, loss) = train_step(model, &mut optim, &x, nan, &cfg, 1e-2, 0.0);
+        assert!(loss.is_none(), "NaN target: the step is skipped");
+        let mut after = Collect(Vec::new());
+        model.visit(&mut after);
+        assert_eq!(before.0, after.0, "weights untouched");
+        let (model, loss) = train_step(model, &mut optim, &x, Tensor::ones([1, 3, 8, 8], &dev), &cfg, 1e-2, 0.0);
+        assert!(loss.is_some_and(f32::is_finite));
+        let mut stepped = Collect(Vec::new());
+        model.visit(&mut stepped);
+        assert_ne!(before.0, stepped.0, "a finite step changes the weights");
     }
 
     #[test]
