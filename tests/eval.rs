@@ -212,6 +212,36 @@ fn eval_and_denoise_bad_inputs() {
 }
 
 #[test]
+fn eval_reports_broken_data() {
+    let (a, _) = runs();
+    let d = scratch("eval-broken");
+    let data = d.join("test");
+    copy_dir(&tiny_dataset().join("test"), &data);
+    // A noisy render smaller than its reference.
+    let scene = data.join("001_objects");
+    let (f, _) = decompdn::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
+    f.crop(0, 0, 12, 12).save(&scene.join("spp0002_seed00.exr")).unwrap();
+    assert_fails(
+        &["eval", "--data", data.to_str().unwrap(), "--run", a.to_str().unwrap(), "--spp", "2"],
+        &["spp0002_seed00.exr", "12x12", "16x16"],
+    );
+    // A truncated render.
+    let bytes = std::fs::read(scene.join("spp0004_seed00.exr")).unwrap();
+    std::fs::write(scene.join("spp0004_seed00.exr"), &bytes[..bytes.len() / 3]).unwrap();
+    assert_fails(
+        &["eval", "--data", data.to_str().unwrap(), "--run", a.to_str().unwrap(), "--spp", "4"],
+        &["spp0004_seed00.exr", "not a readable OpenEXR"],
+    );
+    // An empty split.
+    let empty = d.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    assert_fails(
+        &["eval", "--data", empty.to_str().unwrap(), "--run", a.to_str().unwrap()],
+        &["empty", "split is empty"],
+    );
+}
+
+#[test]
 fn denoise_writes_image_components_and_preview() {
     let (_, b) = runs();
     let d = scratch("denoise");
