@@ -3,6 +3,11 @@
 //! that the peak resident memory belongs to it.
 //!
 //! `cargo run --release --example bench -- CONFIG [--set k=v ...] [--infer-size PX]`
+//! `cargo run --release --example bench -- --unet WIDTH [--batch B --size PX --cin C]`: the U-Net alone.
+//!
+//! GFLOP/s count the convolutions only (decompdn::model::flops), a training step as 3x the
+//! forward. The FP32 peak assumes 2 AVX-512 FMA units per core: cores x 2 x 16 lanes x 2 FLOP
+//! x the clock of /proc/cpuinfo.
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use decompdn::batch::{to_inputs, Render};
@@ -31,8 +36,59 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+fn peak_gflops() -> (f64, f64) {
+    let mhz = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("cpu MHz")).and_then(|l| l.split(':').nth(1)).and_then(|v| v.trim().parse::<f64>().ok()))
+        .unwrap_or(2000.0);
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) as f64;
+    (cores * 2.0 * 16.0 * 2.0 * mhz / 1000.0, mhz)
+}
+
+fn bench_unet(args: &[String]) -> anyhow::Result<()> {
+    let get = |name: &str, default: usize| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default);
+    let (w, b, px, cin) = (get("--unet", 64), get("--batch", 4), get("--size", 128), get("--cin", 64));
+    let dev = decompdn::backend::cpu();
+    let ad = dev.clone().autodiff();
+    let flops = b as f64 * decompdn::model::flops::unet(cin, w, px * px);
+    let run = |device: &Device, backward: bool| -> f64 {
+        let net = decompdn::model::blocks::UNet::new(cin, w, device);
+        let x: Tensor<4> = Tensor::ones([b, cin, px, px], device);
+        let mut t = Vec::new();
+        for it in 0..7 {
+            let s = Instant::now();
+            let out = net.forward(x.clone()).full;
+            if backward {
+                let _g = out.sum().backward();
+            } else {
+                let _: f32 = out.sum().into_scalar();
+            }
+            if it >= 2 {
+                t.push(s.elapsed().as_secs_f64());
+            }
+        }
+        median(t)
+    };
+    let (f, fb) = (run(&dev, false), run(&ad, true));
+    let (peak, mhz) = peak_gflops();
+    println!(
+        "U-Net {w}/{}/{} on {b}x{cin}x{px}x{px}: {:.1} GFLOP forward; forward {f:.3} s ({:.1} GFLOP/s, {:.0}% of peak), forward+backward {fb:.3} s ({:.1} GFLOP/s); peak {peak:.0} GFLOP/s at {mhz:.0} MHz; peak RSS {:.0} MiB",
+        2 * w,
+        4 * w,
+        flops / 1e9,
+        flops / f / 1e9,
+        100.0 * flops / f / 1e9 / peak,
+        3.0 * flops / fb / 1e9,
+        decompdn::denoise::peak_memory_mib().unwrap_or(f64::NAN)
+    );
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.iter().any(|a| a == "--unet") {
+        return bench_unet(&args);
+    }
     let path = args.first().expect("usage: bench CONFIG [--set k=v ...] [--infer-size PX]");
     let mut sets = Vec::new();
     let mut infer = 256;
@@ -82,15 +138,23 @@ fn main() -> anyhow::Result<()> {
     }
     let inf = median(itimes);
     let mp = (infer * infer) as f64 / 1e6;
+    let s_count = spp.unwrap_or(1);
+    let train_flops = 3.0 * decompdn::model::flops::model_forward(&cfg.model, cfg.train.batch_size, p * p, s_count);
+    let infer_flops = decompdn::model::flops::model_forward(&cfg.model, 1, infer * infer, s_count);
+    let (peak, _) = peak_gflops();
     println!(
-        "{} ({}): train step {:.3} s (batch {}, patch {}{}), inference {:.3} s/MP ({}x{}), peak RSS {:.0} MiB",
+        "{} ({}): train step {:.3} s ({:.1} GFLOP/s) (batch {}, patch {}{}), inference {:.3} s/MP ({:.1} GFLOP/s, {:.0}% of {:.0} peak) ({}x{}), peak RSS {:.0} MiB",
         cfg.method_name(),
         path,
         step,
+        train_flops / step / 1e9,
         cfg.train.batch_size,
         p,
         spp.map(|s| format!(", {s} spp")).unwrap_or_default(),
         inf / mp,
+        infer_flops / inf / 1e9,
+        100.0 * infer_flops / inf / 1e9 / peak,
+        peak,
         infer,
         infer,
         decompdn::denoise::peak_memory_mib().unwrap_or(f64::NAN)

@@ -3,6 +3,7 @@
 
 pub mod blocks;
 pub mod decomposition;
+pub mod flops;
 pub mod kernels;
 pub mod kpal;
 pub mod penalty;

@@ -1,0 +1,156 @@
+#!/usr/bin/env python3
+"""PyTorch twin of decompdn's networks, for benchmarks only.
+
+Same layers, shapes and widths as src/model (3-scale U-Net with 2x2 stride-2 down, nearest up,
+concatenated skips; feature encoder; decomposition modules in a heap-ordered tree; shared KPAL
+denoiser with softmax kernels at 3 scales, applied with edge-replicated shifts; alpha blending
+coarse to fine). Written from decompdn's own description, not from any other codebase.
+
+    python3 scripts/torch_twin.py CASE [--threads 2]
+
+CASE: unet | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | kpal-c-paper | ...
+Prints one line: `CASE train_step_s infer_s_per_mp peak_rss_mib`.
+"""
+import argparse, resource, sys, time
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+class DoubleConv(nn.Module):
+    def __init__(s, cin, cout):
+        super().__init__(); s.a = nn.Conv2d(cin, cout, 3, padding=1); s.b = nn.Conv2d(cout, cout, 3, padding=1)
+    def forward(s, x):
+        return F.relu(s.b(F.relu(s.a(x))))
+
+
+class UNet(nn.Module):
+    def __init__(s, cin, w):
+        super().__init__()
+        s.enc0 = DoubleConv(cin, w); s.down0 = nn.Conv2d(w, 2 * w, 2, stride=2); s.enc1 = DoubleConv(2 * w, 2 * w)
+        s.down1 = nn.Conv2d(2 * w, 4 * w, 2, stride=2); s.bott = DoubleConv(4 * w, 4 * w)
+        s.dec1 = DoubleConv(6 * w, 2 * w); s.dec0 = DoubleConv(3 * w, w)
+    def forward(s, x):
+        e0 = s.enc0(x); e1 = s.enc1(F.relu(s.down0(e0))); q = s.bott(F.relu(s.down1(e1)))
+        h = s.dec1(torch.cat([F.interpolate(q, scale_factor=2, mode="nearest"), e1], 1))
+        f = s.dec0(torch.cat([F.interpolate(h, scale_factor=2, mode="nearest"), e0], 1))
+        return f, h, q
+
+
+class Res(nn.Module):
+    def __init__(s, c):
+        super().__init__(); s.a = nn.Conv2d(c, c, 3, padding=1); s.b = nn.Conv2d(c, c, 3, padding=1)
+    def forward(s, x):
+        return F.relu(x + s.b(F.relu(s.a(x))))
+
+
+class Encoder(nn.Module):
+    def __init__(s, w):
+        super().__init__(); s.lift = nn.Conv2d(10, w, 3, padding=1); s.res = nn.Sequential(Res(w), Res(w))
+    def forward(s, x):
+        return s.res(F.relu(s.lift(x)))
+
+
+def apply_kernels(img, wts, k):
+    r = k // 2; h, w = img.shape[-2:]
+    p = F.pad(img, (r, r, r, r), mode="replicate")
+    out = 0
+    for dy in range(k):
+        for dx in range(k):
+            t = dy * k + dx
+            out = out + p[:, :, dy:dy + h, dx:dx + w] * wts[:, t:t + 1]
+    return out
+
+
+class Kpal(nn.Module):
+    def __init__(s, feat, w, k=5, scales=3):
+        super().__init__(); ch = [w, 2 * w, 4 * w]; s.k = k
+        s.net = UNet(3 + feat, w)
+        s.kh = nn.ModuleList([nn.Conv2d(ch[i], k * k, 1) for i in range(scales)])
+        s.ah = nn.ModuleList([nn.Conv2d(ch[i], 1, 1) for i in range(scales - 1)])
+    def forward(s, c, f):
+        feats = s.net(torch.cat([torch.log1p(c), f], 1)); rad = c; filt = []
+        for i, h in enumerate(s.kh):
+            if i > 0: rad = F.avg_pool2d(rad, 2)
+            filt.append(apply_kernels(rad, torch.softmax(h(feats[i]), 1), s.k))
+        out = filt[-1]
+        for i in range(len(filt) - 2, -1, -1):
+            a = torch.sigmoid(s.ah[i](feats[i])); fine = filt[i]
+            low = F.interpolate(F.avg_pool2d(fine, 2), scale_factor=2, mode="nearest")
+            out = fine - a * low + a * F.interpolate(out, scale_factor=2, mode="nearest")
+        return out
+
+
+class Decomp(nn.Module):
+    def __init__(s, w):
+        super().__init__(); s.net = UNet(3 + w, w); s.m = nn.Conv2d(w, 3, 1); s.l = Res(w); s.r = Res(w)
+    def forward(s, c, f):
+        u = s.net(torch.cat([torch.log1p(c), f], 1))[0]; m = torch.sigmoid(s.m(u)); left = m * c
+        return (left, s.l(u)), (c - left, s.r(u))
+
+
+class Model(nn.Module):
+    def __init__(s, k, w):
+        super().__init__(); s.k = k; s.enc = Encoder(w); s.dec = nn.ModuleList([Decomp(w) for _ in range(k - 1)]); s.den = Kpal(w, w)
+    def forward(s, color, aux):
+        nodes = {1: (color, s.enc(torch.cat([torch.log1p(color), aux], 1)))}
+        for i in range(1, s.k):
+            c, f = nodes.pop(i); l, r = s.dec[i - 1](c, f); nodes[2 * i] = l; nodes[2 * i + 1] = r
+        leaves = [nodes[i] for i in range(s.k, 2 * s.k)]
+        out = s.den(torch.cat([c for c, _ in leaves]), torch.cat([f for _, f in leaves]))
+        return sum(out.chunk(len(leaves)))
+
+
+# (K, width, batch, patch) as in configs/cpu and configs/paper.
+CASES = {
+    "kpal-c-cpu": (1, 12, 8, 32), "ours-c2-cpu": (2, 12, 4, 32), "ours-c4-cpu": (4, 12, 2, 32),
+    "kpal-c-paper": (1, 64, 12, 128), "ours-c2-paper": (2, 64, 6, 128), "ours-c4-paper": (4, 64, 3, 128),
+    "kpal-c-paper-b1": (1, 64, 1, 128),
+}
+
+
+def median(v):
+    v = sorted(v); return v[len(v) // 2]
+
+
+def main():
+    ap = argparse.ArgumentParser(); ap.add_argument("case"); ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--infer-size", type=int, default=256); ap.add_argument("--iters", type=int, default=5)
+    a = ap.parse_args(); torch.set_num_threads(a.threads); torch.manual_seed(0)
+    if a.case == "unet":
+        net = UNet(64, 64); x = torch.ones(4, 64, 128, 128)
+        with torch.no_grad():
+            t = []
+            for i in range(a.iters + 2):
+                s = time.perf_counter(); net(x)[0].sum().item(); t.append(time.perf_counter() - s)
+        fwd = median(t[2:]); t = []
+        for i in range(a.iters + 2):
+            s = time.perf_counter(); net(x)[0].sum().backward(); t.append(time.perf_counter() - s)
+        print(f"unet {fwd:.4f} {median(t[2:]):.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
+        return
+    k, w, b, p = CASES[a.case]
+    model = Model(k, w) if k > 1 else None
+    if k == 1:
+        enc, den = Encoder(w), Kpal(w, w)
+        fwd = lambda c, x: den(c, enc(torch.cat([torch.log1p(c), x], 1)))
+        params = list(enc.parameters()) + list(den.parameters())
+    else:
+        fwd = model; params = list(model.parameters())
+    opt = torch.optim.Adam(params, lr=1e-4, eps=1e-5)
+    c = torch.rand(b, 3, p, p); aux = torch.rand(b, 7, p, p); target = torch.ones(b, 3, p, p)
+    t = []
+    for i in range(a.iters + 2):
+        s = time.perf_counter()
+        d = fwd(c, aux); loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
+        opt.zero_grad(); loss.backward(); opt.step(); t.append(time.perf_counter() - s)
+    step = median(t[2:])
+    n = a.infer_size; ci = torch.rand(1, 3, n, n); ai = torch.rand(1, 7, n, n); t = []
+    with torch.no_grad():
+        for i in range(4):
+            s = time.perf_counter(); fwd(ci, ai).sum().item(); t.append(time.perf_counter() - s)
+    inf = median(t[1:]) / (n * n / 1e6)
+    print(f"{a.case} {step:.4f} {inf:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
+
+
+if __name__ == "__main__":
+    main()
