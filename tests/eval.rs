@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::OnceLock;
 
 /// Two tiny runs (KPAL-C and Ours-C2, 3 steps, width 4), trained once per test binary.
@@ -14,7 +14,7 @@ fn runs() -> &'static (PathBuf, PathBuf) {
         for c in ["kpal-c", "ours-c2"] {
             let run = d.join(c);
             let cfg = format!("configs/cpu/{c}.toml");
-            let (ok, _, err) = run_args(&[
+            let (ok, _, err) = run(&[
                 "train",
                 "--config",
                 &cfg,
@@ -40,10 +40,6 @@ fn runs() -> &'static (PathBuf, PathBuf) {
         }
         (out[0].clone(), out[1].clone())
     })
-}
-
-fn run_args(a: &[&str]) -> (bool, String, String) {
-    run(a)
 }
 
 #[test]
@@ -323,9 +319,6 @@ fn tiled_equals_untiled() {
     eprintln!("seamy diff {diff}");
     assert!(diff > 1e-5, "{diff}");
 }
-
-#[allow(dead_code)]
-fn unused(_: &Path) {}
 
 #[test]
 fn sample_based_run_evaluates_and_denoises() {
