@@ -12,7 +12,7 @@ fn runs() -> &'static (PathBuf, PathBuf) {
         let d = scratch("eval-runs");
         let mut out = Vec::new();
         for c in ["kpal-c", "ours-c2"] {
-            let run = d.join(c);
+            let run_dir = d.join(c);
             let cfg = format!("configs/cpu/{c}.toml");
             let (ok, _, err) = run(&[
                 "train",
@@ -21,7 +21,7 @@ fn runs() -> &'static (PathBuf, PathBuf) {
                 "--data",
                 tiny_dataset().to_str().unwrap(),
                 "--out",
-                run.to_str().unwrap(),
+                run_dir.to_str().unwrap(),
                 "--set",
                 "train.steps=3",
                 "--set",
@@ -36,7 +36,7 @@ fn runs() -> &'static (PathBuf, PathBuf) {
                 "train.validate_every=3",
             ]);
             assert!(ok, "{err}");
-            out.push(run);
+            out.push(run_dir);
         }
         (out[0].clone(), out[1].clone())
     })
