@@ -39,14 +39,25 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn peak_gflops() -> (f64, f64) {
     let mhz = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("cpu MHz")).and_then(|l| l.split(':').nth(1)).and_then(|v| v.trim().parse::<f64>().ok()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("cpu MHz"))
+                .and_then(|l| l.split(':').nth(1))
+                .and_then(|v| v.trim().parse::<f64>().ok())
+        })
         .unwrap_or(2000.0);
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) as f64;
     (cores * 2.0 * 16.0 * 2.0 * mhz / 1000.0, mhz)
 }
 
 fn bench_unet(args: &[String]) -> anyhow::Result<()> {
-    let get = |name: &str, default: usize| args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default);
+    let get = |name: &str, default: usize| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
     let (w, b, px, cin) = (get("--unet", 64), get("--batch", 4), get("--size", 128), get("--cin", 64));
     let dev = decompdn::backend::cpu();
     let ad = dev.clone().autodiff();

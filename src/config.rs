@@ -224,12 +224,6 @@ impl Config {
                         m.components
                     );
                 }
-                if m.user_decomposition != UserDecomposition::None {
-                    bail!(
-                        "model.user_decomposition: Ours-DS/DI (a learned decomposition on top of a user one) \
-                         is not available yet; use \"none\" with method = \"ours\", or method = \"kpal\""
-                    );
-                }
             }
             MethodKind::Sld => {
                 if m.components < 1 {
@@ -309,7 +303,9 @@ impl Config {
             (MethodKind::Kpal, UserDecomposition::None) => "KPAL-C".into(),
             (MethodKind::Kpal, UserDecomposition::DiffuseSpecular) => "KPAL-DS".into(),
             (MethodKind::Kpal, UserDecomposition::DirectIndirect) => "KPAL-DI".into(),
-            (MethodKind::Ours, _) => format!("Ours-C{}", m.components),
+            (MethodKind::Ours, UserDecomposition::None) => format!("Ours-C{}", m.components),
+            (MethodKind::Ours, UserDecomposition::DiffuseSpecular) => format!("Ours-DS-C{}", m.components),
+            (MethodKind::Ours, UserDecomposition::DirectIndirect) => format!("Ours-DI-C{}", m.components),
             (MethodKind::Sld, _) => format!(
                 "S-LD-C{}{}",
                 m.components,

@@ -14,11 +14,16 @@ fn conv(cin: usize, cout: usize, k: usize, pixels: usize) -> f64 {
 /// The 3-scale U-Net of [`crate::model::blocks::UNet`] on an `h x w` image.
 pub fn unet(cin: usize, w: usize, pixels: usize) -> f64 {
     let (p0, p1, p2) = (pixels, pixels / 4, pixels / 16);
-    conv(cin, w, 3, p0) + conv(w, w, 3, p0)
-        + conv(w, 2 * w, 2, p1) + 2.0 * conv(2 * w, 2 * w, 3, p1)
-        + conv(2 * w, 4 * w, 2, p2) + 2.0 * conv(4 * w, 4 * w, 3, p2)
-        + conv(6 * w, 2 * w, 3, p1) + conv(2 * w, 2 * w, 3, p1)
-        + conv(3 * w, w, 3, p0) + conv(w, w, 3, p0)
+    conv(cin, w, 3, p0)
+        + conv(w, w, 3, p0)
+        + conv(w, 2 * w, 2, p1)
+        + 2.0 * conv(2 * w, 2 * w, 3, p1)
+        + conv(2 * w, 4 * w, 2, p2)
+        + 2.0 * conv(4 * w, 4 * w, 3, p2)
+        + conv(6 * w, 2 * w, 3, p1)
+        + conv(2 * w, 2 * w, 3, p1)
+        + conv(3 * w, w, 3, p0)
+        + conv(w, w, 3, p0)
 }
 
 fn resblock(w: usize, pixels: usize) -> f64 {
@@ -53,7 +58,11 @@ pub fn model_forward(cfg: &ModelConfig, batch: usize, pixels: usize, spp: usize)
     let b = batch as f64;
     match cfg.method {
         MethodKind::Kpal => {
-            let n = if cfg.user_decomposition == UserDecomposition::None { 1.0 } else { 2.0 };
+            let n = if cfg.user_decomposition == UserDecomposition::None {
+                1.0
+            } else {
+                2.0
+            };
             n * b * (encoder(w, pixels) + kpal(w, w, k, cfg.kernel_scales, pixels))
         }
         MethodKind::Ours => {

@@ -88,10 +88,6 @@ impl Model {
         Topology::new(self.k)
     }
 
-    pub fn needs_components(&self) -> bool {
-        self.method == MethodKind::Kpal && self.user != UserDecomposition::None
-    }
-
     /// Named parameter counts of the parts, for `decompdn model`.
     pub fn parts(&self) -> Vec<(String, usize)> {
         let mut v = vec![("feature encoder".to_string(), self.encoder.num_params())];
@@ -121,24 +117,35 @@ impl Model {
         match (self.method, &b.components) {
             (MethodKind::Kpal, None) => vec![(b.color.clone(), self.encode(&b.color, b), None)],
             (MethodKind::Kpal, Some(cs)) => cs.iter().map(|c| (c.clone(), self.encode(c, b), None)).collect(),
-            _ => {
-                let t = self.topology();
-                // nodes[i] = (colour, features, effective mask) of heap node i.
-                let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> = vec![None; 2 * self.k];
-                nodes[1] = Some((b.color.clone(), self.encode(&b.color, b), None));
-                for i in t.internal() {
-                    let (c, f, m_path) = nodes[i].take().expect("parents come first in heap order");
-                    let split = self.decomposers[i - 1].forward(c, f);
-                    let (ml, mr) = match m_path {
-                        None => (split.mask.clone(), split.mask.ones_like() - split.mask),
-                        Some(p) => (p.clone() * split.mask.clone(), p.clone() - p * split.mask),
-                    };
-                    nodes[2 * i] = Some((split.left.0, split.left.1, Some(ml)));
-                    nodes[2 * i + 1] = Some((split.right.0, split.right.1, Some(mr)));
-                }
-                t.leaves().map(|i| nodes[i].take().expect("every leaf is filled")).collect()
+            // Ours (-CK on the colour, or -DS/-DI-CK: the same tree on each user component).
+            (_, components) => {
+                let roots: Vec<Tensor<4>> = match components {
+                    None => vec![b.color.clone()],
+                    Some(cs) => cs.to_vec(),
+                };
+                roots.iter().flat_map(|root| self.tree(root, b)).collect()
             }
         }
+    }
+
+    /// Run the decomposition tree on one root component: its K leaves in heap order as
+    /// (colour, features, effective mask relative to the root).
+    fn tree(&self, root: &Tensor<4>, b: &PixelBatch) -> Vec<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)> {
+        let t = self.topology();
+        // nodes[i] = (colour, features, effective mask) of heap node i.
+        let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> = vec![None; 2 * self.k];
+        nodes[1] = Some((root.clone(), self.encode(root, b), None));
+        for i in t.internal() {
+            let (c, f, m_path) = nodes[i].take().expect("parents come first in heap order");
+            let split = self.decomposers[i - 1].forward(c, f);
+            let (ml, mr) = match m_path {
+                None => (split.mask.clone(), split.mask.ones_like() - split.mask),
+                Some(p) => (p.clone() * split.mask.clone(), p.clone() - p * split.mask),
+            };
+            nodes[2 * i] = Some((split.left.0, split.left.1, Some(ml)));
+            nodes[2 * i + 1] = Some((split.right.0, split.right.1, Some(mr)));
+        }
+        t.leaves().map(|i| nodes[i].take().expect("every leaf is filled")).collect()
     }
 
     /// Denoise a batch. H and W must be multiples of 4 (see [`crate::infer`] for padding).
@@ -167,9 +174,19 @@ impl Model {
     }
 
     /// The variance penalty of this output (zero tensor for methods without learned masks).
+    /// The variance penalty, averaged over the trees (one, or one per user component).
     pub fn penalty(&self, out: &Output) -> Option<Tensor<1>> {
+        if self.method != MethodKind::Ours {
+            return None;
+        }
         let masks: Vec<Tensor<4>> = out.leaves.iter().filter_map(|l| l.mask.clone()).collect();
-        (masks.len() == self.k && self.method == MethodKind::Ours).then(|| penalty::variance_penalty(&masks, &self.topology()))
+        let trees = masks.len() / self.k;
+        let t = self.topology();
+        masks
+            .chunks(self.k)
+            .map(|m| penalty::variance_penalty(m, &t))
+            .reduce(|a, b| a + b)
+            .map(|p| p.div_scalar(trees as f32))
     }
 }
 

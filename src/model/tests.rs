@@ -280,3 +280,26 @@ fn softmax_helper_is_over_taps() {
     let s = v(softmax(x, 1).sum_dim(1));
     assert!(s.iter().all(|v| (v - 1.0).abs() < 1e-6));
 }
+
+#[test]
+fn ours_on_user_components_splits_each_component() {
+    // Ours-DS-C3: the tree runs on diffuse and on specular; 6 leaves, 3 per user component,
+    // whose noisy components sum to that user component and together to the colour.
+    let dev = cpu();
+    let m = Model::new(&cfg(MethodKind::Ours, 3, UserDecomposition::DiffuseSpecular), &dev).unwrap();
+    let b = batch(1, 8, 8, &dev, true);
+    let out = m.forward(&b);
+    assert_eq!(out.leaves.len(), 6);
+    let [d, sp] = b.components.clone().unwrap();
+    for (leaves, want) in [(&out.leaves[..3], d), (&out.leaves[3..], sp)] {
+        let sum = leaves.iter().map(|l| l.noisy.clone()).reduce(|a, b| a + b).unwrap();
+        assert!(v(sum).iter().zip(v(want)).all(|(a, b)| (a - b).abs() < 1e-5 * (1.0 + b.abs())));
+    }
+    let total = out.leaves.iter().map(|l| l.noisy.clone()).reduce(|a, b| a + b).unwrap();
+    assert!(v(total)
+        .iter()
+        .zip(v(b.color.clone()))
+        .all(|(a, b)| (a - b).abs() < 1e-4 * (1.0 + b.abs())));
+    let p: f32 = m.penalty(&out).expect("a penalty for learned masks").into_scalar();
+    assert!(p.is_finite() && p >= 0.0);
+}
