@@ -114,6 +114,9 @@ pub enum Command {
     Inspect {
         /// An .exr file, a dataset folder, or one split folder of a dataset.
         path: PathBuf,
+        /// For an .exr file: also write its colour, tonemapped, as a PNG (x/(1+x), gamma 2.2).
+        #[arg(long)]
+        png: Option<PathBuf>,
     },
     /// Print the fully resolved config (defaults, then the file, then --set overrides).
     Config {
@@ -204,8 +207,13 @@ pub fn run(cli: Cli) -> Result<()> {
                 spec.total_paths() as f64 / secs / 1e6
             );
         }
-        Command::Inspect { path } => {
+        Command::Inspect { path, png } => {
             print!("{}", crate::inspect::inspect(&path)?);
+            if let Some(out) = png {
+                let (f, _) = crate::frame::Frame::load(&path)?;
+                crate::png_out::Rgb8::from_linear(f.color(), f.width, f.height).save(&out)?;
+                println!("wrote {}", out.display());
+            }
         }
         Command::Train {
             config,

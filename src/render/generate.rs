@@ -270,6 +270,8 @@ pub fn generate(family: &str, seed: u64) -> Scene {
         }
         HELD_OUT => {
             objects.push(floor(8.0, 0.0, Texture::Solid(color(rng) * 0.6)));
+            // Lines every 1/scale units: 3-5 px apart in a 64 px image of this framing, so the
+            // grid is resolved by the reference and aliased by the noisy renders' few samples.
             objects.push(Object {
                 shape: Shape::Quad {
                     origin: v3(-8.0, 0.0, -2.0),
@@ -280,8 +282,8 @@ pub fn generate(family: &str, seed: u64) -> Scene {
                     albedo: Texture::Grid {
                         line: v3(0.05, 0.05, 0.05),
                         bg: Vec3::splat(rng.range(0.6, 0.9)),
-                        scale: rng.range(8.0, 16.0),
-                        width: 0.1,
+                        scale: rng.range(1.5, 3.0),
+                        width: 0.12,
                     },
                 },
             });
@@ -302,6 +304,8 @@ pub fn generate(family: &str, seed: u64) -> Scene {
                     material: material(rng),
                 });
             }
+            // A broad light in front of the wall so that the grid is well lit.
+            objects.push(quad_light(v3(0.0, 3.5, 0.5), 2.0, rng.range(3.0, 6.0), rng));
             lights(rng, &mut objects);
             target = v3(0.0, 0.8, 0.0);
         }

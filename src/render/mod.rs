@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use tracer::{render_pixel, Sample};
 
 /// Version of the generator; recorded in dataset.toml and part of the default cache key.
-pub const GENERATOR_VERSION: u32 = 1;
+pub const GENERATOR_VERSION: u32 = 2;
 
 const BUFFERS: [Buffer; 8] = Buffer::ALL;
 

@@ -60,8 +60,10 @@ pub enum Texture {
 }
 
 impl Texture {
-    /// Evaluate at a local surface position (object-space, moves with the object).
-    pub fn eval(&self, p: Vec3) -> Vec3 {
+    /// Evaluate at a local surface position (object-space, moves with the object) with surface
+    /// normal `n`. Grid lines run across the surface: the axis most aligned with `n` is ignored
+    /// (on an axis-aligned face that coordinate is constant and would make the whole face a line).
+    pub fn eval(&self, p: Vec3, n: Vec3) -> Vec3 {
         match *self {
             Texture::Solid(c) => c,
             Texture::Checker { a, b, scale } => {
@@ -84,7 +86,15 @@ impl Texture {
                     let f = (x * scale).rem_euclid(1.0);
                     f < width || f > 1.0 - width
                 };
-                if near(p.x) || near(p.y) || near(p.z) {
+                let (ax, ay, az) = (n.x.abs(), n.y.abs(), n.z.abs());
+                let skip = if ax >= ay && ax >= az {
+                    0
+                } else if ay >= az {
+                    1
+                } else {
+                    2
+                };
+                if (0..3).any(|a| a != skip && near(p.get(a))) {
                     line
                 } else {
                     bg
@@ -139,9 +149,9 @@ pub enum Material {
 
 impl Material {
     /// The albedo feature written to the aux buffer for a first hit.
-    pub fn albedo_feature(&self, p: Vec3) -> Vec3 {
+    pub fn albedo_feature(&self, p: Vec3, n: Vec3) -> Vec3 {
         match self {
-            Material::Diffuse { albedo } | Material::Plastic { albedo, .. } => albedo.eval(p),
+            Material::Diffuse { albedo } | Material::Plastic { albedo, .. } => albedo.eval(p, n),
             Material::Metal { tint, .. } | Material::Mirror { tint } | Material::Glass { tint, .. } => *tint,
             Material::Emitter { radiance } => *radiance / radiance.max_comp().max(1e-6),
         }

@@ -191,3 +191,28 @@ fn noisy_mean_converges_to_reference() {
         assert!((m - r).abs() < 4.0 * se + 1e-6, "{fam}: noisy mean {m} vs reference {r} (se {se})");
     }
 }
+
+#[test]
+fn grid_lines_run_across_axis_aligned_faces() {
+    // On the plane z = 0 (a quad's local coordinates) the constant axis must not make the
+    // whole face a line: the line fraction is 1 - (1 - 2w)^2 for lines of half-width w.
+    let g = Texture::Grid {
+        line: Vec3::ZERO,
+        bg: Vec3::ONE,
+        scale: 2.0,
+        width: 0.1,
+    };
+    let n = 200;
+    let mut lines = 0;
+    for i in 0..n {
+        for j in 0..n {
+            let p = v3(i as f32 / n as f32 * 3.0 + 0.001, j as f32 / n as f32 * 3.0 + 0.001, 0.0);
+            if g.eval(p, v3(0.0, 0.0, 1.0)).x == 0.0 {
+                lines += 1;
+            }
+        }
+    }
+    let frac = lines as f64 / (n * n) as f64;
+    let want = 1.0 - (1.0f64 - 0.2).powi(2);
+    assert!((frac - want).abs() < 0.03, "line fraction {frac}, expected {want}");
+}

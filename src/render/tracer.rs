@@ -137,10 +137,10 @@ fn lobe_eval(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, wi: Vec3)
         return (Vec3::ZERO, 0.0);
     }
     match (m, lobe) {
-        (Material::Diffuse { albedo }, Lobe::Lambert) => (albedo.eval(local) * (ci / PI), ci / PI),
+        (Material::Diffuse { albedo }, Lobe::Lambert) => (albedo.eval(local, n) * (ci / PI), ci / PI),
         (Material::Plastic { albedo, .. }, Lobe::Lambert) => {
             let kd = 1.0 - schlick(Vec3::splat(0.04), n.dot(wo)).x;
-            (albedo.eval(local) * (kd * ci / PI), ci / PI)
+            (albedo.eval(local, n) * (kd * ci / PI), ci / PI)
         }
         (Material::Plastic { roughness, .. }, Lobe::Ggx) => {
             let (f, pdf, oh) = ggx_eval(n, wo, wi, *roughness);
@@ -237,7 +237,7 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
         let facing = hit.n.dot(wo) > 0.0;
         let n = if facing { hit.n } else { -hit.n };
         if vertices == 0 {
-            s.albedo = obj.material.albedo_feature(hit.local);
+            s.albedo = obj.material.albedo_feature(hit.local, n);
             s.normal = n;
             s.depth = hit.t;
         }
