@@ -292,3 +292,24 @@ fn size_mismatch_between_render_and_reference() {
         &["ref.exr", "8x8", "16x16"],
     );
 }
+
+#[test]
+fn missing_backend_feature_is_named() {
+    // The default build has only the CPU backend: asking for another names the cargo feature.
+    for (b, feature) in [("wgpu", "--features wgpu"), ("ndarray", "--features ndarray")] {
+        assert_fails(
+            &[
+                "train",
+                "--config",
+                "configs/cpu/kpal-c.toml",
+                "--data",
+                tiny_dataset().to_str().unwrap(),
+                "--out",
+                scratch("backend").join(b).to_str().unwrap(),
+                "--backend",
+                b,
+            ],
+            &[feature],
+        );
+    }
+}
