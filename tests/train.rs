@@ -52,7 +52,15 @@ fn every_cpu_config_trains_two_steps() {
         let (ok, stdout, err) = run(&args);
         assert!(ok, "{}: {err}", c.display());
         assert!(stdout.contains("2 steps"), "{stdout}");
-        for f in ["config.toml", "last.json", "best/model.bpk", "log.csv", "loss.png"] {
+        for f in [
+            "config.toml",
+            "last.json",
+            "best.json",
+            "best/model.bpk",
+            "best/optim.bpk",
+            "log.csv",
+            "loss.png",
+        ] {
             assert!(out.join(f).exists(), "{}: no {f}", c.display());
         }
         let log = std::fs::read_to_string(out.join("log.csv")).unwrap();

@@ -324,6 +324,9 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
                 let best = run.join("best");
                 std::fs::create_dir_all(&best)?;
                 save_model(&model, &best.join("model.bpk"))?;
+                let tmp = best.join("optim.bpk.tmp");
+                optim.save(&tmp).map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.display()))?;
+                std::fs::rename(&tmp, best.join("optim.bpk")).with_context(|| format!("renaming {}", tmp.display()))?;
                 write_atomic(&run.join("best.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
             }
         }
