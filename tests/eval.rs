@@ -396,3 +396,43 @@ fn sample_based_run_evaluates_and_denoises() {
         &["--samples"],
     );
 }
+
+#[test]
+fn exclude_degenerate_drops_them_from_the_means() {
+    let (a, _) = runs();
+    let test = tiny_dataset().join("test");
+    let get = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "eval",
+            "--data",
+            test.to_str().unwrap(),
+            "--run",
+            a.to_str().unwrap(),
+            "--format",
+            "json",
+        ];
+        args.extend_from_slice(extra);
+        let (ok, json, err) = run(&args);
+        assert!(ok, "{err}");
+        serde_json::from_str(&json).unwrap()
+    };
+    let all = get(&[]);
+    let excl = get(&["--exclude-degenerate"]);
+    assert_eq!(excl["exclude_degenerate"], true);
+    let degenerate = all["degenerate"].as_array().unwrap();
+    for s in excl["summary"].as_array().unwrap() {
+        let (m, spp) = (s["method"].as_str().unwrap(), s["spp"].as_u64().unwrap());
+        let total = all["records"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["method"] == m && r["spp"] == spp)
+            .count();
+        let bad = degenerate.iter().filter(|r| r["method"] == m && r["spp"] == spp).count();
+        assert_eq!(s["count"].as_u64().unwrap() as usize, total - bad, "{m} {spp}");
+        // The noisy and classical rows are never degenerate.
+        if m == "Noisy input" || m == "Cross-bilateral" {
+            assert_eq!(bad, 0);
+        }
+    }
+}
