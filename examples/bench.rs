@@ -95,10 +95,53 @@ fn bench_unet(args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Where the time of a KPAL-C inference goes: the U-Net backbone vs the kernel application.
+/// `bench --split-kpal WIDTH SIZE`
+fn split_kpal(args: &[String]) -> anyhow::Result<()> {
+    let i = args.iter().position(|a| a == "--split-kpal").unwrap();
+    let w: usize = args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or(12);
+    let px: usize = args.get(i + 2).and_then(|v| v.parse().ok()).unwrap_or(256);
+    let dev = decompdn::backend::cpu();
+    let time = |f: &dyn Fn()| {
+        let mut t = Vec::new();
+        for it in 0..5 {
+            let s = Instant::now();
+            f();
+            if it >= 1 {
+                t.push(s.elapsed().as_secs_f64());
+            }
+        }
+        median(t)
+    };
+    let net = decompdn::model::blocks::UNet::new(3 + w, w, &dev);
+    let x: Tensor<4> = Tensor::ones([1, 3 + w, px, px], &dev);
+    let t_unet = time(&|| {
+        let _: f32 = net.forward(x.clone()).full.sum().into_scalar();
+    });
+    let img: Tensor<4> = Tensor::ones([1, 3, px, px], &dev);
+    let k: Tensor<4> = Tensor::ones([1, 25, px, px], &dev).div_scalar(25.0);
+    let t_apply = time(&|| {
+        let _: f32 = decompdn::model::kernels::apply_kernels(img.clone(), k.clone(), 5).sum().into_scalar();
+    });
+    let den = decompdn::model::kpal::KpalDenoiser::new(w, w, 5, 3, &dev);
+    let f: Tensor<4> = Tensor::ones([1, w, px, px], &dev);
+    let t_den = time(&|| {
+        let _: f32 = den.forward(img.clone(), f.clone()).output.sum().into_scalar();
+    });
+    println!(
+        "width {w}, {px}x{px}: U-Net backbone {t_unet:.3} s ({:.1} GFLOP/s), one 5x5 kernel application {t_apply:.3} s, whole KPAL denoiser {t_den:.3} s",
+        decompdn::model::flops::unet(3 + w, w, px * px) / t_unet / 1e9
+    );
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.iter().any(|a| a == "--unet") {
         return bench_unet(&args);
+    }
+    if args.iter().any(|a| a == "--split-kpal") {
+        return split_kpal(&args);
     }
     let path = args.first().expect("usage: bench CONFIG [--set k=v ...] [--infer-size PX]");
     let mut sets = Vec::new();
