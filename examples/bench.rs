@@ -121,7 +121,9 @@ fn split_kpal(args: &[String]) -> anyhow::Result<()> {
     let img: Tensor<4> = Tensor::ones([1, 3, px, px], &dev);
     let k: Tensor<4> = Tensor::ones([1, 25, px, px], &dev).div_scalar(25.0);
     let t_apply = time(&|| {
-        let _: f32 = decompdn::model::kernels::apply_kernels(img.clone(), k.clone(), 5).sum().into_scalar();
+        let _: f32 = decompdn::model::kernels::apply_kernels(img.clone(), k.clone(), 5)
+            .sum()
+            .into_scalar();
     });
     let den = decompdn::model::kpal::KpalDenoiser::new(w, w, 5, 3, &dev);
     let f: Tensor<4> = Tensor::ones([1, w, px, px], &dev);
