@@ -14,27 +14,19 @@ fn runs() -> &'static (PathBuf, PathBuf) {
         for c in ["kpal-c", "ours-c2"] {
             let run_dir = d.join(c);
             let cfg = format!("configs/cpu/{c}.toml");
-            let (ok, _, err) = run(&[
-                "train",
-                "--config",
+            let (ok, _, err) = train_tiny(
                 &cfg,
-                "--data",
-                tiny_dataset().to_str().unwrap(),
-                "--out",
-                run_dir.to_str().unwrap(),
-                "--set",
-                "train.steps=3",
-                "--set",
-                "train.patch_size=16",
-                "--set",
-                "model.width=4",
-                "--set",
-                "data.spp=[2, 4, 8]",
-                "--set",
-                "data.val_spp=4",
-                "--set",
-                "train.validate_every=3",
-            ]);
+                &run_dir,
+                &[
+                    "train.steps=3",
+                    "train.patch_size=16",
+                    "model.width=4",
+                    "data.spp=[2, 4, 8]",
+                    "data.val_spp=4",
+                    "train.validate_every=3",
+                ],
+                &[],
+            );
             assert!(ok, "{err}");
             out.push(run_dir);
         }
@@ -324,25 +316,18 @@ fn tiled_equals_untiled() {
 fn sample_based_run_evaluates_and_denoises() {
     let d = scratch("sld-eval");
     let run_dir = d.join("sld");
-    let (ok, _, err) = run(&[
-        "train",
-        "--config",
+    let (ok, _, err) = train_tiny(
         "configs/cpu/sld-c2-original.toml",
-        "--data",
-        tiny_dataset().to_str().unwrap(),
-        "--out",
-        run_dir.to_str().unwrap(),
-        "--set",
-        "train.steps=2",
-        "--set",
-        "train.patch_size=16",
-        "--set",
-        "data.spp=[4]",
-        "--set",
-        "data.val_spp=4",
-        "--set",
-        "train.validate_every=2",
-    ]);
+        &run_dir,
+        &[
+            "train.steps=2",
+            "train.patch_size=16",
+            "data.spp=[4]",
+            "data.val_spp=4",
+            "train.validate_every=2",
+        ],
+        &[],
+    );
     assert!(ok, "{err}");
     let test = tiny_dataset().join("test");
     let (ok, table, err) = run(&[

@@ -61,3 +61,16 @@ pub fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// Run `decompdn train --config CONFIG --data <tiny> --out OUT --set S ...` (plus `extra`
+/// arguments); returns (success, stdout, stderr).
+pub fn train_tiny(config: &str, out: &Path, sets: &[&str], extra: &[&str]) -> (bool, String, String) {
+    let data = tiny_dataset().to_str().unwrap().to_string();
+    let out = out.to_str().unwrap().to_string();
+    let mut args: Vec<&str> = vec!["train", "--config", config, "--data", &data, "--out", &out];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    args.extend_from_slice(extra);
+    run(&args)
+}
