@@ -118,6 +118,18 @@ pub enum Command {
         #[arg(long)]
         png: Option<PathBuf>,
     },
+    /// Plot training loss (smoothed) and validation SMAPE of one or more runs into one PNG.
+    Curves {
+        /// Run folders (repeatable).
+        #[arg(long = "run", required = true)]
+        runs: Vec<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Moving-average window of the training loss, in logged rows.
+        #[arg(long, default_value_t = 5)]
+        smooth: usize,
+    },
     /// Print the fully resolved config (defaults, then the file, then --set overrides).
     Config {
         #[arg(long)]
@@ -170,6 +182,9 @@ pub struct RenderArgs {
     /// spp of the renders that also get per-sample files (0: none).
     #[arg(long)]
     pub samples_spp: Option<u32>,
+    /// Per-sample files in the test split at every spp level (true|false; presets default/full: true).
+    #[arg(long)]
+    pub test_samples_all: Option<bool>,
     /// Master seed of the scene generator and all random streams.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -187,7 +202,7 @@ impl RenderArgs {
             ($($f:ident => $g:ident),*) => { $(if let Some(v) = self.$f.clone() { s.$g = v; })* };
         }
         over!(train => train, val => val, test => test, size => size, spp => spp, seeds => test_seeds,
-              train_seeds => train_seeds, ref_spp => ref_spp, samples_spp => samples_spp, seed => seed);
+              train_seeds => train_seeds, ref_spp => ref_spp, samples_spp => samples_spp, test_samples_all => test_samples_all, seed => seed);
         s
     }
 }
@@ -206,6 +221,10 @@ pub fn run(cli: Cli) -> Result<()> {
                 secs,
                 spec.total_paths() as f64 / secs / 1e6
             );
+        }
+        Command::Curves { runs, out, smooth } => {
+            print!("{}", crate::curves::curves(&runs, &out, smooth)?);
+            println!("wrote {}", out.display());
         }
         Command::Inspect { path, png } => {
             print!("{}", crate::inspect::inspect(&path)?);

@@ -118,21 +118,27 @@ fn slug(name: &str) -> String {
         .collect()
 }
 
+/// Table names of the runs: the method name, and where several runs share one, each of them
+/// gets its folder name appended ("Ours-C4 (ours-c4-8spp)").
+pub fn unique_names(runs: &[(String, PathBuf)]) -> Vec<String> {
+    runs.iter()
+        .map(|(name, dir)| {
+            if runs.iter().filter(|(n, _)| n == name).count() > 1 {
+                format!("{name} ({})", dir.file_name().unwrap_or_default().to_string_lossy())
+            } else {
+                name.clone()
+            }
+        })
+        .collect()
+}
+
 pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     let split = Split::open(&args.data)?;
     let mut runs = Vec::new();
     for r in &args.runs {
         runs.push(TrainedRun::open(r, args.checkpoint, &args.device)?);
     }
-    // Unique names: a second run of the same method gets its folder name appended.
-    let mut names: Vec<String> = Vec::new();
-    for r in &runs {
-        let mut n = r.name.clone();
-        if names.contains(&n) {
-            n = format!("{n} ({})", r.dir.file_name().unwrap_or_default().to_string_lossy());
-        }
-        names.push(n);
-    }
+    let names = unique_names(&runs.iter().map(|r| (r.name.clone(), r.dir.clone())).collect::<Vec<_>>());
     let spp = match &args.spp {
         Some(s) => s.clone(),
         None => split.scenes[0].spp_levels(),
@@ -530,4 +536,19 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
         }
     }
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shared_method_names_all_get_their_folder() {
+        let runs = [
+            ("Ours-C4".to_string(), PathBuf::from("runs/ours-c4-8spp")),
+            ("KPAL-C".to_string(), PathBuf::from("runs/kpal-c")),
+            ("Ours-C4".to_string(), PathBuf::from("runs/ours-c4")),
+        ];
+        assert_eq!(unique_names(&runs), ["Ours-C4 (ours-c4-8spp)", "KPAL-C", "Ours-C4 (ours-c4)"]);
+    }
 }

@@ -6,6 +6,7 @@ pub mod channels;
 pub mod classical;
 pub mod cli;
 pub mod config;
+pub mod curves;
 pub mod dataset;
 pub mod denoise;
 pub mod eval;

@@ -18,7 +18,9 @@ use std::path::{Path, PathBuf};
 use tracer::{render_pixel, Sample};
 
 /// Version of the generator; recorded in dataset.toml and part of the default cache key.
-pub const GENERATOR_VERSION: u32 = 2;
+/// 2: grid texture fix. 3: the default dataset's test split has per-sample files at every spp
+/// level (same images as 2).
+pub const GENERATOR_VERSION: u32 = 3;
 
 const BUFFERS: [Buffer; 8] = Buffer::ALL;
 
@@ -110,6 +112,9 @@ pub struct RenderSpec {
     pub ref_spp: u32,
     /// spp of the renders that also get per-sample files; 0 = none.
     pub samples_spp: u32,
+    /// The test split keeps per-sample files at every spp level (S-LD evaluated per spp).
+    #[serde(default)]
+    pub test_samples_all: bool,
     pub seed: u64,
 }
 
@@ -126,6 +131,7 @@ impl RenderSpec {
             test_seeds: 2,
             ref_spp: 128,
             samples_spp: 4,
+            test_samples_all: false,
             seed: 0,
         }
     }
@@ -141,6 +147,7 @@ impl RenderSpec {
             test_seeds: 3,
             ref_spp: 2048,
             samples_spp: 8,
+            test_samples_all: true,
             seed: 0,
         }
     }
@@ -156,6 +163,7 @@ impl RenderSpec {
             test_seeds: 3,
             ref_spp: 4096,
             samples_spp: 8,
+            test_samples_all: true,
             seed: 0,
         }
     }
@@ -263,7 +271,7 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         pb.inc((w * h) as u64 * spec.ref_spp as u64);
         for spp in spec.spp_levels() {
             for s in 0..spec.seeds_for(split) {
-                let keep = spp == spec.samples_spp;
+                let keep = spp == spec.samples_spp || (split == "test" && spec.test_samples_all);
                 let (frame, samples) = render_image(&scene, w, h, spp, hash(&[sseed, 0x5EED, spp as u64, s as u64]), keep);
                 frame.save(&dir.join(noisy_name(spp, s)))?;
                 if let Some(samples) = samples {

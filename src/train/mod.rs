@@ -90,13 +90,20 @@ pub fn train_step(
     penalty_weight: f64,
 ) -> (Denoiser, Option<f32>) {
     let out = model.forward(batch);
-    let mut loss = loss_fn(cfg.train.loss, out.image.clone(), target);
+    let image_loss = loss_fn(cfg.train.loss, out.image.clone(), target);
+    // The logged value is the configured loss alone, comparable across methods and steps; the
+    // variance penalty (a regulariser of the first steps) is added for the gradient only.
+    let loss_value: f32 = image_loss.clone().into_scalar();
+    let mut loss = image_loss;
     if penalty_weight > 0.0 {
         if let Some(p) = model.penalty(&out) {
-            loss = loss + p.mul_scalar(penalty_weight);
+            let p = p.mul_scalar(penalty_weight);
+            if !p.clone().into_scalar::<f32>().is_finite() {
+                return (model, None);
+            }
+            loss = loss + p;
         }
     }
-    let loss_value: f32 = loss.clone().into_scalar();
     if !loss_value.is_finite() {
         return (model, None);
     }
@@ -395,7 +402,7 @@ pub struct LogRow {
 const LOG_HEADER: &str = "step,train_loss,val_smape,lr,penalty_weight,elapsed_s";
 
 /// Read an existing log, dropping rows after `upto` (written after the checkpoint we resume).
-fn read_log(path: &Path, upto: usize) -> Result<Vec<LogRow>> {
+pub(crate) fn read_log(path: &Path, upto: usize) -> Result<Vec<LogRow>> {
     let Ok(text) = std::fs::read_to_string(path) else {
         return Ok(Vec::new());
     };
