@@ -4,6 +4,7 @@
 //!
 //! `cargo run --release --example bench -- CONFIG [--set k=v ...] [--infer-size PX]`
 //! `cargo run --release --example bench -- --unet WIDTH [--batch B --size PX --cin C]`: the U-Net alone.
+//! Any of them with `--backend cpu|ndarray|wgpu|tch` (default cpu = burn-flex; the others need their feature).
 //!
 //! GFLOP/s count the convolutions only (decompdn::model::flops), a training step as 3x the
 //! forward. The FP32 peak assumes 2 AVX-512 FMA units per core: cores x 2 x 16 lanes x 2 FLOP
@@ -29,6 +30,21 @@ fn synthetic(w: usize, h: usize, spp: Option<usize>, seed: u64) -> Render {
     let pixels = frame(w);
     let samples = spp.map(|s| (0..s).map(|_| frame(w)).collect());
     Render { frame: pixels, samples }
+}
+
+/// `--backend cpu|ndarray|wgpu|tch` anywhere on the command line (default cpu = burn-flex).
+fn bench_device() -> anyhow::Result<Device> {
+    use clap::ValueEnum;
+    let args: Vec<String> = std::env::args().collect();
+    let choice = match args.iter().position(|a| a == "--backend") {
+        Some(i) => {
+            let name = args.get(i + 1).map(String::as_str).unwrap_or("");
+            decompdn::backend::BackendChoice::from_str(name, true).map_err(|_| anyhow::anyhow!("--backend {name}: expected cpu, ndarray, wgpu or tch"))?
+        }
+        None => decompdn::backend::BackendChoice::Cpu,
+    };
+    eprintln!("backend: {choice:?}");
+    decompdn::backend::device(choice)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -59,7 +75,7 @@ fn bench_unet(args: &[String]) -> anyhow::Result<()> {
             .unwrap_or(default)
     };
     let (w, b, px, cin) = (get("--unet", 64), get("--batch", 4), get("--size", 128), get("--cin", 64));
-    let dev = decompdn::backend::cpu();
+    let dev = bench_device()?;
     let ad = dev.clone().autodiff();
     let flops = b as f64 * decompdn::model::flops::unet(cin, w, px * px);
     let run = |device: &Device, backward: bool| -> f64 {
@@ -101,7 +117,7 @@ fn split_kpal(args: &[String]) -> anyhow::Result<()> {
     let i = args.iter().position(|a| a == "--split-kpal").unwrap();
     let w: usize = args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or(12);
     let px: usize = args.get(i + 2).and_then(|v| v.parse().ok()).unwrap_or(256);
-    let dev = decompdn::backend::cpu();
+    let dev = bench_device()?;
     let time = |f: &dyn Fn()| {
         let mut t = Vec::new();
         for it in 0..5 {
@@ -153,13 +169,14 @@ fn main() -> anyhow::Result<()> {
         match args[i].as_str() {
             "--set" => sets.push(args[i + 1].clone()),
             "--infer-size" => infer = args[i + 1].parse()?,
+            "--backend" => {}
             other => anyhow::bail!("unknown argument {other}"),
         }
         i += 2;
     }
     let cfg = Config::load(std::path::Path::new(path), &sets)?;
     let spp = (cfg.model.method == MethodKind::Sld).then_some(cfg.data.spp[0] as usize);
-    let dev = decompdn::backend::cpu();
+    let dev = bench_device()?;
     let ad = dev.clone().autodiff();
     let mut model = Denoiser::new(&cfg.model, &ad)?;
     let mut optim = AdamConfig::new().init();

@@ -13,6 +13,8 @@ pub enum BackendChoice {
     Ndarray,
     /// burn-wgpu on the default GPU adapter (needs `--features wgpu`).
     Wgpu,
+    /// burn-tch on LibTorch's CPU kernels (needs `--features tch` and PyTorch 2.9.0; see docs/benchmarks.md).
+    Tch,
 }
 
 /// The inference device for a backend choice.
@@ -41,6 +43,15 @@ pub fn device(choice: BackendChoice) -> Result<Device> {
             }
             #[cfg(not(feature = "wgpu"))]
             bail!("--backend wgpu needs a build with `cargo build --release --features wgpu`")
+        }
+        BackendChoice::Tch => {
+            #[cfg(feature = "tch")]
+            #[allow(deprecated)] // burn-tch is deprecated upstream; kept as a measured option
+            {
+                Ok(Device::libtorch())
+            }
+            #[cfg(not(feature = "tch"))]
+            bail!("--backend tch needs a build with `cargo build --release --features tch` (and PyTorch 2.9.0; see docs/benchmarks.md)")
         }
     }
 }
