@@ -303,3 +303,60 @@ fn ours_on_user_components_splits_each_component() {
     let p: f32 = m.penalty(&out).expect("a penalty for learned masks").into_scalar();
     assert!(p.is_finite() && p >= 0.0);
 }
+
+/// Every parameter gradient, flattened, in visiting order.
+#[cfg(feature = "wgpu")]
+struct GradCollect<'a> {
+    grads: &'a burn::tensor::Gradients,
+    all: Vec<f32>,
+}
+
+#[cfg(feature = "wgpu")]
+impl burn::module::ModuleVisitor for GradCollect<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+        let g = p.val().grad(self.grads).expect("every parameter has a gradient");
+        self.all.extend(g.into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+    }
+}
+
+/// The GPU backend (wgpu; Mesa's software Vulkan driver lavapipe in CI) computes the same
+/// Ours-C2 forward pass and parameter gradients as the CPU backend. Needs `--features wgpu` and
+/// a Vulkan adapter; CI installs mesa-vulkan-drivers.
+#[cfg(feature = "wgpu")]
+#[test]
+fn wgpu_matches_cpu_forward_and_backward() {
+    let cpu_dev = cpu().autodiff();
+    cpu_dev.seed(3);
+    let gpu_dev = crate::backend::device(crate::backend::BackendChoice::Wgpu).unwrap().autodiff();
+    let m = Model::new(
+        &ModelConfig {
+            width: 4,
+            ..cfg(MethodKind::Ours, 2, UserDecomposition::None)
+        },
+        &cpu_dev,
+    )
+    .unwrap();
+    let run = |m: &Model, dev: &Device| -> (Vec<f32>, Vec<f32>) {
+        let b = batch(2, 16, 16, dev, false);
+        let out = m.forward(&b);
+        let loss = smape_loss(out.image.clone(), b.color.clone().mul_scalar(0.5)) + m.penalty(&out).unwrap();
+        let grads = loss.backward();
+        let mut gc = GradCollect {
+            grads: &grads,
+            all: Vec::new(),
+        };
+        m.visit(&mut gc);
+        (v(out.image), gc.all)
+    };
+    let (y_cpu, g_cpu) = run(&m, &cpu_dev);
+    let (y_gpu, g_gpu) = run(&m.clone().to_device(&gpu_dev), &gpu_dev);
+    let max_rel = |a: &[f32], b: &[f32]| {
+        assert_eq!(a.len(), b.len());
+        let scale = a.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-12);
+        a.iter().zip(b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
+    };
+    let (dy, dg) = (max_rel(&y_cpu, &y_gpu), max_rel(&g_cpu, &g_gpu));
+    println!("wgpu vs cpu: output {dy:.2e}, gradients {dg:.2e} (max abs difference / max abs value)");
+    assert!(dy < 1e-4, "outputs differ: {dy}");
+    assert!(dg < 1e-3, "gradients differ: {dg}");
+}

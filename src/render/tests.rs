@@ -216,3 +216,34 @@ fn grid_lines_run_across_axis_aligned_faces() {
     let want = 1.0 - (1.0f64 - 0.2).powi(2);
     assert!((frac - want).abs() < 0.03, "line fraction {frac}, expected {want}");
 }
+
+#[test]
+fn test_split_keeps_samples_at_every_level_when_asked() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = RenderSpec {
+        train: 1,
+        val: 0,
+        test: 1,
+        size: 4,
+        spp: vec![1, 2],
+        train_seeds: 1,
+        test_seeds: 1,
+        ref_spp: 2,
+        samples_spp: 2,
+        test_samples_all: true,
+        seed: 0,
+    };
+    render_dataset(dir.path(), &spec, true).unwrap();
+    let has = |split: &str, spp: u32| {
+        let scene = std::fs::read_dir(dir.path().join(split)).unwrap().next().unwrap().unwrap().path();
+        scene.join(crate::dataset::samples_name(spp, 0)).is_file()
+    };
+    assert!(has("test", 1) && has("test", 2), "test split: per-sample files at every level");
+    assert!(!has("train", 1) && has("train", 2), "train split: only at samples_spp");
+    // And the per-sample file averages to the noisy render of the same level.
+    let scene = std::fs::read_dir(dir.path().join("test")).unwrap().next().unwrap().unwrap().path();
+    let (mean, _) = crate::frame::Frame::load(&scene.join(crate::dataset::noisy_name(1, 0))).unwrap();
+    let (samples, _) = crate::frame::Frame::load(&scene.join(crate::dataset::samples_name(1, 0))).unwrap();
+    assert_eq!(samples.width, mean.width);
+    assert_eq!(plane(&samples, Buffer::Color), plane(&mean, Buffer::Color));
+}
