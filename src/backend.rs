@@ -56,6 +56,32 @@ pub fn device(choice: BackendChoice) -> Result<Device> {
     }
 }
 
+/// `n` devices for data-parallel training: with wgpu the first `n` discrete GPUs; on the CPU
+/// backends (and tch, which runs on the CPU here) `n` handles of the one CPU device, which
+/// computes the same step as one device (for testing the data-parallel path; no speed-up).
+pub fn devices(choice: BackendChoice, n: usize) -> Result<Vec<Device>> {
+    if n == 0 {
+        bail!("--devices must be at least 1");
+    }
+    if n == 1 {
+        return Ok(vec![device(choice)?]);
+    }
+    match choice {
+        BackendChoice::Wgpu => {
+            #[cfg(feature = "wgpu")]
+            {
+                Ok((0..n).map(|i| Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(i))).collect())
+            }
+            #[cfg(not(feature = "wgpu"))]
+            bail!("--backend wgpu needs a build with `cargo build --release --features wgpu`")
+        }
+        _ => {
+            let d = device(choice)?;
+            Ok(vec![d; n])
+        }
+    }
+}
+
 /// The default CPU device (tests and tools).
 pub fn cpu() -> Device {
     device(BackendChoice::Cpu).expect("the default build has the flex backend")

@@ -38,6 +38,10 @@ pub enum Command {
         until: Option<usize>,
         #[arg(long, value_enum, default_value = "cpu")]
         backend: crate::backend::BackendChoice,
+        /// Data-parallel training over this many devices of --backend (wgpu: the first N
+        /// discrete GPUs); the batch is split evenly, gradients are summed on the first device.
+        #[arg(long, default_value_t = 1)]
+        devices: usize,
     },
     /// Score runs on a test split: SMAPE/relMSE/PSNR tables, multi-seed variance, plots, images.
     Eval {
@@ -242,8 +246,10 @@ pub fn run(cli: Cli) -> Result<()> {
             resume,
             until,
             backend,
+            devices,
         } => {
             let cfg = Config::load(&config, &sets)?;
+            let devices = crate::backend::devices(backend, devices)?;
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(config.file_stem().unwrap_or_default()));
             let name = cfg.method_name();
             let report = crate::train::train(crate::train::TrainArgs {
@@ -252,7 +258,8 @@ pub fn run(cli: Cli) -> Result<()> {
                 out: out.clone(),
                 resume,
                 until,
-                device: crate::backend::device(backend)?,
+                device: devices[0].clone(),
+                extra_devices: devices[1..].to_vec(),
                 quiet: false,
             })?;
             println!(

@@ -85,6 +85,7 @@ fn args(cfg: Config, out: &Path, resume: bool, until: Option<usize>) -> TrainArg
         resume,
         until,
         device: decompdn::backend::cpu(),
+        extra_devices: Vec::new(),
         quiet: true,
     }
 }
@@ -186,4 +187,25 @@ fn sigkill_then_resume() {
     assert!(ok, "{err}");
     assert!(stdout.contains(&format!("{target} steps")), "{stdout}");
     assert_eq!(read_state(&out.join("last.json")).unwrap().step, target);
+}
+
+#[test]
+fn data_parallel_equals_one_device() {
+    // Two replicas on the CPU device, a batch of 3 split 2 + 1, the variance penalty on: the
+    // same weights as one device up to float rounding (the losses are weighted by share).
+    let d = scratch("data-parallel");
+    let cfg = || {
+        let mut c = tiny_config(4);
+        c.train.batch_size = 3;
+        c
+    };
+    train(args(cfg(), &d.join("one"), false, None)).unwrap();
+    let mut two = args(cfg(), &d.join("two"), false, None);
+    two.extra_devices = vec![decompdn::backend::cpu()];
+    train(two).unwrap();
+    let (a, b) = (weights(&d.join("one")), weights(&d.join("two")));
+    let scale = a.iter().fold(0f32, |m, x| m.max(x.abs()));
+    let max = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    assert!(max < 1e-4 * scale, "weights differ by {max} (scale {scale})");
+    assert_eq!(a.len(), b.len());
 }

@@ -116,6 +116,13 @@ impl TrainData {
 
     /// The random training batch of `step`: (inputs, target colour).
     pub fn batch(&self, cfg: &Config, step: usize, device: &Device) -> Result<(Inputs, Tensor<4>)> {
+        let (inputs, targets) = self.examples(cfg, step);
+        self.tensors(&inputs, &targets, device)
+    }
+
+    /// The examples of `step`'s batch (noisy crops and reference crops), before they become
+    /// tensors: data-parallel training puts each device's share on its own device.
+    pub fn examples(&self, cfg: &Config, step: usize) -> (Vec<Render>, Vec<Frame>) {
         let mut rng = Rng::new(hash(&[cfg.train.seed, step as u64, 0xDA7A]));
         let levels = &cfg.data.spp;
         let p = cfg.train.patch_size;
@@ -137,6 +144,12 @@ impl TrainData {
             inputs.push(noisy.crop(x0, y0, p, p).augment(t));
             targets.push(augment(&scene.reference.crop(x0, y0, p, p), t));
         }
+        (inputs, targets)
+    }
+
+    /// Examples as (model inputs, target colour) tensors on `device`.
+    pub fn tensors(&self, inputs: &[Render], targets: &[Frame], device: &Device) -> Result<(Inputs, Tensor<4>)> {
+        let p = targets[0].width;
         let refs: Vec<&Render> = inputs.iter().collect();
         let batch = to_inputs(&refs, self.user, self.samples, device)?;
         let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();

@@ -25,6 +25,10 @@ pub struct TrainArgs {
     /// Stop after this many completed steps (a resumable partial run).
     pub until: Option<usize>,
     pub device: Device,
+    /// Further devices for data-parallel training: each step's batch is split evenly over
+    /// `device` and these, every replica runs forward and backward on its share, and the
+    /// gradients are summed on `device` for one optimizer step. Empty: one device.
+    pub extra_devices: Vec<Device>,
     pub quiet: bool,
 }
 
@@ -80,34 +84,51 @@ impl ModuleVisitor for FiniteGrads<'_> {
 
 /// One optimisation step. Returns the updated model and the loss, or the untouched model and
 /// `None` when the loss or any gradient is not finite (the step is skipped).
+/// One optimizer step over a batch given as parts, each `(inputs, target, weight)` on its own
+/// device, with weights summing to 1 (its share of the batch). The first part's device holds
+/// the model; with several parts every other part runs on a replica (`fork`) and its gradients
+/// come back to the model's device, where they are summed (Burn's `GradientsAccumulator`).
+/// Since the loss is a mean over pixels and the parts are equal-sized image crops, the weighted
+/// sum of the parts' losses is the loss of the whole batch: one part or several give the same
+/// step up to float rounding (tested). Returns the new model and the configured loss of the
+/// batch (without the variance penalty), or None when the step was skipped (non-finite).
 pub fn train_step(
     model: Denoiser,
     optim: &mut burn::optim::ModuleOptimizer,
-    batch: &crate::model::Inputs,
-    target: Tensor<4>,
+    parts: Vec<(crate::model::Inputs, Tensor<4>, f64, Device)>,
     cfg: &Config,
     lr: f64,
     penalty_weight: f64,
 ) -> (Denoiser, Option<f32>) {
-    let out = model.forward(batch);
-    let image_loss = loss_fn(cfg.train.loss, out.image.clone(), target);
-    // The logged value is the configured loss alone, comparable across methods and steps; the
-    // variance penalty (a regulariser of the first steps) is added for the gradient only.
-    let loss_value: f32 = image_loss.clone().into_scalar();
-    let mut loss = image_loss;
-    if penalty_weight > 0.0 {
-        if let Some(p) = model.penalty(&out) {
-            let p = p.mul_scalar(penalty_weight);
-            if !p.clone().into_scalar::<f32>().is_finite() {
-                return (model, None);
+    let single = parts.len() == 1;
+    let main = parts[0].3.clone();
+    let mut acc = burn::optim::GradientsAccumulator::<Denoiser>::new();
+    let mut total = 0f32;
+    for (inputs, target, weight, dev) in parts {
+        let replica = if single { model.clone() } else { model.clone().fork(&dev) };
+        let out = replica.forward(&inputs);
+        let image_loss = loss_fn(cfg.train.loss, out.image.clone(), target).mul_scalar(weight);
+        // The logged value is the configured loss alone, comparable across methods and steps;
+        // the variance penalty (a regulariser of the first steps) is added for the gradient only.
+        let loss_value: f32 = image_loss.clone().into_scalar();
+        let mut loss = image_loss;
+        if penalty_weight > 0.0 {
+            if let Some(p) = replica.penalty(&out) {
+                let p = p.mul_scalar(penalty_weight * weight);
+                if !p.clone().into_scalar::<f32>().is_finite() {
+                    return (model, None);
+                }
+                loss = loss + p;
             }
-            loss = loss + p;
         }
+        if !loss_value.is_finite() {
+            return (model, None);
+        }
+        total += loss_value;
+        let grads = GradientsParams::from_grads(loss.backward(), &replica);
+        acc.accumulate(&model, if single { grads } else { grads.to_device(&main, &replica) });
     }
-    if !loss_value.is_finite() {
-        return (model, None);
-    }
-    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    let grads = acc.grads();
     let mut check = FiniteGrads {
         grads: &grads,
         finite: true,
@@ -117,7 +138,21 @@ pub fn train_step(
         return (model, None);
     }
     let grads = clip_gradients(&model, grads, cfg.train.grad_clip_value, cfg.train.grad_clip_norm);
-    (optim.step(lr, model, grads), Some(loss_value))
+    (optim.step(lr, model, grads), Some(total))
+}
+
+/// Split `n` examples into `k` contiguous, nearly equal ranges (the first ones one larger).
+pub fn split_even(n: usize, k: usize) -> Vec<std::ops::Range<usize>> {
+    let (q, r) = (n / k, n % k);
+    let mut start = 0;
+    (0..k)
+        .map(|i| {
+            let len = q + usize::from(i < r);
+            let range = start..start + len;
+            start += len;
+            range
+        })
+        .collect()
 }
 
 /// Clip every gradient value to [-value, value], then scale all gradients so that their global
@@ -258,6 +293,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let eval_device = args.device.clone();
     let device = args.device.clone().autodiff();
 
+    let devices: Vec<Device> = std::iter::once(device.clone()).chain(args.extra_devices.iter().map(|d| d.clone().autodiff())).collect();
     device.seed(cfg.train.seed);
     let mut model = Denoiser::new(&cfg.model, &device)?;
     // Clipping is done by `clip_gradients` (value, then global norm, as S-LD's training code),
@@ -298,8 +334,17 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         let step = state.step;
         let lr = learning_rate(cfg, step);
         let pw = penalty_weight(cfg, step);
-        let (batch, target) = train_data.batch(cfg, step, &device)?;
-        let (next, loss_value) = train_step(model, &mut optim, &batch, target, cfg, lr, pw);
+        let (inputs, targets) = train_data.examples(cfg, step);
+        let mut parts = Vec::with_capacity(devices.len());
+        for (range, dev) in split_even(inputs.len(), devices.len()).into_iter().zip(&devices) {
+            if range.is_empty() {
+                continue;
+            }
+            let weight = range.len() as f64 / inputs.len() as f64;
+            let (batch, target) = train_data.tensors(&inputs[range.clone()], &targets[range], dev)?;
+            parts.push((batch, target, weight, dev.clone()));
+        }
+        let (next, loss_value) = train_step(model, &mut optim, parts, cfg, lr, pw);
         model = next;
         let skipped = loss_value.is_none();
         if let Some(l) = loss_value {
@@ -498,6 +543,13 @@ mod tests {
     }
 
     #[test]
+    fn batch_splits_evenly() {
+        assert_eq!(split_even(8, 2), vec![0..4, 4..8]);
+        assert_eq!(split_even(5, 3), vec![0..2, 2..4, 4..5]);
+        assert_eq!(split_even(1, 2), vec![0..1, 1..1]);
+    }
+
+    #[test]
     fn schedules() {
         let c = config(&["train.learning_rate=1.0"]);
         assert_eq!(learning_rate(&c, 0), 1.0);
@@ -532,12 +584,12 @@ mod tests {
         let mut before = Collect(Vec::new());
         model.visit(&mut before);
         let nan: Tensor<4> = Tensor::ones([1, 3, 8, 8], &dev).mul_scalar(f32::NAN);
-        let (model, loss) = train_step(model, &mut optim, &x, nan, &cfg, 1e-2, 0.0);
+        let (model, loss) = train_step(model, &mut optim, vec![(x.clone(), nan, 1.0, dev.clone())], &cfg, 1e-2, 0.0);
         assert!(loss.is_none(), "NaN target: the step is skipped");
         let mut after = Collect(Vec::new());
         model.visit(&mut after);
         assert_eq!(before.0, after.0, "weights untouched");
-        let (model, loss) = train_step(model, &mut optim, &x, Tensor::ones([1, 3, 8, 8], &dev), &cfg, 1e-2, 0.0);
+        let (model, loss) = train_step(model, &mut optim, vec![(x, Tensor::ones([1, 3, 8, 8], &dev), 1.0, dev.clone())], &cfg, 1e-2, 0.0);
         assert!(loss.is_some_and(f32::is_finite));
         let mut stepped = Collect(Vec::new());
         model.visit(&mut stepped);
