@@ -2,15 +2,26 @@
 # decompdn (burn-flex) against its PyTorch twin (scripts/torch_twin.py), same networks, shapes,
 # batch, patch and thread count, one process per case, run side by side on this machine.
 #   PYTHON=/path/to/venv/bin/python scripts/bench_compare.sh [cases...]
-# Needs a Python with torch (pip install torch, in a venv outside the repository).
+#   BACKEND=tch TCH_VENV=/path/to/venv-with-torch-2.9.0 PYTHON=... scripts/bench_compare.sh
+# Needs a Python with torch (pip install torch, in a venv outside the repository). BACKEND=tch
+# runs decompdn on burn-tch (LibTorch from TCH_VENV's torch 2.9.0 wheel) instead of burn-flex.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
 "$PY" -c "import torch" 2>/dev/null || { echo "no torch for $PY: python3 -m venv /tmp/venv && /tmp/venv/bin/pip install torch; PYTHON=/tmp/venv/bin/python $0" >&2; exit 1; }
-cargo build --release --example bench -q
-BENCH=target/release/examples/bench
+BACKEND=${BACKEND:-cpu}
+if [ "$BACKEND" = tch ]; then
+  [ -n "${TCH_VENV:-}" ] || { echo "BACKEND=tch needs TCH_VENV=<venv with pip install torch==2.9.0>" >&2; exit 1; }
+  VIRTUAL_ENV=$TCH_VENV PATH=$TCH_VENV/bin:$PATH LIBTORCH_USE_PYTORCH=1 cargo build --release --features tch --example bench -q
+  export LD_LIBRARY_PATH=$TCH_VENV/lib/python3.11/site-packages/torch/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}
+  label="burn 0.22.1 tch (LibTorch $("$TCH_VENV/bin/python" -c 'import torch; print(torch.__version__)'))"
+else
+  cargo build --release --example bench -q
+  label="burn 0.22.1 flex"
+fi
+BENCH="target/release/examples/bench"
 cases=${*:-"kpal-c-cpu ours-c2-cpu ours-c4-cpu kpal-c-paper-b1"}
-echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores; $("$PY" -c 'import torch; print("torch", torch.__version__)'); burn 0.22.1 flex"
+echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores; $("$PY" -c 'import torch; print("torch", torch.__version__)'); $label"
 printf '%-18s %12s %12s %8s | %12s %12s %8s\n' case "dn step s" "torch step s" ratio "dn s/MP" "torch s/MP" ratio
 for c in $cases; do
   case $c in
@@ -22,13 +33,13 @@ for c in $cases; do
     ours-c4-paper) cfg=configs/paper/ours-c4.toml; sets=() ;;
     *) echo "unknown case $c" >&2; exit 1 ;;
   esac
-  dn=$($BENCH "$cfg" "${sets[@]}" --infer-size 256)
+  dn=$($BENCH "$cfg" "${sets[@]}" --infer-size 256 --backend "$BACKEND" 2>/dev/null)
   dstep=$(sed -E 's/.*train step ([0-9.]+) s.*/\1/' <<<"$dn")
   dinf=$(sed -E 's/.*inference ([0-9.]+) s\/MP.*/\1/' <<<"$dn")
   read -r _ tstep tinf _ < <("$PY" scripts/torch_twin.py "$c" --threads "$(nproc)")
   printf '%-18s %12.4f %12.4f %8.2f | %12.3f %12.3f %8.2f\n' "$c" "$dstep" "$tstep" "$(echo "$dstep / $tstep" | bc -l)" "$dinf" "$tinf" "$(echo "$dinf / $tinf" | bc -l)"
 done
-dn=$($BENCH --unet 64 --batch 4 --size 128)
+dn=$($BENCH --unet 64 --batch 4 --size 128 --backend "$BACKEND" 2>/dev/null)
 read -r _ tf tfb _ < <("$PY" scripts/torch_twin.py unet --threads "$(nproc)")
 echo "U-Net alone (4x64x128x128, widths 64/128/256): decompdn: ${dn#*: }"
 echo "U-Net alone: torch forward ${tf} s, forward+backward ${tfb} s"

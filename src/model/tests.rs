@@ -314,8 +314,11 @@ struct GradCollect<'a> {
 #[cfg(feature = "wgpu")]
 impl burn::module::ModuleVisitor for GradCollect<'_> {
     fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-        let g = p.val().grad(self.grads).expect("every parameter has a gradient");
-        self.all.extend(g.into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+        // A parameter the loss does not reach has no gradient: count it as zeros (on both backends).
+        match p.val().grad(self.grads) {
+            Some(g) => self.all.extend(g.into_data().convert::<f32>().try_into_vec::<f32>().unwrap()),
+            None => self.all.extend(std::iter::repeat_n(0.0, p.val().shape().num_elements())),
+        }
     }
 }
 
@@ -349,7 +352,7 @@ fn wgpu_matches_cpu_forward_and_backward() {
         (v(out.image), gc.all)
     };
     let (y_cpu, g_cpu) = run(&m, &cpu_dev);
-    let (y_gpu, g_gpu) = run(&m.clone().to_device(&gpu_dev), &gpu_dev);
+    let (y_gpu, g_gpu) = run(&m.clone().fork(&gpu_dev), &gpu_dev);
     let max_rel = |a: &[f32], b: &[f32]| {
         assert_eq!(a.len(), b.len());
         let scale = a.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-12);
