@@ -39,7 +39,8 @@ fn bench_device() -> anyhow::Result<Device> {
     let choice = match args.iter().position(|a| a == "--backend") {
         Some(i) => {
             let name = args.get(i + 1).map(String::as_str).unwrap_or("");
-            decompdn::backend::BackendChoice::from_str(name, true).map_err(|_| anyhow::anyhow!("--backend {name}: expected cpu, ndarray, wgpu or tch"))?
+            decompdn::backend::BackendChoice::from_str(name, true)
+                .map_err(|_| anyhow::anyhow!("--backend {name}: expected cpu, ndarray, wgpu or tch"))?
         }
         None => decompdn::backend::BackendChoice::Cpu,
     };

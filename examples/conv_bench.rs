@@ -52,7 +52,9 @@ fn main() -> anyhow::Result<()> {
     println!("| B x Cin -> Cout x size | GFLOP | burn Conv2d f+b (s) | gemm f+b (s) | speed-up | max |diff| out / dW / dx |");
     println!("|---|---|---|---|---|---|");
     for (b, ci, co, s) in shapes {
-        let conv = Conv2dConfig::new([ci, co], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(&dev);
+        let conv = Conv2dConfig::new([ci, co], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&dev);
         let x: Tensor<4> = Tensor::random([b, ci, s, s], burn::tensor::Distribution::Normal(0.0, 1.0), &dev).require_grad();
         let gflop = 2.0 * (b * co * s * s * ci * 9) as f64 / 1e9;
         let iters = if gflop > 5.0 { 3 } else { 10 };

@@ -427,9 +427,20 @@ fn curves_plot_several_runs_and_reject_a_non_run() {
     let (a, b) = runs();
     let d = scratch("curves");
     let png = d.join("c.png");
-    let (ok, out, err) = run(&["curves", "--run", a.to_str().unwrap(), "--run", b.to_str().unwrap(), "--out", png.to_str().unwrap()]);
+    let (ok, out, err) = run(&[
+        "curves",
+        "--run",
+        a.to_str().unwrap(),
+        "--run",
+        b.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     assert!(out.contains("| kpal-c | 3 |") && out.contains("| ours-c2 | 3 |"), "{out}");
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
-    assert_fails(&["curves", "--run", d.to_str().unwrap(), "--out", png.to_str().unwrap()], &["no log.csv", "decompdn train"]);
+    assert_fails(
+        &["curves", "--run", d.to_str().unwrap(), "--out", png.to_str().unwrap()],
+        &["no log.csv", "decompdn train"],
+    );
 }

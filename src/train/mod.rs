@@ -293,7 +293,9 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let eval_device = args.device.clone();
     let device = args.device.clone().autodiff();
 
-    let devices: Vec<Device> = std::iter::once(device.clone()).chain(args.extra_devices.iter().map(|d| d.clone().autodiff())).collect();
+    let devices: Vec<Device> = std::iter::once(device.clone())
+        .chain(args.extra_devices.iter().map(|d| d.clone().autodiff()))
+        .collect();
     device.seed(cfg.train.seed);
     let mut model = Denoiser::new(&cfg.model, &device)?;
     // Clipping is done by `clip_gradients` (value, then global norm, as S-LD's training code),
@@ -589,7 +591,14 @@ mod tests {
         let mut after = Collect(Vec::new());
         model.visit(&mut after);
         assert_eq!(before.0, after.0, "weights untouched");
-        let (model, loss) = train_step(model, &mut optim, vec![(x, Tensor::ones([1, 3, 8, 8], &dev), 1.0, dev.clone())], &cfg, 1e-2, 0.0);
+        let (model, loss) = train_step(
+            model,
+            &mut optim,
+            vec![(x, Tensor::ones([1, 3, 8, 8], &dev), 1.0, dev.clone())],
+            &cfg,
+            1e-2,
+            0.0,
+        );
         assert!(loss.is_some_and(f32::is_finite));
         let mut stepped = Collect(Vec::new());
         model.visit(&mut stepped);
