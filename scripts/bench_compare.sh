@@ -20,9 +20,9 @@ else
   label="burn 0.22.1 flex"
 fi
 BENCH="target/release/examples/bench"
-cases=${*:-"kpal-c-cpu ours-c2-cpu ours-c4-cpu kpal-c-paper-b1"}
+cases=${*:-"kpal-c-cpu ours-c2-cpu ours-c4-cpu sld-c4-cpu kpal-c-paper-b1 ours-c4-paper-b1"}
 echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores; $("$PY" -c 'import torch; print("torch", torch.__version__)'); $label"
-printf '%-18s %12s %12s %8s | %12s %12s %8s\n' case "dn step s" "torch step s" ratio "dn s/MP" "torch s/MP" ratio
+printf '%-18s %12s %12s %8s | %12s %12s %8s | %8s %8s\n' case "dn step s" "torch step s" ratio "dn s/MP" "torch s/MP" ratio "dn MiB" "torch MiB"
 for c in $cases; do
   case $c in
     kpal-c-cpu) cfg=configs/cpu/kpal-c.toml; sets=() ;;
@@ -31,13 +31,21 @@ for c in $cases; do
     kpal-c-paper-b1) cfg=configs/paper/kpal-c.toml; sets=(--set train.batch_size=1) ;;
     kpal-c-paper) cfg=configs/paper/kpal-c.toml; sets=() ;;
     ours-c4-paper) cfg=configs/paper/ours-c4.toml; sets=() ;;
+    ours-c4-paper-b1) cfg=configs/paper/ours-c4.toml; sets=(--set train.batch_size=1) ;;
+    sld-c4-cpu) cfg=configs/cpu/sld-c4.toml; sets=() ;;        # no PyTorch twin of S-LD: decompdn only
+    sld-c4-paper-b1) cfg=configs/paper/sld-c4.toml; sets=(--set train.batch_size=1) ;;
     *) echo "unknown case $c" >&2; exit 1 ;;
   esac
   dn=$($BENCH "$cfg" "${sets[@]}" --infer-size 256 --backend "$BACKEND" 2>/dev/null)
   dstep=$(sed -E 's/.*train step ([0-9.]+) s.*/\1/' <<<"$dn")
   dinf=$(sed -E 's/.*inference ([0-9.]+) s\/MP.*/\1/' <<<"$dn")
-  read -r _ tstep tinf _ < <("$PY" scripts/torch_twin.py "$c" --threads "$(nproc)")
-  printf '%-18s %12.4f %12.4f %8.2f | %12.3f %12.3f %8.2f\n' "$c" "$dstep" "$tstep" "$(echo "$dstep / $tstep" | bc -l)" "$dinf" "$tinf" "$(echo "$dinf / $tinf" | bc -l)"
+  dmem=$(sed -E 's/.*peak RSS ([0-9]+) MiB.*/\1/' <<<"$dn")
+  if [[ $c == sld-* ]]; then
+    printf '%-18s %12.4f %12s %8s | %12.3f %12s %8s | %8s %8s\n' "$c" "$dstep" - - "$dinf" - - "$dmem" -
+    continue
+  fi
+  read -r _ tstep tinf tmem < <("$PY" scripts/torch_twin.py "$c" --threads "$(nproc)")
+  printf '%-18s %12.4f %12.4f %8.2f | %12.3f %12.3f %8.2f | %8s %8s\n' "$c" "$dstep" "$tstep" "$(echo "$dstep / $tstep" | bc -l)" "$dinf" "$tinf" "$(echo "$dinf / $tinf" | bc -l)" "$dmem" "$tmem"
 done
 dn=$($BENCH --unet 64 --batch 4 --size 128 --backend "$BACKEND" 2>/dev/null)
 read -r _ tf tfb _ < <("$PY" scripts/torch_twin.py unet --threads "$(nproc)")

@@ -105,7 +105,7 @@ class Model(nn.Module):
 CASES = {
     "kpal-c-cpu": (1, 12, 8, 32), "ours-c2-cpu": (2, 12, 4, 32), "ours-c4-cpu": (4, 12, 2, 32),
     "kpal-c-paper": (1, 64, 12, 128), "ours-c2-paper": (2, 64, 6, 128), "ours-c4-paper": (4, 64, 3, 128),
-    "kpal-c-paper-b1": (1, 64, 1, 128),
+    "kpal-c-paper-b1": (1, 64, 1, 128), "ours-c4-paper-b1": (4, 64, 1, 128),
 }
 
 
