@@ -9,6 +9,7 @@ and image without losing it. Standard library only.
 """
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -186,8 +187,31 @@ def main():
         w("|---" * (len(spp) + 1) + "|")
         for m in by:
             w(f"| {m} | " + " | ".join(f"{ex[(m, s)]:.4f}" if (m, s) in ex else "-" for s in spp) + " |")
-        w("\nExamples (noisy | degenerate output | reference; tonemapped, 64×64 shown at 192 px):\n")
-        shown = sorted(deg, key=lambda r: r["smape"] - 0, reverse=True)[:6]
+        noisy = {(r["scene"], r["spp"], r["seed"]): r["smape"] for r in allr["records"] if r["method"] == allr["methods"][0]}
+        ratio = lambda r: r["smape"] / noisy[(r["scene"], r["spp"], r["seed"])] if math.isfinite(r["smape"]) else math.inf
+        per = len({(r["scene"], r["seed"]) for r in allr["records"]})
+        w(f"\nBy spp level: degenerate outputs summed over the {len(allr['methods']) - 2} learned methods "
+          f"({per} outputs per method and level), and how many are severe (non-finite, or SMAPE at "
+          "least 1.5x the noisy input's):\n")
+        spp = allr["spp"]
+        w("| | " + " | ".join(f"{s} spp" for s in spp) + " |")
+        w("|---" * (len(spp) + 1) + "|")
+        w("| degenerate | " + " | ".join(str(sum(r["spp"] == s for r in deg)) for s in spp) + " |")
+        w("| severe | " + " | ".join(str(sum(r["spp"] == s and ratio(r) >= 1.5 for r in deg)) for s in spp) + " |")
+        severe = {}
+        for r in deg:
+            if ratio(r) >= 1.5:
+                severe.setdefault(r["method"], []).append(r)
+        if severe:
+            w("\nSevere ones per method: " + "; ".join(
+                f"{m} {len(v)} ({', '.join(sorted({r['scene'] for r in v}))})" for m, v in severe.items()) + ".\n")
+        w("\nThe worst examples relative to their input (noisy | output | reference; tonemapped, "
+          "64×64 shown at 192 px):\n")
+        shown, seen = [], set()
+        for r in sorted(deg, key=ratio, reverse=True):  # the worst of each (method, scene)
+            if (r["method"], r["scene"]) not in seen and len(shown) < 6:
+                seen.add((r["method"], r["scene"]))
+                shown.append(r)
         for i, r in enumerate(shown):
             slug = "".join(c if c.isalnum() or c == "-" else "_" for c in r["method"])
             exr = f"{st}/eval/all/images/{r['scene']}/{slug}_spp{r['spp']:04}_seed{r['seed']:02}.exr"
@@ -197,8 +221,8 @@ def main():
                 png = os.path.join(img_dir, f"degenerate{i}_{j}.png")
                 subprocess.run([a.bin, "inspect", s, "--png", png], check=True, stdout=subprocess.DEVNULL)
                 cells.append(f'<img src="{rel(png)}" width="192">')
-            w(f"- {r['method']}, {r['scene']}, {r['spp']} spp, seed {r['seed']}: SMAPE {r['smape']:.4f} "
-              f"({r['degenerate']})\n\n  " + " ".join(cells) + "\n")
+            w(f"- {r['method']}, {r['scene']}, {r['spp']} spp, seed {r['seed']}: SMAPE {r['smape']:.4f}, "
+              f"{ratio(r):.2f}x the noisy input's\n\n  " + " ".join(cells) + "\n")
 
     # Held-out scenes: strips from the S-LD/variance evaluations (fewer columns).
     strips = sorted(f for f in os.listdir(f"{st}/eval/sld/images") if f.endswith(".png") and "motion-grid" in f)
