@@ -296,7 +296,11 @@ fn size_mismatch_between_render_and_reference() {
 #[test]
 fn missing_backend_feature_is_named() {
     // The default build has only the CPU backend: asking for another names the cargo feature.
-    for (b, feature) in [("wgpu", "--features wgpu"), ("ndarray", "--features ndarray")] {
+    for (b, feature) in [
+        ("wgpu", "--features wgpu"),
+        ("ndarray", "--features ndarray"),
+        ("tch", "--features tch"),
+    ] {
         assert_fails(
             &[
                 "train",
