@@ -90,10 +90,7 @@ pub fn curves(runs: &[PathBuf], out: &Path, window: usize) -> Result<String> {
     for c in &all {
         let last_step = c.train.last().map(|p| p.0).unwrap_or(0.0);
         let last_train = c.train.last().map(|p| format!("{:.4}", p.1)).unwrap_or_else(|| "-".into());
-        let best = c.val.iter().copied().fold(None, |b: Option<(f64, f64)>, p| match b {
-            Some(b) if b.1 <= p.1 => Some(b),
-            _ => Some(p),
-        });
+        let best = c.val.iter().copied().min_by(|a, b| a.1.total_cmp(&b.1)); // the first minimum
         let (best_v, best_at) = best
             .map(|b| (format!("{:.4}", b.1), format!("{}", b.0)))
             .unwrap_or(("-".into(), "-".into()));

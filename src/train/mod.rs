@@ -82,10 +82,8 @@ impl ModuleVisitor for FiniteGrads<'_> {
     }
 }
 
-/// One optimisation step. Returns the updated model and the loss, or the untouched model and
-/// `None` when the loss or any gradient is not finite (the step is skipped).
-/// One optimizer step over a batch given as parts, each `(inputs, target, weight)` on its own
-/// device, with weights summing to 1 (its share of the batch). The first part's device holds
+/// One optimizer step over a batch given as parts, each `(inputs, target, weight, device)`,
+/// with the weights (each part's share of the batch) summing to 1. The first part's device holds
 /// the model; with several parts every other part runs on a replica (`fork`) and its gradients
 /// come back to the model's device, where they are summed (Burn's `GradientsAccumulator`).
 /// Since the loss is a mean over pixels and the parts are equal-sized image crops, the weighted
@@ -114,11 +112,8 @@ pub fn train_step(
         let mut loss = image_loss;
         if penalty_weight > 0.0 {
             if let Some(p) = replica.penalty(&out) {
-                let p = p.mul_scalar(penalty_weight * weight);
-                if !p.clone().into_scalar::<f32>().is_finite() {
-                    return (model, None);
-                }
-                loss = loss + p;
+                // A non-finite penalty makes the gradients non-finite: the check below skips it.
+                loss = loss + p.mul_scalar(penalty_weight * weight);
             }
         }
         if !loss_value.is_finite() {
