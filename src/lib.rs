@@ -11,6 +11,7 @@ pub mod dataset;
 pub mod denoise;
 pub mod eval;
 pub mod exr_io;
+pub mod fastconv;
 pub mod font;
 pub mod frame;
 pub mod infer;

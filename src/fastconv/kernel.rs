@@ -1,0 +1,451 @@
+//! 2-D convolution on plain `f32` slices (NCHW, one group, no dilation, square kernel, stride
+//! and padding): forward, input gradient, weight gradient and bias gradient.
+//!
+//! Every pass is im2col on a tile of output rows plus one gemm (the `gemm` crate, which also
+//! serves burn-flex). The tile is sized to stay in L2, so the im2col copy costs one cache-resident
+//! write and read per element instead of a trip to memory. The gemm's vectorised dimension is the
+//! tile's pixels (hundreds), not the output channels (12 at cpu widths), so narrow layers keep
+//! the microkernel full. Tiles run in parallel on rayon's pool; each tile owns its output rows.
+
+use rayon::prelude::*;
+
+/// The shape of one convolution. Output size follows the usual floor rule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvShape {
+    pub batch: usize,
+    pub cin: usize,
+    pub cout: usize,
+    pub h: usize,
+    pub w: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+}
+
+/// Floats of one im2col tile (about 384 KiB: inside the L2 of current x86 cores).
+const TILE_FLOATS: usize = 96 * 1024;
+/// Fewest output pixels per tile: below this the gemm's per-call packing dominates.
+const MIN_TILE_PIXELS: usize = 96;
+/// Tiles per call to aim for at least, so both cores have work on small images.
+const MIN_TILES: usize = 4;
+
+impl ConvShape {
+    pub fn out_h(&self) -> usize {
+        (self.h + 2 * self.pad - self.kernel) / self.stride + 1
+    }
+    pub fn out_w(&self) -> usize {
+        (self.w + 2 * self.pad - self.kernel) / self.stride + 1
+    }
+    /// Rows of the im2col matrix: `cin * kernel * kernel`.
+    pub fn patch_len(&self) -> usize {
+        self.cin * self.kernel * self.kernel
+    }
+    pub fn input_len(&self) -> usize {
+        self.batch * self.cin * self.h * self.w
+    }
+    pub fn output_len(&self) -> usize {
+        self.batch * self.cout * self.out_h() * self.out_w()
+    }
+    pub fn weight_len(&self) -> usize {
+        self.cout * self.patch_len()
+    }
+    /// Whether the shape is one these kernels compute: a non-empty output and a kernel that fits
+    /// the padded input.
+    pub fn is_valid(&self) -> bool {
+        self.kernel >= 1
+            && self.stride >= 1
+            && self.h + 2 * self.pad >= self.kernel
+            && self.w + 2 * self.pad >= self.kernel
+            && self.pad < self.kernel
+            && self.batch * self.cin * self.cout > 0
+    }
+    /// A 1x1, stride-1, unpadded convolution is a plain gemm on the input: no im2col.
+    fn is_pointwise(&self) -> bool {
+        self.kernel == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    /// `(batch, first output row, rows)` for every tile.
+    fn tiles(&self) -> Vec<(usize, usize, usize)> {
+        let (oh, ow) = (self.out_h(), self.out_w());
+        let pixels = (TILE_FLOATS / self.patch_len()).max(MIN_TILE_PIXELS);
+        let per_batch = MIN_TILES.div_ceil(self.batch);
+        let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
+        let rows = oh.div_ceil(count);
+        (0..self.batch).flat_map(|b| (0..oh).step_by(rows).map(move |y| (b, y, rows.min(oh - y)))).collect()
+    }
+}
+
+/// A raw pointer that tiles share; each tile writes a disjoint region.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
+/// The output columns `[lo, hi)` whose input column `ox * stride + kx - pad` lies inside `[0, w)`.
+fn valid_columns(s: &ConvShape, kx: usize) -> (usize, usize) {
+    let ow = s.out_w();
+    let lo = if kx >= s.pad { 0 } else { (s.pad - kx).div_ceil(s.stride) };
+    let hi = if s.w + s.pad > kx { (s.w + s.pad - kx).div_ceil(s.stride) } else { 0 };
+    (lo.min(ow), hi.min(ow).max(lo.min(ow)))
+}
+
+/// Fills `col` (`patch_len x rows*ow`, pixel index fastest) with the input patches of output
+/// rows `[oy0, oy0 + rows)` of one image `x` (`cin x h x w`).
+fn im2col(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
+    let (k, ow) = (s.kernel, s.out_w());
+    let n = rows * ow;
+    for ci in 0..s.cin {
+        let plane = &x[ci * s.h * s.w..(ci + 1) * s.h * s.w];
+        for ky in 0..k {
+            for kx in 0..k {
+                let (lo, hi) = valid_columns(s, kx);
+                let dst_row = &mut col[((ci * k + ky) * k + kx) * n..][..n];
+                for r in 0..rows {
+                    let dst = &mut dst_row[r * ow..(r + 1) * ow];
+                    let iy = ((oy0 + r) * s.stride + ky) as isize - s.pad as isize;
+                    if iy < 0 || iy >= s.h as isize {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let src = &plane[iy as usize * s.w..(iy as usize + 1) * s.w];
+                    dst[..lo].fill(0.0);
+                    dst[hi..].fill(0.0);
+                    if hi == lo {
+                        continue;
+                    }
+                    let ix0 = lo * s.stride + kx - s.pad;
+                    if s.stride == 1 {
+                        dst[lo..hi].copy_from_slice(&src[ix0..ix0 + (hi - lo)]);
+                    } else {
+                        for (j, d) in dst[lo..hi].iter_mut().enumerate() {
+                            *d = src[ix0 + j * s.stride];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adds `col` (laid out as `im2col` writes it) back into the image gradient `dx` (`cin x h x w`).
+fn col2im_add(col: &[f32], s: &ConvShape, oy0: usize, rows: usize, dx: &mut [f32]) {
+    let (k, ow) = (s.kernel, s.out_w());
+    let n = rows * ow;
+    for ci in 0..s.cin {
+        let plane = &mut dx[ci * s.h * s.w..(ci + 1) * s.h * s.w];
+        for ky in 0..k {
+            for kx in 0..k {
+                let (lo, hi) = valid_columns(s, kx);
+                let src_row = &col[((ci * k + ky) * k + kx) * n..][..n];
+                for r in 0..rows {
+                    let iy = ((oy0 + r) * s.stride + ky) as isize - s.pad as isize;
+                    if iy < 0 || iy >= s.h as isize || hi == lo {
+                        continue;
+                    }
+                    let dst = &mut plane[iy as usize * s.w..(iy as usize + 1) * s.w];
+                    let ix0 = lo * s.stride + kx - s.pad;
+                    for (j, v) in src_row[r * ow + lo..r * ow + hi].iter().enumerate() {
+                        dst[ix0 + j * s.stride] += v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dst (m x n) = [dst +] lhs (m x k) * rhs (k x n)`, strides as (row, column).
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_strides: (usize, usize),
+    accumulate: bool,
+    lhs: *const f32,
+    lhs_strides: (usize, usize),
+    rhs: *const f32,
+    rhs_strides: (usize, usize),
+) {
+    gemm::gemm(
+        m,
+        n,
+        k,
+        dst,
+        dst_strides.1 as isize,
+        dst_strides.0 as isize,
+        accumulate,
+        lhs,
+        lhs_strides.1 as isize,
+        lhs_strides.0 as isize,
+        rhs,
+        rhs_strides.1 as isize,
+        rhs_strides.0 as isize,
+        1.0,
+        1.0,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    )
+}
+
+/// `y = conv(x, weight) + bias`. `x`: `batch x cin x h x w`; `weight`: `cout x cin x k x k`;
+/// `bias`: `cout`. Returns `batch x cout x out_h x out_w`.
+pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -> Vec<f32> {
+    assert!(s.is_valid(), "unsupported convolution {s:?}");
+    assert_eq!((x.len(), weight.len()), (s.input_len(), s.weight_len()), "conv buffers do not match {s:?}");
+    let (ohw, kl, hw) = (s.out_h() * s.out_w(), s.patch_len(), s.h * s.w);
+    let mut out = vec![0.0f32; s.output_len()];
+    let dst = SharedMut(out.as_mut_ptr());
+    s.tiles().into_par_iter().for_each_init(Vec::new, |col: &mut Vec<f32>, (b, oy0, rows)| {
+        let n = rows * s.out_w();
+        let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
+        let (lhs, lhs_strides) = if s.is_pointwise() {
+            (xb[oy0 * s.w..].as_ptr(), (1, hw))
+        } else {
+            col.resize(kl * n, 0.0);
+            im2col(xb, s, oy0, rows, col);
+            (col.as_ptr(), (1, n))
+        };
+        let dst = dst;
+        // SAFETY: tile (b, oy0, rows) writes only rows [oy0, oy0+rows) of every output channel
+        // of image b; tiles are disjoint, and every pointer stays inside its buffer.
+        unsafe {
+            let out_tile = dst.0.add(b * s.cout * ohw + oy0 * s.out_w());
+            if let Some(bias) = bias {
+                for (co, &v) in bias.iter().enumerate() {
+                    std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n).fill(v);
+                }
+            }
+            gemm(n, s.cout, kl, out_tile, (1, ohw), bias.is_some(), lhs, lhs_strides, weight.as_ptr(), (1, kl));
+        }
+    });
+    out
+}
+
+/// The gradient of the input: `dy` is `batch x cout x out_h x out_w`; returns `batch x cin x h x w`.
+pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
+    assert!(s.is_valid(), "unsupported convolution {s:?}");
+    assert_eq!((dy.len(), weight.len()), (s.output_len(), s.weight_len()), "conv buffers do not match {s:?}");
+    let k = s.kernel;
+    if s.stride == 1 {
+        // A stride-1 convolution's input gradient is the convolution of dy with the flipped,
+        // transposed kernel and the complementary padding: the forward kernel, tiled in parallel.
+        let mut flipped = vec![0.0f32; weight.len()];
+        for co in 0..s.cout {
+            for ci in 0..s.cin {
+                for ky in 0..k {
+                    for kx in 0..k {
+                        flipped[((ci * s.cout + co) * k + ky) * k + kx] =
+                            weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
+                    }
+                }
+            }
+        }
+        let t = ConvShape { cin: s.cout, cout: s.cin, h: s.out_h(), w: s.out_w(), pad: k - 1 - s.pad, ..*s };
+        let dx = forward(dy, &flipped, None, &t);
+        debug_assert_eq!(dx.len(), s.input_len());
+        return dx;
+    }
+    // Strided: dcol = weight^T dy per tile, scattered back. Windows of different tiles touch
+    // different input rows when stride >= kernel, so those tiles run in parallel; otherwise the
+    // images do.
+    let (ohw, kl, chw) = (s.out_h() * s.out_w(), s.patch_len(), s.cin * s.h * s.w);
+    let mut dx = vec![0.0f32; s.input_len()];
+    let tile_pass = |dx_b: &mut [f32], col: &mut Vec<f32>, (b, oy0, rows): (usize, usize, usize)| {
+        let n = rows * s.out_w();
+        col.resize(kl * n, 0.0);
+        // SAFETY: col is kl x n; dy and weight are read inside their lengths.
+        unsafe {
+            let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());
+            gemm(n, kl, s.cout, col.as_mut_ptr(), (1, n), false, dy_tile, (1, ohw), weight.as_ptr(), (kl, 1));
+        }
+        col2im_add(col, s, oy0, rows, dx_b);
+    };
+    if s.stride >= s.kernel {
+        let dst = SharedMut(dx.as_mut_ptr());
+        s.tiles().into_par_iter().for_each_init(Vec::new, |col, tile| {
+            let dst = dst;
+            // SAFETY: with stride >= kernel, tile rows [oy0, oy0+rows) read and write only input
+            // rows [oy0*stride - pad, (oy0+rows)*stride - pad) of image b: disjoint across tiles.
+            let dx_b = unsafe { std::slice::from_raw_parts_mut(dst.0.add(tile.0 * chw), chw) };
+            tile_pass(dx_b, col, tile);
+        });
+    } else {
+        let tiles = s.tiles();
+        dx.par_chunks_mut(chw).enumerate().for_each(|(b, dx_b)| {
+            let mut col = Vec::new();
+            for &tile in tiles.iter().filter(|t| t.0 == b) {
+                tile_pass(dx_b, &mut col, tile);
+            }
+        });
+    }
+    dx
+}
+
+/// The gradient of the weight: returns `cout x cin x k x k`.
+pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
+    assert!(s.is_valid(), "unsupported convolution {s:?}");
+    assert_eq!((x.len(), dy.len()), (s.input_len(), s.output_len()), "conv buffers do not match {s:?}");
+    let (ohw, kl, hw) = (s.out_h() * s.out_w(), s.patch_len(), s.h * s.w);
+    s.tiles()
+        .into_par_iter()
+        .fold(
+            || (vec![0.0f32; s.weight_len()], Vec::new()),
+            |(mut dw, mut col), (b, oy0, rows)| {
+                let n = rows * s.out_w();
+                let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
+                let (lhs, lhs_strides) = if s.is_pointwise() {
+                    (xb[oy0 * s.w..].as_ptr(), (hw, 1))
+                } else {
+                    col.resize(kl * n, 0.0);
+                    im2col(xb, s, oy0, rows, &mut col);
+                    (col.as_ptr(), (n, 1))
+                };
+                // SAFETY: dw^T (kl x cout) += patches (kl x n) * dy_tile^T (n x cout), in bounds.
+                unsafe {
+                    let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());
+                    gemm(kl, s.cout, n, dw.as_mut_ptr(), (1, kl), true, lhs, lhs_strides, dy_tile, (1, ohw));
+                }
+                (dw, col)
+            },
+        )
+        .map(|(dw, _)| dw)
+        .reduce(
+            || vec![0.0f32; s.weight_len()],
+            |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                a
+            },
+        )
+}
+
+/// The gradient of the bias: the sum of `dy` over images and pixels, per output channel.
+pub fn backward_bias(dy: &[f32], s: &ConvShape) -> Vec<f32> {
+    let ohw = s.out_h() * s.out_w();
+    (0..s.cout)
+        .into_par_iter()
+        .map(|co| (0..s.batch).map(|b| dy[(b * s.cout + co) * ohw..][..ohw].iter().map(|&v| v as f64).sum::<f64>()).sum::<f64>() as f32)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = crate::render::math::Rng::new(seed);
+        (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
+    }
+
+    /// The textbook loops: the reference everything else is checked against.
+    fn naive_forward(x: &[f32], wt: &[f32], bias: &[f32], s: &ConvShape) -> Vec<f32> {
+        let (oh, ow, k) = (s.out_h(), s.out_w(), s.kernel);
+        let mut y = vec![0.0f32; s.output_len()];
+        for b in 0..s.batch {
+            for co in 0..s.cout {
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        let mut acc = bias[co] as f64;
+                        for ci in 0..s.cin {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let iy = (oy * s.stride + ky) as isize - s.pad as isize;
+                                    let ix = (ox * s.stride + kx) as isize - s.pad as isize;
+                                    if iy >= 0 && ix >= 0 && (iy as usize) < s.h && (ix as usize) < s.w {
+                                        let xv = x[((b * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize];
+                                        acc += (xv * wt[((co * s.cin + ci) * k + ky) * k + kx]) as f64;
+                                    }
+                                }
+                            }
+                        }
+                        y[((b * s.cout + co) * oh + oy) * ow + ox] = acc as f32;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    /// Gradients of `sum(y * g)` by the same loops run backwards.
+    fn naive_backward(x: &[f32], wt: &[f32], g: &[f32], s: &ConvShape) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (oh, ow, k) = (s.out_h(), s.out_w(), s.kernel);
+        let (mut dx, mut dw, mut db) = (vec![0.0f64; x.len()], vec![0.0f64; wt.len()], vec![0.0f64; s.cout]);
+        for b in 0..s.batch {
+            for co in 0..s.cout {
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        let gv = g[((b * s.cout + co) * oh + oy) * ow + ox] as f64;
+                        db[co] += gv;
+                        for ci in 0..s.cin {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let iy = (oy * s.stride + ky) as isize - s.pad as isize;
+                                    let ix = (ox * s.stride + kx) as isize - s.pad as isize;
+                                    if iy >= 0 && ix >= 0 && (iy as usize) < s.h && (ix as usize) < s.w {
+                                        let xi = ((b * s.cin + ci) * s.h + iy as usize) * s.w + ix as usize;
+                                        let wi = ((co * s.cin + ci) * k + ky) * k + kx;
+                                        dx[xi] += gv * wt[wi] as f64;
+                                        dw[wi] += gv * x[xi] as f64;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
+        (f(dx), f(dw), f(db))
+    }
+
+    fn assert_close(name: &str, got: &[f32], want: &[f32], s: &ConvShape) {
+        assert_eq!(got.len(), want.len(), "{name} length for {s:?}");
+        let scale = want.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!((g - w).abs() <= 1e-5 * scale, "{name}[{i}] = {g}, naive {w} for {s:?}");
+        }
+    }
+
+    /// The model's three kinds (3x3 pad 1, 1x1, 2x2 stride 2) and odd ones: odd sizes, stride 2
+    /// with overlapping windows, 5x5 pad 2, a kernel as large as the padded input, big tiles.
+    #[test]
+    fn matches_naive_loops_forward_and_backward() {
+        let shape = |batch, cin, cout, h, w, kernel, stride, pad| ConvShape { batch, cin, cout, h, w, kernel, stride, pad };
+        let cases = [
+            shape(2, 3, 5, 9, 7, 3, 1, 1),
+            shape(1, 4, 2, 8, 8, 1, 1, 0),
+            shape(3, 2, 6, 8, 6, 2, 2, 0),
+            shape(2, 3, 4, 7, 9, 2, 2, 0),
+            shape(2, 3, 2, 9, 8, 3, 2, 1),
+            shape(1, 2, 3, 6, 5, 5, 1, 2),
+            shape(1, 2, 2, 3, 3, 5, 1, 1),
+            shape(2, 1, 3, 5, 4, 1, 2, 0),
+            shape(1, 5, 7, 40, 37, 3, 1, 1),
+        ];
+        for (i, s) in cases.iter().enumerate() {
+            assert!(s.is_valid(), "{s:?}");
+            let seed = 10 * i as u64;
+            let (x, wt, bias, g) = (pseudo(s.input_len(), seed), pseudo(s.weight_len(), seed + 1), pseudo(s.cout, seed + 2), pseudo(s.output_len(), seed + 3));
+            assert_close("y", &forward(&x, &wt, Some(&bias), s), &naive_forward(&x, &wt, &bias, s), s);
+            let (dx, dw, db) = naive_backward(&x, &wt, &g, s);
+            assert_close("dx", &backward_input(&g, &wt, s), &dx, s);
+            assert_close("dw", &backward_weight(&x, &g, s), &dw, s);
+            assert_close("db", &backward_bias(&g, s), &db, s);
+        }
+    }
+
+    #[test]
+    fn tiles_cover_every_output_row_once() {
+        let s = ConvShape { batch: 3, cin: 64, cout: 64, h: 130, w: 97, kernel: 3, stride: 1, pad: 1 };
+        let tiles = s.tiles();
+        assert!(tiles.len() >= MIN_TILES);
+        for b in 0..s.batch {
+            let mut rows: Vec<usize> = tiles.iter().filter(|t| t.0 == b).flat_map(|t| t.1..t.1 + t.2).collect();
+            rows.sort();
+            assert_eq!(rows, (0..s.out_h()).collect::<Vec<_>>());
+        }
+        assert!(tiles.iter().all(|t| t.2 * s.out_w() * s.patch_len() <= TILE_FLOATS + s.out_w() * s.patch_len()));
+    }
+}
