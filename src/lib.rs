@@ -11,7 +11,7 @@ pub mod dataset;
 pub mod denoise;
 pub mod eval;
 pub mod exr_io;
-pub mod fastconv;
+pub mod flexops;
 pub mod font;
 pub mod frame;
 pub mod infer;

@@ -3,6 +3,7 @@
 //! with its own feature map from a child-specific residual block.
 
 use super::blocks::{conv1, ResBlock, UNet};
+use crate::flexops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
@@ -37,7 +38,7 @@ impl DecompositionModule {
     /// `color [B, 3, H, W]` (linear), `features [B, w, H, W]` -> Split.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> Split {
         let u = self.unet.forward(Tensor::cat(vec![color.clone().log1p(), features], 1)).full; // [B, w, H, W]
-        let mask = sigmoid(self.mask_head.forward(u.clone()));
+        let mask = sigmoid(self.mask_head.forward_fast(u.clone()));
         let left_c = mask.clone() * color.clone();
         let right_c = color - left_c.clone();
         Split {

@@ -4,6 +4,7 @@
 
 use super::blocks::{conv1, UNet};
 use super::kernels::{apply_kernels, combine_scales, down_avg};
+use crate::flexops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::activation::{sigmoid, softmax};
@@ -57,7 +58,7 @@ impl KpalDenoiser {
             if s > 0 {
                 radiance = down_avg(radiance);
             }
-            let w = softmax(head.forward(feats[s].clone()), 1);
+            let w = softmax(head.forward_fast(feats[s].clone()), 1);
             filtered.push(apply_kernels(radiance.clone(), w.clone(), self.kernel_size));
             kernels.push(w);
         }
@@ -65,7 +66,7 @@ impl KpalDenoiser {
             .alpha_heads
             .iter()
             .enumerate()
-            .map(|(s, h)| sigmoid(h.forward(feats[s].clone())))
+            .map(|(s, h)| sigmoid(h.forward_fast(feats[s].clone())))
             .collect();
         let output = combine_scales(filtered, alphas.clone());
         KpalOut { output, kernels, alphas }

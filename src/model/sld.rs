@@ -23,6 +23,7 @@ use super::blocks::{conv1, UNet};
 use super::kpal::KpalDenoiser;
 use super::{Leaf, Output};
 use crate::config::{ModelConfig, SldVariant};
+use crate::flexops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::activation::{leaky_relu, relu, softmax};
@@ -169,7 +170,7 @@ impl SldModel {
         let x = flat(Tensor::cat(vec![b.radiance.clone().log1p(), b.features.clone()], 2)); // [B*S, 10, H, W]
         let mut e = x;
         for c in &self.encoder {
-            e = leaky_relu(c.forward(e), 0.01);
+            e = leaky_relu(c.forward_fast(e), 0.01);
         }
         let emb = unflat(e, bsz); // [B, S, E, H, W]
         let mean = emb.clone().mean_dim(1).squeeze_dim::<4>(1); // [B, E, H, W]
@@ -179,7 +180,7 @@ impl SldModel {
         let mut p = flat(Tensor::cat(vec![emb.clone(), ctx_s], 2)); // [B*S, E+ctx, H, W]
         let n = self.partitioner.len();
         for (i, c) in self.partitioner.iter().enumerate() {
-            p = c.forward(p);
+            p = c.forward_fast(p);
             if i + 1 < n {
                 p = leaky_relu(p, 0.01);
             }
@@ -205,7 +206,7 @@ impl SldModel {
             (Some(den), SldVariant::Improved) => {
                 let feats: Vec<Tensor<4>> = embed
                     .iter()
-                    .map(|e| relu(self.layer_features[0].forward(Tensor::cat(vec![e.clone(), context.clone()], 1))))
+                    .map(|e| relu(self.layer_features[0].forward_fast(Tensor::cat(vec![e.clone(), context.clone()], 1))))
                     .collect();
                 let out = den.forward(Tensor::cat(radiance.clone(), 0), Tensor::cat(feats, 0)).output; // [L*B, 3, H, W]
                 let mut leaves = Vec::new();
@@ -235,7 +236,7 @@ impl SldModel {
                         let mut k = Tensor::cat(vec![e.clone(), context.clone()], 1);
                         let n = self.kernel_gen.len();
                         for (i, c) in self.kernel_gen.iter().enumerate() {
-                            k = c.forward(k);
+                            k = c.forward_fast(k);
                             if i + 1 < n {
                                 k = leaky_relu(k, 0.01);
                             }

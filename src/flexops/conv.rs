@@ -71,7 +71,9 @@ impl ConvShape {
         let per_batch = MIN_TILES.div_ceil(self.batch);
         let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
         let rows = oh.div_ceil(count);
-        (0..self.batch).flat_map(|b| (0..oh).step_by(rows).map(move |y| (b, y, rows.min(oh - y)))).collect()
+        (0..self.batch)
+            .flat_map(|b| (0..oh).step_by(rows).map(move |y| (b, y, rows.min(oh - y))))
+            .collect()
     }
 }
 
@@ -85,7 +87,11 @@ unsafe impl Sync for SharedMut {}
 fn valid_columns(s: &ConvShape, kx: usize) -> (usize, usize) {
     let ow = s.out_w();
     let lo = if kx >= s.pad { 0 } else { (s.pad - kx).div_ceil(s.stride) };
-    let hi = if s.w + s.pad > kx { (s.w + s.pad - kx).div_ceil(s.stride) } else { 0 };
+    let hi = if s.w + s.pad > kx {
+        (s.w + s.pad - kx).div_ceil(s.stride)
+    } else {
+        0
+    };
     (lo.min(ow), hi.min(ow).max(lo.min(ow)))
 }
 
@@ -194,40 +200,61 @@ unsafe fn gemm(
 /// `bias`: `cout`. Returns `batch x cout x out_h x out_w`.
 pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
-    assert_eq!((x.len(), weight.len()), (s.input_len(), s.weight_len()), "conv buffers do not match {s:?}");
+    assert_eq!(
+        (x.len(), weight.len()),
+        (s.input_len(), s.weight_len()),
+        "conv buffers do not match {s:?}"
+    );
     let (ohw, kl, hw) = (s.out_h() * s.out_w(), s.patch_len(), s.h * s.w);
     let mut out = vec![0.0f32; s.output_len()];
     let dst = SharedMut(out.as_mut_ptr());
-    s.tiles().into_par_iter().for_each_init(Vec::new, |col: &mut Vec<f32>, (b, oy0, rows)| {
-        let n = rows * s.out_w();
-        let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
-        let (lhs, lhs_strides) = if s.is_pointwise() {
-            (xb[oy0 * s.w..].as_ptr(), (1, hw))
-        } else {
-            col.resize(kl * n, 0.0);
-            im2col(xb, s, oy0, rows, col);
-            (col.as_ptr(), (1, n))
-        };
-        let dst = dst;
-        // SAFETY: tile (b, oy0, rows) writes only rows [oy0, oy0+rows) of every output channel
-        // of image b; tiles are disjoint, and every pointer stays inside its buffer.
-        unsafe {
-            let out_tile = dst.0.add(b * s.cout * ohw + oy0 * s.out_w());
-            if let Some(bias) = bias {
-                for (co, &v) in bias.iter().enumerate() {
-                    std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n).fill(v);
+    s.tiles()
+        .into_par_iter()
+        .for_each_init(Vec::new, |col: &mut Vec<f32>, (b, oy0, rows)| {
+            let n = rows * s.out_w();
+            let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
+            let (lhs, lhs_strides) = if s.is_pointwise() {
+                (xb[oy0 * s.w..].as_ptr(), (1, hw))
+            } else {
+                col.resize(kl * n, 0.0);
+                im2col(xb, s, oy0, rows, col);
+                (col.as_ptr(), (1, n))
+            };
+            let dst = dst;
+            // SAFETY: tile (b, oy0, rows) writes only rows [oy0, oy0+rows) of every output channel
+            // of image b; tiles are disjoint, and every pointer stays inside its buffer.
+            unsafe {
+                let out_tile = dst.0.add(b * s.cout * ohw + oy0 * s.out_w());
+                if let Some(bias) = bias {
+                    for (co, &v) in bias.iter().enumerate() {
+                        std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n).fill(v);
+                    }
                 }
+                gemm(
+                    n,
+                    s.cout,
+                    kl,
+                    out_tile,
+                    (1, ohw),
+                    bias.is_some(),
+                    lhs,
+                    lhs_strides,
+                    weight.as_ptr(),
+                    (1, kl),
+                );
             }
-            gemm(n, s.cout, kl, out_tile, (1, ohw), bias.is_some(), lhs, lhs_strides, weight.as_ptr(), (1, kl));
-        }
-    });
+        });
     out
 }
 
 /// The gradient of the input: `dy` is `batch x cout x out_h x out_w`; returns `batch x cin x h x w`.
 pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
-    assert_eq!((dy.len(), weight.len()), (s.output_len(), s.weight_len()), "conv buffers do not match {s:?}");
+    assert_eq!(
+        (dy.len(), weight.len()),
+        (s.output_len(), s.weight_len()),
+        "conv buffers do not match {s:?}"
+    );
     let k = s.kernel;
     if s.stride == 1 {
         // A stride-1 convolution's input gradient is the convolution of dy with the flipped,
@@ -237,13 +264,19 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
             for ci in 0..s.cin {
                 for ky in 0..k {
                     for kx in 0..k {
-                        flipped[((ci * s.cout + co) * k + ky) * k + kx] =
-                            weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
+                        flipped[((ci * s.cout + co) * k + ky) * k + kx] = weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
                     }
                 }
             }
         }
-        let t = ConvShape { cin: s.cout, cout: s.cin, h: s.out_h(), w: s.out_w(), pad: k - 1 - s.pad, ..*s };
+        let t = ConvShape {
+            cin: s.cout,
+            cout: s.cin,
+            h: s.out_h(),
+            w: s.out_w(),
+            pad: k - 1 - s.pad,
+            ..*s
+        };
         let dx = forward(dy, &flipped, None, &t);
         debug_assert_eq!(dx.len(), s.input_len());
         return dx;
@@ -259,7 +292,18 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
         // SAFETY: col is kl x n; dy and weight are read inside their lengths.
         unsafe {
             let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());
-            gemm(n, kl, s.cout, col.as_mut_ptr(), (1, n), false, dy_tile, (1, ohw), weight.as_ptr(), (kl, 1));
+            gemm(
+                n,
+                kl,
+                s.cout,
+                col.as_mut_ptr(),
+                (1, n),
+                false,
+                dy_tile,
+                (1, ohw),
+                weight.as_ptr(),
+                (kl, 1),
+            );
         }
         col2im_add(col, s, oy0, rows, dx_b);
     };
@@ -287,7 +331,11 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
 /// The gradient of the weight: returns `cout x cin x k x k`.
 pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
-    assert_eq!((x.len(), dy.len()), (s.input_len(), s.output_len()), "conv buffers do not match {s:?}");
+    assert_eq!(
+        (x.len(), dy.len()),
+        (s.input_len(), s.output_len()),
+        "conv buffers do not match {s:?}"
+    );
     let (ohw, kl, hw) = (s.out_h() * s.out_w(), s.patch_len(), s.h * s.w);
     s.tiles()
         .into_par_iter()
@@ -326,7 +374,11 @@ pub fn backward_bias(dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let ohw = s.out_h() * s.out_w();
     (0..s.cout)
         .into_par_iter()
-        .map(|co| (0..s.batch).map(|b| dy[(b * s.cout + co) * ohw..][..ohw].iter().map(|&v| v as f64).sum::<f64>()).sum::<f64>() as f32)
+        .map(|co| {
+            (0..s.batch)
+                .map(|b| dy[(b * s.cout + co) * ohw..][..ohw].iter().map(|&v| v as f64).sum::<f64>())
+                .sum::<f64>() as f32
+        })
         .collect()
 }
 
@@ -412,7 +464,16 @@ mod tests {
     /// with overlapping windows, 5x5 pad 2, a kernel as large as the padded input, big tiles.
     #[test]
     fn matches_naive_loops_forward_and_backward() {
-        let shape = |batch, cin, cout, h, w, kernel, stride, pad| ConvShape { batch, cin, cout, h, w, kernel, stride, pad };
+        let shape = |batch, cin, cout, h, w, kernel, stride, pad| ConvShape {
+            batch,
+            cin,
+            cout,
+            h,
+            w,
+            kernel,
+            stride,
+            pad,
+        };
         let cases = [
             shape(2, 3, 5, 9, 7, 3, 1, 1),
             shape(1, 4, 2, 8, 8, 1, 1, 0),
@@ -427,7 +488,12 @@ mod tests {
         for (i, s) in cases.iter().enumerate() {
             assert!(s.is_valid(), "{s:?}");
             let seed = 10 * i as u64;
-            let (x, wt, bias, g) = (pseudo(s.input_len(), seed), pseudo(s.weight_len(), seed + 1), pseudo(s.cout, seed + 2), pseudo(s.output_len(), seed + 3));
+            let (x, wt, bias, g) = (
+                pseudo(s.input_len(), seed),
+                pseudo(s.weight_len(), seed + 1),
+                pseudo(s.cout, seed + 2),
+                pseudo(s.output_len(), seed + 3),
+            );
             assert_close("y", &forward(&x, &wt, Some(&bias), s), &naive_forward(&x, &wt, &bias, s), s);
             let (dx, dw, db) = naive_backward(&x, &wt, &g, s);
             assert_close("dx", &backward_input(&g, &wt, s), &dx, s);
@@ -438,7 +504,16 @@ mod tests {
 
     #[test]
     fn tiles_cover_every_output_row_once() {
-        let s = ConvShape { batch: 3, cin: 64, cout: 64, h: 130, w: 97, kernel: 3, stride: 1, pad: 1 };
+        let s = ConvShape {
+            batch: 3,
+            cin: 64,
+            cout: 64,
+            h: 130,
+            w: 97,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        };
         let tiles = s.tiles();
         assert!(tiles.len() >= MIN_TILES);
         for b in 0..s.batch {
@@ -446,6 +521,8 @@ mod tests {
             rows.sort();
             assert_eq!(rows, (0..s.out_h()).collect::<Vec<_>>());
         }
-        assert!(tiles.iter().all(|t| t.2 * s.out_w() * s.patch_len() <= TILE_FLOATS + s.out_w() * s.patch_len()));
+        assert!(tiles
+            .iter()
+            .all(|t| t.2 * s.out_w() * s.patch_len() <= TILE_FLOATS + s.out_w() * s.patch_len()));
     }
 }

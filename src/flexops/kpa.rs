@@ -1,0 +1,226 @@
+//! Per-pixel kernel application (KPAL's reconstruction step) on plain `f32` slices:
+//! `out[b,c,y,x] = sum_t w[b,t,y,x] * img[b,c,clamp(y+dy-r),clamp(x+dx-r)]`, tap
+//! `t = dy*k + dx`, `r = k/2`, edges replicated; and its two gradients.
+//!
+//! Written out as composed tensor ops (`model::kernels::apply_kernels` on other backends) this is
+//! k*k shifted slices, products and sums, each a full-size tensor with its own backward node.
+//! Here every output row accumulates its k*k taps while the row stays in L1.
+
+use rayon::prelude::*;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KpaShape {
+    pub batch: usize,
+    pub channels: usize,
+    pub h: usize,
+    pub w: usize,
+    /// Kernel side (odd).
+    pub k: usize,
+}
+
+impl KpaShape {
+    pub fn image_len(&self) -> usize {
+        self.batch * self.channels * self.h * self.w
+    }
+    pub fn weights_len(&self) -> usize {
+        self.batch * self.k * self.k * self.h * self.w
+    }
+}
+
+/// For a horizontal shift `d`, the columns `[lo, hi)` whose `x + d` lies inside the row;
+/// columns left of `lo` read column 0, columns from `hi` on read column `w - 1`.
+fn interior(w: usize, d: isize) -> (usize, usize) {
+    let lo = ((-d).max(0) as usize).min(w);
+    let hi = ((w as isize - d).clamp(0, w as isize) as usize).max(lo);
+    (lo, hi)
+}
+
+/// The source row of output row `y` for tap row `dy`.
+fn src_row(y: usize, dy: usize, r: usize, h: usize) -> usize {
+    (y + dy).saturating_sub(r).min(h - 1)
+}
+
+/// `acc[x] += a[x] * src[clamp(x + d)]` over one row.
+fn shifted_fma(acc: &mut [f32], a: &[f32], src: &[f32], d: isize) {
+    let w = acc.len();
+    let (lo, hi) = interior(w, d);
+    for x in 0..lo {
+        acc[x] += a[x] * src[0];
+    }
+    let s0 = (lo as isize + d) as usize;
+    if hi > lo {
+        for ((o, &a), &v) in acc[lo..hi].iter_mut().zip(&a[lo..hi]).zip(&src[s0..s0 + hi - lo]) {
+            *o += a * v;
+        }
+    }
+    for x in hi..w {
+        acc[x] += a[x] * src[w - 1];
+    }
+}
+
+pub fn forward(img: &[f32], weights: &[f32], s: &KpaShape) -> Vec<f32> {
+    assert_eq!(
+        (img.len(), weights.len()),
+        (s.image_len(), s.weights_len()),
+        "kernel buffers do not match {s:?}"
+    );
+    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k / 2);
+    let mut out = vec![0.0f32; s.image_len()];
+    out.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_out)| {
+        let b = bc / s.channels;
+        let plane = &img[bc * hw..(bc + 1) * hw];
+        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
+        for y in 0..s.h {
+            let acc = &mut plane_out[y * s.w..(y + 1) * s.w];
+            for dy in 0..s.k {
+                let src = &plane[src_row(y, dy, r, s.h) * s.w..][..s.w];
+                for dx in 0..s.k {
+                    let wrow = &wb[(dy * s.k + dx) * hw + y * s.w..][..s.w];
+                    shifted_fma(acc, wrow, src, dx as isize - r as isize);
+                }
+            }
+        }
+    });
+    out
+}
+
+/// The gradient of the weights: `dw[b,t,y,x] = sum_c g[b,c,y,x] * img[b,c,shifted]`.
+pub fn backward_weights(img: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
+    assert_eq!(
+        (img.len(), g.len()),
+        (s.image_len(), s.image_len()),
+        "kernel buffers do not match {s:?}"
+    );
+    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k / 2);
+    let mut dw = vec![0.0f32; s.weights_len()];
+    dw.par_chunks_mut(hw).enumerate().for_each(|(bt, plane_dw)| {
+        let (b, t) = (bt / kk, bt % kk);
+        let (dy, dx) = (t / s.k, t % s.k);
+        for c in 0..s.channels {
+            let bc = b * s.channels + c;
+            let (plane, gp) = (&img[bc * hw..(bc + 1) * hw], &g[bc * hw..(bc + 1) * hw]);
+            for y in 0..s.h {
+                let src = &plane[src_row(y, dy, r, s.h) * s.w..][..s.w];
+                shifted_fma(
+                    &mut plane_dw[y * s.w..(y + 1) * s.w],
+                    &gp[y * s.w..(y + 1) * s.w],
+                    src,
+                    dx as isize - r as isize,
+                );
+            }
+        }
+    });
+    dw
+}
+
+/// The gradient of the image: every output pixel's `g * w` goes back to the pixel its tap read
+/// (edge pixels collect the replicated border's share).
+pub fn backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
+    assert_eq!(
+        (weights.len(), g.len()),
+        (s.weights_len(), s.image_len()),
+        "kernel buffers do not match {s:?}"
+    );
+    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k / 2);
+    let mut dimg = vec![0.0f32; s.image_len()];
+    dimg.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_d)| {
+        let b = bc / s.channels;
+        let gp = &g[bc * hw..(bc + 1) * hw];
+        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
+        let mut prod = vec![0.0f32; s.w];
+        for y in 0..s.h {
+            let grow = &gp[y * s.w..(y + 1) * s.w];
+            for dy in 0..s.k {
+                let dst = &mut plane_d[src_row(y, dy, r, s.h) * s.w..][..s.w];
+                for dx in 0..s.k {
+                    let wrow = &wb[(dy * s.k + dx) * hw + y * s.w..][..s.w];
+                    for ((p, &a), &b) in prod.iter_mut().zip(grow).zip(wrow) {
+                        *p = a * b;
+                    }
+                    let d = dx as isize - r as isize;
+                    let (lo, hi) = interior(s.w, d);
+                    dst[0] += prod[..lo].iter().sum::<f32>();
+                    if hi > lo {
+                        let s0 = (lo as isize + d) as usize;
+                        for (o, &p) in dst[s0..s0 + hi - lo].iter_mut().zip(&prod[lo..hi]) {
+                            *o += p;
+                        }
+                    }
+                    dst[s.w - 1] += prod[hi..].iter().sum::<f32>();
+                }
+            }
+        }
+    });
+    dimg
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = crate::render::math::Rng::new(seed);
+        (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
+    }
+
+    fn clamp(v: isize, n: usize) -> usize {
+        v.clamp(0, n as isize - 1) as usize
+    }
+
+    /// The definition, pixel by pixel, forward and the gradients of `sum(out * g)`.
+    fn naive(img: &[f32], wt: &[f32], g: &[f32], s: &KpaShape) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        let (hw, kk, r) = (s.h * s.w, s.k * s.k, (s.k / 2) as isize);
+        let (mut out, mut dimg, mut dw) = (vec![0.0f64; img.len()], vec![0.0f64; img.len()], vec![0.0f64; wt.len()]);
+        for b in 0..s.batch {
+            for c in 0..s.channels {
+                for y in 0..s.h {
+                    for x in 0..s.w {
+                        let o = (b * s.channels + c) * hw + y * s.w + x;
+                        for t in 0..kk {
+                            let (dy, dx) = ((t / s.k) as isize, (t % s.k) as isize);
+                            let i = (b * s.channels + c) * hw + clamp(y as isize + dy - r, s.h) * s.w + clamp(x as isize + dx - r, s.w);
+                            let wi = (b * kk + t) * hw + y * s.w + x;
+                            out[o] += (wt[wi] * img[i]) as f64;
+                            dimg[i] += (g[o] * wt[wi]) as f64;
+                            dw[wi] += (g[o] * img[i]) as f64;
+                        }
+                    }
+                }
+            }
+        }
+        let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
+        (f(out), f(dimg), f(dw))
+    }
+
+    #[test]
+    fn matches_the_definition() {
+        let shape = |batch, channels, h, w, k| KpaShape { batch, channels, h, w, k };
+        // The model's 5x5, a 3x3, and images narrower than the kernel (every tap clamps).
+        for (i, s) in [
+            shape(2, 3, 9, 11, 5),
+            shape(1, 2, 6, 4, 3),
+            shape(2, 1, 2, 3, 5),
+            shape(1, 3, 1, 1, 3),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let seed = 10 * i as u64;
+            let (img, wt, g) = (
+                pseudo(s.image_len(), seed),
+                pseudo(s.weights_len(), seed + 1),
+                pseudo(s.image_len(), seed + 2),
+            );
+            let (out, dimg, dw) = naive(&img, &wt, &g, s);
+            for (name, got, want) in [
+                ("out", forward(&img, &wt, s), out),
+                ("dimg", backward_image(&wt, &g, s), dimg),
+                ("dw", backward_weights(&img, &g, s), dw),
+            ] {
+                for (j, (a, b)) in got.iter().zip(&want).enumerate() {
+                    assert!((a - b).abs() < 1e-5, "{name}[{j}] = {a}, naive {b} for {s:?}");
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,340 @@
+//! The project's own CPU kernels for burn-flex, as a Burn backend extension: convolution
+//! ([`conv`]) and KPAL's per-pixel kernel application ([`kpa`]).
+//!
+//! Profiling a training step (docs/benchmarks.md) put about 70% of the time in burn-flex's
+//! convolution, in its im2col and layout copies rather than the arithmetic, and much of the rest
+//! in the k*k shifted products of the kernel application. Both are written here on plain slices,
+//! forward and backward. This module wires them into Burn: the `FlexOps` extension (on `Flex`, and
+//! on `Autodiff<Flex>` with its own backward passes), [`ConvForward::forward_fast`] for
+//! `burn::nn::conv::Conv2d` and [`try_apply_kernels`]. They take the fast path on a flex device
+//! and leave every other backend (wgpu, tch, ndarray) to Burn's own ops. Parameters and records
+//! are those of `Conv2d`, so checkpoints are unchanged.
+
+pub mod conv;
+pub mod kpa;
+
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+
+#[cfg(feature = "flex")]
+mod flex {
+    use super::conv::{self, ConvShape};
+    use super::kpa::{self, KpaShape};
+    use burn::backend::autodiff::checkpoint::base::Checkpointer;
+    use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+    use burn::backend::autodiff::grads::Gradients;
+    use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+    use burn::backend::flex::{Flex, FlexTensor};
+    use burn::backend::tensor::FloatTensor;
+    use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, TensorMetadata};
+    use burn::nn::conv::Conv2d;
+    use burn::nn::PaddingConfig2d;
+    use burn::prelude::*;
+    use burn::tensor::{DType, TensorData};
+
+    #[backend_extension(Flex, Autodiff)]
+    pub trait FlexOps: Backend {
+        /// `conv2d(x, weight) + bias` for NCHW f32 tensors, a square kernel, one group, no
+        /// dilation, the same stride and padding on both axes.
+        fn fast_conv2d(
+            x: FloatTensor<Self>,
+            weight: FloatTensor<Self>,
+            bias: FloatTensor<Self>,
+            stride: usize,
+            pad: usize,
+        ) -> FloatTensor<Self>;
+
+        /// `img: [B, C, H, W]`, `weights: [B, k*k, H, W]` -> `[B, C, H, W]`, as
+        /// `model::kernels::apply_kernels`.
+        fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize) -> FloatTensor<Self>;
+    }
+
+    /// A contiguous f32 tensor (a copy only when the layout is strided).
+    fn contiguous(t: FlexTensor) -> FlexTensor {
+        if t.as_slice::<f32>().is_some() {
+            t
+        } else {
+            t.to_contiguous()
+        }
+    }
+
+    fn values(t: &FlexTensor) -> &[f32] {
+        t.as_slice::<f32>().expect("flexops: a contiguous f32 tensor")
+    }
+
+    fn from_vec<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> FlexTensor {
+        FlexTensor::from_data(TensorData::new(v, shape))
+    }
+
+    fn conv_shape(x: &FlexTensor, weight: &FlexTensor, stride: usize, pad: usize) -> ConvShape {
+        let [batch, cin, h, w] = x.shape().dims::<4>();
+        let [cout, _, kernel, _] = weight.shape().dims::<4>();
+        ConvShape {
+            batch,
+            cin,
+            cout,
+            h,
+            w,
+            kernel,
+            stride,
+            pad,
+        }
+    }
+
+    fn kpa_shape(img: &FlexTensor, k: usize) -> KpaShape {
+        let [batch, channels, h, w] = img.shape().dims::<4>();
+        KpaShape { batch, channels, h, w, k }
+    }
+
+    fn conv_forward(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize) -> FlexTensor {
+        let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
+        let s = conv_shape(&x, &weight, stride, pad);
+        let y = conv::forward(values(&x), values(&weight), Some(values(&bias)), &s);
+        from_vec(y, [s.batch, s.cout, s.out_h(), s.out_w()])
+    }
+
+    fn kpa_forward(img: FlexTensor, weights: FlexTensor, k: usize) -> FlexTensor {
+        let (img, weights) = (contiguous(img), contiguous(weights));
+        let s = kpa_shape(&img, k);
+        from_vec(kpa::forward(values(&img), values(&weights), &s), [s.batch, s.channels, s.h, s.w])
+    }
+
+    impl FlexOps for Flex {
+        fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize) -> FlexTensor {
+            conv_forward(x, weight, bias, stride, pad)
+        }
+        fn fast_apply_kernels(img: FlexTensor, weights: FlexTensor, k: usize) -> FlexTensor {
+            kpa_forward(img, weights, k)
+        }
+    }
+
+    #[derive(Debug)]
+    struct Conv2dBackward;
+
+    impl Backward<Flex, 3> for Conv2dBackward {
+        /// The input and weight (contiguous), stride and padding.
+        type State = (FlexTensor, FlexTensor, usize, usize);
+
+        fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let [node_x, node_weight, node_bias] = ops.parents;
+            let dy = contiguous(grads.consume::<Flex>(&ops.node));
+            let (x, weight, stride, pad) = ops.state;
+            let s = conv_shape(&x, &weight, stride, pad);
+            if let Some(node) = node_x {
+                let dx = conv::backward_input(values(&dy), values(&weight), &s);
+                grads.register::<Flex>(node.id, from_vec(dx, [s.batch, s.cin, s.h, s.w]));
+            }
+            if let Some(node) = node_weight {
+                let dw = conv::backward_weight(values(&x), values(&dy), &s);
+                grads.register::<Flex>(node.id, from_vec(dw, [s.cout, s.cin, s.kernel, s.kernel]));
+            }
+            if let Some(node) = node_bias {
+                grads.register::<Flex>(node.id, from_vec(conv::backward_bias(values(&dy), &s), [s.cout]));
+            }
+        }
+    }
+
+    #[derive(Debug)]
+    struct ApplyKernelsBackward;
+
+    impl Backward<Flex, 2> for ApplyKernelsBackward {
+        /// The image and weights (contiguous) and the kernel side.
+        type State = (FlexTensor, FlexTensor, usize);
+
+        fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let [node_img, node_weights] = ops.parents;
+            let g = contiguous(grads.consume::<Flex>(&ops.node));
+            let (img, weights, k) = ops.state;
+            let s = kpa_shape(&img, k);
+            if let Some(node) = node_img {
+                let d = kpa::backward_image(values(&weights), values(&g), &s);
+                grads.register::<Flex>(node.id, from_vec(d, [s.batch, s.channels, s.h, s.w]));
+            }
+            if let Some(node) = node_weights {
+                let d = kpa::backward_weights(values(&img), values(&g), &s);
+                grads.register::<Flex>(node.id, from_vec(d, [s.batch, k * k, s.h, s.w]));
+            }
+        }
+    }
+
+    impl<C: CheckpointStrategy> FlexOps for Autodiff<Flex, C> {
+        fn fast_conv2d(
+            x: FloatTensor<Self>,
+            weight: FloatTensor<Self>,
+            bias: FloatTensor<Self>,
+            stride: usize,
+            pad: usize,
+        ) -> FloatTensor<Self> {
+            let nodes = [x.node(), weight.node(), bias.node()];
+            let (x, weight, bias) = (
+                contiguous(x.into_primitive()),
+                contiguous(weight.into_primitive()),
+                bias.into_primitive(),
+            );
+            match Conv2dBackward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => {
+                    let y = conv_forward(x.clone(), weight.clone(), bias, stride, pad);
+                    prep.finish((x, weight, stride, pad), y)
+                }
+                OpsKind::UnTracked(prep) => prep.finish(conv_forward(x, weight, bias, stride, pad)),
+            }
+        }
+
+        fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize) -> FloatTensor<Self> {
+            let nodes = [img.node(), weights.node()];
+            let (img, weights) = (contiguous(img.into_primitive()), contiguous(weights.into_primitive()));
+            match ApplyKernelsBackward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => {
+                    let y = kpa_forward(img.clone(), weights.clone(), k);
+                    prep.finish((img, weights, k), y)
+                }
+                OpsKind::UnTracked(prep) => prep.finish(kpa_forward(img, weights, k)),
+            }
+        }
+    }
+
+    fn on_flex(t: &Tensor<4>) -> bool {
+        t.device().without_autodiff() == Device::flex() && t.dtype() == DType::F32
+    }
+
+    /// `(stride, padding)` when `conv` is a case the kernels cover, on a flex device.
+    pub(super) fn conv_case(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize)> {
+        let square = conv.kernel_size[0] == conv.kernel_size[1] && conv.stride[0] == conv.stride[1];
+        let pad = match &conv.padding {
+            PaddingConfig2d::Valid => 0,
+            PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => *t,
+            _ => return None,
+        };
+        let plain = conv.groups == 1 && conv.dilation == [1, 1] && conv.bias.is_some() && pad < conv.kernel_size[0];
+        (on_flex(x) && square && plain).then_some((conv.stride[0], pad))
+    }
+
+    pub(super) fn conv2d(conv: &Conv2d, x: Tensor<4>, stride: usize, pad: usize) -> Tensor<4> {
+        let bias = conv.bias.as_ref().expect("conv_case checked the bias").val();
+        let y = <Dispatch as FlexOps>::fast_conv2d(
+            x.into_dispatch(),
+            conv.weight.val().into_dispatch(),
+            bias.into_dispatch(),
+            stride,
+            pad,
+        );
+        Tensor::from_dispatch(y)
+    }
+
+    pub(super) fn apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize) -> Option<Tensor<4>> {
+        let [b, _, h, w] = img.dims();
+        let fits = weights.dims() == [b, k * k, h, w] && k % 2 == 1;
+        (fits && on_flex(img) && on_flex(weights)).then(|| {
+            let y = <Dispatch as FlexOps>::fast_apply_kernels(img.clone().into_dispatch(), weights.clone().into_dispatch(), k);
+            Tensor::from_dispatch(y)
+        })
+    }
+}
+
+/// `Conv2d::forward`, on the project's kernels where they apply.
+pub trait ConvForward {
+    /// `[B, Cin, H, W] -> [B, Cout, H', W']`, the same result as `Conv2d::forward`.
+    fn forward_fast(&self, x: Tensor<4>) -> Tensor<4>;
+}
+
+impl ConvForward for Conv2d {
+    fn forward_fast(&self, x: Tensor<4>) -> Tensor<4> {
+        #[cfg(feature = "flex")]
+        if let Some((stride, pad)) = flex::conv_case(self, &x) {
+            return flex::conv2d(self, x, stride, pad);
+        }
+        self.forward(x)
+    }
+}
+
+/// Per-pixel kernels on the project's kernel (see `model::kernels::apply_kernels`), when both
+/// tensors are f32 on a flex device, the kernel side is odd and the shapes agree; `None` otherwise.
+pub fn try_apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize) -> Option<Tensor<4>> {
+    #[cfg(feature = "flex")]
+    return flex::apply_kernels(img, weights, k);
+    #[cfg(not(feature = "flex"))]
+    {
+        let _ = (img, weights, k);
+        None
+    }
+}
+
+#[cfg(all(test, feature = "flex"))]
+mod tests {
+    use super::flex::conv_case;
+    use super::*;
+    use crate::model::blocks::{conv1, conv3, down2};
+    use burn::tensor::TensorData;
+
+    fn pseudo(dims: [usize; 4], seed: u64, dev: &Device) -> Tensor<4> {
+        let mut rng = crate::render::math::Rng::new(seed);
+        let v: Vec<f32> = (0..dims.iter().product::<usize>()).map(|_| rng.f32() * 2.0 - 1.0).collect();
+        Tensor::from_data(TensorData::new(v, dims), dev)
+    }
+
+    fn max_rel(a: Tensor<4>, b: Tensor<4>) -> f32 {
+        let scale = b.clone().abs().max().into_scalar::<f32>().max(1e-6);
+        (a - b).abs().max().into_scalar::<f32>() / scale
+    }
+
+    /// Each kind the model uses, on autodiff flex: output and every gradient equal Burn's own
+    /// Conv2d path, and gradients reach x, weight and bias.
+    #[test]
+    fn matches_burn_conv2d_with_gradients() {
+        let dev = Device::flex().autodiff();
+        for (i, (conv, cin, h)) in [(conv3(5, 7, &dev), 5, 12), (conv1(6, 3, &dev), 6, 8), (down2(4, 8, &dev), 4, 10)]
+            .into_iter()
+            .enumerate()
+        {
+            assert!(conv_case(&conv, &pseudo([1, cin, h, h], 0, &dev)).is_some());
+            let x = pseudo([2, cin, h, h + 2], i as u64, &dev).require_grad();
+            let ours = conv.forward_fast(x.clone());
+            let burns = conv.forward(x.clone());
+            assert!(max_rel(ours.clone(), burns.clone()) < 1e-5);
+            let g = pseudo(ours.dims(), 100 + i as u64, &dev);
+            let ga = (ours * g.clone()).sum().backward();
+            let gb = (burns * g).sum().backward();
+            let grad = |t: &Tensor<4>, gr| t.grad(gr).expect("a gradient");
+            assert!(max_rel(grad(&x, &ga), grad(&x, &gb)) < 1e-5, "dx, case {i}");
+            let w = conv.weight.val();
+            assert!(max_rel(grad(&w, &ga), grad(&w, &gb)) < 1e-5, "dw, case {i}");
+            let b = conv.bias.as_ref().unwrap().val();
+            let (bb, ba) = (b.grad(&gb).unwrap(), b.grad(&ga).unwrap());
+            let scale = bb.clone().abs().max().into_scalar::<f32>();
+            assert!((ba - bb).abs().max().into_scalar::<f32>() <= 1e-5 * scale, "db, case {i}");
+        }
+    }
+
+    #[test]
+    fn other_cases_fall_back_to_burn() {
+        let dev = Device::flex();
+        let x = pseudo([1, 2, 6, 6], 1, &dev);
+        let no_bias = burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_bias(false).init(&dev);
+        assert!(conv_case(&no_bias, &x).is_none());
+        let dilated = burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_dilation([2, 2]).init(&dev);
+        assert!(conv_case(&dilated, &x).is_none());
+        assert!(max_rel(no_bias.forward_fast(x.clone()), no_bias.forward(x)) == 0.0);
+    }
+
+    /// The fused kernel application equals the composed one (model::kernels), output and both
+    /// gradients, with the image also requiring a gradient as Ours' components do.
+    #[test]
+    fn apply_kernels_matches_composed_ops() {
+        use crate::model::kernels::apply_kernels_composed;
+        let dev = Device::flex().autodiff();
+        let (b, c, h, w, k) = (2, 3, 7, 9, 5);
+        let img = pseudo([b, c, h, w], 1, &dev).require_grad();
+        let weights = pseudo([b, k * k, h, w], 2, &dev).require_grad();
+        let ours = try_apply_kernels(&img, &weights, k).expect("the flex path");
+        let composed = apply_kernels_composed(img.clone(), weights.clone(), k);
+        assert!(max_rel(ours.clone(), composed.clone()) < 1e-5);
+        let g = pseudo([b, c, h, w], 3, &dev);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (composed * g).sum().backward());
+        assert!(max_rel(img.grad(&ga).unwrap(), img.grad(&gb).unwrap()) < 1e-5);
+        assert!(max_rel(weights.grad(&ga).unwrap(), weights.grad(&gb).unwrap()) < 1e-5);
+        assert!(
+            try_apply_kernels(&img, &weights, 3).is_none(),
+            "a shape mismatch takes the composed path"
+        );
+    }
+}
