@@ -48,6 +48,12 @@ fn bench_device() -> anyhow::Result<Device> {
     decompdn::backend::device(choice)
 }
 
+/// Whether to run again (warm-up runs record nothing): at least `min` timed runs, then more until
+/// 3 s are timed or there are `cap` (the same rule as scripts/torch_twin.py). The median counts.
+fn more(timed: &[f64], min: usize, cap: usize) -> bool {
+    timed.len() < min || (timed.len() < cap && timed.iter().sum::<f64>() < 3.0)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
     v[v.len() / 2]
@@ -187,7 +193,10 @@ fn main() -> anyhow::Result<()> {
     let inputs = to_inputs(&refs, cfg.model.user_decomposition, model.is_sample_based(), &ad)?;
     let target: Tensor<4> = Tensor::ones([cfg.train.batch_size, 3, p, p], &ad);
     let mut times = Vec::new();
-    for it in 0..7 {
+    for it in 0.. {
+        if !more(&times, 5, 40) {
+            break;
+        }
         let t = Instant::now();
         let out = model.forward(&inputs);
         let loss = decompdn::model::smape_loss(out.image, target.clone());
@@ -202,7 +211,10 @@ fn main() -> anyhow::Result<()> {
     let model = model.valid();
     let big = synthetic(infer, infer, spp, 99);
     let mut itimes = Vec::new();
-    for it in 0..4 {
+    for it in 0.. {
+        if !more(&itimes, 3, 20) {
+            break;
+        }
         let t = Instant::now();
         let d = decompdn::infer::denoise_frame(&model, &big, cfg.model.user_decomposition, &dev, None)?;
         std::hint::black_box(d.image[0]);

@@ -113,6 +113,17 @@ def median(v):
     v = sorted(v); return v[len(v) // 2]
 
 
+def timed(f, warm, least, cap):
+    """Median time of f(): `warm` untimed runs, then at least `least` timed ones and more until
+    3 s are timed or there are `cap` (the same rule as examples/bench.rs)."""
+    for _ in range(warm):
+        f()
+    t = []
+    while len(t) < least or (len(t) < cap and sum(t) < 3.0):
+        s = time.perf_counter(); f(); t.append(time.perf_counter() - s)
+    return median(t)
+
+
 def main():
     ap = argparse.ArgumentParser(); ap.add_argument("case"); ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--infer-size", type=int, default=256); ap.add_argument("--iters", type=int, default=5)
@@ -138,17 +149,14 @@ def main():
         fwd = model; params = list(model.parameters())
     opt = torch.optim.Adam(params, lr=1e-4, eps=1e-5)
     c = torch.rand(b, 3, p, p); aux = torch.rand(b, 7, p, p); target = torch.ones(b, 3, p, p)
-    t = []
-    for i in range(a.iters + 2):
-        s = time.perf_counter()
+
+    def step_once():
         d = fwd(c, aux); loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
-        opt.zero_grad(); loss.backward(); opt.step(); t.append(time.perf_counter() - s)
-    step = median(t[2:])
-    n = a.infer_size; ci = torch.rand(1, 3, n, n); ai = torch.rand(1, 7, n, n); t = []
+        opt.zero_grad(); loss.backward(); opt.step()
+    step = timed(step_once, 2, a.iters, 40)
+    n = a.infer_size; ci = torch.rand(1, 3, n, n); ai = torch.rand(1, 7, n, n)
     with torch.no_grad():
-        for i in range(4):
-            s = time.perf_counter(); fwd(ci, ai).sum().item(); t.append(time.perf_counter() - s)
-    inf = median(t[1:]) / (n * n / 1e6)
+        inf = timed(lambda: fwd(ci, ai).sum().item(), 1, 3, 20) / (n * n / 1e6)
     print(f"{a.case} {step:.4f} {inf:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
 
 

@@ -98,6 +98,9 @@ fn valid_columns(s: &ConvShape, kx: usize) -> (usize, usize) {
 /// Fills `col` (`patch_len x rows*ow`, pixel index fastest) with the input patches of output
 /// rows `[oy0, oy0 + rows)` of one image `x` (`cin x h x w`).
 fn im2col(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
+    if s.stride == 1 && s.out_w() == s.w {
+        return im2col_same(x, s, oy0, rows, col);
+    }
     let (k, ow) = (s.kernel, s.out_w());
     let n = rows * ow;
     for ci in 0..s.cin {
@@ -127,6 +130,48 @@ fn im2col(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
                             *d = src[ix0 + j * s.stride];
                         }
                     }
+                }
+            }
+        }
+    }
+}
+
+/// `im2col` for stride 1 with "same" padding (output rows as wide as input rows): the patch row
+/// of tap (ky, kx) is then the input plane shifted by one offset, so each is one block copy of
+/// all the tile's rows, after which the few columns that wrapped around a row edge are zeroed.
+/// (Row by row, the copies of 8- to 32-pixel rows cost more in calls than in bytes.)
+fn im2col_same(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
+    let (k, w, h, p) = (s.kernel, s.w, s.h, s.pad);
+    let n = rows * w;
+    for ci in 0..s.cin {
+        let plane = &x[ci * h * w..(ci + 1) * h * w];
+        for ky in 0..k {
+            // Tile rows whose input row oy + ky - p exists.
+            let r_lo = (p.saturating_sub(ky)).saturating_sub(oy0).min(rows);
+            let r_hi = (h + p).saturating_sub(ky).saturating_sub(oy0).clamp(r_lo, rows);
+            for kx in 0..k {
+                let dst = &mut col[((ci * k + ky) * k + kx) * n..][..n];
+                dst[..r_lo * w].fill(0.0);
+                dst[r_hi * w..].fill(0.0);
+                if r_hi == r_lo {
+                    continue;
+                }
+                // Destination [r_lo*w, r_hi*w) reads plane[start + j], start possibly below 0 or
+                // the block running past the plane's end by under a row: those elements are all
+                // in wrapped columns, zeroed below.
+                let start = ((oy0 + r_lo + ky - p) * w + kx) as isize - p as isize;
+                let (d0, d1) = (r_lo * w, r_hi * w);
+                let skip = (-start).max(0) as usize;
+                let end = (start + (d1 - d0) as isize).min(plane.len() as isize);
+                let src0 = start + skip as isize;
+                if end > src0 {
+                    let (src0, end) = (src0 as usize, end as usize);
+                    dst[d0 + skip..d0 + skip + (end - src0)].copy_from_slice(&plane[src0..end]);
+                }
+                let (lo, hi) = valid_columns(s, kx);
+                for r in r_lo..r_hi {
+                    dst[r * w..r * w + lo].fill(0.0);
+                    dst[r * w + hi..(r + 1) * w].fill(0.0);
                 }
             }
         }
@@ -484,6 +529,8 @@ mod tests {
             shape(1, 2, 2, 3, 3, 5, 1, 1),
             shape(2, 1, 3, 5, 4, 1, 2, 0),
             shape(1, 5, 7, 40, 37, 3, 1, 1),
+            shape(2, 2, 3, 7, 1, 5, 1, 2),
+            shape(1, 3, 2, 2, 3, 5, 1, 2),
         ];
         for (i, s) in cases.iter().enumerate() {
             assert!(s.is_valid(), "{s:?}");
