@@ -24,3 +24,7 @@ pub mod progress;
 pub mod render;
 pub mod run;
 pub mod train;
+
+/// See Cargo.toml: big tensor buffers are reused instead of being mapped afresh every step.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;

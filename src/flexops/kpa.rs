@@ -154,6 +154,87 @@ pub fn backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
     dimg
 }
 
+/// Pixels per softmax task: a few rows of the planes, so each task's taps stay in L1/L2.
+const SOFTMAX_CHUNK: usize = 1024;
+
+/// Softmax over dim 1 of a `[batch, taps, hw]` buffer (the kernel heads' logits), computed per
+/// pixel with the max subtracted. Burn's softmax on dim 1 of an NCHW tensor permutes to the
+/// last dim and back, two strided copies of a 25-channel full-resolution tensor.
+pub fn softmax_taps(x: &[f32], batch: usize, taps: usize, hw: usize) -> Vec<f32> {
+    assert_eq!(x.len(), batch * taps * hw, "softmax buffer does not match [{batch}, {taps}, {hw}]");
+    let mut y = vec![0.0f32; x.len()];
+    let chunks = hw.div_ceil(SOFTMAX_CHUNK);
+    let dst = SharedMut(y.as_mut_ptr());
+    (0..batch * chunks).into_par_iter().for_each(|task| {
+        let dst = dst;
+        let (b, p0) = (task / chunks, (task % chunks) * SOFTMAX_CHUNK);
+        let n = SOFTMAX_CHUNK.min(hw - p0);
+        let at = |t: usize| (b * taps + t) * hw + p0;
+        let mut max = x[at(0)..at(0) + n].to_vec();
+        for t in 1..taps {
+            for (m, &v) in max.iter_mut().zip(&x[at(t)..at(t) + n]) {
+                *m = m.max(v);
+            }
+        }
+        let mut sum = vec![0.0f32; n];
+        // SAFETY: task (b, p0) writes only pixels [p0, p0 + n) of every tap plane of image b.
+        let out = |t: usize| unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
+        for t in 0..taps {
+            for (((o, &v), &m), s) in out(t).iter_mut().zip(&x[at(t)..at(t) + n]).zip(&max).zip(sum.iter_mut()) {
+                *o = (v - m).exp();
+                *s += *o;
+            }
+        }
+        for s in sum.iter_mut() {
+            *s = 1.0 / *s;
+        }
+        for t in 0..taps {
+            for (o, &r) in out(t).iter_mut().zip(&sum) {
+                *o *= r;
+            }
+        }
+    });
+    y
+}
+
+/// The gradient of [`softmax_taps`] from its output `y`: `dx = y * (g - sum_t g*y)`.
+pub fn softmax_taps_backward(y: &[f32], g: &[f32], batch: usize, taps: usize, hw: usize) -> Vec<f32> {
+    assert_eq!(
+        (y.len(), g.len()),
+        (batch * taps * hw, batch * taps * hw),
+        "softmax buffers do not match"
+    );
+    let mut dx = vec![0.0f32; y.len()];
+    let chunks = hw.div_ceil(SOFTMAX_CHUNK);
+    let dst = SharedMut(dx.as_mut_ptr());
+    (0..batch * chunks).into_par_iter().for_each(|task| {
+        let dst = dst;
+        let (b, p0) = (task / chunks, (task % chunks) * SOFTMAX_CHUNK);
+        let n = SOFTMAX_CHUNK.min(hw - p0);
+        let at = |t: usize| (b * taps + t) * hw + p0;
+        let mut dot = vec![0.0f32; n];
+        for t in 0..taps {
+            for ((d, &a), &b) in dot.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]) {
+                *d += a * b;
+            }
+        }
+        for t in 0..taps {
+            // SAFETY: as in softmax_taps, each task owns its pixels.
+            let out = unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
+            for (((o, &a), &b), &d) in out.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]).zip(&dot) {
+                *o = a * (b - d);
+            }
+        }
+    });
+    dx
+}
+
+/// A raw pointer that tasks share; each task writes a disjoint set of pixels.
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,6 +271,29 @@ mod tests {
         }
         let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
         (f(out), f(dimg), f(dw))
+    }
+
+    #[test]
+    fn softmax_matches_the_definition() {
+        let (b, t, hw) = (2, 5, 2500); // more than one chunk per image
+        let x: Vec<f32> = pseudo(b * t * hw, 7).iter().map(|v| v * 30.0).collect();
+        let g = pseudo(b * t * hw, 8);
+        let y = softmax_taps(&x, b, t, hw);
+        let dx = softmax_taps_backward(&y, &g, b, t, hw);
+        for bi in 0..b {
+            for p in 0..hw {
+                let idx = |ti: usize| (bi * t + ti) * hw + p;
+                let m = (0..t).map(|ti| x[idx(ti)] as f64).fold(f64::MIN, f64::max);
+                let z: f64 = (0..t).map(|ti| (x[idx(ti)] as f64 - m).exp()).sum();
+                let want: Vec<f64> = (0..t).map(|ti| (x[idx(ti)] as f64 - m).exp() / z).collect();
+                let dot: f64 = (0..t).map(|ti| want[ti] * g[idx(ti)] as f64).sum();
+                for ti in 0..t {
+                    assert!((y[idx(ti)] as f64 - want[ti]).abs() < 1e-6, "y at {bi},{ti},{p}");
+                    let d = want[ti] * (g[idx(ti)] as f64 - dot);
+                    assert!((dx[idx(ti)] as f64 - d).abs() < 1e-6, "dx at {bi},{ti},{p}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -47,6 +47,9 @@ mod flex {
         /// `img: [B, C, H, W]`, `weights: [B, k*k, H, W]` -> `[B, C, H, W]`, as
         /// `model::kernels::apply_kernels`.
         fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize) -> FloatTensor<Self>;
+
+        /// Softmax over dim 1 of an NCHW tensor.
+        fn fast_softmax_dim1(x: FloatTensor<Self>) -> FloatTensor<Self>;
     }
 
     /// A contiguous f32 tensor (a copy only when the layout is strided).
@@ -99,12 +102,40 @@ mod flex {
         from_vec(kpa::forward(values(&img), values(&weights), &s), [s.batch, s.channels, s.h, s.w])
     }
 
+    fn softmax_forward(x: FlexTensor) -> FlexTensor {
+        let x = contiguous(x);
+        let [b, t, h, w] = x.shape().dims::<4>();
+        from_vec(kpa::softmax_taps(values(&x), b, t, h * w), [b, t, h, w])
+    }
+
     impl FlexOps for Flex {
         fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize) -> FlexTensor {
             conv_forward(x, weight, bias, stride, pad)
         }
         fn fast_apply_kernels(img: FlexTensor, weights: FlexTensor, k: usize) -> FlexTensor {
             kpa_forward(img, weights, k)
+        }
+        fn fast_softmax_dim1(x: FlexTensor) -> FlexTensor {
+            softmax_forward(x)
+        }
+    }
+
+    #[derive(Debug)]
+    struct SoftmaxBackward;
+
+    impl Backward<Flex, 1> for SoftmaxBackward {
+        /// The output.
+        type State = FlexTensor;
+
+        fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let [node] = ops.parents;
+            let g = contiguous(grads.consume::<Flex>(&ops.node));
+            let y = ops.state;
+            if let Some(node) = node {
+                let [b, t, h, w] = y.shape().dims::<4>();
+                let dx = kpa::softmax_taps_backward(values(&y), values(&g), b, t, h * w);
+                grads.register::<Flex>(node.id, from_vec(dx, [b, t, h, w]));
+            }
         }
     }
 
@@ -191,9 +222,18 @@ mod flex {
                 OpsKind::UnTracked(prep) => prep.finish(kpa_forward(img, weights, k)),
             }
         }
+
+        fn fast_softmax_dim1(x: FloatTensor<Self>) -> FloatTensor<Self> {
+            let nodes = [x.node()];
+            let y = softmax_forward(x.into_primitive());
+            match SoftmaxBackward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => prep.finish(y.clone(), y),
+                OpsKind::UnTracked(prep) => prep.finish(y),
+            }
+        }
     }
 
-    fn on_flex(t: &Tensor<4>) -> bool {
+    pub(super) fn on_flex(t: &Tensor<4>) -> bool {
         t.device().without_autodiff() == Device::flex() && t.dtype() == DType::F32
     }
 
@@ -221,6 +261,10 @@ mod flex {
         Tensor::from_dispatch(y)
     }
 
+    pub(super) fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
+        Tensor::from_dispatch(<Dispatch as FlexOps>::fast_softmax_dim1(x.into_dispatch()))
+    }
+
     pub(super) fn apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize) -> Option<Tensor<4>> {
         let [b, _, h, w] = img.dims();
         let fits = weights.dims() == [b, k * k, h, w] && k % 2 == 1;
@@ -229,6 +273,15 @@ mod flex {
             Tensor::from_dispatch(y)
         })
     }
+}
+
+/// `softmax(x, 1)` for `[B, C, H, W]`; on flex the project's kernel (`kpa::softmax_taps`).
+pub fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if flex::on_flex(&x) {
+        return flex::softmax_dim1(x);
+    }
+    burn::tensor::activation::softmax(x, 1)
 }
 
 /// `Conv2d::forward`, on the project's kernels where they apply.
@@ -336,5 +389,16 @@ mod tests {
             try_apply_kernels(&img, &weights, 3).is_none(),
             "a shape mismatch takes the composed path"
         );
+    }
+
+    #[test]
+    fn softmax_dim1_matches_burn_with_gradient() {
+        let dev = Device::flex().autodiff();
+        let x = (pseudo([2, 9, 5, 6], 4, &dev) * 10.0).require_grad();
+        let (ours, burns) = (softmax_dim1(x.clone()), burn::tensor::activation::softmax(x.clone(), 1));
+        assert!(max_rel(ours.clone(), burns.clone()) < 1e-5);
+        let g = pseudo([2, 9, 5, 6], 5, &dev);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (burns * g).sum().backward());
+        assert!(max_rel(x.grad(&ga).unwrap(), x.grad(&gb).unwrap()) < 1e-5);
     }
 }

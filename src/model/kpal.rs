@@ -7,7 +7,7 @@ use super::kernels::{apply_kernels, combine_scales, down_avg};
 use crate::flexops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
-use burn::tensor::activation::{sigmoid, softmax};
+use burn::tensor::activation::sigmoid;
 
 #[derive(Module, Debug)]
 pub struct KpalDenoiser {
@@ -58,7 +58,7 @@ impl KpalDenoiser {
             if s > 0 {
                 radiance = down_avg(radiance);
             }
-            let w = softmax(head.forward_fast(feats[s].clone()), 1);
+            let w = crate::flexops::softmax_dim1(head.forward_fast(feats[s].clone()));
             filtered.push(apply_kernels(radiance.clone(), w.clone(), self.kernel_size));
             kernels.push(w);
         }
