@@ -70,10 +70,21 @@ impl ConvShape {
         let pixels = (TILE_FLOATS / self.patch_len()).max(MIN_TILE_PIXELS);
         let per_batch = MIN_TILES.div_ceil(self.batch);
         let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
-        let rows = oh.div_ceil(count);
+        // Tiles of a whole multiple of 16 pixels where the width allows: gemm-common then reads
+        // a column-major im2col tile in place for narrow layers instead of packing it first.
+        let align = 16 / gcd(ow, 16);
+        let rows = oh.div_ceil(count).next_multiple_of(align).min(oh);
         (0..self.batch)
             .flat_map(|b| (0..oh).step_by(rows).map(move |y| (b, y, rows.min(oh - y))))
             .collect()
+    }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
     }
 }
 
@@ -204,6 +215,18 @@ fn col2im_add(col: &[f32], s: &ConvShape, oy0: usize, rows: usize, dx: &mut [f32
     }
 }
 
+/// gemm-common packs a column-major left operand into its own panel layout once the right one
+/// has more than `threshold * NR` columns (48 with the default 8 and NR 6 for f32 on AVX-512).
+/// An im2col tile is already column-major with 16-aligned rows (see `tiles`), and reading it in
+/// place measured faster at the paper's widths (64-256 output channels): `examples/conv_bench`,
+/// 134 -> 154, 167 -> 178 and 164 -> 198 GFLOP/s on the 3 U-Net levels. The setting is global
+/// to the `gemm` crate; nothing else in this program multiplies matrices on the CPU (burn-flex's
+/// convolutions are replaced by these; its matmul is not used by the networks).
+fn read_tiles_in_place() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| gemm::set_lhs_packing_threshold_single_thread(64));
+}
+
 /// `dst (m x n) = [dst +] lhs (m x k) * rhs (k x n)`, strides as (row, column).
 #[allow(clippy::too_many_arguments)]
 unsafe fn gemm(
@@ -218,6 +241,7 @@ unsafe fn gemm(
     rhs: *const f32,
     rhs_strides: (usize, usize),
 ) {
+    read_tiles_in_place();
     gemm::gemm(
         m,
         n,
