@@ -573,27 +573,24 @@ mod tests {
         }
     }
 
+    /// Every output row in exactly one tile; tiles near the L2 budget (one row or one
+    /// 16-alignment step over), 16-pixel aligned where the width allows.
     #[test]
     fn tiles_cover_every_output_row_once() {
-        let s = ConvShape {
-            batch: 3,
-            cin: 64,
-            cout: 64,
-            h: 130,
-            w: 97,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        };
-        let tiles = s.tiles();
-        assert!(tiles.len() >= MIN_TILES);
-        for b in 0..s.batch {
-            let mut rows: Vec<usize> = tiles.iter().filter(|t| t.0 == b).flat_map(|t| t.1..t.1 + t.2).collect();
-            rows.sort();
-            assert_eq!(rows, (0..s.out_h()).collect::<Vec<_>>());
+        for (w, align_rows) in [(97, 16), (128, 1), (8, 2)] {
+            let s = ConvShape { batch: 3, cin: 64, cout: 64, h: 130, w, kernel: 3, stride: 1, pad: 1 };
+            let tiles = s.tiles();
+            assert!(tiles.len() >= MIN_TILES);
+            for b in 0..s.batch {
+                let mut rows: Vec<usize> = tiles.iter().filter(|t| t.0 == b).flat_map(|t| t.1..t.1 + t.2).collect();
+                rows.sort();
+                assert_eq!(rows, (0..s.out_h()).collect::<Vec<_>>(), "width {w}");
+            }
+            let budget = (TILE_FLOATS / s.patch_len()).max(MIN_TILE_PIXELS);
+            for &(_, y, rows) in &tiles {
+                assert!(rows * w <= budget + align_rows * w, "width {w}: {rows} rows");
+                assert!(y + rows == s.out_h() || (rows * w) % 16 == 0, "width {w}: {rows} rows unaligned");
+            }
         }
-        assert!(tiles
-            .iter()
-            .all(|t| t.2 * s.out_w() * s.patch_len() <= TILE_FLOATS + s.out_w() * s.patch_len()));
     }
 }
