@@ -89,7 +89,10 @@ fn bench_unet(args: &[String]) -> anyhow::Result<()> {
         let net = decompdn::model::blocks::UNet::new(cin, w, device);
         let x: Tensor<4> = Tensor::ones([b, cin, px, px], device);
         let mut t = Vec::new();
-        for it in 0..7 {
+        for it in 0.. {
+            if !more(&t, 5, 40) {
+                break;
+            }
             let s = Instant::now();
             let out = net.forward(x.clone()).full;
             if backward {

@@ -8,7 +8,7 @@ coarse to fine). Written from decompdn's own description, not from any other cod
 
     python3 scripts/torch_twin.py CASE [--threads 2]
 
-CASE: unet | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | kpal-c-paper | ...
+CASE: unet | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | sld-c4-cpu | kpal-c-paper | sld-c4-paper-b1 | ...
 Prints one line: `CASE train_step_s infer_s_per_mp peak_rss_mib`.
 """
 import argparse, resource, sys, time
@@ -101,6 +101,31 @@ class Model(nn.Module):
         return sum(out.chunk(len(leaves)))
 
 
+class Sld(nn.Module):
+    """S-LD, improved variant (src/model/sld.rs): per-sample 1x1 encoder (10 -> 32, leaky ReLU),
+    context U-Net (half width) on the mean embedding, 1x1 partitioner -> softmax over L layers / S,
+    per-layer sums of radiance and embeddings, layer features relu(1x1 (E_j, context) -> w), the
+    shared KPAL denoiser on every layer's radiance, layers summed."""
+    def __init__(s, layers, w):
+        super().__init__(); ctx = max(w // 2, 1); s.L = layers
+        s.enc = nn.Conv2d(10, 32, 1); s.ctx = UNet(32, ctx); s.part = nn.Conv2d(32 + ctx, layers, 1)
+        s.feat = nn.Conv2d(32 + ctx, w, 1); s.den = Kpal(w, w)
+    def forward(s, rad, aux):  # rad [B, S, 3, H, W], aux [B, S, 7, H, W]
+        b, n, _, h, w = rad.shape
+        x = torch.cat([torch.log1p(rad), aux], 2).reshape(b * n, 10, h, w)
+        emb = F.leaky_relu(s.enc(x), 0.01).reshape(b, n, 32, h, w)
+        context = s.ctx(emb.mean(1))[0]; c = context.shape[1]
+        p = s.part(torch.cat([emb, context.unsqueeze(1).expand(b, n, c, h, w)], 2).reshape(b * n, 32 + c, h, w))
+        wts = torch.softmax(p.reshape(b, n, s.L, h, w), 2) / n
+        radiance = [(wts[:, :, j:j + 1] * rad).sum(1) for j in range(s.L)]
+        feats = [F.relu(s.feat(torch.cat([(wts[:, :, j:j + 1] * emb).sum(1), context], 1))) for j in range(s.L)]
+        out = s.den(torch.cat(radiance), torch.cat(feats))
+        return sum(out.chunk(s.L))
+
+
+# S-LD cases: (layers, width, batch, patch, samples per pixel).
+SLD_CASES = {"sld-c4-cpu": (4, 8, 4, 32, 8), "sld-c4-paper-b1": (4, 64, 1, 128, 8)}
+
 # (K, width, batch, patch) as in configs/cpu and configs/paper.
 CASES = {
     "kpal-c-cpu": (1, 12, 8, 32), "ours-c2-cpu": (2, 12, 4, 32), "ours-c4-cpu": (4, 12, 2, 32),
@@ -131,13 +156,23 @@ def main():
     if a.case == "unet":
         net = UNet(64, 64); x = torch.ones(4, 64, 128, 128)
         with torch.no_grad():
-            t = []
-            for i in range(a.iters + 2):
-                s = time.perf_counter(); net(x)[0].sum().item(); t.append(time.perf_counter() - s)
-        fwd = median(t[2:]); t = []
-        for i in range(a.iters + 2):
-            s = time.perf_counter(); net(x)[0].sum().backward(); t.append(time.perf_counter() - s)
-        print(f"unet {fwd:.4f} {median(t[2:]):.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
+            fwd = timed(lambda: net(x)[0].sum().item(), 2, a.iters, 40)
+        fb = timed(lambda: net(x)[0].sum().backward(), 2, a.iters, 40)
+        print(f"unet {fwd:.4f} {fb:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
+        return
+    if a.case in SLD_CASES:
+        layers, w, b, p, spp = SLD_CASES[a.case]; model = Sld(layers, w)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-4, eps=1e-5)
+        rad = torch.rand(b, spp, 3, p, p); aux = torch.rand(b, spp, 7, p, p); target = torch.ones(b, 3, p, p)
+
+        def sld_step():
+            d = model(rad, aux); loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
+            opt.zero_grad(); loss.backward(); opt.step()
+        step = timed(sld_step, 2, a.iters, 40)
+        n = a.infer_size; ri = torch.rand(1, spp, 3, n, n); ai = torch.rand(1, spp, 7, n, n)
+        with torch.no_grad():
+            inf = timed(lambda: model(ri, ai).sum().item(), 1, 3, 20) / (n * n / 1e6)
+        print(f"{a.case} {step:.4f} {inf:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
         return
     k, w, b, p = CASES[a.case]
     model = Model(k, w) if k > 1 else None

@@ -265,9 +265,10 @@ unsafe fn gemm(
     )
 }
 
-/// `y = conv(x, weight) + bias`. `x`: `batch x cin x h x w`; `weight`: `cout x cin x k x k`;
-/// `bias`: `cout`. Returns `batch x cout x out_h x out_w`.
-pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -> Vec<f32> {
+/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu` (on the tile while it is in
+/// cache). `x`: `batch x cin x h x w`; `weight`: `cout x cin x k x k`; `bias`: `cout`. Returns
+/// `batch x cout x out_h x out_w`.
+pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
     assert_eq!(
         (x.len(), weight.len()),
@@ -311,6 +312,13 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape) -
                     weight.as_ptr(),
                     (1, kl),
                 );
+                if relu {
+                    for co in 0..s.cout {
+                        for v in std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n) {
+                            *v = v.max(0.0);
+                        }
+                    }
+                }
             }
         });
     out
@@ -346,7 +354,7 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
             pad: k - 1 - s.pad,
             ..*s
         };
-        let dx = forward(dy, &flipped, None, &t);
+        let dx = forward(dy, &flipped, None, false, &t);
         debug_assert_eq!(dx.len(), s.input_len());
         return dx;
     }
@@ -436,6 +444,12 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
                 a
             },
         )
+}
+
+/// The gradient through a ReLU from its output: `dy` where `y > 0`, else 0.
+pub fn relu_backward(dy: &[f32], y: &[f32]) -> Vec<f32> {
+    assert_eq!(dy.len(), y.len(), "relu buffers do not match");
+    dy.par_iter().zip(y).map(|(&g, &v)| if v > 0.0 { g } else { 0.0 }).collect()
 }
 
 /// The gradient of the bias: the sum of `dy` over images and pixels, per output channel.
@@ -565,7 +579,10 @@ mod tests {
                 pseudo(s.cout, seed + 2),
                 pseudo(s.output_len(), seed + 3),
             );
-            assert_close("y", &forward(&x, &wt, Some(&bias), s), &naive_forward(&x, &wt, &bias, s), s);
+            let y = naive_forward(&x, &wt, &bias, s);
+            assert_close("y", &forward(&x, &wt, Some(&bias), false, s), &y, s);
+            let relu: Vec<f32> = y.iter().map(|v| v.max(0.0)).collect();
+            assert_close("relu(y)", &forward(&x, &wt, Some(&bias), true, s), &relu, s);
             let (dx, dw, db) = naive_backward(&x, &wt, &g, s);
             assert_close("dx", &backward_input(&g, &wt, s), &dx, s);
             assert_close("dw", &backward_weight(&x, &g, s), &dw, s);
@@ -578,7 +595,16 @@ mod tests {
     #[test]
     fn tiles_cover_every_output_row_once() {
         for (w, align_rows) in [(97, 16), (128, 1), (8, 2)] {
-            let s = ConvShape { batch: 3, cin: 64, cout: 64, h: 130, w, kernel: 3, stride: 1, pad: 1 };
+            let s = ConvShape {
+                batch: 3,
+                cin: 64,
+                cout: 64,
+                h: 130,
+                w,
+                kernel: 3,
+                stride: 1,
+                pad: 1,
+            };
             let tiles = s.tiles();
             assert!(tiles.len() >= MIN_TILES);
             for b in 0..s.batch {

@@ -35,13 +35,14 @@ mod flex {
     #[backend_extension(Flex, Autodiff)]
     pub trait FlexOps: Backend {
         /// `conv2d(x, weight) + bias` for NCHW f32 tensors, a square kernel, one group, no
-        /// dilation, the same stride and padding on both axes.
+        /// dilation, the same stride and padding on both axes; followed by a ReLU with `relu`.
         fn fast_conv2d(
             x: FloatTensor<Self>,
             weight: FloatTensor<Self>,
             bias: FloatTensor<Self>,
             stride: usize,
             pad: usize,
+            relu: bool,
         ) -> FloatTensor<Self>;
 
         /// `img: [B, C, H, W]`, `weights: [B, k*k, H, W]` -> `[B, C, H, W]`, as
@@ -89,10 +90,10 @@ mod flex {
         KpaShape { batch, channels, h, w, k }
     }
 
-    fn conv_forward(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize) -> FlexTensor {
+    fn conv_forward(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, relu: bool) -> FlexTensor {
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let s = conv_shape(&x, &weight, stride, pad);
-        let y = conv::forward(values(&x), values(&weight), Some(values(&bias)), &s);
+        let y = conv::forward(values(&x), values(&weight), Some(values(&bias)), relu, &s);
         from_vec(y, [s.batch, s.cout, s.out_h(), s.out_w()])
     }
 
@@ -109,8 +110,8 @@ mod flex {
     }
 
     impl FlexOps for Flex {
-        fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize) -> FlexTensor {
-            conv_forward(x, weight, bias, stride, pad)
+        fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, relu: bool) -> FlexTensor {
+            conv_forward(x, weight, bias, stride, pad, relu)
         }
         fn fast_apply_kernels(img: FlexTensor, weights: FlexTensor, k: usize) -> FlexTensor {
             kpa_forward(img, weights, k)
@@ -143,13 +144,17 @@ mod flex {
     struct Conv2dBackward;
 
     impl Backward<Flex, 3> for Conv2dBackward {
-        /// The input and weight (contiguous), stride and padding.
-        type State = (FlexTensor, FlexTensor, usize, usize);
+        /// The input and weight (contiguous), stride, padding, and the output when a ReLU
+        /// followed.
+        type State = (FlexTensor, FlexTensor, usize, usize, Option<FlexTensor>);
 
         fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
             let [node_x, node_weight, node_bias] = ops.parents;
-            let dy = contiguous(grads.consume::<Flex>(&ops.node));
-            let (x, weight, stride, pad) = ops.state;
+            let mut dy = contiguous(grads.consume::<Flex>(&ops.node));
+            let (x, weight, stride, pad, relu_out) = ops.state;
+            if let Some(y) = relu_out {
+                dy = from_vec(conv::relu_backward(values(&dy), values(&y)), y.shape().dims::<4>());
+            }
             let s = conv_shape(&x, &weight, stride, pad);
             if let Some(node) = node_x {
                 let dx = conv::backward_input(values(&dy), values(&weight), &s);
@@ -195,6 +200,7 @@ mod flex {
             bias: FloatTensor<Self>,
             stride: usize,
             pad: usize,
+            relu: bool,
         ) -> FloatTensor<Self> {
             let nodes = [x.node(), weight.node(), bias.node()];
             let (x, weight, bias) = (
@@ -204,10 +210,10 @@ mod flex {
             );
             match Conv2dBackward.prepare::<C>(nodes).compute_bound().stateful() {
                 OpsKind::Tracked(prep) => {
-                    let y = conv_forward(x.clone(), weight.clone(), bias, stride, pad);
-                    prep.finish((x, weight, stride, pad), y)
+                    let y = conv_forward(x.clone(), weight.clone(), bias, stride, pad, relu);
+                    prep.finish((x, weight, stride, pad, relu.then(|| y.clone())), y)
                 }
-                OpsKind::UnTracked(prep) => prep.finish(conv_forward(x, weight, bias, stride, pad)),
+                OpsKind::UnTracked(prep) => prep.finish(conv_forward(x, weight, bias, stride, pad, relu)),
             }
         }
 
@@ -249,7 +255,7 @@ mod flex {
         (on_flex(x) && square && plain).then_some((conv.stride[0], pad))
     }
 
-    pub(super) fn conv2d(conv: &Conv2d, x: Tensor<4>, stride: usize, pad: usize) -> Tensor<4> {
+    pub(super) fn conv2d(conv: &Conv2d, x: Tensor<4>, stride: usize, pad: usize, relu: bool) -> Tensor<4> {
         let bias = conv.bias.as_ref().expect("conv_case checked the bias").val();
         let y = <Dispatch as FlexOps>::fast_conv2d(
             x.into_dispatch(),
@@ -257,6 +263,7 @@ mod flex {
             bias.into_dispatch(),
             stride,
             pad,
+            relu,
         );
         Tensor::from_dispatch(y)
     }
@@ -288,15 +295,25 @@ pub fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
 pub trait ConvForward {
     /// `[B, Cin, H, W] -> [B, Cout, H', W']`, the same result as `Conv2d::forward`.
     fn forward_fast(&self, x: Tensor<4>) -> Tensor<4>;
+    /// `relu(forward(x))`, one fused op on flex (no separate pass or graph node for the ReLU).
+    fn forward_fast_relu(&self, x: Tensor<4>) -> Tensor<4>;
 }
 
 impl ConvForward for Conv2d {
     fn forward_fast(&self, x: Tensor<4>) -> Tensor<4> {
         #[cfg(feature = "flex")]
         if let Some((stride, pad)) = flex::conv_case(self, &x) {
-            return flex::conv2d(self, x, stride, pad);
+            return flex::conv2d(self, x, stride, pad, false);
         }
         self.forward(x)
+    }
+
+    fn forward_fast_relu(&self, x: Tensor<4>) -> Tensor<4> {
+        #[cfg(feature = "flex")]
+        if let Some((stride, pad)) = flex::conv_case(self, &x) {
+            return flex::conv2d(self, x, stride, pad, true);
+        }
+        burn::tensor::activation::relu(self.forward(x))
     }
 }
 
@@ -330,19 +347,24 @@ mod tests {
         (a - b).abs().max().into_scalar::<f32>() / scale
     }
 
-    /// Each kind the model uses, on autodiff flex: output and every gradient equal Burn's own
-    /// Conv2d path, and gradients reach x, weight and bias.
+    /// Each kind the model uses, with and without the fused ReLU, on autodiff flex: output and
+    /// every gradient equal Burn's own Conv2d (+ relu) path, and gradients reach x, weight and
+    /// bias.
     #[test]
     fn matches_burn_conv2d_with_gradients() {
         let dev = Device::flex().autodiff();
-        for (i, (conv, cin, h)) in [(conv3(5, 7, &dev), 5, 12), (conv1(6, 3, &dev), 6, 8), (down2(4, 8, &dev), 4, 10)]
-            .into_iter()
-            .enumerate()
-        {
+        let kinds = [(conv3(5, 7, &dev), 5, 12), (conv1(6, 3, &dev), 6, 8), (down2(4, 8, &dev), 4, 10)];
+        for (i, ((conv, cin, h), relu)) in kinds.into_iter().flat_map(|k| [(k.clone(), false), (k, true)]).enumerate() {
             assert!(conv_case(&conv, &pseudo([1, cin, h, h], 0, &dev)).is_some());
             let x = pseudo([2, cin, h, h + 2], i as u64, &dev).require_grad();
-            let ours = conv.forward_fast(x.clone());
-            let burns = conv.forward(x.clone());
+            let (ours, burns) = if relu {
+                (
+                    conv.forward_fast_relu(x.clone()),
+                    burn::tensor::activation::relu(conv.forward(x.clone())),
+                )
+            } else {
+                (conv.forward_fast(x.clone()), conv.forward(x.clone()))
+            };
             assert!(max_rel(ours.clone(), burns.clone()) < 1e-5);
             let g = pseudo(ours.dims(), 100 + i as u64, &dev);
             let ga = (ours * g.clone()).sum().backward();

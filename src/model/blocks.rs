@@ -53,7 +53,7 @@ impl ResBlock {
 
     /// `[B, C, H, W] -> [B, C, H, W]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = self.b.forward_fast(relu(self.a.forward_fast(x.clone())));
+        let y = self.b.forward_fast(self.a.forward_fast_relu(x.clone()));
         relu(x + y)
     }
 }
@@ -73,7 +73,7 @@ impl DoubleConv {
         }
     }
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        relu(self.b.forward_fast(relu(self.a.forward_fast(x))))
+        self.b.forward_fast_relu(self.a.forward_fast_relu(x))
     }
 }
 
@@ -115,8 +115,8 @@ impl UNet {
     /// `[B, cin, H, W] -> UNetOut`
     pub fn forward(&self, x: Tensor<4>) -> UNetOut {
         let e0 = self.enc0.forward(x); // [B, w, H, W]
-        let e1 = self.enc1.forward(relu(self.down0.forward_fast(e0.clone()))); // [B, 2w, H/2, W/2]
-        let quarter = self.bottleneck.forward(relu(self.down1.forward_fast(e1.clone()))); // [B, 4w, H/4, W/4]
+        let e1 = self.enc1.forward(self.down0.forward_fast_relu(e0.clone())); // [B, 2w, H/2, W/2]
+        let quarter = self.bottleneck.forward(self.down1.forward_fast_relu(e1.clone())); // [B, 4w, H/4, W/4]
         let half = self.dec1.forward(Tensor::cat(vec![up2(quarter.clone()), e1], 1)); // [B, 2w, H/2, W/2]
         let full = self.dec0.forward(Tensor::cat(vec![up2(half.clone()), e0], 1)); // [B, w, H, W]
         UNetOut { full, half, quarter }
@@ -142,7 +142,7 @@ impl FeatureEncoder {
         }
     }
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let mut f = relu(self.lift.forward_fast(x));
+        let mut f = self.lift.forward_fast_relu(x);
         for r in &self.res {
             f = r.forward(f);
         }

@@ -26,7 +26,7 @@ use crate::config::{ModelConfig, SldVariant};
 use crate::flexops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
-use burn::tensor::activation::{leaky_relu, relu, softmax};
+use burn::tensor::activation::{leaky_relu, softmax};
 use burn::tensor::ops::PadMode;
 
 /// Per-sample inputs, all `[B, S, C, H, W]` on one device.
@@ -206,7 +206,7 @@ impl SldModel {
             (Some(den), SldVariant::Improved) => {
                 let feats: Vec<Tensor<4>> = embed
                     .iter()
-                    .map(|e| relu(self.layer_features[0].forward_fast(Tensor::cat(vec![e.clone(), context.clone()], 1))))
+                    .map(|e| self.layer_features[0].forward_fast_relu(Tensor::cat(vec![e.clone(), context.clone()], 1)))
                     .collect();
                 let out = den.forward(Tensor::cat(radiance.clone(), 0), Tensor::cat(feats, 0)).output; // [L*B, 3, H, W]
                 let mut leaves = Vec::new();
