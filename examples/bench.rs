@@ -164,6 +164,7 @@ fn split_kpal(args: &[String]) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
+    decompdn::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.iter().any(|a| a == "--unet") {
         return bench_unet(&args);

@@ -33,6 +33,7 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, dev: &Device) -> Conv2
 }
 
 fn main() {
+    decompdn::keep_freed_memory();
     let cases: [(&str, usize, usize, usize, usize, usize, usize); 10] = [
         ("cpu level 0", 8, 12, 12, 32, 3, 1),
         ("cpu level 1", 8, 24, 24, 16, 3, 1),

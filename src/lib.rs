@@ -28,3 +28,20 @@ pub mod train;
 /// See Cargo.toml: big tensor buffers are reused instead of being mapped afresh every step.
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// Tells the allocator to keep freed memory for reuse instead of returning it to the OS after
+/// 10 ms (mimalloc's default purge delay). A training step frees and reallocates the same
+/// multi-megabyte activations and gradients every time; returned pages come back zero-filled
+/// by the kernel, which took a quarter of a paper-width Ours-C4 step in `perf` (`clear_page`).
+/// The process keeps its peak footprint instead. Call it first thing in `main`. An explicit
+/// `MIMALLOC_PURGE_DELAY` in the environment wins.
+pub fn keep_freed_memory() {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+        return;
+    }
+    /// `mi_option_purge_delay` in mimalloc v2's `mi_option_e` (libmimalloc-sys names only
+    /// some of the options).
+    const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+    // SAFETY: sets one global option; called before the program starts its worker threads.
+    unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, -1) }
+}

@@ -1,6 +1,7 @@
 use clap::Parser;
 
 fn main() {
+    decompdn::keep_freed_memory();
     let cli = decompdn::cli::Cli::parse();
     if let Err(e) = decompdn::cli::run(cli) {
         eprintln!("error: {e:#}");
