@@ -4,7 +4,7 @@
 //!
 //! `cargo run --release --example bench -- CONFIG [--set k=v ...] [--infer-size PX]`
 //! `cargo run --release --example bench -- --unet WIDTH [--batch B --size PX --cin C]`: the U-Net alone.
-//! Any of them with `--backend cpu|ndarray|wgpu|tch` (default cpu = burn-flex; the others need their feature).
+//! Any of them with `--backend cpu|ndarray|wgpu|tch|cuda` (default cpu = burn-flex; the others need their feature).
 //!
 //! GFLOP/s count the convolutions only (decompdn::model::flops), a training step as 3x the
 //! forward. The FP32 peak assumes 2 AVX-512 FMA units per core: cores x 2 x 16 lanes x 2 FLOP
@@ -32,7 +32,7 @@ fn synthetic(w: usize, h: usize, spp: Option<usize>, seed: u64) -> Render {
     Render { frame: pixels, samples }
 }
 
-/// `--backend cpu|ndarray|wgpu|tch` anywhere on the command line (default cpu = burn-flex).
+/// `--backend cpu|ndarray|wgpu|tch|cuda` anywhere on the command line (default cpu = burn-flex).
 fn bench_device() -> anyhow::Result<Device> {
     use clap::ValueEnum;
     let args: Vec<String> = std::env::args().collect();
@@ -40,7 +40,7 @@ fn bench_device() -> anyhow::Result<Device> {
         Some(i) => {
             let name = args.get(i + 1).map(String::as_str).unwrap_or("");
             decompdn::backend::BackendChoice::from_str(name, true)
-                .map_err(|_| anyhow::anyhow!("--backend {name}: expected cpu, ndarray, wgpu or tch"))?
+                .map_err(|_| anyhow::anyhow!("--backend {name}: expected cpu, ndarray, wgpu, tch or cuda"))?
         }
         None => decompdn::backend::BackendChoice::Cpu,
     };

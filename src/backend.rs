@@ -15,6 +15,8 @@ pub enum BackendChoice {
     Wgpu,
     /// burn-tch on LibTorch's CPU kernels (needs `--features tch` and PyTorch 2.9.0; see docs/benchmarks.md).
     Tch,
+    /// burn-cuda on the first NVIDIA GPU (needs `--features cuda` and a CUDA driver at run time).
+    Cuda,
 }
 
 /// The inference device for a backend choice.
@@ -53,6 +55,14 @@ pub fn device(choice: BackendChoice) -> Result<Device> {
             #[cfg(not(feature = "tch"))]
             bail!("--backend tch needs a build with `cargo build --release --features tch` (and PyTorch 2.9.0; see docs/benchmarks.md)")
         }
+        BackendChoice::Cuda => {
+            #[cfg(feature = "cuda")]
+            {
+                Ok(Device::cuda(0))
+            }
+            #[cfg(not(feature = "cuda"))]
+            bail!("--backend cuda needs a build with `cargo build --release --features cuda`")
+        }
     }
 }
 
@@ -74,6 +84,14 @@ pub fn devices(choice: BackendChoice, n: usize) -> Result<Vec<Device>> {
             }
             #[cfg(not(feature = "wgpu"))]
             bail!("--backend wgpu needs a build with `cargo build --release --features wgpu`")
+        }
+        BackendChoice::Cuda => {
+            #[cfg(feature = "cuda")]
+            {
+                Ok((0..n).map(Device::cuda).collect())
+            }
+            #[cfg(not(feature = "cuda"))]
+            bail!("--backend cuda needs a build with `cargo build --release --features cuda`")
         }
         _ => {
             let d = device(choice)?;

@@ -300,6 +300,7 @@ fn missing_backend_feature_is_named() {
         ("wgpu", "--features wgpu"),
         ("ndarray", "--features ndarray"),
         ("tch", "--features tch"),
+        ("cuda", "--features cuda"),
     ] {
         assert_fails(
             &[

@@ -154,6 +154,120 @@ pub fn backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
     dimg
 }
 
+/// `acc[x] += a[x + d] * b[x + d]` where `x + d` lies in the row (zero outside).
+fn shifted_product_add(acc: &mut [f32], a: &[f32], b: &[f32], d: isize) {
+    let (lo, hi) = interior(acc.len(), d);
+    if hi > lo {
+        let s0 = (lo as isize + d) as usize;
+        for ((o, &a), &b) in acc[lo..hi].iter_mut().zip(&a[s0..s0 + hi - lo]).zip(&b[s0..s0 + hi - lo]) {
+            *o += a * b;
+        }
+    }
+}
+
+/// `acc[x] += a[x] * b[x + d]` where `x + d` lies in the row (zero outside).
+fn product_shifted_add(acc: &mut [f32], a: &[f32], b: &[f32], d: isize) {
+    let (lo, hi) = interior(acc.len(), d);
+    if hi > lo {
+        let s0 = (lo as isize + d) as usize;
+        for ((o, &a), &b) in acc[lo..hi].iter_mut().zip(&a[lo..hi]).zip(&b[s0..s0 + hi - lo]) {
+            *o += a * b;
+        }
+    }
+}
+
+/// The original S-LD's splat filter: source pixel `q` adds `w[b,t,q] * img[b,c,q]` to pixel
+/// `q + d(t)`, `d(t) = (dy - r, dx - r)`; nothing comes from outside the image. (As a gather:
+/// `out[p] = sum_t w[t, p - d(t)] * img[p - d(t)]`.) Same shapes as [`forward`].
+pub fn splat_forward(img: &[f32], weights: &[f32], s: &KpaShape) -> Vec<f32> {
+    assert_eq!(
+        (img.len(), weights.len()),
+        (s.image_len(), s.weights_len()),
+        "splat buffers do not match {s:?}"
+    );
+    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k as isize / 2);
+    let mut out = vec![0.0f32; s.image_len()];
+    out.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_out)| {
+        let b = bc / s.channels;
+        let plane = &img[bc * hw..(bc + 1) * hw];
+        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
+        for y in 0..s.h {
+            let acc = &mut plane_out[y * s.w..(y + 1) * s.w];
+            for dy in 0..s.k {
+                let sy = y as isize + r - dy as isize;
+                if sy < 0 || sy >= s.h as isize {
+                    continue;
+                }
+                let src = &plane[sy as usize * s.w..][..s.w];
+                for dx in 0..s.k {
+                    let wrow = &wb[(dy * s.k + dx) * hw + sy as usize * s.w..][..s.w];
+                    shifted_product_add(acc, wrow, src, r - dx as isize);
+                }
+            }
+        }
+    });
+    out
+}
+
+/// The image gradient of [`splat_forward`]: `d img[c,q] = sum_t w[t,q] * g[c, q + d(t)]`.
+pub fn splat_backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
+    assert_eq!(
+        (weights.len(), g.len()),
+        (s.weights_len(), s.image_len()),
+        "splat buffers do not match {s:?}"
+    );
+    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k as isize / 2);
+    let mut dimg = vec![0.0f32; s.image_len()];
+    dimg.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_d)| {
+        let b = bc / s.channels;
+        let gp = &g[bc * hw..(bc + 1) * hw];
+        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
+        for q in 0..s.h {
+            let acc = &mut plane_d[q * s.w..(q + 1) * s.w];
+            for dy in 0..s.k {
+                let y = q as isize + dy as isize - r;
+                if y < 0 || y >= s.h as isize {
+                    continue;
+                }
+                let grow = &gp[y as usize * s.w..][..s.w];
+                for dx in 0..s.k {
+                    let wrow = &wb[(dy * s.k + dx) * hw + q * s.w..][..s.w];
+                    product_shifted_add(acc, wrow, grow, dx as isize - r);
+                }
+            }
+        }
+    });
+    dimg
+}
+
+/// The weight gradient of [`splat_forward`]: `dw[t,q] = sum_c img[c,q] * g[c, q + d(t)]`.
+pub fn splat_backward_weights(img: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
+    assert_eq!(
+        (img.len(), g.len()),
+        (s.image_len(), s.image_len()),
+        "splat buffers do not match {s:?}"
+    );
+    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k as isize / 2);
+    let mut dw = vec![0.0f32; s.weights_len()];
+    dw.par_chunks_mut(hw).enumerate().for_each(|(bt, plane_dw)| {
+        let (b, t) = (bt / kk, bt % kk);
+        let (dy, dx) = ((t / s.k) as isize, (t % s.k) as isize);
+        for c in 0..s.channels {
+            let bc = b * s.channels + c;
+            let (plane, gp) = (&img[bc * hw..(bc + 1) * hw], &g[bc * hw..(bc + 1) * hw]);
+            for q in 0..s.h {
+                let y = q as isize + dy - r;
+                if y < 0 || y >= s.h as isize {
+                    continue;
+                }
+                let grow = &gp[y as usize * s.w..][..s.w];
+                product_shifted_add(&mut plane_dw[q * s.w..(q + 1) * s.w], &plane[q * s.w..(q + 1) * s.w], grow, dx - r);
+            }
+        }
+    });
+    dw
+}
+
 /// Pixels per softmax task: a few rows of the planes, so each task's taps stay in L1/L2.
 const SOFTMAX_CHUNK: usize = 1024;
 
@@ -271,6 +385,54 @@ mod tests {
         }
         let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect();
         (f(out), f(dimg), f(dw))
+    }
+
+    /// The splat's definition, source pixel by source pixel, and the gradients of `sum(out * g)`.
+    #[test]
+    fn splat_matches_the_definition() {
+        let shape = |batch, channels, h, w, k| KpaShape { batch, channels, h, w, k };
+        for (i, s) in [shape(2, 3, 9, 11, 5), shape(1, 1, 6, 4, 9), shape(1, 2, 2, 3, 5)]
+            .iter()
+            .enumerate()
+        {
+            let (hw, kk, r) = (s.h * s.w, s.k * s.k, (s.k / 2) as isize);
+            let seed = 40 + 10 * i as u64;
+            let (img, wt, g) = (
+                pseudo(s.image_len(), seed),
+                pseudo(s.weights_len(), seed + 1),
+                pseudo(s.image_len(), seed + 2),
+            );
+            let (mut out, mut dimg, mut dw) = (vec![0.0f64; img.len()], vec![0.0f64; img.len()], vec![0.0f64; wt.len()]);
+            for b in 0..s.batch {
+                for c in 0..s.channels {
+                    for qy in 0..s.h as isize {
+                        for qx in 0..s.w as isize {
+                            for t in 0..kk {
+                                let (py, px) = (qy + (t / s.k) as isize - r, qx + (t % s.k) as isize - r);
+                                if py < 0 || px < 0 || py >= s.h as isize || px >= s.w as isize {
+                                    continue;
+                                }
+                                let q = (b * s.channels + c) * hw + (qy as usize) * s.w + qx as usize;
+                                let p = (b * s.channels + c) * hw + (py as usize) * s.w + px as usize;
+                                let wi = (b * kk + t) * hw + (qy as usize) * s.w + qx as usize;
+                                out[p] += (wt[wi] * img[q]) as f64;
+                                dimg[q] += (wt[wi] * g[p]) as f64;
+                                dw[wi] += (img[q] * g[p]) as f64;
+                            }
+                        }
+                    }
+                }
+            }
+            for (name, got, want) in [
+                ("out", splat_forward(&img, &wt, s), out),
+                ("dimg", splat_backward_image(&wt, &g, s), dimg),
+                ("dw", splat_backward_weights(&img, &g, s), dw),
+            ] {
+                for (j, (a, b)) in got.iter().zip(&want).enumerate() {
+                    assert!((*a as f64 - b).abs() < 1e-5, "{name}[{j}] = {a}, definition {b} for {s:?}");
+                }
+            }
+        }
     }
 
     #[test]

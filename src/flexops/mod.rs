@@ -7,7 +7,7 @@
 //! forward and backward. This module wires them into Burn: the `FlexOps` extension (on `Flex`, and
 //! on `Autodiff<Flex>` with its own backward passes), [`ConvForward::forward_fast`] for
 //! `burn::nn::conv::Conv2d` and [`try_apply_kernels`]. They take the fast path on a flex device
-//! and leave every other backend (wgpu, tch, ndarray) to Burn's own ops. Parameters and records
+//! and leave every other backend (wgpu, cuda, tch, ndarray) to Burn's own ops. Parameters and records
 //! are those of `Conv2d`, so checkpoints are unchanged.
 
 pub mod conv;
@@ -47,7 +47,8 @@ mod flex {
 
         /// `img: [B, C, H, W]`, `weights: [B, k*k, H, W]` -> `[B, C, H, W]`, as
         /// `model::kernels::apply_kernels`.
-        fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize) -> FloatTensor<Self>;
+        /// With `splat`, the original S-LD's splat form instead (`kpa::splat_forward`).
+        fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize, splat: bool) -> FloatTensor<Self>;
 
         /// Softmax over dim 1 of an NCHW tensor.
         fn fast_softmax_dim1(x: FloatTensor<Self>) -> FloatTensor<Self>;
@@ -97,10 +98,11 @@ mod flex {
         from_vec(y, [s.batch, s.cout, s.out_h(), s.out_w()])
     }
 
-    fn kpa_forward(img: FlexTensor, weights: FlexTensor, k: usize) -> FlexTensor {
+    fn kpa_forward(img: FlexTensor, weights: FlexTensor, k: usize, splat: bool) -> FlexTensor {
         let (img, weights) = (contiguous(img), contiguous(weights));
         let s = kpa_shape(&img, k);
-        from_vec(kpa::forward(values(&img), values(&weights), &s), [s.batch, s.channels, s.h, s.w])
+        let f = if splat { kpa::splat_forward } else { kpa::forward };
+        from_vec(f(values(&img), values(&weights), &s), [s.batch, s.channels, s.h, s.w])
     }
 
     fn softmax_forward(x: FlexTensor) -> FlexTensor {
@@ -113,8 +115,8 @@ mod flex {
         fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, relu: bool) -> FlexTensor {
             conv_forward(x, weight, bias, stride, pad, relu)
         }
-        fn fast_apply_kernels(img: FlexTensor, weights: FlexTensor, k: usize) -> FlexTensor {
-            kpa_forward(img, weights, k)
+        fn fast_apply_kernels(img: FlexTensor, weights: FlexTensor, k: usize, splat: bool) -> FlexTensor {
+            kpa_forward(img, weights, k, splat)
         }
         fn fast_softmax_dim1(x: FlexTensor) -> FlexTensor {
             softmax_forward(x)
@@ -174,20 +176,26 @@ mod flex {
     struct ApplyKernelsBackward;
 
     impl Backward<Flex, 2> for ApplyKernelsBackward {
-        /// The image and weights (contiguous) and the kernel side.
-        type State = (FlexTensor, FlexTensor, usize);
+        /// The image and weights (contiguous), the kernel side, and whether it is the splat form.
+        type State = (FlexTensor, FlexTensor, usize, bool);
 
         fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
             let [node_img, node_weights] = ops.parents;
             let g = contiguous(grads.consume::<Flex>(&ops.node));
-            let (img, weights, k) = ops.state;
+            let (img, weights, k, splat) = ops.state;
             let s = kpa_shape(&img, k);
             if let Some(node) = node_img {
-                let d = kpa::backward_image(values(&weights), values(&g), &s);
+                let f = if splat { kpa::splat_backward_image } else { kpa::backward_image };
+                let d = f(values(&weights), values(&g), &s);
                 grads.register::<Flex>(node.id, from_vec(d, [s.batch, s.channels, s.h, s.w]));
             }
             if let Some(node) = node_weights {
-                let d = kpa::backward_weights(values(&img), values(&g), &s);
+                let f = if splat {
+                    kpa::splat_backward_weights
+                } else {
+                    kpa::backward_weights
+                };
+                let d = f(values(&img), values(&g), &s);
                 grads.register::<Flex>(node.id, from_vec(d, [s.batch, k * k, s.h, s.w]));
             }
         }
@@ -217,15 +225,15 @@ mod flex {
             }
         }
 
-        fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize) -> FloatTensor<Self> {
+        fn fast_apply_kernels(img: FloatTensor<Self>, weights: FloatTensor<Self>, k: usize, splat: bool) -> FloatTensor<Self> {
             let nodes = [img.node(), weights.node()];
             let (img, weights) = (contiguous(img.into_primitive()), contiguous(weights.into_primitive()));
             match ApplyKernelsBackward.prepare::<C>(nodes).compute_bound().stateful() {
                 OpsKind::Tracked(prep) => {
-                    let y = kpa_forward(img.clone(), weights.clone(), k);
-                    prep.finish((img, weights, k), y)
+                    let y = kpa_forward(img.clone(), weights.clone(), k, splat);
+                    prep.finish((img, weights, k, splat), y)
                 }
-                OpsKind::UnTracked(prep) => prep.finish(kpa_forward(img, weights, k)),
+                OpsKind::UnTracked(prep) => prep.finish(kpa_forward(img, weights, k, splat)),
             }
         }
 
@@ -272,11 +280,12 @@ mod flex {
         Tensor::from_dispatch(<Dispatch as FlexOps>::fast_softmax_dim1(x.into_dispatch()))
     }
 
-    pub(super) fn apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize) -> Option<Tensor<4>> {
+    pub(super) fn apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize, splat: bool) -> Option<Tensor<4>> {
         let [b, _, h, w] = img.dims();
         let fits = weights.dims() == [b, k * k, h, w] && k % 2 == 1;
         (fits && on_flex(img) && on_flex(weights)).then(|| {
-            let y = <Dispatch as FlexOps>::fast_apply_kernels(img.clone().into_dispatch(), weights.clone().into_dispatch(), k);
+            let (img, weights) = (img.clone().into_dispatch(), weights.clone().into_dispatch());
+            let y = <Dispatch as FlexOps>::fast_apply_kernels(img, weights, k, splat);
             Tensor::from_dispatch(y)
         })
     }
@@ -321,7 +330,19 @@ impl ConvForward for Conv2d {
 /// tensors are f32 on a flex device, the kernel side is odd and the shapes agree; `None` otherwise.
 pub fn try_apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize) -> Option<Tensor<4>> {
     #[cfg(feature = "flex")]
-    return flex::apply_kernels(img, weights, k);
+    return flex::apply_kernels(img, weights, k, false);
+    #[cfg(not(feature = "flex"))]
+    {
+        let _ = (img, weights, k);
+        None
+    }
+}
+
+/// The original S-LD's splat filter on the project's kernel (see `model::sld::splat`), under
+/// the same conditions as [`try_apply_kernels`].
+pub fn try_splat(img: &Tensor<4>, weights: &Tensor<4>, k: usize) -> Option<Tensor<4>> {
+    #[cfg(feature = "flex")]
+    return flex::apply_kernels(img, weights, k, true);
     #[cfg(not(feature = "flex"))]
     {
         let _ = (img, weights, k);
@@ -411,6 +432,22 @@ mod tests {
             try_apply_kernels(&img, &weights, 3).is_none(),
             "a shape mismatch takes the composed path"
         );
+    }
+
+    #[test]
+    fn splat_matches_composed_ops() {
+        use crate::model::sld::splat_composed;
+        let dev = Device::flex().autodiff();
+        let (b, c, h, w, k) = (2, 3, 8, 7, 5);
+        let img = pseudo([b, c, h, w], 6, &dev).require_grad();
+        let weights = pseudo([b, k * k, h, w], 7, &dev).require_grad();
+        let ours = try_splat(&img, &weights, k).expect("the flex path");
+        let composed = splat_composed(img.clone(), weights.clone(), k);
+        assert!(max_rel(ours.clone(), composed.clone()) < 1e-5);
+        let g = pseudo([b, c, h, w], 8, &dev);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (composed * g).sum().backward());
+        assert!(max_rel(img.grad(&ga).unwrap(), img.grad(&gb).unwrap()) < 1e-5);
+        assert!(max_rel(weights.grad(&ga).unwrap(), weights.grad(&gb).unwrap()) < 1e-5);
     }
 
     #[test]

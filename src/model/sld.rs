@@ -46,7 +46,17 @@ const EMBED: usize = 32;
 /// Apply per-pixel kernels in splat form: source pixel q adds `w[q, t] * x[q]` to pixel
 /// `q + d(t)`, tap `t = (dy + r) * k + (dx + r)`; nothing is splatted from outside the image.
 /// `x: [B, C, H, W]`, `w: [B, k*k, H, W]` -> `[B, C, H, W]`
+/// On flex this runs the project's kernel (`flexops::kpa::splat_forward`), elsewhere
+/// [`splat_composed`].
 pub fn splat(x: Tensor<4>, w: Tensor<4>, k: usize) -> Tensor<4> {
+    if let Some(out) = crate::flexops::try_splat(&x, &w, k) {
+        return out;
+    }
+    splat_composed(x, w, k)
+}
+
+/// [`splat`] as k*k products, pads and slices of Burn tensors (any backend).
+pub fn splat_composed(x: Tensor<4>, w: Tensor<4>, k: usize) -> Tensor<4> {
     let [b, c, h, wd] = x.dims();
     let r = k / 2;
     let mut out: Option<Tensor<4>> = None;
