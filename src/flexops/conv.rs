@@ -227,6 +227,22 @@ fn read_tiles_in_place() {
     ONCE.call_once(|| gemm::set_lhs_packing_threshold_single_thread(64));
 }
 
+/// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
+/// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
+/// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
+fn patches(x: &[f32], s: &ConvShape, (b, oy0, rows): (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
+    let hw = s.h * s.w;
+    let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
+    if s.is_pointwise() {
+        (xb[oy0 * s.w..].as_ptr(), hw)
+    } else {
+        let n = rows * s.out_w();
+        col.resize(s.patch_len() * n, 0.0);
+        im2col(xb, s, oy0, rows, col);
+        (col.as_ptr(), n)
+    }
+}
+
 /// `dst (m x n) = [dst +] lhs (m x k) * rhs (k x n)`, strides as (row, column).
 #[allow(clippy::too_many_arguments)]
 unsafe fn gemm(
@@ -275,21 +291,15 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
         (s.input_len(), s.weight_len()),
         "conv buffers do not match {s:?}"
     );
-    let (ohw, kl, hw) = (s.out_h() * s.out_w(), s.patch_len(), s.h * s.w);
+    let (ohw, kl) = (s.out_h() * s.out_w(), s.patch_len());
     let mut out = vec![0.0f32; s.output_len()];
     let dst = SharedMut(out.as_mut_ptr());
     s.tiles()
         .into_par_iter()
         .for_each_init(Vec::new, |col: &mut Vec<f32>, (b, oy0, rows)| {
             let n = rows * s.out_w();
-            let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
-            let (lhs, lhs_strides) = if s.is_pointwise() {
-                (xb[oy0 * s.w..].as_ptr(), (1, hw))
-            } else {
-                col.resize(kl * n, 0.0);
-                im2col(xb, s, oy0, rows, col);
-                (col.as_ptr(), (1, n))
-            };
+            let (lhs, patch_stride) = patches(x, s, (b, oy0, rows), col);
+            let lhs_strides = (1, patch_stride);
             let dst = dst;
             // SAFETY: tile (b, oy0, rows) writes only rows [oy0, oy0+rows) of every output channel
             // of image b; tiles are disjoint, and every pointer stays inside its buffer.
@@ -413,21 +423,15 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         (s.input_len(), s.output_len()),
         "conv buffers do not match {s:?}"
     );
-    let (ohw, kl, hw) = (s.out_h() * s.out_w(), s.patch_len(), s.h * s.w);
+    let (ohw, kl) = (s.out_h() * s.out_w(), s.patch_len());
     s.tiles()
         .into_par_iter()
         .fold(
             || (vec![0.0f32; s.weight_len()], Vec::new()),
             |(mut dw, mut col), (b, oy0, rows)| {
                 let n = rows * s.out_w();
-                let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
-                let (lhs, lhs_strides) = if s.is_pointwise() {
-                    (xb[oy0 * s.w..].as_ptr(), (hw, 1))
-                } else {
-                    col.resize(kl * n, 0.0);
-                    im2col(xb, s, oy0, rows, &mut col);
-                    (col.as_ptr(), (n, 1))
-                };
+                let (lhs, patch_stride) = patches(x, s, (b, oy0, rows), &mut col);
+                let lhs_strides = (patch_stride, 1);
                 // SAFETY: dw^T (kl x cout) += patches (kl x n) * dy_tile^T (n x cout), in bounds.
                 unsafe {
                     let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());

@@ -412,42 +412,38 @@ mod tests {
         assert!(max_rel(no_bias.forward_fast(x.clone()), no_bias.forward(x)) == 0.0);
     }
 
-    /// The fused kernel application equals the composed one (model::kernels), output and both
-    /// gradients, with the image also requiring a gradient as Ours' components do.
+    /// The fused kernel application and splat equal the composed ones (model::kernels,
+    /// model::sld), output and both gradients, with the image also requiring a gradient as
+    /// Ours' components do.
     #[test]
-    fn apply_kernels_matches_composed_ops() {
-        use crate::model::kernels::apply_kernels_composed;
+    fn kernel_ops_match_composed_ops() {
+        use crate::model::{kernels::apply_kernels_composed, sld::splat_composed};
+        type Op = fn(&Tensor<4>, &Tensor<4>, usize) -> Option<Tensor<4>>;
+        type Composed = fn(Tensor<4>, Tensor<4>, usize) -> Tensor<4>;
+        let ops: [(&str, Op, Composed); 2] = [
+            ("apply", try_apply_kernels, apply_kernels_composed),
+            ("splat", try_splat, splat_composed),
+        ];
         let dev = Device::flex().autodiff();
         let (b, c, h, w, k) = (2, 3, 7, 9, 5);
-        let img = pseudo([b, c, h, w], 1, &dev).require_grad();
-        let weights = pseudo([b, k * k, h, w], 2, &dev).require_grad();
-        let ours = try_apply_kernels(&img, &weights, k).expect("the flex path");
-        let composed = apply_kernels_composed(img.clone(), weights.clone(), k);
-        assert!(max_rel(ours.clone(), composed.clone()) < 1e-5);
-        let g = pseudo([b, c, h, w], 3, &dev);
-        let (ga, gb) = ((ours * g.clone()).sum().backward(), (composed * g).sum().backward());
-        assert!(max_rel(img.grad(&ga).unwrap(), img.grad(&gb).unwrap()) < 1e-5);
-        assert!(max_rel(weights.grad(&ga).unwrap(), weights.grad(&gb).unwrap()) < 1e-5);
-        assert!(
-            try_apply_kernels(&img, &weights, 3).is_none(),
-            "a shape mismatch takes the composed path"
-        );
-    }
-
-    #[test]
-    fn splat_matches_composed_ops() {
-        use crate::model::sld::splat_composed;
-        let dev = Device::flex().autodiff();
-        let (b, c, h, w, k) = (2, 3, 8, 7, 5);
-        let img = pseudo([b, c, h, w], 6, &dev).require_grad();
-        let weights = pseudo([b, k * k, h, w], 7, &dev).require_grad();
-        let ours = try_splat(&img, &weights, k).expect("the flex path");
-        let composed = splat_composed(img.clone(), weights.clone(), k);
-        assert!(max_rel(ours.clone(), composed.clone()) < 1e-5);
-        let g = pseudo([b, c, h, w], 8, &dev);
-        let (ga, gb) = ((ours * g.clone()).sum().backward(), (composed * g).sum().backward());
-        assert!(max_rel(img.grad(&ga).unwrap(), img.grad(&gb).unwrap()) < 1e-5);
-        assert!(max_rel(weights.grad(&ga).unwrap(), weights.grad(&gb).unwrap()) < 1e-5);
+        for (i, (name, fast, composed)) in ops.into_iter().enumerate() {
+            let img = pseudo([b, c, h, w], 1 + i as u64, &dev).require_grad();
+            let weights = pseudo([b, k * k, h, w], 2 + i as u64, &dev).require_grad();
+            let ours = fast(&img, &weights, k).expect("the flex path");
+            let reference = composed(img.clone(), weights.clone(), k);
+            assert!(max_rel(ours.clone(), reference.clone()) < 1e-5, "{name}");
+            let g = pseudo([b, c, h, w], 3, &dev);
+            let (ga, gb) = ((ours * g.clone()).sum().backward(), (reference * g).sum().backward());
+            assert!(max_rel(img.grad(&ga).unwrap(), img.grad(&gb).unwrap()) < 1e-5, "{name} d img");
+            assert!(
+                max_rel(weights.grad(&ga).unwrap(), weights.grad(&gb).unwrap()) < 1e-5,
+                "{name} d weights"
+            );
+            assert!(
+                fast(&img, &weights, 3).is_none(),
+                "{name}: a shape mismatch takes the composed path"
+            );
+        }
     }
 
     #[test]
