@@ -259,8 +259,23 @@ mod flex {
             PaddingConfig2d::Explicit(t, l, b, r) if t == l && l == b && b == r => *t,
             _ => return None,
         };
-        let plain = conv.groups == 1 && conv.dilation == [1, 1] && conv.bias.is_some() && pad < conv.kernel_size[0];
-        (on_flex(x) && square && plain).then_some((conv.stride[0], pad))
+        let plain = conv.groups == 1 && conv.dilation == [1, 1] && conv.bias.is_some();
+        let [batch, cin, h, w] = x.dims();
+        let [cout, wcin, kernel, _] = conv.weight.dims();
+        let shape = ConvShape {
+            batch,
+            cin,
+            cout,
+            h,
+            w,
+            kernel,
+            stride: conv.stride[0],
+            pad,
+        };
+        // Shapes the kernels do not cover (an input smaller than the kernel, a channel
+        // mismatch) go to Burn, which reports them in its own terms.
+        let fits = shape.is_valid() && wcin == cin;
+        (on_flex(x) && square && plain && fits).then_some((conv.stride[0], pad))
     }
 
     pub(super) fn conv2d(conv: &Conv2d, x: Tensor<4>, stride: usize, pad: usize, relu: bool) -> Tensor<4> {
@@ -409,6 +424,11 @@ mod tests {
         assert!(conv_case(&no_bias, &x).is_none());
         let dilated = burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_dilation([2, 2]).init(&dev);
         assert!(conv_case(&dilated, &x).is_none());
+        let conv = conv3(2, 3, &dev);
+        assert!(conv_case(&conv, &x).is_some());
+        assert!(conv_case(&conv, &pseudo([1, 4, 6, 6], 2, &dev)).is_none(), "channel mismatch");
+        let big = burn::nn::conv::Conv2dConfig::new([2, 3], [9, 9]).init(&dev);
+        assert!(conv_case(&big, &x).is_none(), "kernel larger than the input");
         assert!(max_rel(no_bias.forward_fast(x.clone()), no_bias.forward(x)) == 0.0);
     }
 
