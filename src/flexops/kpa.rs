@@ -58,30 +58,45 @@ fn shifted_fma(acc: &mut [f32], a: &[f32], src: &[f32], d: isize) {
     }
 }
 
+/// The skeleton of the passes that build each output row from taps: for every (image,
+/// channel) plane (in parallel), output row `y` and tap `(dy, dx)`, calls
+/// `f(out_row, plane, tap, y, dy, dx)`, where `plane` is that plane of `planes` and `tap` the
+/// image's `h x w` weight plane for the tap.
+fn gather_rows(
+    planes: &[f32],
+    weights: &[f32],
+    s: &KpaShape,
+    f: impl Fn(&mut [f32], &[f32], &[f32], usize, usize, usize) + Sync,
+) -> Vec<f32> {
+    let (hw, kk) = (s.h * s.w, s.k * s.k);
+    let mut out = vec![0.0f32; s.image_len()];
+    out.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_out)| {
+        let plane = &planes[bc * hw..(bc + 1) * hw];
+        let wb = &weights[(bc / s.channels) * kk * hw..][..kk * hw];
+        for y in 0..s.h {
+            let acc = &mut plane_out[y * s.w..(y + 1) * s.w];
+            for dy in 0..s.k {
+                for dx in 0..s.k {
+                    let t = dy * s.k + dx;
+                    f(acc, plane, &wb[t * hw..(t + 1) * hw], y, dy, dx);
+                }
+            }
+        }
+    });
+    out
+}
+
 pub fn forward(img: &[f32], weights: &[f32], s: &KpaShape) -> Vec<f32> {
     assert_eq!(
         (img.len(), weights.len()),
         (s.image_len(), s.weights_len()),
         "kernel buffers do not match {s:?}"
     );
-    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k / 2);
-    let mut out = vec![0.0f32; s.image_len()];
-    out.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_out)| {
-        let b = bc / s.channels;
-        let plane = &img[bc * hw..(bc + 1) * hw];
-        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
-        for y in 0..s.h {
-            let acc = &mut plane_out[y * s.w..(y + 1) * s.w];
-            for dy in 0..s.k {
-                let src = &plane[src_row(y, dy, r, s.h) * s.w..][..s.w];
-                for dx in 0..s.k {
-                    let wrow = &wb[(dy * s.k + dx) * hw + y * s.w..][..s.w];
-                    shifted_fma(acc, wrow, src, dx as isize - r as isize);
-                }
-            }
-        }
-    });
-    out
+    let r = s.k / 2;
+    gather_rows(img, weights, s, |acc, plane, tap, y, dy, dx| {
+        let src = &plane[src_row(y, dy, r, s.h) * s.w..][..s.w];
+        shifted_fma(acc, &tap[y * s.w..][..s.w], src, dx as isize - r as isize);
+    })
 }
 
 /// The gradient of the weights: `dw[b,t,y,x] = sum_c g[b,c,y,x] * img[b,c,shifted]`.
@@ -185,28 +200,14 @@ pub fn splat_forward(img: &[f32], weights: &[f32], s: &KpaShape) -> Vec<f32> {
         (s.image_len(), s.weights_len()),
         "splat buffers do not match {s:?}"
     );
-    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k as isize / 2);
-    let mut out = vec![0.0f32; s.image_len()];
-    out.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_out)| {
-        let b = bc / s.channels;
-        let plane = &img[bc * hw..(bc + 1) * hw];
-        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
-        for y in 0..s.h {
-            let acc = &mut plane_out[y * s.w..(y + 1) * s.w];
-            for dy in 0..s.k {
-                let sy = y as isize + r - dy as isize;
-                if sy < 0 || sy >= s.h as isize {
-                    continue;
-                }
-                let src = &plane[sy as usize * s.w..][..s.w];
-                for dx in 0..s.k {
-                    let wrow = &wb[(dy * s.k + dx) * hw + sy as usize * s.w..][..s.w];
-                    shifted_product_add(acc, wrow, src, r - dx as isize);
-                }
-            }
+    let r = s.k as isize / 2;
+    gather_rows(img, weights, s, |acc, plane, tap, y, dy, dx| {
+        let sy = y as isize + r - dy as isize;
+        if (0..s.h as isize).contains(&sy) {
+            let sy = sy as usize;
+            shifted_product_add(acc, &tap[sy * s.w..][..s.w], &plane[sy * s.w..][..s.w], r - dx as isize);
         }
-    });
-    out
+    })
 }
 
 /// The image gradient of [`splat_forward`]: `d img[c,q] = sum_t w[t,q] * g[c, q + d(t)]`.
@@ -216,28 +217,13 @@ pub fn splat_backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32
         (s.weights_len(), s.image_len()),
         "splat buffers do not match {s:?}"
     );
-    let (hw, kk, r) = (s.h * s.w, s.k * s.k, s.k as isize / 2);
-    let mut dimg = vec![0.0f32; s.image_len()];
-    dimg.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_d)| {
-        let b = bc / s.channels;
-        let gp = &g[bc * hw..(bc + 1) * hw];
-        let wb = &weights[b * kk * hw..(b + 1) * kk * hw];
-        for q in 0..s.h {
-            let acc = &mut plane_d[q * s.w..(q + 1) * s.w];
-            for dy in 0..s.k {
-                let y = q as isize + dy as isize - r;
-                if y < 0 || y >= s.h as isize {
-                    continue;
-                }
-                let grow = &gp[y as usize * s.w..][..s.w];
-                for dx in 0..s.k {
-                    let wrow = &wb[(dy * s.k + dx) * hw + q * s.w..][..s.w];
-                    product_shifted_add(acc, wrow, grow, dx as isize - r);
-                }
-            }
+    let r = s.k as isize / 2;
+    gather_rows(g, weights, s, |acc, gp, tap, q, dy, dx| {
+        let y = q as isize + dy as isize - r;
+        if (0..s.h as isize).contains(&y) {
+            product_shifted_add(acc, &tap[q * s.w..][..s.w], &gp[y as usize * s.w..][..s.w], dx as isize - r);
         }
-    });
-    dimg
+    })
 }
 
 /// The weight gradient of [`splat_forward`]: `dw[t,q] = sum_c img[c,q] * g[c, q + d(t)]`.
