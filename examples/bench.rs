@@ -54,6 +54,19 @@ fn more(timed: &[f64], min: usize, cap: usize) -> bool {
     timed.len() < min || (timed.len() < cap && timed.iter().sum::<f64>() < 3.0)
 }
 
+/// Minor page faults of this process so far (`/proc/self/stat`, field 10; 0 where unavailable).
+/// Fresh pages cost a kernel zero-fill each, so faults per step show whether memory is reused.
+fn minor_faults() -> u64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            // Fields after the parenthesised command name, which may itself contain spaces.
+            let rest = s.rsplit_once(')')?.1.to_string();
+            rest.split_whitespace().nth(7).and_then(|v| v.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
     v[v.len() / 2]
@@ -197,20 +210,36 @@ fn main() -> anyhow::Result<()> {
     let inputs = to_inputs(&refs, cfg.model.user_decomposition, model.is_sample_based(), &ad)?;
     let target: Tensor<4> = Tensor::ones([cfg.train.batch_size, 3, p, p], &ad);
     let mut times = Vec::new();
+    let mut phases = [Vec::new(), Vec::new(), Vec::new()];
+    let mut faults = 0;
     for it in 0.. {
         if !more(&times, 5, 40) {
             break;
         }
+        let f0 = minor_faults();
         let t = Instant::now();
         let out = model.forward(&inputs);
         let loss = decompdn::model::smape_loss(out.image, target.clone());
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let t_fwd = t.elapsed().as_secs_f64();
+        let raw = loss.backward();
+        let t_bwd = t.elapsed().as_secs_f64();
+        let grads = GradientsParams::from_grads(raw, &model);
         model = optim.step(1e-4, model, grads);
         let _: f32 = model.parts().len() as f32; // keep the step from being optimised away
         if it >= 2 {
-            times.push(t.elapsed().as_secs_f64());
+            let total = t.elapsed().as_secs_f64();
+            times.push(total);
+            for (v, x) in phases.iter_mut().zip([t_fwd, t_bwd - t_fwd, total - t_bwd]) {
+                v.push(x);
+            }
+            faults += minor_faults() - f0;
         }
     }
+    let faults_per_step = faults / times.len() as u64;
+    let [fwd, bwd, opt] = phases.map(median);
+    eprintln!(
+        "train step phases (medians): forward+loss {fwd:.4} s, backward {bwd:.4} s, gradients+Adam {opt:.4} s; {faults_per_step} page faults per step"
+    );
     let step = median(times);
     let model = model.valid();
     let big = synthetic(infer, infer, spp, 99);

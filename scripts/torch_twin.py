@@ -185,10 +185,17 @@ def main():
     opt = torch.optim.Adam(params, lr=1e-4, eps=1e-5)
     c = torch.rand(b, 3, p, p); aux = torch.rand(b, 7, p, p); target = torch.ones(b, 3, p, p)
 
+    phases = [[], [], []]
+
     def step_once():
+        t0 = time.perf_counter()
         d = fwd(c, aux); loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
-        opt.zero_grad(); loss.backward(); opt.step()
+        t1 = time.perf_counter(); opt.zero_grad(); loss.backward()
+        t2 = time.perf_counter(); opt.step()
+        for v, x in zip(phases, [t1 - t0, t2 - t1, time.perf_counter() - t2]): v.append(x)
     step = timed(step_once, 2, a.iters, 40)
+    print("train step phases (medians): forward+loss %.4f s, backward %.4f s, Adam %.4f s"
+          % tuple(median(v[2:]) for v in phases), file=sys.stderr)
     n = a.infer_size; ci = torch.rand(1, 3, n, n); ai = torch.rand(1, 7, n, n)
     with torch.no_grad():
         inf = timed(lambda: fwd(ci, ai).sum().item(), 1, 3, 20) / (n * n / 1e6)

@@ -94,6 +94,35 @@ struct SharedMut(*mut f32);
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
 
+thread_local! {
+    /// Each thread's im2col tile, kept across calls: a fresh one per tile cost a zero-fill (and,
+    /// when new, page faults) of a few hundred KiB every time (`memset`, ~3% of a training step).
+    static SCRATCH: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` on this thread's scratch buffer (a new one if it is already in use further up the
+/// stack, which none of these kernels does, but a borrow error must never be the outcome).
+fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut col) => f(&mut col),
+        Err(_) => f(&mut Vec::new()),
+    })
+}
+
+/// A vector of `len` floats written by `fill` through the pointer it is given. `fill` must write
+/// every element; none is read before. This skips the zero-fill of `vec![0.0; len]`, a full pass
+/// over every output (several MiB per convolution at the paper's widths).
+///
+/// # Safety
+/// `fill` writes all `len` elements (within `[ptr, ptr + len)`) before returning.
+unsafe fn written_vec(len: usize, fill: impl FnOnce(SharedMut)) -> Vec<f32> {
+    let mut v: Vec<f32> = Vec::with_capacity(len);
+    fill(SharedMut(v.as_mut_ptr()));
+    // SAFETY: the caller guarantees that all `len` elements are now initialised.
+    v.set_len(len);
+    v
+}
+
 /// The output columns `[lo, hi)` whose input column `ox * stride + kx - pad` lies inside `[0, w)`.
 fn valid_columns(s: &ConvShape, kx: usize) -> (usize, usize) {
     let ow = s.out_w();
@@ -230,6 +259,9 @@ fn read_tiles_in_place() {
 /// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
 /// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
 /// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
+/// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
+/// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
+/// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
 fn patches(x: &[f32], s: &ConvShape, (b, oy0, rows): (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
     let hw = s.h * s.w;
     let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
@@ -237,8 +269,12 @@ fn patches(x: &[f32], s: &ConvShape, (b, oy0, rows): (usize, usize, usize), col:
         (xb[oy0 * s.w..].as_ptr(), hw)
     } else {
         let n = rows * s.out_w();
-        col.resize(s.patch_len() * n, 0.0);
-        im2col(xb, s, oy0, rows, col);
+        let len = s.patch_len() * n;
+        if col.len() < len {
+            col.resize(len, 0.0);
+        }
+        // im2col writes every element of the tile.
+        im2col(xb, s, oy0, rows, &mut col[..len]);
         (col.as_ptr(), n)
     }
 }
@@ -292,17 +328,13 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
         "conv buffers do not match {s:?}"
     );
     let (ohw, kl) = (s.out_h() * s.out_w(), s.patch_len());
-    let mut out = vec![0.0f32; s.output_len()];
-    let dst = SharedMut(out.as_mut_ptr());
-    s.tiles()
-        .into_par_iter()
-        .for_each_init(Vec::new, |col: &mut Vec<f32>, (b, oy0, rows)| {
+    let tile_pass = |dst: SharedMut, (b, oy0, rows): (usize, usize, usize)| {
+        with_scratch(|col| {
             let n = rows * s.out_w();
             let (lhs, patch_stride) = patches(x, s, (b, oy0, rows), col);
-            let lhs_strides = (1, patch_stride);
-            let dst = dst;
             // SAFETY: tile (b, oy0, rows) writes only rows [oy0, oy0+rows) of every output channel
-            // of image b; tiles are disjoint, and every pointer stays inside its buffer.
+            // of image b (the bias, or the gemm without reading dst); tiles are disjoint, and
+            // every pointer stays inside its buffer.
             unsafe {
                 let out_tile = dst.0.add(b * s.cout * ohw + oy0 * s.out_w());
                 if let Some(bias) = bias {
@@ -318,7 +350,7 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
                     (1, ohw),
                     bias.is_some(),
                     lhs,
-                    lhs_strides,
+                    (1, patch_stride),
                     weight.as_ptr(),
                     (1, kl),
                 );
@@ -330,8 +362,15 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
                     }
                 }
             }
-        });
-    out
+        })
+    };
+    // SAFETY: the tiles cover every output row of every image once (`tiles`), and each tile
+    // writes all of its rows of every output channel.
+    unsafe {
+        written_vec(s.output_len(), |dst| {
+            s.tiles().into_par_iter().for_each(|tile| tile_pass(dst, tile))
+        })
+    }
 }
 
 /// The gradient of the input: `dy` is `batch x cout x out_h x out_w`; returns `batch x cin x h x w`.
@@ -375,8 +414,10 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     let mut dx = vec![0.0f32; s.input_len()];
     let tile_pass = |dx_b: &mut [f32], col: &mut Vec<f32>, (b, oy0, rows): (usize, usize, usize)| {
         let n = rows * s.out_w();
-        col.resize(kl * n, 0.0);
-        // SAFETY: col is kl x n; dy and weight are read inside their lengths.
+        if col.len() < kl * n {
+            col.resize(kl * n, 0.0);
+        }
+        // SAFETY: col holds kl x n; the gemm overwrites it; dy and weight are read inside their lengths.
         unsafe {
             let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());
             gemm(
@@ -396,24 +437,33 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     };
     if s.stride >= s.kernel {
         let dst = SharedMut(dx.as_mut_ptr());
-        s.tiles().into_par_iter().for_each_init(Vec::new, |col, tile| {
+        s.tiles().into_par_iter().for_each(|tile| {
             let dst = dst;
             // SAFETY: with stride >= kernel, tile rows [oy0, oy0+rows) read and write only input
             // rows [oy0*stride - pad, (oy0+rows)*stride - pad) of image b: disjoint across tiles.
             let dx_b = unsafe { std::slice::from_raw_parts_mut(dst.0.add(tile.0 * chw), chw) };
-            tile_pass(dx_b, col, tile);
+            with_scratch(|col| tile_pass(dx_b, col, tile));
         });
     } else {
         let tiles = s.tiles();
         dx.par_chunks_mut(chw).enumerate().for_each(|(b, dx_b)| {
-            let mut col = Vec::new();
-            for &tile in tiles.iter().filter(|t| t.0 == b) {
-                tile_pass(dx_b, &mut col, tile);
-            }
+            with_scratch(|col| {
+                for &tile in tiles.iter().filter(|t| t.0 == b) {
+                    tile_pass(dx_b, col, tile);
+                }
+            })
         });
     }
     dx
 }
+
+/// Output channels up to which the weight gradient is computed as `dw = dy * patches^T`
+/// (`cout` rows: one AVX-512 microkernel panel of gemm-common is 64 rows), above which as
+/// `dw^T = patches * dy^T`. The first reads the big operand (the patch tile) in place and packs
+/// only the small dy tile; with more rows it streams the patches once per panel, and the
+/// second, which packs them once, wins. `examples/conv_passes` here: 64 -> 64 channels at 128 px
+/// 5.4-6.8 ms against 8.6-10.2 ms; 256 -> 256 at 32 px 10.6-12.6 ms against 8.1-9.9 ms.
+const DW_BY_OUTPUT_ROWS: usize = 64;
 
 /// The gradient of the weight: returns `cout x cin x k x k`.
 pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
@@ -423,31 +473,74 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         (s.input_len(), s.output_len()),
         "conv buffers do not match {s:?}"
     );
-    let (ohw, kl) = (s.out_h() * s.out_w(), s.patch_len());
-    s.tiles()
+    let (ohw, kl, cout) = (s.out_h() * s.out_w(), s.patch_len(), s.cout);
+    let by_output_rows = cout <= DW_BY_OUTPUT_ROWS;
+    // Either way the accumulator has unit row stride for the gemm (its microkernel writes other
+    // layouts element by element): `j * cout + co` (patch row j, output channel co) for the
+    // first, transposed at the end; `co * kl + j`, the weight's own layout, for the second.
+    let acc = s
+        .tiles()
         .into_par_iter()
         .fold(
-            || (vec![0.0f32; s.weight_len()], Vec::new()),
-            |(mut dw, mut col), (b, oy0, rows)| {
-                let n = rows * s.out_w();
-                let (lhs, patch_stride) = patches(x, s, (b, oy0, rows), &mut col);
-                let lhs_strides = (patch_stride, 1);
-                // SAFETY: dw^T (kl x cout) += patches (kl x n) * dy_tile^T (n x cout), in bounds.
-                unsafe {
-                    let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());
-                    gemm(kl, s.cout, n, dw.as_mut_ptr(), (1, kl), true, lhs, lhs_strides, dy_tile, (1, ohw));
-                }
-                (dw, col)
+            || vec![0.0f32; s.weight_len()],
+            |mut acc, (b, oy0, rows)| {
+                with_scratch(|col| {
+                    let n = rows * s.out_w();
+                    let (patches, patch_stride) = patches(x, s, (b, oy0, rows), col);
+                    // SAFETY: acc (cout x kl, column-major) += dy_tile (cout x n) * patches^T
+                    // (n x kl), or acc (kl x cout, column-major) += patches * dy_tile^T; all
+                    // pointers stay in their buffers.
+                    unsafe {
+                        let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * s.out_w());
+                        if by_output_rows {
+                            gemm(
+                                cout,
+                                kl,
+                                n,
+                                acc.as_mut_ptr(),
+                                (1, cout),
+                                true,
+                                dy_tile,
+                                (ohw, 1),
+                                patches,
+                                (1, patch_stride),
+                            );
+                        } else {
+                            gemm(
+                                kl,
+                                cout,
+                                n,
+                                acc.as_mut_ptr(),
+                                (1, kl),
+                                true,
+                                patches,
+                                (patch_stride, 1),
+                                dy_tile,
+                                (1, ohw),
+                            );
+                        }
+                    }
+                });
+                acc
             },
         )
-        .map(|(dw, _)| dw)
         .reduce(
             || vec![0.0f32; s.weight_len()],
             |mut a, b| {
                 a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
                 a
             },
-        )
+        );
+    if !by_output_rows {
+        return acc;
+    }
+    let mut dw = vec![0.0f32; s.weight_len()];
+    for (j, row) in acc.chunks_exact(cout).enumerate() {
+        for (co, &v) in row.iter().enumerate() {
+            dw[co * kl + j] = v;
+        }
+    }
+    dw
 }
 
 /// The gradient through a ReLU from its output: `dy` where `y > 0`, else 0.
@@ -548,7 +641,8 @@ mod tests {
     }
 
     /// The model's three kinds (3x3 pad 1, 1x1, 2x2 stride 2) and odd ones: odd sizes, stride 2
-    /// with overlapping windows, 5x5 pad 2, a kernel as large as the padded input, big tiles.
+    /// with overlapping windows, 5x5 pad 2, a kernel as large as the padded input, big tiles,
+    /// over 64 output channels.
     #[test]
     fn matches_naive_loops_forward_and_backward() {
         let shape = |batch, cin, cout, h, w, kernel, stride, pad| ConvShape {
@@ -573,6 +667,10 @@ mod tests {
             shape(1, 5, 7, 40, 37, 3, 1, 1),
             shape(2, 2, 3, 7, 1, 5, 1, 2),
             shape(1, 3, 2, 2, 3, 5, 1, 2),
+            // More output channels than DW_BY_OUTPUT_ROWS: the other weight-gradient orientation.
+            shape(1, 3, 70, 40, 16, 3, 1, 1),
+            shape(5, 4, 65, 4, 4, 2, 2, 0),
+            shape(1, 5, 66, 3, 4, 1, 1, 0),
         ];
         for (i, s) in cases.iter().enumerate() {
             assert!(s.is_valid(), "{s:?}");
@@ -590,6 +688,10 @@ mod tests {
             let (dx, dw, db) = naive_backward(&x, &wt, &g, s);
             assert_close("dx", &backward_input(&g, &wt, s), &dx, s);
             assert_close("dw", &backward_weight(&x, &g, s), &dw, s);
+            // On one thread every tile adds into the same accumulator (on several, rayon may
+            // give each tile its own).
+            let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+            assert_close("dw, one thread", &one.install(|| backward_weight(&x, &g, s)), &dw, s);
             assert_close("db", &backward_bias(&g, s), &db, s);
         }
     }

@@ -1,0 +1,88 @@
+//! The three passes of the project's convolution (`decompdn::flexops::conv`: forward, input
+//! gradient, weight gradient) timed one by one at the shapes of a paper-width KPAL-C training
+//! step (batch 1, 128 px). `scripts/torch_twin.py conv-passes` times PyTorch's at the same shapes.
+//!
+//! `cargo run --release --example conv_passes`
+use decompdn::flexops::conv::{self, ConvShape};
+use std::time::Instant;
+
+/// Median seconds of `f`: one warm-up run, then at least 5 timed runs and more until 1 s is timed.
+fn time(mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t = Vec::new();
+    while t.len() < 5 || (t.len() < 200 && t.iter().sum::<f64>() < 1.0) {
+        let s = Instant::now();
+        f();
+        t.push(s.elapsed().as_secs_f64());
+    }
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    t[t.len() / 2]
+}
+
+/// (batch, cin, cout, px, kernel, stride) of every convolution kind in a paper-width KPAL-C step.
+pub const SHAPES: [(usize, usize, usize, usize, usize, usize); 10] = [
+    (1, 10, 64, 128, 3, 1),
+    (1, 64, 64, 128, 3, 1),
+    (1, 67, 64, 128, 3, 1),
+    (1, 64, 128, 128, 2, 2),
+    (1, 128, 128, 64, 3, 1),
+    (1, 128, 256, 64, 2, 2),
+    (1, 256, 256, 32, 3, 1),
+    (1, 384, 128, 64, 3, 1),
+    (1, 192, 64, 128, 3, 1),
+    (1, 64, 25, 128, 1, 1),
+];
+
+fn main() {
+    decompdn::keep_freed_memory();
+    println!(
+        "{:<28} {:>9} {:>9} {:>9}",
+        "B x Cin -> Cout x px, k/s", "forward", "d input", "d weight"
+    );
+    let mut total = [0.0; 3];
+    for (batch, cin, cout, px, kernel, stride) in SHAPES {
+        let pad = if stride == 1 { kernel / 2 } else { 0 };
+        let s = ConvShape {
+            batch,
+            cin,
+            cout,
+            h: px,
+            w: px,
+            kernel,
+            stride,
+            pad,
+        };
+        let x: Vec<f32> = (0..s.input_len()).map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5).collect();
+        let wt: Vec<f32> = (0..s.weight_len()).map(|i| ((i * 104729) % 1000) as f32 / 1000.0 - 0.5).collect();
+        let bias = vec![0.1f32; cout];
+        let dy: Vec<f32> = (0..s.output_len()).map(|i| ((i * 31) % 1000) as f32 / 1000.0 - 0.5).collect();
+        let t = [
+            time(|| {
+                std::hint::black_box(conv::forward(&x, &wt, Some(&bias), true, &s));
+            }),
+            time(|| {
+                std::hint::black_box(conv::backward_input(&dy, &wt, &s));
+            }),
+            time(|| {
+                std::hint::black_box(conv::backward_weight(&x, &dy, &s));
+            }),
+        ];
+        for (a, b) in total.iter_mut().zip(t) {
+            *a += b;
+        }
+        println!(
+            "{:<28} {:>8.2}ms {:>8.2}ms {:>8.2}ms",
+            format!("{batch} x {cin} -> {cout} x {px}, {kernel}/{stride}"),
+            t[0] * 1e3,
+            t[1] * 1e3,
+            t[2] * 1e3
+        );
+    }
+    println!(
+        "{:<28} {:>8.2}ms {:>8.2}ms {:>8.2}ms",
+        "sum",
+        total[0] * 1e3,
+        total[1] * 1e3,
+        total[2] * 1e3
+    );
+}
