@@ -244,17 +244,21 @@ fn main() -> anyhow::Result<()> {
     let model = model.valid();
     let big = synthetic(infer, infer, spp, 99);
     let mut itimes = Vec::new();
+    let mut ifaults = 0;
     for it in 0.. {
         if !more(&itimes, 3, 20) {
             break;
         }
+        let f0 = minor_faults();
         let t = Instant::now();
         let d = decompdn::infer::denoise_frame(&model, &big, cfg.model.user_decomposition, &dev, None)?;
         std::hint::black_box(d.image[0]);
         if it >= 1 {
             itimes.push(t.elapsed().as_secs_f64());
+            ifaults += minor_faults() - f0;
         }
     }
+    eprintln!("inference: {} page faults per frame", ifaults / itimes.len() as u64);
     let inf = median(itimes);
     let mp = (infer * infer) as f64 / 1e6;
     let s_count = spp.unwrap_or(1);

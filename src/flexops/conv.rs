@@ -210,11 +210,22 @@ fn im2col_same(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32
                 }
                 let (lo, hi) = valid_columns(s, kx);
                 for r in r_lo..r_hi {
-                    dst[r * w..r * w + lo].fill(0.0);
-                    dst[r * w + hi..(r + 1) * w].fill(0.0);
+                    zero_few(&mut dst[r * w..r * w + lo]);
+                    zero_few(&mut dst[r * w + hi..(r + 1) * w]);
                 }
             }
         }
+    }
+}
+
+/// Zeroes a few floats (a row's padding columns, at most `pad` of them) with plain stores: the
+/// compiler turns a `fill` into a `memset` call, which costs more than the one or two stores
+/// (`memset` from `im2col_same` was 1.7% of an Ours-C2 inference in `perf`).
+#[inline(always)]
+fn zero_few(dst: &mut [f32]) {
+    for v in dst {
+        // SAFETY: `v` is a valid, exclusive reference; volatile only keeps this a store.
+        unsafe { std::ptr::write_volatile(v, 0.0) }
     }
 }
 

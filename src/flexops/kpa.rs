@@ -254,6 +254,27 @@ pub fn splat_backward_weights(img: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> 
     dw
 }
 
+/// `exp(x)` for `x <= 0` (softmax arguments after the max is subtracted), branch-free so that the
+/// compiler vectorises the loops that call it: libm's `expf` is a call per element, and it took
+/// 4% of an Ours-C2 inference in `perf`. Cephes' single-precision scheme: `x = n ln2 + r` with
+/// `|r| <= ln2 / 2` (n rounded by the 1.5 * 2^23 trick, ln2 split in two parts), a degree-6
+/// polynomial for `exp(r)`, and `2^n` put into the exponent bits. Within 2 ulp of `exp` (unit test);
+/// arguments below -87.3 give `exp(-87.3)` (about 1e-38) instead of a denormal or 0, which
+/// changes no softmax: its largest tap is always `exp(0) = 1`.
+#[inline(always)]
+pub(crate) fn exp_nonpositive(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23
+    let x = x.clamp(-87.3, 0.0);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 0.166_666_65) * r + 0.5;
+    let e = p * r * r + r + 1.0;
+    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
 /// Pixels per softmax task: a few rows of the planes, so each task's taps stay in L1/L2.
 const SOFTMAX_CHUNK: usize = 1024;
 
@@ -281,7 +302,7 @@ pub fn softmax_taps(x: &[f32], batch: usize, taps: usize, hw: usize) -> Vec<f32>
         let out = |t: usize| unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
         for t in 0..taps {
             for (((o, &v), &m), s) in out(t).iter_mut().zip(&x[at(t)..at(t) + n]).zip(&max).zip(sum.iter_mut()) {
-                *o = (v - m).exp();
+                *o = exp_nonpositive(v - m);
                 *s += *o;
             }
         }
@@ -419,6 +440,19 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn exp_nonpositive_is_within_2_ulp() {
+        for i in 0..=200_000 {
+            let x = -87.0 * i as f32 / 200_000.0;
+            let want = (x as f64).exp();
+            let got = exp_nonpositive(x) as f64;
+            let ulp = (want as f32).next_up() as f64 - want as f32 as f64;
+            assert!((got - want).abs() <= 2.0 * ulp, "exp({x}) = {got}, want {want}");
+        }
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert!(exp_nonpositive(-1000.0) < 1e-37 && exp_nonpositive(-1000.0) >= 0.0);
     }
 
     #[test]
