@@ -554,23 +554,61 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     dw
 }
 
-/// The gradient through a ReLU from its output: `dy` where `y > 0`, else 0.
-pub fn relu_backward(dy: &[f32], y: &[f32]) -> Vec<f32> {
-    assert_eq!(dy.len(), y.len(), "relu buffers do not match");
-    dy.par_iter().zip(y).map(|(&g, &v)| if v > 0.0 { g } else { 0.0 }).collect()
+/// The sum of `v` in 16 f32 lanes (which the compiler vectorises), the lanes added in f64.
+/// A plain f64 running sum is one dependent add per element: the bias gradient of one
+/// 64-channel 128 px convolution took 0.5 ms that way, as long as its ReLU mask.
+fn lane_sum(v: &[f32]) -> f64 {
+    let mut lanes = [0.0f32; 16];
+    let chunks = v.chunks_exact(16);
+    let rest: f64 = chunks.remainder().iter().map(|&x| x as f64).sum();
+    for c in chunks {
+        for (l, &x) in lanes.iter_mut().zip(c) {
+            *l += x;
+        }
+    }
+    lanes.iter().map(|&l| l as f64).sum::<f64>() + rest
+}
+
+/// The gradient of the bias from per-plane (image, output channel) sums.
+fn bias_from_planes(sums: &[f64], s: &ConvShape) -> Vec<f32> {
+    (0..s.cout)
+        .map(|co| (0..s.batch).map(|b| sums[b * s.cout + co]).sum::<f64>() as f32)
+        .collect()
 }
 
 /// The gradient of the bias: the sum of `dy` over images and pixels, per output channel.
 pub fn backward_bias(dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let ohw = s.out_h() * s.out_w();
-    (0..s.cout)
-        .into_par_iter()
-        .map(|co| {
-            (0..s.batch)
-                .map(|b| dy[(b * s.cout + co) * ohw..][..ohw].iter().map(|&v| v as f64).sum::<f64>())
-                .sum::<f64>() as f32
+    assert_eq!(dy.len(), s.output_len(), "bias gradient buffer does not match {s:?}");
+    let sums: Vec<f64> = dy.par_chunks(ohw).map(lane_sum).collect();
+    bias_from_planes(&sums, s)
+}
+
+/// Through a ReLU, from its output `y`: `dy` where `y > 0`, else 0, and with it the bias
+/// gradient of the convolution before the ReLU, in one pass over `dy`.
+pub fn relu_backward_with_bias(dy: &[f32], y: &[f32], s: &ConvShape) -> (Vec<f32>, Vec<f32>) {
+    let ohw = s.out_h() * s.out_w();
+    assert_eq!(
+        (dy.len(), y.len()),
+        (s.output_len(), s.output_len()),
+        "relu buffers do not match {s:?}"
+    );
+    let mut sums = vec![0.0f64; s.batch * s.cout];
+    // SAFETY: plane p writes only elements [p * ohw, (p + 1) * ohw), and the planes cover all.
+    let masked = unsafe {
+        written_vec(dy.len(), |dst| {
+            sums.par_iter_mut().enumerate().for_each(|(p, sum)| {
+                let dst = dst;
+                let out = std::slice::from_raw_parts_mut(dst.0.add(p * ohw), ohw);
+                let (g, y) = (&dy[p * ohw..][..ohw], &y[p * ohw..][..ohw]);
+                for ((o, &g), &v) in out.iter_mut().zip(g).zip(y) {
+                    *o = if v > 0.0 { g } else { 0.0 };
+                }
+                *sum = lane_sum(out);
+            })
         })
-        .collect()
+    };
+    (masked, bias_from_planes(&sums, s))
 }
 
 #[cfg(test)]
@@ -704,6 +742,13 @@ mod tests {
             let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
             assert_close("dw, one thread", &one.install(|| backward_weight(&x, &g, s)), &dw, s);
             assert_close("db", &backward_bias(&g, s), &db, s);
+            // Through a ReLU: the mask of its output, and the bias gradient of the masked dy.
+            let relu_y: Vec<f32> = y.iter().map(|v| v.max(0.0)).collect();
+            let (masked, db_relu) = relu_backward_with_bias(&g, &relu_y, s);
+            let want: Vec<f32> = g.iter().zip(&relu_y).map(|(&g, &v)| if v > 0.0 { g } else { 0.0 }).collect();
+            assert_eq!(masked, want, "relu mask for {s:?}");
+            let (_, _, db_want) = naive_backward(&x, &wt, &want, s);
+            assert_close("db through the relu", &db_relu, &db_want, s);
         }
     }
 

@@ -12,6 +12,7 @@
 
 pub mod conv;
 pub mod kpa;
+pub mod resample;
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
@@ -20,6 +21,7 @@ use burn::prelude::*;
 mod flex {
     use super::conv::{self, ConvShape};
     use super::kpa::{self, KpaShape};
+    use super::resample::{self, UpCatShape};
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
     use burn::backend::autodiff::grads::Gradients;
@@ -52,6 +54,9 @@ mod flex {
 
         /// Softmax over dim 1 of an NCHW tensor.
         fn fast_softmax_dim1(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+        /// `cat([up2(coarse), skip], 1)` with nearest 2x up-sampling (`resample::up2_cat`).
+        fn fast_up2_cat(coarse: FloatTensor<Self>, skip: FloatTensor<Self>) -> FloatTensor<Self>;
     }
 
     /// A contiguous f32 tensor (a copy only when the layout is strided).
@@ -111,6 +116,25 @@ mod flex {
         from_vec(kpa::softmax_taps(values(&x), b, t, h * w), [b, t, h, w])
     }
 
+    fn up_cat_shape(coarse: &FlexTensor, skip: &FlexTensor) -> UpCatShape {
+        let [batch, cc, h, w] = coarse.shape().dims::<4>();
+        let [_, cs, _, _] = skip.shape().dims::<4>();
+        UpCatShape {
+            batch,
+            coarse: cc,
+            skip: cs,
+            h,
+            w,
+        }
+    }
+
+    fn up_cat_forward(coarse: FlexTensor, skip: FlexTensor) -> FlexTensor {
+        let (coarse, skip) = (contiguous(coarse), contiguous(skip));
+        let s = up_cat_shape(&coarse, &skip);
+        let y = resample::up2_cat(values(&coarse), values(&skip), &s);
+        from_vec(y, [s.batch, s.coarse + s.skip, 2 * s.h, 2 * s.w])
+    }
+
     impl FlexOps for Flex {
         fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, relu: bool) -> FlexTensor {
             conv_forward(x, weight, bias, stride, pad, relu)
@@ -120,6 +144,30 @@ mod flex {
         }
         fn fast_softmax_dim1(x: FlexTensor) -> FlexTensor {
             softmax_forward(x)
+        }
+        fn fast_up2_cat(coarse: FlexTensor, skip: FlexTensor) -> FlexTensor {
+            up_cat_forward(coarse, skip)
+        }
+    }
+
+    #[derive(Debug)]
+    struct UpCatBackward;
+
+    impl Backward<Flex, 2> for UpCatBackward {
+        /// Only the shape: the gradient does not depend on the values.
+        type State = UpCatShape;
+
+        fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let [node_coarse, node_skip] = ops.parents;
+            let g = contiguous(grads.consume::<Flex>(&ops.node));
+            let s = ops.state;
+            let (dc, ds) = resample::up2_cat_backward(values(&g), &s);
+            if let Some(node) = node_coarse {
+                grads.register::<Flex>(node.id, from_vec(dc, [s.batch, s.coarse, s.h, s.w]));
+            }
+            if let Some(node) = node_skip {
+                grads.register::<Flex>(node.id, from_vec(ds, [s.batch, s.skip, 2 * s.h, 2 * s.w]));
+            }
         }
     }
 
@@ -154,10 +202,13 @@ mod flex {
             let [node_x, node_weight, node_bias] = ops.parents;
             let mut dy = contiguous(grads.consume::<Flex>(&ops.node));
             let (x, weight, stride, pad, relu_out) = ops.state;
-            if let Some(y) = relu_out {
-                dy = from_vec(conv::relu_backward(values(&dy), values(&y)), y.shape().dims::<4>());
-            }
             let s = conv_shape(&x, &weight, stride, pad);
+            let mut db = None;
+            if let Some(y) = relu_out {
+                let (masked, bias) = conv::relu_backward_with_bias(values(&dy), values(&y), &s);
+                dy = from_vec(masked, y.shape().dims::<4>());
+                db = Some(bias);
+            }
             if let Some(node) = node_x {
                 let dx = conv::backward_input(values(&dy), values(&weight), &s);
                 grads.register::<Flex>(node.id, from_vec(dx, [s.batch, s.cin, s.h, s.w]));
@@ -167,7 +218,8 @@ mod flex {
                 grads.register::<Flex>(node.id, from_vec(dw, [s.cout, s.cin, s.kernel, s.kernel]));
             }
             if let Some(node) = node_bias {
-                grads.register::<Flex>(node.id, from_vec(conv::backward_bias(values(&dy), &s), [s.cout]));
+                let db = db.unwrap_or_else(|| conv::backward_bias(values(&dy), &s));
+                grads.register::<Flex>(node.id, from_vec(db, [s.cout]));
             }
         }
     }
@@ -237,6 +289,18 @@ mod flex {
             }
         }
 
+        fn fast_up2_cat(coarse: FloatTensor<Self>, skip: FloatTensor<Self>) -> FloatTensor<Self> {
+            let nodes = [coarse.node(), skip.node()];
+            let (coarse, skip) = (coarse.into_primitive(), skip.into_primitive());
+            match UpCatBackward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => {
+                    let s = up_cat_shape(&coarse, &skip);
+                    prep.finish(s, up_cat_forward(coarse, skip))
+                }
+                OpsKind::UnTracked(prep) => prep.finish(up_cat_forward(coarse, skip)),
+            }
+        }
+
         fn fast_softmax_dim1(x: FloatTensor<Self>) -> FloatTensor<Self> {
             let nodes = [x.node()];
             let y = softmax_forward(x.into_primitive());
@@ -291,6 +355,15 @@ mod flex {
         Tensor::from_dispatch(y)
     }
 
+    pub(super) fn up2_cat(coarse: &Tensor<4>, skip: &Tensor<4>) -> Option<Tensor<4>> {
+        let ([b, _, h, w], [bs, _, hs, ws]) = (coarse.dims(), skip.dims());
+        let fits = b == bs && hs == 2 * h && ws == 2 * w;
+        (fits && on_flex(coarse) && on_flex(skip)).then(|| {
+            let y = <Dispatch as FlexOps>::fast_up2_cat(coarse.clone().into_dispatch(), skip.clone().into_dispatch());
+            Tensor::from_dispatch(y)
+        })
+    }
+
     pub(super) fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
         Tensor::from_dispatch(<Dispatch as FlexOps>::fast_softmax_dim1(x.into_dispatch()))
     }
@@ -313,6 +386,16 @@ pub fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
         return flex::softmax_dim1(x);
     }
     burn::tensor::activation::softmax(x, 1)
+}
+
+/// `cat([up2(coarse), skip], 1)` (the U-Net decoder's skip join, `model::blocks::up2`): one op
+/// on flex when `skip` is `coarse`'s batch at twice its size, else Burn's interpolate and cat.
+pub fn up2_cat(coarse: Tensor<4>, skip: Tensor<4>) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if let Some(y) = flex::up2_cat(&coarse, &skip) {
+        return y;
+    }
+    Tensor::cat(vec![crate::model::blocks::up2(coarse), skip], 1)
 }
 
 /// `Conv2d::forward`, on the project's kernels where they apply.
@@ -464,6 +547,23 @@ mod tests {
                 "{name}: a shape mismatch takes the composed path"
             );
         }
+    }
+
+    /// Output and both gradients equal Burn's interpolate + cat; a size mismatch falls back.
+    #[test]
+    fn up2_cat_matches_burn_with_gradients() {
+        let dev = Device::flex().autodiff();
+        let coarse = pseudo([2, 3, 4, 5], 6, &dev).require_grad();
+        let skip = pseudo([2, 2, 8, 10], 7, &dev).require_grad();
+        let ours = up2_cat(coarse.clone(), skip.clone());
+        let burns = Tensor::cat(vec![crate::model::blocks::up2(coarse.clone()), skip.clone()], 1);
+        assert_eq!(ours.dims(), [2, 5, 8, 10]);
+        assert!(max_rel(ours.clone(), burns.clone()) == 0.0);
+        let g = pseudo([2, 5, 8, 10], 8, &dev);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (burns * g).sum().backward());
+        assert!(max_rel(coarse.grad(&ga).unwrap(), coarse.grad(&gb).unwrap()) < 1e-6);
+        assert!(max_rel(skip.grad(&ga).unwrap(), skip.grad(&gb).unwrap()) == 0.0);
+        assert!(super::flex::up2_cat(&coarse, &pseudo([2, 2, 8, 9], 9, &dev)).is_none());
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! (supplemental 2.1: 64/128/256 channels, 2x2 stride-2 conv down, nearest up, concatenating
 //! skips, ReLU, 3x3 convs).
 
-use crate::flexops::ConvForward;
+use crate::flexops::{up2_cat, ConvForward};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
@@ -117,8 +117,8 @@ impl UNet {
         let e0 = self.enc0.forward(x); // [B, w, H, W]
         let e1 = self.enc1.forward(self.down0.forward_fast_relu(e0.clone())); // [B, 2w, H/2, W/2]
         let quarter = self.bottleneck.forward(self.down1.forward_fast_relu(e1.clone())); // [B, 4w, H/4, W/4]
-        let half = self.dec1.forward(Tensor::cat(vec![up2(quarter.clone()), e1], 1)); // [B, 2w, H/2, W/2]
-        let full = self.dec0.forward(Tensor::cat(vec![up2(half.clone()), e0], 1)); // [B, w, H, W]
+        let half = self.dec1.forward(up2_cat(quarter.clone(), e1)); // [B, 2w, H/2, W/2]
+        let full = self.dec0.forward(up2_cat(half.clone(), e0)); // [B, w, H, W]
         UNetOut { full, half, quarter }
     }
 }
