@@ -2,7 +2,7 @@
 //! gradient, weight gradient) timed one by one at the shapes of a paper-width KPAL-C training
 //! step (batch 1, 128 px). `scripts/torch_twin.py conv-passes` times PyTorch's at the same shapes.
 //!
-//! `cargo run --release --example conv_passes`
+//! `cargo run --release --example conv_passes [N]` (N: only the N-th shape, for a profiler)
 use decompdn::flexops::conv::{self, ConvShape};
 use std::time::Instant;
 
@@ -35,12 +35,17 @@ pub const SHAPES: [(usize, usize, usize, usize, usize, usize); 10] = [
 
 fn main() {
     decompdn::keep_freed_memory();
+    // `conv_passes N`: only shape N of SHAPES (for a profiler).
+    let only: Option<usize> = std::env::args().nth(1).and_then(|v| v.parse().ok());
     println!(
         "{:<28} {:>9} {:>9} {:>9}",
         "B x Cin -> Cout x px, k/s", "forward", "d input", "d weight"
     );
     let mut total = [0.0; 3];
-    for (batch, cin, cout, px, kernel, stride) in SHAPES {
+    for (i, &(batch, cin, cout, px, kernel, stride)) in SHAPES.iter().enumerate() {
+        if only.is_some_and(|n| n != i) {
+            continue;
+        }
         let pad = if stride == 1 { kernel / 2 } else { 0 };
         let s = ConvShape {
             batch,

@@ -66,8 +66,13 @@ impl ConvShape {
 
     /// `(batch, first output row, rows)` for every tile.
     fn tiles(&self) -> Vec<(usize, usize, usize)> {
+        self.tiles_for_rows(self.patch_len())
+    }
+
+    /// [`tiles`](Self::tiles) for patch matrices of `rows` rows (a chunk of the input channels).
+    fn tiles_for_rows(&self, rows: usize) -> Vec<(usize, usize, usize)> {
         let (oh, ow) = (self.out_h(), self.out_w());
-        let pixels = (TILE_FLOATS / self.patch_len()).max(MIN_TILE_PIXELS);
+        let pixels = (TILE_FLOATS / rows).max(MIN_TILE_PIXELS);
         let per_batch = MIN_TILES.div_ceil(self.batch);
         let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
         // Tiles of a whole multiple of 16 pixels where the width allows: gemm-common then reads
@@ -273,19 +278,31 @@ fn read_tiles_in_place() {
 /// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
 /// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
 /// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
-fn patches(x: &[f32], s: &ConvShape, (b, oy0, rows): (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
+fn patches(x: &[f32], s: &ConvShape, tile: (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
+    patches_of(x, s, tile, (0, s.cin), col)
+}
+
+/// [`patches`] of input channels `[c0, c1)` only: rows `c0 * k * k..c1 * k * k` of the matrix.
+fn patches_of(
+    x: &[f32],
+    s: &ConvShape,
+    (b, oy0, rows): (usize, usize, usize),
+    (c0, c1): (usize, usize),
+    col: &mut Vec<f32>,
+) -> (*const f32, usize) {
     let hw = s.h * s.w;
-    let xb = &x[b * s.cin * hw..(b + 1) * s.cin * hw];
+    let xb = &x[(b * s.cin + c0) * hw..(b * s.cin + c1) * hw];
     if s.is_pointwise() {
         (xb[oy0 * s.w..].as_ptr(), hw)
     } else {
+        let sub = ConvShape { cin: c1 - c0, ..*s };
         let n = rows * s.out_w();
-        let len = s.patch_len() * n;
+        let len = sub.patch_len() * n;
         if col.len() < len {
             col.resize(len, 0.0);
         }
         // im2col writes every element of the tile.
-        im2col(xb, s, oy0, rows, &mut col[..len]);
+        im2col(xb, &sub, oy0, rows, &mut col[..len]);
         (col.as_ptr(), n)
     }
 }
@@ -476,7 +493,20 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
 /// 5.4-6.8 ms against 8.6-10.2 ms; 256 -> 256 at 32 px 10.6-12.6 ms against 8.1-9.9 ms.
 const DW_BY_OUTPUT_ROWS: usize = 64;
 
+/// Most patch rows (input channels x taps) whose weight-gradient block one task accumulates:
+/// 64 channels of a 3x3 kernel, so that the block (these rows x `cout`) and the tile's patches
+/// stay in L2 while the task runs over its tiles.
+const DW_CHUNK_ROWS: usize = 576;
+
+/// Fewest weight-gradient tasks: the chunks times groups of tiles, enough for both cores.
+const DW_MIN_TASKS: usize = 4;
+
 /// The gradient of the weight: returns `cout x cin x k x k`.
+///
+/// Each task accumulates one block of rows (a chunk of input channels, `DW_CHUNK_ROWS`) of the
+/// gradient over one group of tiles, so that its accumulator stays in cache. Accumulating the
+/// whole gradient tile by tile instead streamed it from L3 once per tile: 1.8 MB per 128-pixel
+/// tile for the decoder's 384 -> 128 convolution, about as long as the arithmetic.
 pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
     assert_eq!(
@@ -484,71 +514,88 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         (s.input_len(), s.output_len()),
         "conv buffers do not match {s:?}"
     );
-    let (ohw, kl, cout) = (s.out_h() * s.out_w(), s.patch_len(), s.cout);
+    let (ohw, kl, cout, kk) = (s.out_h() * s.out_w(), s.patch_len(), s.cout, s.kernel * s.kernel);
     let by_output_rows = cout <= DW_BY_OUTPUT_ROWS;
-    // Either way the accumulator has unit row stride for the gemm (its microkernel writes other
-    // layouts element by element): `j * cout + co` (patch row j, output channel co) for the
-    // first, transposed at the end; `co * kl + j`, the weight's own layout, for the second.
-    let acc = s
-        .tiles()
-        .into_par_iter()
-        .fold(
-            || vec![0.0f32; s.weight_len()],
-            |mut acc, (b, oy0, rows)| {
+    let step = if s.is_pointwise() {
+        s.cin
+    } else {
+        (DW_CHUNK_ROWS / kk).clamp(1, s.cin)
+    };
+    let chunks: Vec<(usize, usize)> = (0..s.cin).step_by(step).map(|c0| (c0, (c0 + step).min(s.cin))).collect();
+    let tiles = s.tiles_for_rows(step * kk);
+    // acc += the gradient block of channels [c0, c1) from one tile.
+    let add_tile = |acc: &mut [f32], col: &mut Vec<f32>, (c0, c1): (usize, usize), (b, oy0, tile_rows)| {
+        let (n, rows) = (tile_rows * s.out_w(), (c1 - c0) * kk);
+        let (patches, patch_stride) = patches_of(x, s, (b, oy0, tile_rows), (c0, c1), col);
+        // SAFETY: acc (cout x rows, column-major) += dy_tile (cout x n) * patches^T (n x rows),
+        // or acc (rows x cout, column-major) += patches * dy_tile^T; all pointers stay in their
+        // buffers. Either way the accumulator has unit row stride: gemm-common's microkernel
+        // writes other layouts element by element.
+        unsafe {
+            let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * s.out_w());
+            if by_output_rows {
+                let ps = (1, patch_stride);
+                gemm(cout, rows, n, acc.as_mut_ptr(), (1, cout), true, dy_tile, (ohw, 1), patches, ps);
+            } else {
+                let ps = (patch_stride, 1);
+                gemm(rows, cout, n, acc.as_mut_ptr(), (1, rows), true, patches, ps, dy_tile, (1, ohw));
+            }
+        }
+    };
+    let zeros = |c: usize| vec![0.0f32; (chunks[c].1 - chunks[c].0) * kk * cout];
+    let add = |mut a: Vec<f32>, b: Vec<f32>| {
+        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+        a
+    };
+    // One block per chunk. A single chunk (up to 64 channels) folds over the tiles with rayon's
+    // work stealing; several run as (chunk, group of tiles) tasks, each accumulator staying in
+    // cache, summed per chunk afterwards.
+    let blocks: Vec<Vec<f32>> = if chunks.len() == 1 {
+        let block = tiles
+            .par_iter()
+            .fold(
+                || zeros(0),
+                |mut acc, &tile| {
+                    with_scratch(|col| add_tile(&mut acc, col, chunks[0], tile));
+                    acc
+                },
+            )
+            .reduce(|| zeros(0), add);
+        vec![block]
+    } else {
+        let groups = DW_MIN_TASKS.div_ceil(chunks.len()).min(tiles.len());
+        let per_group = tiles.len().div_ceil(groups);
+        let tasks: Vec<(usize, usize)> = (0..chunks.len()).flat_map(|c| (0..groups).map(move |g| (c, g))).collect();
+        let partial: Vec<Vec<f32>> = tasks
+            .par_iter()
+            .map(|&(c, g)| {
+                let mut acc = zeros(c);
                 with_scratch(|col| {
-                    let n = rows * s.out_w();
-                    let (patches, patch_stride) = patches(x, s, (b, oy0, rows), col);
-                    // SAFETY: acc (cout x kl, column-major) += dy_tile (cout x n) * patches^T
-                    // (n x kl), or acc (kl x cout, column-major) += patches * dy_tile^T; all
-                    // pointers stay in their buffers.
-                    unsafe {
-                        let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * s.out_w());
-                        if by_output_rows {
-                            gemm(
-                                cout,
-                                kl,
-                                n,
-                                acc.as_mut_ptr(),
-                                (1, cout),
-                                true,
-                                dy_tile,
-                                (ohw, 1),
-                                patches,
-                                (1, patch_stride),
-                            );
-                        } else {
-                            gemm(
-                                kl,
-                                cout,
-                                n,
-                                acc.as_mut_ptr(),
-                                (1, kl),
-                                true,
-                                patches,
-                                (patch_stride, 1),
-                                dy_tile,
-                                (1, ohw),
-                            );
-                        }
+                    for &tile in tiles.iter().skip(g * per_group).take(per_group) {
+                        add_tile(&mut acc, col, chunks[c], tile);
                     }
                 });
                 acc
-            },
-        )
-        .reduce(
-            || vec![0.0f32; s.weight_len()],
-            |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-                a
-            },
-        );
-    if !by_output_rows {
-        return acc;
-    }
+            })
+            .collect();
+        partial
+            .chunks(groups)
+            .map(|blocks| blocks.iter().cloned().reduce(add).expect("groups >= 1"))
+            .collect()
+    };
     let mut dw = vec![0.0f32; s.weight_len()];
-    for (j, row) in acc.chunks_exact(cout).enumerate() {
-        for (co, &v) in row.iter().enumerate() {
-            dw[co * kl + j] = v;
+    for (c, sum) in blocks.iter().enumerate() {
+        let (c0, c1) = chunks[c];
+        let rows = (c1 - c0) * kk;
+        for co in 0..cout {
+            let dst = &mut dw[co * kl + c0 * kk..][..rows];
+            if by_output_rows {
+                for (j, d) in dst.iter_mut().enumerate() {
+                    *d = sum[j * cout + co];
+                }
+            } else {
+                dst.copy_from_slice(&sum[co * rows..][..rows]);
+            }
         }
     }
     dw
@@ -691,7 +738,7 @@ mod tests {
 
     /// The model's three kinds (3x3 pad 1, 1x1, 2x2 stride 2) and odd ones: odd sizes, stride 2
     /// with overlapping windows, 5x5 pad 2, a kernel as large as the padded input, big tiles,
-    /// over 64 output channels.
+    /// over 64 output channels, over 576 patch rows.
     #[test]
     fn matches_naive_loops_forward_and_backward() {
         let shape = |batch, cin, cout, h, w, kernel, stride, pad| ConvShape {
@@ -720,6 +767,9 @@ mod tests {
             shape(1, 3, 70, 40, 16, 3, 1, 1),
             shape(5, 4, 65, 4, 4, 2, 2, 0),
             shape(1, 5, 66, 3, 4, 1, 1, 0),
+            // More patch rows than DW_CHUNK_ROWS: the weight gradient in channel chunks (64 + 6).
+            shape(2, 70, 5, 6, 7, 3, 1, 1),
+            shape(1, 66, 65, 5, 4, 3, 1, 1),
         ];
         for (i, s) in cases.iter().enumerate() {
             assert!(s.is_valid(), "{s:?}");
