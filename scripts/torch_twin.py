@@ -8,7 +8,7 @@ coarse to fine). Written from decompdn's own description, not from any other cod
 
     python3 scripts/torch_twin.py CASE [--threads 2]
 
-CASE: unet | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | sld-c4-cpu | kpal-c-paper | sld-c4-paper-b1 | ...
+CASE: unet | conv-passes | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | sld-c4-cpu | kpal-c-paper | sld-c4-paper-b1 | ...
 Prints one line: `CASE train_step_s infer_s_per_mp peak_rss_mib`.
 """
 import argparse, resource, sys, time
@@ -149,10 +149,44 @@ def timed(f, warm, least, cap):
     return median(t)
 
 
+# (batch, cin, cout, px, kernel, stride) of every convolution kind in a paper-width KPAL-C
+# training step: the same list as SHAPES in examples/conv_passes.rs.
+CONV_PASS_SHAPES = [(1, 10, 64, 128, 3, 1), (1, 64, 64, 128, 3, 1), (1, 67, 64, 128, 3, 1), (1, 64, 128, 128, 2, 2),
+                    (1, 128, 128, 64, 3, 1), (1, 128, 256, 64, 2, 2), (1, 256, 256, 32, 3, 1), (1, 384, 128, 64, 3, 1),
+                    (1, 192, 64, 128, 3, 1), (1, 64, 25, 128, 1, 1)]
+
+
+def conv_passes():
+    """PyTorch's three passes of each convolution, one by one, as examples/conv_passes.rs: the
+    forward with its ReLU, the input gradient, the weight (and bias) gradient, each through
+    aten's convolution_backward with one output requested."""
+    def tm(f):  # the same rule as conv_passes.rs: 1 warm-up, >= 5 runs, until 1 s is timed
+        f(); t = []
+        while len(t) < 5 or (len(t) < 200 and sum(t) < 1.0):
+            s = time.perf_counter(); f(); t.append(time.perf_counter() - s)
+        return median(t)
+    print(f"{'B x Cin -> Cout x px, k/s':<28} {'forward':>9} {'d input':>9} {'d weight':>9}")
+    tot = [0.0, 0.0, 0.0]; cb = torch.ops.aten.convolution_backward
+    for b, ci, co, px, k, st in CONV_PASS_SHAPES:
+        pad = k // 2 if st == 1 else 0
+        x = torch.rand(b, ci, px, px) - 0.5; w = torch.rand(co, ci, k, k) - 0.5; bias = torch.rand(co)
+        dy = torch.rand_like(torch.conv2d(x, w, bias, st, pad))
+        args = (dy, x, w, [co], [st, st], [pad, pad], [1, 1], False, [0, 0], 1)
+        with torch.no_grad():
+            r = [tm(lambda: torch.relu(torch.conv2d(x, w, bias, st, pad))),
+                 tm(lambda: cb(*args, [True, False, False])), tm(lambda: cb(*args, [False, True, True]))]
+        tot = [a + v for a, v in zip(tot, r)]
+        print(f"{f'{b} x {ci} -> {co} x {px}, {k}/{st}':<28}", *[f"{v * 1e3:>7.2f}ms" for v in r])
+    print(f"{'sum':<28}", *[f"{v * 1e3:>7.2f}ms" for v in tot])
+
+
 def main():
     ap = argparse.ArgumentParser(); ap.add_argument("case"); ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--infer-size", type=int, default=256); ap.add_argument("--iters", type=int, default=5)
     a = ap.parse_args(); torch.set_num_threads(a.threads); torch.manual_seed(0)
+    if a.case == "conv-passes":
+        conv_passes()
+        return
     if a.case == "unet":
         net = UNet(64, 64); x = torch.ones(4, 64, 128, 128)
         with torch.no_grad():

@@ -26,7 +26,7 @@ use crate::config::{ModelConfig, SldVariant};
 use crate::flexops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
-use burn::tensor::activation::{leaky_relu, softmax};
+use burn::tensor::activation::leaky_relu;
 use burn::tensor::ops::PadMode;
 
 /// Per-sample inputs, all `[B, S, C, H, W]` on one device.
@@ -195,7 +195,9 @@ impl SldModel {
                 p = leaky_relu(p, 0.01);
             }
         }
-        let weights = softmax(unflat(p, bsz), 2).div_scalar(s as f32); // [B, S, L, H, W]
+        // Softmax over the layers: dim 1 of the flat [B*S, L, H, W] (the project's op on flex;
+        // Burn's softmax on an inner dim of the 5-D tensor permutes it to the last dim and back).
+        let weights = unflat(crate::flexops::softmax_dim1(p), bsz).div_scalar(s as f32); // [B, S, L, H, W]
         (weights, emb, context)
     }
 
