@@ -2,10 +2,12 @@
 //! and padding): forward, input gradient, weight gradient and bias gradient.
 //!
 //! Every pass is im2col on a tile of output rows plus one gemm (the `gemm` crate, which also
-//! serves burn-flex). The tile is sized to stay in L2, so the im2col copy costs one cache-resident
-//! write and read per element instead of a trip to memory. The gemm's vectorised dimension is the
-//! tile's pixels (hundreds), not the output channels (12 at cpu widths), so narrow layers keep
-//! the microkernel full. Tiles run in parallel on rayon's pool; each tile owns its output rows.
+//! serves burn-flex); the weight gradient does it per chunk of input channels. The tile is sized
+//! to stay in L2, so the im2col copy costs one cache-resident write and read per element instead
+//! of a trip to memory. The forward gemm's vectorised dimension is the tile's pixels (hundreds),
+//! not the output channels (12 at cpu widths), so narrow layers keep the microkernel full. Tiles
+//! run in parallel on rayon's pool; in the forward and input-gradient passes each tile owns its
+//! output rows, in the weight gradient each task its accumulator.
 
 use rayon::prelude::*;
 
@@ -489,8 +491,9 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
 /// (`cout` rows: one AVX-512 microkernel panel of gemm-common is 64 rows), above which as
 /// `dw^T = patches * dy^T`. The first reads the big operand (the patch tile) in place and packs
 /// only the small dy tile; with more rows it streams the patches once per panel, and the
-/// second, which packs them once, wins. `examples/conv_passes` here: 64 -> 64 channels at 128 px
-/// 5.4-6.8 ms against 8.6-10.2 ms; 256 -> 256 at 32 px 10.6-12.6 ms against 8.1-9.9 ms.
+/// second, which packs them once, wins. `examples/conv_passes` here (before the channel
+/// chunks): 64 -> 64 channels at 128 px 5.4-6.8 ms against 8.6-10.2 ms; 256 -> 256 at 32 px
+/// 10.6-12.6 ms against 8.1-9.9 ms.
 const DW_BY_OUTPUT_ROWS: usize = 64;
 
 /// Most patch rows (input channels x taps) whose weight-gradient block one task accumulates:
@@ -578,9 +581,9 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
                 acc
             })
             .collect();
-        partial
-            .chunks(groups)
-            .map(|blocks| blocks.iter().cloned().reduce(add).expect("groups >= 1"))
+        let mut partial = partial.into_iter();
+        (0..chunks.len())
+            .map(|_| partial.by_ref().take(groups).reduce(add).expect("groups >= 1"))
             .collect()
     };
     let mut dw = vec![0.0f32; s.weight_len()];
