@@ -9,6 +9,7 @@
 //! run in parallel on rayon's pool; in the forward and input-gradient passes each tile owns its
 //! output rows, in the weight gradient each task its accumulator.
 
+use super::SharedMut;
 use rayon::prelude::*;
 
 /// The shape of one convolution. Output size follows the usual floor rule.
@@ -94,12 +95,6 @@ fn gcd(a: usize, b: usize) -> usize {
         gcd(b, a % b)
     }
 }
-
-/// A raw pointer that tiles share; each tile writes a disjoint region.
-#[derive(Clone, Copy)]
-struct SharedMut(*mut f32);
-unsafe impl Send for SharedMut {}
-unsafe impl Sync for SharedMut {}
 
 thread_local! {
     /// Each thread's im2col tile, kept across calls: a fresh one per tile cost a zero-fill (and,

@@ -6,6 +6,7 @@
 //! k*k shifted slices, products and sums, each a full-size tensor with its own backward node.
 //! Here every output row accumulates its k*k taps while the row stays in L1.
 
+use super::SharedMut;
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -349,12 +350,6 @@ pub fn softmax_taps_backward(y: &[f32], g: &[f32], batch: usize, taps: usize, hw
     });
     dx
 }
-
-/// A raw pointer that tasks share; each task writes a disjoint set of pixels.
-#[derive(Clone, Copy)]
-struct SharedMut(*mut f32);
-unsafe impl Send for SharedMut {}
-unsafe impl Sync for SharedMut {}
 
 #[cfg(test)]
 mod tests {

@@ -17,6 +17,14 @@ pub mod resample;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 
+/// A raw output pointer that parallel tasks of the kernels share; each task writes a disjoint
+/// region of the buffer (every use says which).
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f32);
+// SAFETY: only a pointer; the kernels that share it write disjoint regions.
+unsafe impl Send for SharedMut {}
+unsafe impl Sync for SharedMut {}
+
 #[cfg(feature = "flex")]
 mod flex {
     use super::conv::{self, ConvShape};
