@@ -1,5 +1,6 @@
 //! Render one image of every scene family and write a PNG strip (a look at the generator).
-//! `cargo run --release --example preview_scenes -- OUT.png [SIZE] [SPP]`
+//! `cargo run --release --example preview_scenes -- OUT.png [SIZE] [SPP] [FAMILY,FAMILY...]`
+//! (default: every family, the large preset's included, then the held-out one)
 use decompdn::png_out::Rgb8;
 use decompdn::render::{generate, render_image};
 
@@ -8,7 +9,10 @@ fn main() -> anyhow::Result<()> {
     let out = args.get(1).cloned().unwrap_or_else(|| "families.png".into());
     let size: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(96);
     let spp: u32 = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(256);
-    let fams: Vec<&str> = generate::FAMILIES.iter().copied().chain([generate::HELD_OUT]).collect();
+    let fams: Vec<String> = match args.get(4) {
+        Some(list) => list.split(',').map(str::to_string).collect(),
+        None => generate::known_families().into_iter().chain([generate::HELD_OUT]).map(str::to_string).collect(),
+    };
     let rows = 3;
     let mut strip = Rgb8::new(size * fams.len(), size * rows, [0, 0, 0]);
     let t = std::time::Instant::now();

@@ -35,16 +35,6 @@ pub fn check_buffers(frame: &Frame, user: UserDecomposition, source: &Path) -> R
     Ok(())
 }
 
-/// Depth normalised per image to [0, 1] (its scale differs between scenes and renderers).
-pub fn normalized_depth(depth: &[f32]) -> Vec<f32> {
-    let max = depth.iter().copied().fold(0.0f32, f32::max);
-    if max > 0.0 {
-        depth.iter().map(|d| d / max).collect()
-    } else {
-        depth.to_vec()
-    }
-}
-
 /// Stack equally sized frames into a batch. Frames must have the buffers of `user`.
 pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
     let Some(first) = frames.first() else {
@@ -76,9 +66,8 @@ pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Devi
         color: stack(Buffer::Color, &plain(Buffer::Color))?,
         albedo: stack(Buffer::Albedo, &plain(Buffer::Albedo))?,
         normal: stack(Buffer::Normal, &plain(Buffer::Normal))?,
-        depth: stack(Buffer::Depth, &|fr: &Frame| {
-            normalized_depth(fr.get(Buffer::Depth).unwrap_or(&vec![0.0; fr.pixels()]))
-        })?,
+        // Already normalised over the whole frame when its Render was made (crate::transform).
+        depth: stack(Buffer::Depth, &plain(Buffer::Depth))?,
         components,
     })
 }
@@ -121,8 +110,15 @@ pub struct Render {
 }
 
 impl Render {
+    /// A render of a whole frame (and its samples), put through the input transform's depth
+    /// normalisation (crate::transform): crops and tiles of it keep the whole frame's values.
+    pub fn new(mut frame: Frame, mut samples: Option<Vec<Frame>>) -> Render {
+        crate::transform::normalize_depth(&mut frame, samples.as_mut());
+        Render { frame, samples }
+    }
+
     pub fn pixels_only(frame: Frame) -> Render {
-        Render { frame, samples: None }
+        Render::new(frame, None)
     }
 
     /// Load a pixel file and, when `samples` is given, its per-sample file (width = W * S).
@@ -149,7 +145,7 @@ impl Render {
                 Some(split_samples(&wide, wide.width / frame.width))
             }
         };
-        Ok(Render { frame, samples })
+        Ok(Render::new(frame, samples))
     }
 
     pub fn crop(&self, x0: usize, y0: usize, w: usize, h: usize) -> Render {
@@ -222,11 +218,6 @@ pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: boo
                 samples.len()
             );
         }
-        // Depth normalised by the image's maximum over all samples.
-        let dmax = samples
-            .iter()
-            .flat_map(|f| f.get(Buffer::Depth).unwrap_or(&[]).iter().copied())
-            .fold(0f32, f32::max);
         for f in samples {
             rad.extend_from_slice(f.color());
             for b in [Buffer::Albedo, Buffer::Normal] {
@@ -235,8 +226,8 @@ pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: boo
                     None => feat.extend(std::iter::repeat_n(0.0, 3 * w * h)),
                 }
             }
+            // Normalised over all samples of the whole frame when the Render was made.
             match f.get(Buffer::Depth) {
-                Some(d) if dmax > 0.0 => feat.extend(d.iter().map(|v| v / dmax)),
                 Some(d) => feat.extend_from_slice(d),
                 None => feat.extend(std::iter::repeat_n(0.0, w * h)),
             }

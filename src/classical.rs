@@ -2,7 +2,7 @@
 //! auxiliary features (albedo, normal, depth), as in many pre-learning MC denoisers. A learned
 //! model worse than this is visibly not worth its cost.
 
-use crate::batch::normalized_depth;
+use crate::transform::normalized_depth;
 use crate::channels::Buffer;
 use crate::frame::Frame;
 

@@ -20,8 +20,9 @@ pub struct Cli {
 pub enum Command {
     /// Train a method from a TOML config (no --data: the built-in procedural dataset).
     Train {
-        #[arg(long)]
-        config: PathBuf,
+        /// The method's config; with --resume optional (the run's own config.toml is used).
+        #[arg(long, required_unless_present = "resume")]
+        config: Option<PathBuf>,
         #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
         sets: Vec<String>,
         /// Dataset folder (overrides data.path of the config).
@@ -36,6 +37,9 @@ pub enum Command {
         /// Stop after this many completed steps, leaving a run that --resume continues.
         #[arg(long)]
         until: Option<usize>,
+        /// Wall-clock budget in minutes (sets train.max_minutes).
+        #[arg(long)]
+        max_minutes: Option<f64>,
         #[arg(long, value_enum, default_value = "cpu")]
         backend: crate::backend::BackendChoice,
         /// Data-parallel training over this many devices of --backend (wgpu: the first N
@@ -63,7 +67,7 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "best")]
-        checkpoint: crate::run::Checkpoint,
+        checkpoint: crate::run_dir::Checkpoint,
         /// Leave degenerate outputs out of the means.
         #[arg(long)]
         exclude_degenerate: bool,
@@ -72,8 +76,12 @@ pub enum Command {
     },
     /// Denoise one frame (a multi-layer EXR, or OIDN-style NAME.hdr.exr + .alb/.nrm files).
     Denoise {
+        /// A run folder (from `decompdn train`); default: the shipped model --model.
+        #[arg(long, conflicts_with = "model")]
+        run: Option<PathBuf>,
+        /// A shipped model of models/ (ours-c4, ours-c2, kpal-c); the default when no --run.
         #[arg(long)]
-        run: PathBuf,
+        model: Option<String>,
         #[arg(long)]
         input: PathBuf,
         #[arg(long)]
@@ -96,12 +104,12 @@ pub enum Command {
         /// Tile side for large frames (multiple of 4).
         #[arg(long, default_value_t = 512)]
         tile: usize,
-        /// Pixels of context on each side of a tile (multiple of 4); about the networks'
-        /// receptive field keeps seams below float noise.
-        #[arg(long, default_value_t = 64)]
-        overlap: usize,
+        /// Pixels of context on each side of a tile (multiple of 4); default: the model's
+        /// receptive radius, with which tiled output equals whole-frame output.
+        #[arg(long)]
+        overlap: Option<usize>,
         #[arg(long, value_enum, default_value = "best")]
-        checkpoint: crate::run::Checkpoint,
+        checkpoint: crate::run_dir::Checkpoint,
         #[arg(long, value_enum, default_value = "cpu")]
         backend: crate::backend::BackendChoice,
     },
@@ -152,6 +160,8 @@ pub enum Preset {
     Default,
     /// 128x128, 4096 spp references.
     Full,
+    /// Training data at scale: 256 train scenes of 96x96 from seven families, 2 seeds.
+    Large,
 }
 
 #[derive(clap::Args, Debug)]
@@ -192,6 +202,13 @@ pub struct RenderArgs {
     /// Master seed of the scene generator and all random streams.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Scene families of train and val, comma separated (objects, field, room, glass, metals,
+    /// interior, outdoor); the test split adds the held-out motion-grid.
+    #[arg(long, value_delimiter = ',')]
+    pub families: Option<Vec<String>>,
+    /// spp of the val and test references (default: --ref-spp; preset large: 2048).
+    #[arg(long)]
+    pub eval_ref_spp: Option<u32>,
 }
 
 impl RenderArgs {
@@ -201,12 +218,17 @@ impl RenderArgs {
             Preset::Tiny => RenderSpec::tiny(),
             Preset::Default => RenderSpec::default_dataset(),
             Preset::Full => RenderSpec::full(),
+            Preset::Large => RenderSpec::large(),
         };
         macro_rules! over {
             ($($f:ident => $g:ident),*) => { $(if let Some(v) = self.$f.clone() { s.$g = v; })* };
         }
         over!(train => train, val => val, test => test, size => size, spp => spp, seeds => test_seeds,
-              train_seeds => train_seeds, ref_spp => ref_spp, samples_spp => samples_spp, test_samples_all => test_samples_all, seed => seed);
+              train_seeds => train_seeds, ref_spp => ref_spp, samples_spp => samples_spp, test_samples_all => test_samples_all, seed => seed,
+              families => families);
+        if self.eval_ref_spp.is_some() {
+            s.eval_ref_spp = self.eval_ref_spp;
+        }
         s
     }
 }
@@ -240,17 +262,34 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Train {
             config,
-            sets,
+            mut sets,
             data,
             out,
             resume,
             until,
+            max_minutes,
             backend,
             devices,
         } => {
-            let cfg = Config::load(&config, &sets)?;
+            if let Some(m) = max_minutes {
+                sets.push(format!("train.max_minutes={m}"));
+            }
+            let out = match (&out, &config) {
+                (Some(o), _) => o.clone(),
+                (None, Some(c)) => PathBuf::from("runs").join(c.file_stem().unwrap_or_default()),
+                (None, None) => anyhow::bail!("--resume without --config needs --out RUN (the run folder to continue)"),
+            };
+            let cfg = match &config {
+                Some(c) => Config::load(c, &sets)?,
+                // --resume alone: the run's own config, with any (safe) --set on top.
+                None => {
+                    let stored = out.join("config.toml");
+                    let text = std::fs::read_to_string(&stored)
+                        .map_err(|e| anyhow::anyhow!("{}: cannot read the run's config ({e}); is --out a run folder?", stored.display()))?;
+                    Config::from_str_with(&text, &stored.display().to_string(), &sets)?
+                }
+            };
             let devices = crate::backend::devices(backend, devices)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(config.file_stem().unwrap_or_default()));
             let name = cfg.method_name();
             let report = crate::train::train(crate::train::TrainArgs {
                 config: cfg,
@@ -263,10 +302,18 @@ pub fn run(cli: Cli) -> Result<()> {
                 quiet: false,
             })?;
             println!(
-                "{name}: {} steps in {:.1} s; run folder {}",
+                "{name}: {} steps in {:.1} s; run folder {}{}",
                 report.steps,
                 report.seconds,
-                out.display()
+                out.display(),
+                match &report.stopped {
+                    Some(r) if r == "time budget" => format!(
+                        " (stopped: time budget; `decompdn train --out {} --resume --max-minutes M` with a larger M goes on)",
+                        out.display()
+                    ),
+                    Some(r) => format!(" (stopped: {r}; `decompdn train --out {} --resume` continues)", out.display()),
+                    None => String::new(),
+                }
             );
             if let Some(v) = report.final_val {
                 println!(
@@ -309,6 +356,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Denoise {
             run,
+            model,
             input,
             output,
             albedo,
@@ -323,6 +371,10 @@ pub fn run(cli: Cli) -> Result<()> {
             backend,
         } => {
             let t = std::time::Instant::now();
+            let run = match run {
+                Some(r) => r,
+                None => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
+            };
             let args = crate::denoise::DenoiseArgs {
                 run,
                 checkpoint,
@@ -334,7 +386,8 @@ pub fn run(cli: Cli) -> Result<()> {
                 samples,
                 components,
                 preview,
-                tiling: crate::infer::Tiling { tile, overlap },
+                tile,
+                overlap,
                 device: crate::backend::device(backend)?,
             };
             let (w, h) = crate::denoise::denoise(&args)?;

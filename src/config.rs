@@ -128,6 +128,12 @@ pub struct TrainConfig {
     /// Clip every gradient value to [-v, v] (optional).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grad_clip_value: Option<f64>,
+    /// Wall-clock budget in minutes (optional, `--max-minutes`). Training measures its speed
+    /// over its first validation interval, fixes its step count so that it ends within the
+    /// budget (recorded in last.json; the schedule applies to that count), and stops at a
+    /// complete checkpoint when the budget is spent. Time already spent counts on resume.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_minutes: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -151,6 +157,7 @@ impl Default for TrainConfig {
             seed: 0,
             grad_clip_norm: None,
             grad_clip_value: None,
+            max_minutes: None,
         }
     }
 }
@@ -161,16 +168,29 @@ pub struct DataConfig {
     /// Dataset folder (with train/ val/ test/); omitted: the built-in procedural dataset.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub path: Option<PathBuf>,
+    /// Built-in dataset used when no path is given: "default" or "large" (`render --preset`),
+    /// rendered into the cache on first use.
+    #[serde(default = "default_preset", skip_serializing_if = "is_default_preset")]
+    pub preset: String,
     /// Training examples draw their spp from these levels.
     pub spp: Vec<u32>,
     /// The spp level of the validation images.
     pub val_spp: u32,
 }
 
+fn default_preset() -> String {
+    "default".into()
+}
+
+fn is_default_preset(p: &String) -> bool {
+    p == "default"
+}
+
 impl Default for DataConfig {
     fn default() -> Self {
         DataConfig {
             path: None,
+            preset: default_preset(),
             spp: vec![2, 4, 8, 16, 32],
             val_spp: 8,
         }
@@ -277,6 +297,11 @@ impl Config {
         if t.variance_penalty.weight < 0.0 {
             bail!("train.variance_penalty.weight must be >= 0");
         }
+        if let Some(m) = t.max_minutes {
+            if !(m > 0.0 && m.is_finite()) {
+                bail!("train.max_minutes = {m} must be a positive number of minutes");
+            }
+        }
         if t.validate_every == 0 || t.checkpoint_every == 0 {
             bail!("train.validate_every and train.checkpoint_every must be >= 1");
         }
@@ -289,6 +314,13 @@ impl Config {
                     bail!("{key} = {v} must be > 0 (omit it to disable clipping)");
                 }
             }
+        }
+        if !crate::render::BUILTIN_PRESETS.contains(&self.data.preset.as_str()) {
+            bail!(
+                "data.preset = {:?}: the built-in datasets are {} (or give data.path / --data)",
+                self.data.preset,
+                crate::render::BUILTIN_PRESETS.join(", ")
+            );
         }
         if self.data.spp.is_empty() || self.data.spp.contains(&0) {
             bail!("data.spp = {:?} must be a non-empty list of positive sample counts", self.data.spp);
@@ -338,7 +370,13 @@ fn apply_set(table: &mut toml::Table, set: &str) -> Result<()> {
             _ => bail!("--set {set}: {p} is not a section"),
         };
     }
-    cur.insert(parts[parts.len() - 1].to_string(), parsed);
+    let last = parts[parts.len() - 1];
+    if last == "kind" && parts.len() >= 2 && parts[parts.len() - 2] == "schedule" {
+        // A new schedule kind starts a new schedule table: the old kind's keys (`at`, `factor`,
+        // `every`) would not fit it. Its own keys follow in further --set flags.
+        cur.clear();
+    }
+    cur.insert(last.to_string(), parsed);
     Ok(())
 }
 

@@ -4,7 +4,7 @@
 //! supplemental smooths its curves; validation SMAPE is drawn as logged.
 
 use crate::plot::{plot, Labels, Series, COLORS};
-use crate::train::{read_log, LogRow};
+use crate::run_dir::{read_log, LogRow};
 use anyhow::{bail, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

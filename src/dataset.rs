@@ -60,12 +60,20 @@ impl Split {
         let entries = std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
         for e in entries {
             let e = e?;
-            if !e.file_type()?.is_dir() {
+            let name = e.file_name().to_string_lossy().to_string();
+            // Hidden folders (.git, .ipynb_checkpoints, editor state) are not scenes.
+            if !e.file_type()?.is_dir() || name.starts_with('.') {
                 continue;
             }
             let sdir = e.path();
-            let name = e.file_name().to_string_lossy().to_string();
             let reference = sdir.join("ref.exr");
+            if !reference.exists() && SPLITS.contains(&name.as_str()) {
+                bail!(
+                    "{}: this is a dataset root, not a split; pass {} (or the split you mean)",
+                    dir.display(),
+                    dir.join("test").display()
+                );
+            }
             if !reference.exists() {
                 bail!(
                     "{}: scene folder has no ref.exr (every scene needs a converged reference)",

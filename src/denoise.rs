@@ -4,7 +4,7 @@ use crate::channels::Buffer;
 use crate::frame::Frame;
 use crate::infer::{denoise_frame, Tiling};
 use crate::png_out::Rgb8;
-use crate::run::{Checkpoint, TrainedRun};
+use crate::run_dir::{Checkpoint, TrainedRun};
 use anyhow::{bail, Result};
 use burn::prelude::*;
 use std::path::{Path, PathBuf};
@@ -21,8 +21,84 @@ pub struct DenoiseArgs {
     pub samples: Option<PathBuf>,
     pub components: Option<PathBuf>,
     pub preview: Option<PathBuf>,
-    pub tiling: Tiling,
+    /// Tile side for large frames, and context per side (None: the model's receptive radius).
+    pub tile: usize,
+    pub overlap: Option<usize>,
     pub device: Device,
+}
+
+/// Refuse outputs that would destroy an input or could not be written as asked: the same file
+/// as an input (also through a link), a directory, a name that is not `.exr`.
+fn check_outputs(a: &DenoiseArgs) -> Result<()> {
+    let mut inputs: Vec<&Path> = vec![&a.input];
+    inputs.extend([&a.albedo, &a.normal, &a.depth, &a.samples].into_iter().flatten().map(|p| p.as_path()));
+    let hdr = a.input.to_string_lossy().strip_suffix(".hdr.exr").map(str::to_string);
+    let siblings: Vec<PathBuf> = hdr.iter().flat_map(|s| [PathBuf::from(format!("{s}.alb.exr")), PathBuf::from(format!("{s}.nrm.exr"))]).collect();
+    inputs.extend(siblings.iter().map(|p| p.as_path()));
+    let default_samples = a.input.with_extension("samples.exr");
+    inputs.push(&default_samples);
+    let mut outputs: Vec<(&str, &Path)> = vec![("--output", &a.output)];
+    if let Some(p) = &a.preview {
+        outputs.push(("--preview", p));
+    }
+    for (flag, out) in &outputs {
+        if out.is_dir() {
+            bail!("{flag} {}: is a folder; give a file name such as {}/clean.exr", out.display(), out.display());
+        }
+        for i in &inputs {
+            if same_file(out, i) {
+                bail!(
+                    "{flag} {} is the input {}: writing it would destroy the input; choose another output name",
+                    out.display(),
+                    i.display()
+                );
+            }
+        }
+    }
+    let ext = |p: &Path| p.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    if ext(&a.output).as_deref() != Some("exr") {
+        bail!(
+            "--output {}: the denoised image is written as OpenEXR; name it .exr (for a PNG preview add --preview FILE.png)",
+            a.output.display()
+        );
+    }
+    if let Some(p) = &a.preview {
+        if ext(p).as_deref() != Some("png") {
+            bail!("--preview {}: the preview is a PNG; name it .png", p.display());
+        }
+    }
+    Ok(())
+}
+
+/// The same file: equal paths, or the same device and inode (hard or symbolic links).
+fn same_file(a: &Path, b: &Path) -> bool {
+    if a == b {
+        return true;
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        if let (Ok(x), Ok(y)) = (std::fs::metadata(a), std::fs::metadata(b)) {
+            return x.dev() == y.dev() && x.ino() == y.ino();
+        }
+    }
+    match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => false,
+    }
+}
+
+/// Replace non-finite output values by the (sanitised) noisy input's and count them; never
+/// write NaN or infinity.
+pub fn guard_finite(image: &mut [f32], noisy: &[f32]) -> usize {
+    let mut bad = 0;
+    for (o, n) in image.iter_mut().zip(noisy) {
+        if !o.is_finite() {
+            *o = if n.is_finite() { *n } else { 0.0 };
+            bad += 1;
+        }
+    }
+    bad
 }
 
 /// Peak resident memory of this process in MiB (Linux: VmHWM), if known.
@@ -34,6 +110,7 @@ pub fn peak_memory_mib() -> Option<f64> {
 }
 
 pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
+    check_outputs(a)?;
     let run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
     let separate = a.albedo.is_some() || a.normal.is_some() || a.depth.is_some() || a.input.to_string_lossy().ends_with(".hdr.exr");
     let (frame, report) = if separate {
@@ -75,10 +152,21 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     } else {
         None
     };
-    let render = crate::batch::Render { frame, samples };
-    let out = denoise_frame(&run.model, &render, user, &a.device, Some(a.tiling))?;
+    let render = crate::batch::Render::new(frame, samples);
+    let tiling = Tiling {
+        tile: a.tile,
+        overlap: a.overlap.unwrap_or_else(|| crate::model::receptive::default_overlap(&run.config.model)),
+    };
+    let mut out = denoise_frame(&run.model, &render, user, &a.device, Some(tiling))?;
     let frame = render.frame;
+    let bad = guard_finite(&mut out.image, frame.color());
+    if bad > 0 {
+        eprintln!(
+            "warning: {bad} output values were not finite (an input beyond the float range the network handles?); they were replaced by the noisy input's values"
+        );
+    }
     let mut f = Frame::new(out.width, out.height);
+    f.origin = frame.origin;
     f.buffers.insert(Buffer::Color, out.image.clone());
     f.save(&a.output)?;
     if let Some(p) = &a.preview {

@@ -14,7 +14,7 @@ use crate::frame::Frame;
 use crate::infer::{denoise_frame, Tiling};
 use crate::metrics;
 use crate::png_out::Rgb8;
-use crate::run::{Checkpoint, TrainedRun};
+use crate::run_dir::{Checkpoint, TrainedRun};
 use anyhow::{bail, Context, Result};
 use burn::prelude::*;
 use serde::Serialize;
@@ -135,7 +135,13 @@ pub fn unique_names(runs: &[(String, PathBuf)]) -> Vec<String> {
 pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     let split = Split::open(&args.data)?;
     let mut runs = Vec::new();
+    let mut seen: Vec<PathBuf> = Vec::new();
     for r in &args.runs {
+        let canon = std::fs::canonicalize(r).unwrap_or_else(|_| r.clone());
+        if seen.contains(&canon) {
+            bail!("--run {} is given twice; give each run once", r.display());
+        }
+        seen.push(canon);
         runs.push(TrainedRun::open(r, args.checkpoint, &args.device)?);
     }
     let names = unique_names(&runs.iter().map(|r| (r.name.clone(), r.dir.clone())).collect::<Vec<_>>());
@@ -272,7 +278,8 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                 .iter()
                 .filter(|x| &x.method == m && x.spp == level && !(args.exclude_degenerate && x.degenerate.is_some()))
                 .collect();
-            let n = sel.len().max(1) as f64;
+            // No record left (all excluded as degenerate): NaN, printed as n/a, never 0.
+            let n = if sel.is_empty() { f64::NAN } else { sel.len() as f64 };
             summary.push(Summary {
                 method: m.clone(),
                 spp: level,
@@ -308,7 +315,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     };
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        crate::train::checkpoint::write_atomic(&dir.join("results.json"), serde_json::to_string_pretty(&results)?.as_bytes())?;
+        crate::run_dir::write_atomic(&dir.join("results.json"), serde_json::to_string_pretty(&results)?.as_bytes())?;
         write_plots(dir, &results)?;
     }
     Ok(results)
@@ -383,6 +390,15 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
     Ok(())
 }
 
+/// A table cell: the value, or "n/a" where there is none (every record excluded).
+fn cell(v: f64, prec: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.prec$}")
+    } else {
+        "n/a".to_string()
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
     Table,
@@ -439,13 +455,13 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
                     writeln!(
                         s,
                         "| {name} | {} |",
-                        vals.iter().map(|v| format!("{v:.prec$}")).collect::<Vec<_>>().join(" | ")
+                        vals.iter().map(|v| cell(*v, prec)).collect::<Vec<_>>().join(" | ")
                     )
                 } else {
                     writeln!(
                         s,
                         "{name:<width$} {}",
-                        vals.iter().map(|v| format!("{v:>10.prec$}")).collect::<String>()
+                        vals.iter().map(|v| format!("{:>10}", cell(*v, prec))).collect::<String>()
                     )
                 }
             };

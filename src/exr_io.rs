@@ -14,6 +14,8 @@ use std::path::Path;
 pub struct ExrChannels {
     pub width: usize,
     pub height: usize,
+    /// The data window's position (top-left pixel) of part 0.
+    pub origin: (i32, i32),
     pub channels: BTreeMap<String, Vec<f32>>,
 }
 
@@ -22,6 +24,13 @@ impl ExrChannels {
     pub fn names(&self) -> String {
         self.channels.keys().cloned().collect::<Vec<_>>().join(", ")
     }
+}
+
+/// Check that `path` starts with a readable OpenEXR header (cheap: the pixels are not read).
+pub fn check_header(path: &Path) -> Result<()> {
+    exr::meta::MetaData::read_from_file(path, false)
+        .map(|_| ())
+        .map_err(|e| anyhow::anyhow!("{}: not a readable OpenEXR file ({e})", path.display()))
 }
 
 /// Read every channel of the largest resolution level of every part of `path`.
@@ -47,6 +56,7 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
     let mut out = ExrChannels {
         width: 0,
         height: 0,
+        origin: (0, 0),
         channels: BTreeMap::new(),
     };
     for (i, layer) in image.layer_data.iter().enumerate() {
@@ -54,6 +64,8 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
         if i == 0 {
             out.width = w;
             out.height = h;
+            let p = layer.attributes.layer_position;
+            out.origin = (p.x(), p.y());
         } else if (w, h) != (out.width, out.height) {
             bail!(
                 "{}: part {i} is {w}x{h} but part 0 is {}x{}; all parts must have the same size",
@@ -81,6 +93,11 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
 /// Write `channels` (name, row-major plane) as one single-part float EXR, ZIP compressed.
 /// The output is a deterministic function of the input (same channels, same bytes).
 pub fn write_exr(path: &Path, width: usize, height: usize, channels: &[(String, &[f32])]) -> Result<()> {
+    write_exr_at(path, width, height, (0, 0), channels)
+}
+
+/// [`write_exr`] with the data window at `origin` (kept from an input with an offset window).
+pub fn write_exr_at(path: &Path, width: usize, height: usize, origin: (i32, i32), channels: &[(String, &[f32])]) -> Result<()> {
     use exr::prelude::*;
     for (name, data) in channels {
         if data.len() != width * height {
@@ -91,9 +108,11 @@ pub fn write_exr(path: &Path, width: usize, height: usize, channels: &[(String, 
         .iter()
         .map(|(name, data)| AnyChannel::new(name.as_str(), FlatSamples::F32(data.to_vec())))
         .collect();
+    let mut attributes = LayerAttributes::default();
+    attributes.layer_position = Vec2(origin.0, origin.1);
     let layer = Layer::new(
         (width, height),
-        LayerAttributes::default(),
+        attributes,
         Encoding::SMALL_LOSSLESS,
         AnyChannels::sort(list),
     );

@@ -5,7 +5,7 @@
 //! without reshuffling.
 
 use crate::channels::{aliases, Buffer};
-use crate::exr_io::{read_exr, write_exr, ExrChannels};
+use crate::exr_io::{read_exr, write_exr_at, ExrChannels};
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,6 +17,8 @@ pub struct Frame {
     pub height: usize,
     /// Buffer -> `[C, H, W]` plane.
     pub buffers: BTreeMap<Buffer, Vec<f32>>,
+    /// Position of the EXR data window's top-left pixel (kept through denoising).
+    pub origin: (i32, i32),
 }
 
 /// What sanitising changed on load, for warnings.
@@ -24,6 +26,8 @@ pub struct Frame {
 pub struct LoadReport {
     pub non_finite: usize,
     pub negative_clamped: usize,
+    /// Radiance above [`MAX_RADIANCE`] clamped to it.
+    pub huge_clamped: usize,
     pub albedo_clamped: usize,
     /// Normals looked [0,1]-encoded (no negative value, mean near 0.5) and were decoded to [-1,1].
     pub normal_decoded: bool,
@@ -41,6 +45,13 @@ impl LoadReport {
                 "{}: {} negative radiance values clamped to 0",
                 path.display(),
                 self.negative_clamped
+            ));
+        }
+        if self.huge_clamped > 0 {
+            w.push(format!(
+                "{}: {} radiance values above {MAX_RADIANCE:e} clamped to it",
+                path.display(),
+                self.huge_clamped
             ));
         }
         if self.albedo_clamped > 0 {
@@ -73,6 +84,7 @@ impl Frame {
             width,
             height,
             buffers: BTreeMap::new(),
+            origin: (0, 0),
         }
     }
 
@@ -112,6 +124,7 @@ impl Frame {
 
     pub fn from_channels(exr: &ExrChannels, path: &Path) -> Result<(Frame, LoadReport)> {
         let mut frame = Frame::new(exr.width, exr.height);
+        frame.origin = exr.origin;
         let mut report = LoadReport::default();
         for b in Buffer::ALL {
             match take_buffer(exr, b) {
@@ -186,7 +199,7 @@ impl Frame {
                 channels.push((name.to_string(), &plane[c * hw..(c + 1) * hw]));
             }
         }
-        write_exr(path, self.width, self.height, &channels)
+        write_exr_at(path, self.width, self.height, self.origin, &channels)
     }
 
     /// The sub-image `[x0, x0+w) x [y0, y0+h)` of every buffer.
@@ -246,6 +259,11 @@ fn oidn_stem(color: &Path) -> Option<String> {
     s.strip_suffix(".hdr.exr").map(str::to_string)
 }
 
+/// The largest radiance kept on load. Far above any rendered value in relative units, and
+/// low enough that every sum and square the networks and metrics take (kernel sums over 25
+/// taps and 3 scales, (d - r)^2) stays finite in f32.
+pub const MAX_RADIANCE: f32 = 1e8;
+
 /// Replace non-finite values, clamp radiance and albedo, decode or check normals.
 pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
     for v in plane.iter_mut() {
@@ -260,6 +278,9 @@ pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
                 if *v < 0.0 {
                     *v = 0.0;
                     report.negative_clamped += 1;
+                } else if *v > MAX_RADIANCE {
+                    *v = MAX_RADIANCE;
+                    report.huge_clamped += 1;
                 }
             }
         }

@@ -35,6 +35,21 @@ pub struct Tiling {
     pub overlap: usize,
 }
 
+impl Tiling {
+    /// Checked for every frame, whether or not it is larger than a tile.
+    pub fn check(&self) -> Result<()> {
+        if self.tile % SIZE_MULTIPLE != 0 || self.overlap % SIZE_MULTIPLE != 0 || self.tile <= 2 * self.overlap {
+            bail!(
+                "--tile {} and --overlap {}: both must be multiples of 4 and the tile larger than twice the overlap (e.g. --tile {})",
+                self.tile,
+                self.overlap,
+                (2 * self.overlap + 64).div_ceil(SIZE_MULTIPLE) * SIZE_MULTIPLE
+            );
+        }
+        Ok(())
+    }
+}
+
 /// Denoise a frame of any size >= 1x1. With `tiling`, frames larger than a tile are cut into
 /// overlapping tiles whose centres are stitched together.
 pub fn denoise_frame(
@@ -45,6 +60,9 @@ pub fn denoise_frame(
     tiling: Option<Tiling>,
 ) -> Result<Denoised> {
     let frame = &render.frame;
+    if let Some(t) = tiling {
+        t.check()?;
+    }
     match tiling {
         Some(t) if frame.width > t.tile || frame.height > t.tile => denoise_tiled(model, render, user, device, t),
         _ => denoise_whole(model, render, user, device),
@@ -74,13 +92,6 @@ fn denoise_whole(model: &Denoiser, render: &Render, user: UserDecomposition, dev
 }
 
 fn denoise_tiled(model: &Denoiser, render: &Render, user: UserDecomposition, device: &Device, t: Tiling) -> Result<Denoised> {
-    if t.tile % SIZE_MULTIPLE != 0 || t.overlap % SIZE_MULTIPLE != 0 || t.tile <= 2 * t.overlap {
-        bail!(
-            "tile {} and overlap {}: both must be multiples of 4 and tile > 2 * overlap",
-            t.tile,
-            t.overlap
-        );
-    }
     let (w, h) = (render.frame.width, render.frame.height);
     let core = t.tile - 2 * t.overlap;
     let mut out: Option<Denoised> = None;

@@ -118,8 +118,28 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
             )?;
         }
     }
+    let mut bad_total = 0;
     for scene in &split.scenes {
-        writeln!(out, "  {}: {} noisy renders", scene.name, scene.noisy.len())?;
+        let files = std::iter::once(&scene.reference).chain(scene.noisy.iter().flat_map(|n| std::iter::once(&n.path).chain(n.samples.as_ref())));
+        let bad: Vec<String> = files
+            .filter(|f| crate::exr_io::check_header(f).is_err())
+            .map(|f| f.file_name().unwrap_or_default().to_string_lossy().to_string())
+            .collect();
+        bad_total += bad.len();
+        if bad.is_empty() {
+            writeln!(out, "  {}: {} noisy renders", scene.name, scene.noisy.len())?;
+        } else {
+            writeln!(
+                out,
+                "  {}: {} noisy renders; NOT READABLE as OpenEXR: {}",
+                scene.name,
+                scene.noisy.len() - bad.iter().filter(|b| *b != "ref.exr" && !b.ends_with(".samples.exr")).count(),
+                bad.join(", ")
+            )?;
+        }
+    }
+    if bad_total > 0 {
+        writeln!(out, "split {}: {bad_total} files are not readable OpenEXR (re-render or replace them)", split.name)?;
     }
     Ok(())
 }

@@ -22,8 +22,9 @@ pub mod plot;
 pub mod png_out;
 pub mod progress;
 pub mod render;
-pub mod run;
+pub mod run_dir;
 pub mod train;
+pub mod transform;
 
 /// See Cargo.toml: big tensor buffers are reused instead of being mapped afresh every step.
 #[global_allocator]

@@ -3,7 +3,8 @@
 mod common;
 use common::*;
 use decompdn::config::Config;
-use decompdn::train::{checkpoint::read_state, train, TrainArgs};
+use decompdn::run_dir::read_state;
+use decompdn::train::{train, TrainArgs};
 use std::path::{Path, PathBuf};
 
 /// Overrides that shrink any config to tiny data (16 px images with spp 2, 4, 8).

@@ -48,7 +48,7 @@ impl KpalDenoiser {
 
     /// `color`: linear radiance `[B, 3, H, W]`; `features`: `[B, F, H, W]` -> denoised `[B, 3, H, W]`.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> KpalOut {
-        let net_in = Tensor::cat(vec![color.clone().log1p(), features], 1);
+        let net_in = Tensor::cat(vec![crate::transform::log_color(color.clone()), features], 1);
         let u = self.backbone.forward(net_in);
         let feats = [u.full, u.half, u.quarter];
         let mut radiance = color;

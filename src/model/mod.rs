@@ -7,6 +7,7 @@ pub mod flops;
 pub mod kernels;
 pub mod kpal;
 pub mod penalty;
+pub mod receptive;
 pub mod sld;
 pub mod tree;
 
@@ -14,7 +15,7 @@ use crate::config::{MethodKind, ModelConfig, UserDecomposition};
 use anyhow::{bail, Result};
 use blocks::FeatureEncoder;
 use burn::prelude::*;
-use decomposition::DecompositionModule;
+use decomposition::{Component, DecompositionModule};
 use kpal::KpalDenoiser;
 use tree::Topology;
 
@@ -40,6 +41,9 @@ pub struct Leaf {
     pub noisy: Tensor<4>,
     /// Its effective mask (product along the tree path) `[B, 3, H, W]`; None for user components.
     pub mask: Option<Tensor<4>>,
+    /// The same product of the masks computed from detached U-Net outputs: what the variance
+    /// penalty sees (see `decomposition.rs`).
+    pub penalty_mask: Option<Tensor<4>>,
     /// The denoised component `[B, 3, H, W]`.
     pub denoised: Tensor<4>,
 }
@@ -49,6 +53,34 @@ pub struct Output {
     /// Sum of the denoised components `[B, 3, H, W]`.
     pub image: Tensor<4>,
     pub leaves: Vec<Leaf>,
+}
+
+/// A component on its way to the denoiser, with its masks when it comes from the tree.
+struct Part {
+    component: Component,
+    masks: Option<PathMasks>,
+}
+
+/// A tree node's effective masks relative to its root: the product of the masks on its path,
+/// and the same product of the penalty's (detached-input) masks.
+#[derive(Clone)]
+struct PathMasks {
+    mask: Tensor<4>,
+    penalty: Tensor<4>,
+}
+
+impl PathMasks {
+    /// The children's path masks of a node with path masks `parent` (None: the root) whose
+    /// split gave `mask` and `penalty`: left = parent * m, right = parent * (1 - m).
+    fn split(parent: Option<PathMasks>, mask: Tensor<4>, penalty: Tensor<4>) -> (PathMasks, PathMasks) {
+        let product = |p: Option<&Tensor<4>>, m: Tensor<4>| match p {
+            None => (m.clone(), m.ones_like() - m),
+            Some(p) => (p.clone() * m.clone(), p.clone() - p.clone() * m),
+        };
+        let (ml, mr) = product(parent.as_ref().map(|p| &p.mask), mask);
+        let (pl, pr) = product(parent.as_ref().map(|p| &p.penalty), penalty);
+        (PathMasks { mask: ml, penalty: pl }, PathMasks { mask: mr, penalty: pr })
+    }
 }
 
 /// Every pixel method: an optional decomposition in front of one shared KPAL denoiser.
@@ -108,15 +140,22 @@ impl Model {
     }
 
     fn encode(&self, color: &Tensor<4>, b: &PixelBatch) -> Tensor<4> {
-        let x = Tensor::cat(vec![color.clone().log1p(), b.albedo.clone(), b.normal.clone(), b.depth.clone()], 1);
+        let x = Tensor::cat(vec![crate::transform::log_color(color.clone()), b.albedo.clone(), b.normal.clone(), b.depth.clone()], 1);
         self.encoder.forward(x)
     }
 
     /// The components to denoise with their features and masks.
-    fn decompose(&self, b: &PixelBatch) -> Vec<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)> {
+    fn decompose(&self, b: &PixelBatch) -> Vec<Part> {
+        let plain = |c: &Tensor<4>| Part {
+            component: Component {
+                color: c.clone(),
+                features: self.encode(c, b),
+            },
+            masks: None,
+        };
         match (self.method, &b.components) {
-            (MethodKind::Kpal, None) => vec![(b.color.clone(), self.encode(&b.color, b), None)],
-            (MethodKind::Kpal, Some(cs)) => cs.iter().map(|c| (c.clone(), self.encode(c, b), None)).collect(),
+            (MethodKind::Kpal, None) => vec![plain(&b.color)],
+            (MethodKind::Kpal, Some(cs)) => cs.iter().map(plain).collect(),
             // Ours (-CK on the colour, or -DS/-DI-CK: the same tree on each user component).
             (_, components) => {
                 let roots: Vec<Tensor<4>> = match components {
@@ -128,24 +167,63 @@ impl Model {
         }
     }
 
-    /// Run the decomposition tree on one root component: its K leaves in heap order as
-    /// (colour, features, effective mask relative to the root).
-    fn tree(&self, root: &Tensor<4>, b: &PixelBatch) -> Vec<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)> {
+    /// Run the decomposition tree on one root component: its K leaves in heap order, each with
+    /// its effective masks relative to the root.
+    fn tree(&self, root: &Tensor<4>, b: &PixelBatch) -> Vec<Part> {
         let t = self.topology();
-        // nodes[i] = (colour, features, effective mask) of heap node i.
-        let mut nodes: Vec<Option<(Tensor<4>, Tensor<4>, Option<Tensor<4>>)>> = vec![None; 2 * self.k];
-        nodes[1] = Some((root.clone(), self.encode(root, b), None));
+        let mut nodes: Vec<Option<Part>> = (0..2 * self.k).map(|_| None).collect();
+        nodes[1] = Some(Part {
+            component: Component {
+                color: root.clone(),
+                features: self.encode(root, b),
+            },
+            masks: None,
+        });
         for i in t.internal() {
-            let (c, f, m_path) = nodes[i].take().expect("parents come first in heap order");
-            let split = self.decomposers[i - 1].forward(c, f);
-            let (ml, mr) = match m_path {
-                None => (split.mask.clone(), split.mask.ones_like() - split.mask),
-                Some(p) => (p.clone() * split.mask.clone(), p.clone() - p * split.mask),
-            };
-            nodes[2 * i] = Some((split.left.0, split.left.1, Some(ml)));
-            nodes[2 * i + 1] = Some((split.right.0, split.right.1, Some(mr)));
+            let node = nodes[i].take().expect("parents come first in heap order");
+            let split = self.decomposers[i - 1].forward(node.component.color, node.component.features);
+            let (left, right) = PathMasks::split(node.masks, split.mask, split.penalty_mask);
+            nodes[2 * i] = Some(Part {
+                component: split.left,
+                masks: Some(left),
+            });
+            nodes[2 * i + 1] = Some(Part {
+                component: split.right,
+                masks: Some(right),
+            });
         }
         t.leaves().map(|i| nodes[i].take().expect("every leaf is filled")).collect()
+    }
+
+    /// Fraction of dead units per module on a batch: channels of the feature encoder's output
+    /// and of each decomposition module's U-Net output that are zero at every pixel of the
+    /// batch (after their ReLU). A module whose every unit is dead no longer passes on the
+    /// auxiliary buffers. Names as in [`Model::parts`], shortened.
+    pub fn dead_units(&self, b: &PixelBatch) -> Vec<(String, f64)> {
+        fn dead(x: Tensor<4>) -> f64 {
+            let c = x.dims()[1];
+            let per_channel = x.swap_dims(0, 1).reshape([c as i32, -1]).max_dim(1); // [C, 1]
+            let v = crate::batch::to_vec(per_channel.reshape([1, c, 1, 1]));
+            v.iter().filter(|m| **m <= 0.0).count() as f64 / c.max(1) as f64
+        }
+        let mut out = vec![("encoder".to_string(), dead(self.encode(&b.color, b)))];
+        if self.method == MethodKind::Ours {
+            let t = self.topology();
+            let mut nodes: Vec<Option<Component>> = (0..2 * self.k).map(|_| None).collect();
+            nodes[1] = Some(Component {
+                color: b.color.clone(),
+                features: self.encode(&b.color, b),
+            });
+            for i in t.internal() {
+                let c = nodes[i].take().expect("parents first");
+                let d = &self.decomposers[i - 1];
+                out.push((format!("decomposer{i}"), dead(d.unet_features(c.color.clone(), c.features.clone()))));
+                let split = d.forward(c.color, c.features);
+                nodes[2 * i] = Some(split.left);
+                nodes[2 * i + 1] = Some(split.right);
+            }
+        }
+        out
     }
 
     /// Denoise a batch. H and W must be multiples of 4 (see [`crate::infer`] for padding).
@@ -154,18 +232,27 @@ impl Model {
         let n = parts.len();
         let batch = b.color.dims()[0];
         // All components through the shared denoiser as one batch.
-        let colors: Vec<Tensor<4>> = parts.iter().map(|p| p.0.clone()).collect();
-        let feats: Vec<Tensor<4>> = parts.iter().map(|p| p.1.clone()).collect();
+        let colors: Vec<Tensor<4>> = parts.iter().map(|p| p.component.color.clone()).collect();
+        let feats: Vec<Tensor<4>> = parts.iter().map(|p| p.component.features.clone()).collect();
         let denoised = self.denoiser.forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0)).output; // [n*B, 3, H, W]
         let mut image: Option<Tensor<4>> = None;
         let mut leaves = Vec::with_capacity(n);
-        for (i, (noisy, _, mask)) in parts.into_iter().enumerate() {
+        for (i, part) in parts.into_iter().enumerate() {
             let d = denoised.clone().narrow(0, i * batch, batch);
             image = Some(match image {
                 Some(acc) => acc + d.clone(),
                 None => d.clone(),
             });
-            leaves.push(Leaf { noisy, mask, denoised: d });
+            let (mask, penalty_mask) = match part.masks {
+                Some(m) => (Some(m.mask), Some(m.penalty)),
+                None => (None, None),
+            };
+            leaves.push(Leaf {
+                noisy: part.component.color,
+                mask,
+                penalty_mask,
+                denoised: d,
+            });
         }
         Output {
             image: image.expect("at least one component"),
@@ -179,7 +266,7 @@ impl Model {
         if self.method != MethodKind::Ours {
             return None;
         }
-        let masks: Vec<Tensor<4>> = out.leaves.iter().filter_map(|l| l.mask.clone()).collect();
+        let masks: Vec<Tensor<4>> = out.leaves.iter().filter_map(|l| l.penalty_mask.clone()).collect();
         let trees = masks.len() / self.k;
         let t = self.topology();
         masks
@@ -258,7 +345,7 @@ impl Denoiser {
                 s.push_str("...");
             }
             anyhow::anyhow!(
-                "{}: cannot load the weights ({s}); the file does not match the model of the run's config.toml (was it written by another version of decompdn?)",
+                "{}: cannot load the weights ({s}); the file is damaged (an interrupted copy?) or does not match the model of the run's config.toml (written by another version of decompdn?). Try the run's other checkpoint (--checkpoint last or --checkpoint best)",
                 path.display()
             )
         };
@@ -287,7 +374,13 @@ pub fn l1_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
 }
 
 #[cfg(test)]
+mod tests_support;
+
+#[cfg(test)]
 mod tests;
+
+#[cfg(test)]
+mod decomposition_tests;
 
 #[cfg(test)]
 mod sld_tests;

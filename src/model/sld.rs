@@ -177,7 +177,7 @@ impl SldModel {
     /// Returns (weights `[B, S, L, H, W]`, embeddings `[B, S, E, H, W]`, context `[B, ctx, H, W]`).
     pub fn partition(&self, b: &SampleBatch) -> (Tensor<5>, Tensor<5>, Tensor<4>) {
         let [bsz, s, _, h, w] = b.radiance.dims();
-        let x = flat(Tensor::cat(vec![b.radiance.clone().log1p(), b.features.clone()], 2)); // [B*S, 10, H, W]
+        let x = flat(Tensor::cat(vec![crate::transform::log_color5(b.radiance.clone()), b.features.clone()], 2)); // [B*S, 10, H, W]
         let mut e = x;
         for c in &self.encoder {
             e = leaky_relu(c.forward_fast(e), 0.01);
@@ -232,6 +232,7 @@ impl SldModel {
                     leaves.push(Leaf {
                         noisy: r,
                         mask: Some(alpha[j].clone().repeat_dim(1, 3)),
+                        penalty_mask: None,
                         denoised: d,
                     });
                 }
@@ -266,6 +267,7 @@ impl SldModel {
                     .map(|(j, c)| Leaf {
                         noisy: radiance[j].clone(),
                         mask: Some(alpha[j].clone().repeat_dim(1, 3)),
+                        penalty_mask: None,
                         denoised: c,
                     })
                     .collect();

@@ -9,12 +9,17 @@ use super::scene::*;
 pub const FAMILIES: [&str; 3] = ["objects", "field", "room"];
 pub const HELD_OUT: &str = "motion-grid";
 
-fn color(rng: &mut Rng) -> Vec3 {
+/// Every family `generate` knows: the classic three, then the large preset's (`families.rs`).
+pub fn known_families() -> Vec<&'static str> {
+    FAMILIES.iter().chain(super::families::RICH.iter()).copied().collect()
+}
+
+pub(super) fn color(rng: &mut Rng) -> Vec3 {
     v3(rng.range(0.05, 0.95), rng.range(0.05, 0.95), rng.range(0.05, 0.95))
 }
 
 /// A texture for objects and floors; `allow_grid` = false keeps fine grids off backgrounds.
-fn texture(rng: &mut Rng, allow_grid: bool) -> Texture {
+pub(super) fn texture(rng: &mut Rng, allow_grid: bool) -> Texture {
     let (a, b) = (color(rng), color(rng));
     match rng.below(if allow_grid { 5 } else { 4 }) {
         0 => Texture::Solid(a),
@@ -42,7 +47,7 @@ fn texture(rng: &mut Rng, allow_grid: bool) -> Texture {
     }
 }
 
-fn material(rng: &mut Rng) -> Material {
+pub(super) fn material(rng: &mut Rng) -> Material {
     match rng.below(8) {
         0 | 1 => Material::Diffuse {
             albedo: texture(rng, true),
@@ -68,7 +73,7 @@ fn material(rng: &mut Rng) -> Material {
     }
 }
 
-fn quad_light(center: Vec3, size: f32, power: f32, rng: &mut Rng) -> Object {
+pub(super) fn quad_light(center: Vec3, size: f32, power: f32, rng: &mut Rng) -> Object {
     let u = v3(size, 0.0, 0.0);
     let v = v3(0.0, 0.0, size);
     // Facing down: u x v = (size,0,0) x (0,0,size) = (0,-size^2,0).
@@ -83,7 +88,7 @@ fn quad_light(center: Vec3, size: f32, power: f32, rng: &mut Rng) -> Object {
     }
 }
 
-fn sphere_light(center: Vec3, radius: f32, power: f32, rng: &mut Rng) -> Object {
+pub(super) fn sphere_light(center: Vec3, radius: f32, power: f32, rng: &mut Rng) -> Object {
     let tint = Vec3::ONE.lerp(color(rng), 0.3);
     Object {
         shape: Shape::Sphere {
@@ -95,7 +100,7 @@ fn sphere_light(center: Vec3, radius: f32, power: f32, rng: &mut Rng) -> Object 
     }
 }
 
-fn floor(size: f32, y: f32, tex: Texture) -> Object {
+pub(super) fn floor(size: f32, y: f32, tex: Texture) -> Object {
     Object {
         shape: Shape::Quad {
             origin: v3(-size, y, size),
@@ -106,7 +111,7 @@ fn floor(size: f32, y: f32, tex: Texture) -> Object {
     }
 }
 
-fn sky(rng: &mut Rng, scale: f32) -> Environment {
+pub(super) fn sky(rng: &mut Rng, scale: f32) -> Environment {
     let k = rng.range(0.2, 1.2) * scale;
     Environment::Gradient {
         ground: v3(0.2, 0.18, 0.15) * k,
@@ -115,7 +120,7 @@ fn sky(rng: &mut Rng, scale: f32) -> Environment {
     }
 }
 
-fn velocity(rng: &mut Rng, p: f32) -> Vec3 {
+pub(super) fn velocity(rng: &mut Rng, p: f32) -> Vec3 {
     if rng.chance(p) {
         v3(rng.range(-0.6, 0.6), rng.range(-0.1, 0.3), rng.range(-0.3, 0.3))
     } else {
@@ -123,7 +128,7 @@ fn velocity(rng: &mut Rng, p: f32) -> Vec3 {
     }
 }
 
-fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
+pub(super) fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
     let material = material(rng);
     let shape = if rng.chance(0.6) {
         Shape::Sphere {
@@ -142,7 +147,7 @@ fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
     Object { shape, material }
 }
 
-fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
+pub(super) fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
     let n = 1 + rng.below(2);
     for _ in 0..n {
         let c = v3(rng.range(-2.0, 2.0), rng.range(2.5, 4.0), rng.range(-2.0, 1.5));
@@ -156,7 +161,7 @@ fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
     }
 }
 
-fn camera(target: Vec3, dist: f32, rng: &mut Rng) -> Camera {
+pub(super) fn camera(target: Vec3, dist: f32, rng: &mut Rng) -> Camera {
     let ang = rng.range(-0.6, 0.6);
     let origin = v3(dist * ang.sin(), rng.range(0.8, 2.2), dist * ang.cos());
     let aperture = if rng.chance(0.3) { rng.range(0.02, 0.08) } else { 0.0 };
@@ -309,13 +314,13 @@ pub fn generate(family: &str, seed: u64) -> Scene {
             lights(rng, &mut objects);
             target = v3(0.0, 0.8, 0.0);
         }
-        other => panic!("unknown scene family {other}"),
+        other => return super::families::generate(other, rng).unwrap_or_else(|| panic!("unknown scene family {other}")),
     }
     let cam = camera(target, rng.range(4.0, 6.0), rng);
     finish(objects, environment, cam, family)
 }
 
-fn finish(objects: Vec<Object>, environment: Environment, camera: Camera, family: &str) -> Scene {
+pub(super) fn finish(objects: Vec<Object>, environment: Environment, camera: Camera, family: &str) -> Scene {
     let lights = objects
         .iter()
         .enumerate()

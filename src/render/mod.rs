@@ -1,6 +1,7 @@
 //! The built-in data source: a small physically based path tracer and random scene generator
 //! that writes datasets in the layout of DESIGN §3 (`decompdn render`).
 
+pub mod families;
 pub mod generate;
 pub mod math;
 pub mod scene;
@@ -19,8 +20,10 @@ use tracer::{render_pixel, Sample};
 
 /// Version of the generator; recorded in dataset.toml and part of the default cache key.
 /// 2: grid texture fix. 3: the default dataset's test split has per-sample files at every spp
-/// level (same images as 2).
-pub const GENERATOR_VERSION: u32 = 3;
+/// level (same images as 2). 4: the large preset's families (rough glass, a sun, tinted metals,
+/// sunlit interiors, fences), per-split reference spp, measured reference noise, resumable
+/// renders (the classic families render the same images as 3).
+pub const GENERATOR_VERSION: u32 = 4;
 
 const BUFFERS: [Buffer; 8] = Buffer::ALL;
 
@@ -97,6 +100,20 @@ pub fn render_image(scene: &Scene, width: usize, height: usize, spp: u32, stream
     (means, samples)
 }
 
+/// The built-in datasets that `train` renders into the cache on first use (`data.preset`).
+pub const BUILTIN_PRESETS: [&str; 2] = ["default", "large"];
+
+impl RenderSpec {
+    /// The spec of a built-in dataset (`BUILTIN_PRESETS`).
+    pub fn builtin(name: &str) -> Option<RenderSpec> {
+        match name {
+            "default" => Some(RenderSpec::default_dataset()),
+            "large" => Some(RenderSpec::large()),
+            _ => None,
+        }
+    }
+}
+
 /// What `decompdn render` makes; recorded in dataset.toml.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RenderSpec {
@@ -116,6 +133,22 @@ pub struct RenderSpec {
     #[serde(default)]
     pub test_samples_all: bool,
     pub seed: u64,
+    /// Scene families of train and val (test adds the held-out family); absent in datasets made
+    /// before version 4, which used the classic three.
+    #[serde(default = "classic_families")]
+    pub families: Vec<String>,
+    /// spp of the val and test references (None: `ref_spp`); the large preset traces the
+    /// references it judges by more than the ones it trains on.
+    #[serde(default)]
+    pub eval_ref_spp: Option<u32>,
+    /// Render each reference as two independent halves, and record the estimated SMAPE of the
+    /// reference against the converged image in dataset.toml (`ref_noise_smape`).
+    #[serde(default)]
+    pub ref_noise: bool,
+}
+
+fn classic_families() -> Vec<String> {
+    generate::FAMILIES.iter().map(|f| f.to_string()).collect()
 }
 
 impl RenderSpec {
@@ -133,6 +166,9 @@ impl RenderSpec {
             samples_spp: 4,
             test_samples_all: false,
             seed: 0,
+            families: classic_families(),
+            eval_ref_spp: None,
+            ref_noise: false,
         }
     }
     /// The built-in default dataset that `train` renders on first use (see README for timing).
@@ -149,6 +185,9 @@ impl RenderSpec {
             samples_spp: 8,
             test_samples_all: true,
             seed: 0,
+            families: classic_families(),
+            eval_ref_spp: None,
+            ref_noise: false,
         }
     }
     /// The full-size defaults of `decompdn render` with no preset.
@@ -165,6 +204,41 @@ impl RenderSpec {
             samples_spp: 8,
             test_samples_all: true,
             seed: 0,
+            families: classic_families(),
+            eval_ref_spp: None,
+            ref_noise: false,
+        }
+    }
+
+    /// The training data at scale (`render --preset large`, `data.preset = "large"`): 256
+    /// train scenes of 96x96 from all seven families, 2 noisy seeds per spp level, 1024 spp
+    /// training references, 2048 spp val/test references with their noise measured. About 24x
+    /// the default set's pixels per level (README: wall time here).
+    pub fn large() -> RenderSpec {
+        RenderSpec {
+            train: 256,
+            val: 16,
+            test: 24,
+            size: 96,
+            spp: vec![2, 4, 8, 16, 32],
+            train_seeds: 2,
+            test_seeds: 3,
+            ref_spp: 1024,
+            samples_spp: 8,
+            test_samples_all: false,
+            seed: 0,
+            families: generate::known_families().iter().map(|f| f.to_string()).collect(),
+            eval_ref_spp: Some(2048),
+            ref_noise: true,
+        }
+    }
+
+    /// spp of a split's references.
+    pub fn ref_spp_for(&self, split: &str) -> u32 {
+        if split == "train" {
+            self.ref_spp
+        } else {
+            self.eval_ref_spp.unwrap_or(self.ref_spp)
         }
     }
 
@@ -184,6 +258,24 @@ impl RenderSpec {
         if self.train + self.val + self.test == 0 {
             bail!("nothing to render: --train, --val and --test are all 0");
         }
+        if self.eval_ref_spp == Some(0) {
+            bail!("eval_ref_spp must be >= 1");
+        }
+        if self.ref_noise && self.ref_spp_for("train").min(self.ref_spp_for("test")) < 2 {
+            bail!("ref_noise renders each reference as two halves: --ref-spp must be >= 2");
+        }
+        if self.families.is_empty() {
+            bail!("no scene families to render");
+        }
+        let known = generate::known_families();
+        for f in &self.families {
+            if !known.contains(&f.as_str()) {
+                bail!("unknown scene family {f:?}: known families are {}", known.join(", "));
+            }
+            if f == generate::HELD_OUT {
+                bail!("{f:?} is the held-out test family: it cannot be a train/val family");
+            }
+        }
         Ok(())
     }
 
@@ -196,7 +288,8 @@ impl RenderSpec {
                 let family = if split == "test" && i % 3 == 0 {
                     generate::HELD_OUT
                 } else {
-                    generate::FAMILIES[(sseed % 3) as usize]
+                    let f = &self.families[(sseed % self.families.len() as u64) as usize];
+                    generate::known_families().into_iter().find(|k| k == f).unwrap_or(generate::FAMILIES[0])
                 };
                 out.push((split, i, family, sseed));
             }
@@ -218,7 +311,7 @@ impl RenderSpec {
         self.scenes()
             .iter()
             .map(|(split, ..)| {
-                px * (self.ref_spp as u64 + self.seeds_for(split) as u64 * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
+                px * (self.ref_spp_for(split) as u64 + self.seeds_for(split) as u64 * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
             })
             .sum()
     }
@@ -243,32 +336,145 @@ struct DatasetToml<'a> {
     notes: Vec<&'static str>,
 }
 
-#[derive(Serialize)]
+/// One finished scene; also written alone as `SCENE/scene.toml`, which marks the scene complete
+/// (a rerun of a killed render skips it).
+#[derive(Serialize, Deserialize, Debug, Clone, PartialEq)]
 struct SceneEntry {
     split: String,
     name: String,
     family: String,
+    /// Estimated SMAPE of the reference against the converged image (from its two halves).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    ref_noise_smape: Option<f64>,
 }
 
-/// Render a whole dataset into `out`. Same spec, same bytes.
+/// Written when a render starts and removed when dataset.toml is written: a rerun with the same
+/// spec goes on from the last finished scene, a rerun with another spec is refused.
+const PROGRESS_FILE: &str = "render-progress.toml";
+const SCENE_FILE: &str = "scene.toml";
+
+#[derive(Serialize, Deserialize, PartialEq)]
+struct Progress {
+    version: u32,
+    spec: RenderSpec,
+}
+
+fn write_text_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
+/// Refuse to mix two specs in one folder; say whether the folder already holds this dataset.
+fn check_folder(out: &Path, spec: &RenderSpec) -> Result<bool> {
+    let progress = Progress {
+        version: GENERATOR_VERSION,
+        spec: spec.clone(),
+    };
+    let meta = out.join("dataset.toml");
+    if meta.exists() {
+        #[derive(Deserialize)]
+        struct Head {
+            version: u32,
+            spec: RenderSpec,
+        }
+        let text = std::fs::read_to_string(&meta).with_context(|| format!("reading {}", meta.display()))?;
+        let head: Option<Head> = toml::from_str(&text).ok();
+        if head.is_some_and(|h| h.version == GENERATOR_VERSION && h.spec == *spec) {
+            return Ok(true);
+        }
+        bail!(
+            "{} already holds a finished dataset made with other settings (or by another generator version); render into an empty folder",
+            out.display()
+        );
+    }
+    let path = out.join(PROGRESS_FILE);
+    if path.exists() {
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let old: Option<Progress> = toml::from_str(&text).ok();
+        if old.as_ref() != Some(&progress) {
+            bail!(
+                "{} holds an unfinished render with other settings ({}): rerun it with the same flags to finish it, or render into an empty folder",
+                out.display(),
+                path.display()
+            );
+        }
+        return Ok(false);
+    }
+    let non_empty = std::fs::read_dir(out).with_context(|| format!("listing {}", out.display()))?.next().is_some();
+    if non_empty {
+        bail!("{} is not empty and holds no render of decompdn: render into an empty or new folder", out.display());
+    }
+    write_text_atomic(&path, &toml::to_string_pretty(&progress).context("serialising the render progress")?)?;
+    Ok(false)
+}
+
+/// The reference of a scene: one render of `spp`, or, with `ref_noise`, the mean of two
+/// independent halves and the estimated SMAPE of that mean against the converged image:
+/// mean of (|a - b| / 2) / (2 |ref| + eps), since ref - truth has the spread of (a - b) / 2.
+fn render_reference(scene: &Scene, size: usize, spp: u32, sseed: u64, ref_noise: bool) -> (Frame, Option<f64>) {
+    if !ref_noise {
+        return (render_image(scene, size, size, spp, hash(&[sseed, 0xEEF]), false).0, None);
+    }
+    let half = spp / 2;
+    let (a, _) = render_image(scene, size, size, half, hash(&[sseed, 0xEEF, 0]), false);
+    let (b, _) = render_image(scene, size, size, spp - half, hash(&[sseed, 0xEEF, 1]), false);
+    let (wa, wb) = (half as f32 / spp as f32, (spp - half) as f32 / spp as f32);
+    let mut out = a.clone();
+    for (buf, plane) in out.buffers.iter_mut() {
+        let pb = &b.buffers[buf];
+        for (x, y) in plane.iter_mut().zip(pb) {
+            *x = *x * wa + *y * wb;
+        }
+    }
+    let (ca, cb, cr) = (a.color(), b.color(), out.color());
+    let est = ca
+        .iter()
+        .zip(cb)
+        .zip(cr)
+        .map(|((x, y), r)| (0.5 * (x - y).abs() / (2.0 * r.abs() + crate::metrics::SMAPE_EPS)) as f64)
+        .sum::<f64>()
+        / cr.len().max(1) as f64;
+    (out, Some(est))
+}
+
+/// Render a whole dataset into `out`. Same spec, same bytes. Resumable: a rerun after an
+/// interruption skips the finished scenes (and a finished dataset) and goes on.
 pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> {
     spec.validate()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if check_folder(out, spec)? {
+        if !quiet {
+            eprintln!("{}: already rendered with these settings", out.display());
+        }
+        return Ok(());
+    }
     let pb = crate::progress::bar(spec.total_paths(), "render");
     if quiet {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut entries = Vec::new();
     let (w, h) = (spec.size, spec.size);
+    let mut resumed = 0;
     for (split, i, family, sseed) in spec.scenes() {
         let name = format!("{i:03}_{family}");
         let dir: PathBuf = out.join(split).join(&name);
+        let ref_spp = spec.ref_spp_for(split);
+        let scene_paths = (w * h) as u64 * (ref_spp as u64 + spec.seeds_for(split) as u64 * spec.spp_levels().iter().map(|&s| s as u64).sum::<u64>());
+        let marker = dir.join(SCENE_FILE);
+        if let Some(entry) = std::fs::read_to_string(&marker).ok().and_then(|t| toml::from_str::<SceneEntry>(&t).ok()) {
+            pb.inc(scene_paths);
+            pb.reset_eta();
+            entries.push(entry);
+            resumed += 1;
+            continue;
+        }
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let scene = generate::generate(family, sseed);
         pb.set_message(format!("{split}/{name}"));
-        let (reference, _) = render_image(&scene, w, h, spec.ref_spp, hash(&[sseed, 0xEEF]), false);
+        let (reference, ref_noise_smape) = render_reference(&scene, w, ref_spp, sseed, spec.ref_noise);
         reference.save(&dir.join("ref.exr"))?;
-        pb.inc((w * h) as u64 * spec.ref_spp as u64);
+        pb.inc((w * h) as u64 * ref_spp as u64);
         for spp in spec.spp_levels() {
             for s in 0..spec.seeds_for(split) {
                 let keep = spp == spec.samples_spp || (split == "test" && spec.test_samples_all);
@@ -280,13 +486,23 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
                 pb.inc((w * h) as u64 * spp as u64);
             }
         }
-        entries.push(SceneEntry {
+        let entry = SceneEntry {
             split: split.into(),
             name,
             family: family.into(),
-        });
+            ref_noise_smape,
+        };
+        write_text_atomic(&marker, &toml::to_string_pretty(&entry).context("serialising scene.toml")?)?;
+        entries.push(entry);
+        if pb.is_hidden() && !quiet {
+            // Logs get a line per scene (the bar shows the same live on a terminal).
+            eprintln!("render: {}", crate::progress::eta_line(&pb, entries.len(), spec.scenes().len(), "scenes", "paths"));
+        }
     }
     pb.finish_and_clear();
+    if resumed > 0 && !quiet {
+        eprintln!("resumed: {resumed} of {} scenes were already rendered", entries.len());
+    }
     let meta = DatasetToml {
         generator: "decompdn-pt (built-in path tracer)".into(),
         version: GENERATOR_VERSION,
@@ -297,10 +513,12 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
             "direct = paths with at most one scattering vertex; indirect = the rest",
             "depth = distance along the camera ray; normal = world-space shading normal facing the camera; 0 where the ray escapes",
             "per-sample files: width = W * spp, sample s of pixel x at column x*spp + s",
+            "ref_noise_smape: SMAPE of the reference against the converged image, estimated from two independent halves",
         ],
     };
     let text = toml::to_string_pretty(&meta).context("serialising dataset.toml")?;
-    std::fs::write(out.join("dataset.toml"), text).with_context(|| format!("writing {}", out.join("dataset.toml").display()))?;
+    write_text_atomic(&out.join("dataset.toml"), &text)?;
+    std::fs::remove_file(out.join(PROGRESS_FILE)).with_context(|| format!("removing {}", out.join(PROGRESS_FILE).display()))?;
     Ok(())
 }
 

@@ -143,6 +143,9 @@ pub enum Material {
     Mirror { tint: Vec3 },
     /// Smooth dielectric (delta reflection and refraction) with index of refraction `ior`.
     Glass { ior: f32, tint: Vec3 },
+    /// Rough dielectric: GGX microfacet reflection and refraction (Walter et al. 2007), sampled
+    /// by its distribution of normals and never by next-event estimation (like `Glass`).
+    RoughGlass { ior: f32, tint: Vec3, roughness: f32 },
     /// Area-light emitter: emits `radiance` from its front side, scatters nothing.
     Emitter { radiance: Vec3 },
 }
@@ -152,7 +155,10 @@ impl Material {
     pub fn albedo_feature(&self, p: Vec3, n: Vec3) -> Vec3 {
         match self {
             Material::Diffuse { albedo } | Material::Plastic { albedo, .. } => albedo.eval(p, n),
-            Material::Metal { tint, .. } | Material::Mirror { tint } | Material::Glass { tint, .. } => *tint,
+            Material::Metal { tint, .. }
+            | Material::Mirror { tint }
+            | Material::Glass { tint, .. }
+            | Material::RoughGlass { tint, .. } => *tint,
             Material::Emitter { radiance } => *radiance / radiance.max_comp().max(1e-6),
         }
     }
@@ -170,19 +176,50 @@ pub enum Environment {
     Uniform(Vec3),
     /// Sky gradient: `ground` below the horizon, blending horizon -> zenith above.
     Gradient { ground: Vec3, horizon: Vec3, zenith: Vec3 },
+    /// A sky gradient plus a sun: a disc of radiance `sun` around direction `sun_dir` (unit,
+    /// towards the sun) of angular radius acos(`sun_cos`). The tracer samples the disc by
+    /// next-event estimation, so `radiance` leaves it out.
+    Sky {
+        ground: Vec3,
+        horizon: Vec3,
+        zenith: Vec3,
+        sun_dir: Vec3,
+        sun: Vec3,
+        sun_cos: f32,
+    },
+}
+
+/// The sun of an environment: direction towards it, radiance, cosine of its angular radius.
+#[derive(Debug, Clone, Copy)]
+pub struct Sun {
+    pub dir: Vec3,
+    pub radiance: Vec3,
+    pub cos_max: f32,
 }
 
 impl Environment {
     pub fn radiance(&self, d: Vec3) -> Vec3 {
         match *self {
             Environment::Uniform(c) => c,
-            Environment::Gradient { ground, horizon, zenith } => {
+            Environment::Gradient { ground, horizon, zenith } | Environment::Sky { ground, horizon, zenith, .. } => {
                 if d.y < 0.0 {
                     ground
                 } else {
                     horizon.lerp(zenith, d.y.sqrt())
                 }
             }
+        }
+    }
+
+    /// The sun, if the environment has one (its radiance is not in `radiance`).
+    pub fn sun(&self) -> Option<Sun> {
+        match *self {
+            Environment::Sky { sun_dir, sun, sun_cos, .. } => Some(Sun {
+                dir: sun_dir,
+                radiance: sun,
+                cos_max: sun_cos,
+            }),
+            _ => None,
         }
     }
 }

@@ -87,7 +87,7 @@ fn assert_sums(f: &crate::frame::Frame) {
 
 #[test]
 fn components_sum_to_colour_in_every_family() {
-    for fam in generate::FAMILIES.iter().chain([&generate::HELD_OUT]) {
+    for fam in generate::known_families().iter().chain([&generate::HELD_OUT]) {
         let scene = generate::generate(fam, 42);
         let (f, s) = render_image(&scene, 12, 12, 4, 9, true);
         assert_sums(&f);
@@ -100,6 +100,11 @@ fn mirror_and_glass_are_specular_only() {
     for material in [
         Material::Mirror { tint: Vec3::splat(0.9) },
         Material::Glass { ior: 1.5, tint: Vec3::ONE },
+        Material::RoughGlass {
+            ior: 1.5,
+            tint: Vec3::ONE,
+            roughness: 0.2,
+        },
     ] {
         let scene = Scene {
             objects: vec![
@@ -232,6 +237,9 @@ fn test_split_keeps_samples_at_every_level_when_asked() {
         samples_spp: 2,
         test_samples_all: true,
         seed: 0,
+        families: vec!["objects".into(), "field".into(), "room".into()],
+        eval_ref_spp: None,
+        ref_noise: false,
     };
     render_dataset(dir.path(), &spec, true).unwrap();
     let has = |split: &str, spp: u32| {
@@ -246,4 +254,132 @@ fn test_split_keeps_samples_at_every_level_when_asked() {
     let (samples, _) = crate::frame::Frame::load(&scene.join(crate::dataset::samples_name(1, 0))).unwrap();
     assert_eq!(samples.width, mean.width);
     assert_eq!(plane(&samples, Buffer::Color), plane(&mean, Buffer::Color));
+}
+
+#[test]
+fn rough_glass_in_a_furnace_conserves_energy() {
+    // A rough dielectric sphere (no absorption) in a uniform environment of radiance 1: light
+    // is only redirected, so the image converges to 1, less the energy a single-scattering
+    // microfacet model loses at roughness 0.1 (well under 3%). Tolerance: image mean in
+    // [0.97, 1.01].
+    let mut scene = furnace_scene(1.0, false);
+    scene.objects[0].material = Material::RoughGlass {
+        ior: 1.5,
+        tint: Vec3::ONE,
+        roughness: 0.1,
+    };
+    let (f, _) = render_image(&scene, 8, 8, 512, 5, false);
+    let mean: f64 = f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64;
+    assert!((0.97..=1.01).contains(&mean), "mean {mean}");
+    assert_sums(&f);
+}
+
+#[test]
+fn sun_lights_a_plane_as_its_cone_says() {
+    // A diffuse plane of albedo 0.5 under a sun straight above (radiance L, angular radius t)
+    // and a black sky: irradiance = L * pi * sin^2(t), so the plane's radiance is
+    // 0.5 * L * sin^2(t), reached only by next-event estimation (the sun is hit by BSDF
+    // sampling only after delta bounces). Tolerance: 2% of the expected value.
+    let t = 0.05f32;
+    let l = 100.0f32;
+    let scene = Scene {
+        objects: vec![Object {
+            shape: Shape::Quad {
+                origin: v3(-50.0, 0.0, 50.0),
+                u: v3(100.0, 0.0, 0.0),
+                v: v3(0.0, 0.0, -100.0),
+            },
+            material: Material::Diffuse {
+                albedo: Texture::Solid(Vec3::splat(0.5)),
+            },
+        }],
+        lights: vec![],
+        environment: Environment::Sky {
+            ground: Vec3::ZERO,
+            horizon: Vec3::ZERO,
+            zenith: Vec3::ZERO,
+            sun_dir: v3(0.0, 1.0, 0.0),
+            sun: Vec3::splat(l),
+            sun_cos: t.cos(),
+        },
+        camera: Camera::look_at(v3(0.0, 2.0, 0.01), v3(0.0, 0.0, 0.0), 30.0, 0.0),
+        family: "sun".into(),
+    };
+    let (f, _) = render_image(&scene, 8, 8, 64, 2, false);
+    let want = 0.5 * l * t.sin().powi(2);
+    let mean: f32 = f.color().iter().sum::<f32>() / f.color().len() as f32;
+    assert!((mean - want).abs() < 0.02 * want, "mean {mean}, expected {want}");
+}
+
+#[test]
+fn a_killed_render_resumes_to_the_same_bytes() {
+    // Render a small spec with the large preset's families and measured reference noise, then
+    // undo the end of it as a kill would (last scenes unfinished, no dataset.toml, the progress
+    // file back) and render again: every file equals the uninterrupted render's.
+    let spec = RenderSpec {
+        train: 4,
+        val: 1,
+        test: 1,
+        size: 8,
+        spp: vec![2],
+        ref_spp: 16,
+        eval_ref_spp: Some(32),
+        samples_spp: 2,
+        test_samples_all: false,
+        ..RenderSpec::large()
+    };
+    let a = tempfile::tempdir().unwrap();
+    render_dataset(a.path(), &spec, true).unwrap();
+    let b = tempfile::tempdir().unwrap();
+    render_dataset(b.path(), &spec, true).unwrap();
+    let files = |d: &std::path::Path| {
+        let mut v: Vec<(String, Vec<u8>)> = Vec::new();
+        for split in ["train", "val", "test"] {
+            for scene in std::fs::read_dir(d.join(split)).unwrap() {
+                for f in std::fs::read_dir(scene.unwrap().path()).unwrap() {
+                    let p = f.unwrap().path();
+                    v.push((p.strip_prefix(d).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+                }
+            }
+        }
+        v.push(("dataset.toml".into(), std::fs::read(d.join("dataset.toml")).unwrap()));
+        v.sort();
+        v
+    };
+    let want = files(a.path());
+    // Kill: the last two train scenes unfinished (one with its reference only).
+    std::fs::remove_file(b.path().join("dataset.toml")).unwrap();
+    let progress = Progress {
+        version: GENERATOR_VERSION,
+        spec: spec.clone(),
+    };
+    std::fs::write(b.path().join(PROGRESS_FILE), toml::to_string_pretty(&progress).unwrap()).unwrap();
+    let mut train: Vec<_> = std::fs::read_dir(b.path().join("train")).unwrap().map(|e| e.unwrap().path()).collect();
+    train.sort();
+    std::fs::remove_dir_all(&train[3]).unwrap();
+    std::fs::remove_file(train[2].join(SCENE_FILE)).unwrap();
+    std::fs::remove_file(train[2].join(crate::dataset::noisy_name(2, 1))).unwrap();
+    render_dataset(b.path(), &spec, true).unwrap();
+    assert!(!b.path().join(PROGRESS_FILE).exists());
+    assert_eq!(files(b.path()), want);
+    // The reference noise is measured for every scene.
+    let meta = std::fs::read_to_string(b.path().join("dataset.toml")).unwrap();
+    assert_eq!(meta.matches("ref_noise_smape").count(), 6 + 1, "{meta}");
+    // Another spec in the same folder is refused, naming the folder.
+    let other = RenderSpec { seed: 1, ..spec.clone() };
+    let err = render_dataset(b.path(), &other, true).unwrap_err().to_string();
+    assert!(err.contains("other settings"), "{err}");
+}
+
+#[test]
+fn large_preset_keeps_the_held_out_family_out_of_train_and_val() {
+    let spec = RenderSpec::large();
+    spec.validate().unwrap();
+    let scenes = spec.scenes();
+    assert!(scenes.iter().filter(|s| s.0 != "test").all(|s| s.2 != generate::HELD_OUT));
+    assert!(scenes.iter().any(|s| s.0 == "test" && s.2 == generate::HELD_OUT));
+    // All seven families appear in train.
+    for fam in generate::known_families() {
+        assert!(scenes.iter().any(|s| s.0 == "train" && s.2 == fam), "{fam} missing from train");
+    }
 }

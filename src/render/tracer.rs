@@ -125,7 +125,9 @@ fn pick_lobe(m: &Material, rng: &mut Rng) -> (Lobe, f32) {
             }
         }
         Material::Metal { .. } => (Lobe::Ggx, 1.0),
-        Material::Mirror { .. } | Material::Glass { .. } => (Lobe::Delta, 1.0),
+        // Rough glass is not a delta lobe, but like one it is never sampled by next-event
+        // estimation: emission it reaches is counted when hit, so nothing is counted twice.
+        Material::Mirror { .. } | Material::Glass { .. } | Material::RoughGlass { .. } => (Lobe::Delta, 1.0),
         Material::Emitter { .. } => unreachable!(),
     }
 }
@@ -188,9 +190,57 @@ fn lobe_sample(m: &Material, lobe: Lobe, local: Vec3, n: Vec3, wo: Vec3, outward
                     Some((wi, *tint))
                 }
             }
+            Material::RoughGlass { ior, tint, roughness } => rough_dielectric_sample(*ior, *tint, *roughness, wo, outward, rng),
             _ => unreachable!(),
         },
     }
+}
+
+/// Sample a rough dielectric (GGX, Walter et al. 2007): a microfacet normal h from D(h) cos,
+/// reflection with probability F(wo.h), else refraction through h. The weight f cos / pdf is
+/// |wo.h| G(wo, wi) / (|wo.n| |h.n|) for both branches (times `tint` when refracted).
+fn rough_dielectric_sample(ior: f32, tint: Vec3, alpha: f32, wo: Vec3, outward: Vec3, rng: &mut Rng) -> Option<(Vec3, Vec3)> {
+    let entering = outward.dot(wo) > 0.0;
+    let (nn, eta) = if entering { (outward, ior) } else { (-outward, 1.0 / ior) };
+    let h = ggx_sample_h(nn, alpha, rng.f32(), rng.f32());
+    let cos_oh = wo.dot(h);
+    let cos_on = wo.dot(nn);
+    if cos_oh <= 0.0 || cos_on <= 0.0 {
+        return None;
+    }
+    let f = fresnel_dielectric(cos_oh, eta);
+    let reflect_branch = rng.chance(f);
+    let (wi, tint) = if reflect_branch {
+        (reflect(-wo, h), Vec3::ONE)
+    } else {
+        let sin2_t = (1.0 - cos_oh * cos_oh) / (eta * eta);
+        let cos_t = (1.0 - sin2_t).max(0.0).sqrt();
+        ((-wo / eta + h * (cos_oh / eta - cos_t)).normalize(), tint)
+    };
+    // A reflection must leave on wo's side of the macro surface, a refraction on the other.
+    let cos_in = wi.dot(nn);
+    if (reflect_branch && cos_in <= 0.0) || (!reflect_branch && cos_in >= 0.0) {
+        return None;
+    }
+    let a2 = alpha * alpha;
+    let g = ggx_g1(cos_on, a2) * ggx_g1(cos_in.abs(), a2);
+    let weight = cos_oh * g / (cos_on * nn.dot(h).max(1e-6));
+    (weight.is_finite() && weight > 0.0).then(|| (wi, tint * weight))
+}
+
+/// Next-event estimation towards the environment's sun: a direction drawn uniformly in its
+/// cone; (wi, Le / pdf).
+fn sample_sun(scene: &Scene, p: Vec3, time: f32, rng: &mut Rng) -> Option<(Vec3, Vec3)> {
+    let sun = scene.environment.sun()?;
+    let cos = 1.0 - rng.f32() * (1.0 - sun.cos_max);
+    let sin = (1.0 - cos * cos).max(0.0).sqrt();
+    let phi = 2.0 * PI * rng.f32();
+    let (t, b) = onb(sun.dir);
+    let wi = (t * (sin * phi.cos()) + b * (sin * phi.sin()) + sun.dir * cos).normalize();
+    if scene.occluded(&Ray { o: p, d: wi, time }, f32::INFINITY) {
+        return None;
+    }
+    Some((wi, sun.radiance * (2.0 * PI * (1.0 - sun.cos_max))))
 }
 
 /// Next-event estimation towards one uniformly chosen area light.
@@ -229,7 +279,14 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
     let mut after_delta = true; // the camera "bounce" counts emission like a delta bounce
     loop {
         let Some(hit) = scene.intersect(&ray, f32::INFINITY) else {
-            s.add(beta.mul(scene.environment.radiance(ray.d)), vertices, first_specular);
+            let mut le = scene.environment.radiance(ray.d);
+            if let Some(sun) = scene.environment.sun() {
+                // Reached by next-event estimation after non-delta vertices.
+                if after_delta && ray.d.dot(sun.dir) >= sun.cos_max {
+                    le += sun.radiance;
+                }
+            }
+            s.add(beta.mul(le), vertices, first_specular);
             break;
         };
         let obj = &scene.objects[hit.object];
@@ -255,6 +312,10 @@ pub fn trace(scene: &Scene, mut ray: Ray, rng: &mut Rng) -> Sample {
         // Offset along the side the next ray leaves from, to avoid self-intersection.
         if lobe != Lobe::Delta {
             if let Some((wi, le_over_pdf)) = sample_light(scene, hit.p + n * 1e-4, ray.time, rng) {
+                let (f, _) = lobe_eval(&obj.material, lobe, hit.local, n, wo, wi);
+                s.add(beta.mul(f).mul(le_over_pdf) / p_lobe, vertices, first_specular);
+            }
+            if let Some((wi, le_over_pdf)) = sample_sun(scene, hit.p + n * 1e-4, ray.time, rng) {
                 let (f, _) = lobe_eval(&obj.material, lobe, hit.local, n, wo, wi);
                 s.add(beta.mul(f).mul(le_over_pdf) / p_lobe, vertices, first_specular);
             }

@@ -1,9 +1,8 @@
 //! Training and validation data in memory: random crops with the 8 flips/rotations of the
-//! square (normals fixed up), the spp of each example drawn from the configured levels. The
+//! square, the spp of each example drawn from the configured levels. The
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
 use crate::batch::{check_buffers, to_inputs, Render};
-use crate::channels::Buffer;
 use crate::config::{Config, UserDecomposition};
 use crate::dataset::{Dataset, Scene};
 use crate::frame::Frame;
@@ -84,10 +83,11 @@ impl TrainData {
             }
             if noisy.is_empty() {
                 bail!(
-                    "{}: no noisy render at spp {:?} (has {:?}); set data.spp to levels the dataset has",
+                    "{}: no noisy render at spp {:?} (has {:?}); set {} to levels the dataset has",
                     scene.dir.display(),
                     spp,
-                    scene.spp_levels()
+                    scene.spp_levels(),
+                    if split.name == "val" { "data.val_spp" } else { "data.spp" }
                 );
             }
             let reference = load_reference(scene, &noisy[0].1.frame, warnings)?;
@@ -167,8 +167,9 @@ impl TrainData {
 }
 
 /// One of the 8 symmetries of the square: bit 0 = flip x, bit 1 = flip y, bit 2 = transpose.
-/// Normals follow the image: flip x negates n.x, flip y negates n.y, transpose swaps n.x, n.y
-/// (exact for camera-space normals; the convention of S-LD's training code).
+/// Only pixel positions move: buffer values are kept, normals included, since the built-in
+/// renderer writes world-space normals, which an image flip does not change
+/// (crate::transform).
 pub fn augment(f: &Frame, t: usize) -> Frame {
     if t == 0 {
         return f.clone();
@@ -194,35 +195,26 @@ pub fn augment(f: &Frame, t: usize) -> Frame {
                 }
             }
         }
-        if *b == Buffer::Normal {
-            let n = ow * oh;
-            if t & 1 != 0 {
-                p[..n].iter_mut().for_each(|v| *v = -*v);
-            }
-            if t & 2 != 0 {
-                p[n..2 * n].iter_mut().for_each(|v| *v = -*v);
-            }
-            if transpose {
-                let (a, rest) = p.split_at_mut(n);
-                a.swap_with_slice(&mut rest[..n]);
-            }
-        }
         out.buffers.insert(*b, p);
     }
     out
 }
 
-/// Resolve the dataset of a run: `--data`, else `data.path`, else the built-in default
-/// dataset (rendered into the cache on first use).
+/// Resolve the dataset of a run: `--data`, else `data.path`, else the built-in dataset named
+/// by `data.preset` (rendered into the cache on first use; an interrupted render resumes).
 pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Result<Dataset> {
     if let Some(p) = cli_data.or(cfg.data.path.as_deref()) {
         return Dataset::open(p);
     }
-    let dir = default_dataset_dir()?;
+    let preset = cfg.data.preset.as_str();
+    let Some(spec) = crate::render::RenderSpec::builtin(preset) else {
+        bail!("data.preset = {preset:?} is not a built-in dataset");
+    };
+    let dir = builtin_dataset_dir(preset)?;
     if !dir.join("dataset.toml").exists() {
-        let spec = crate::render::RenderSpec::default_dataset();
+        let tmp = dir.with_extension("partial");
         eprintln!(
-            "no --data given: rendering the built-in default dataset ({} train / {} val / {} test scenes, {}x{} px) into {} (once; reused afterwards)",
+            "no --data given: rendering the built-in {preset} dataset ({} train / {} val / {} test scenes, {}x{} px) into {} (once; reused afterwards; an interrupted render resumes)",
             spec.train,
             spec.val,
             spec.test,
@@ -230,21 +222,22 @@ pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Resu
             spec.size,
             dir.display()
         );
-        let tmp = dir.with_extension("partial");
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).with_context(|| format!("removing {}", tmp.display()))?;
-        }
         crate::render::render_dataset(&tmp, &spec, false)?;
         std::fs::rename(&tmp, &dir).with_context(|| format!("moving {} to {}", tmp.display(), dir.display()))?;
     } else {
-        eprintln!("using the built-in default dataset at {}", dir.display());
+        eprintln!("using the built-in {preset} dataset at {}", dir.display());
     }
     Dataset::open(&dir)
 }
 
-/// `$DECOMPDN_CACHE`, else `$XDG_CACHE_HOME/decompdn`, else `~/.cache/decompdn`; one folder per
-/// generator version.
+/// The cache folder of the built-in default dataset.
 pub fn default_dataset_dir() -> Result<std::path::PathBuf> {
+    builtin_dataset_dir("default")
+}
+
+/// `$DECOMPDN_CACHE`, else `$XDG_CACHE_HOME/decompdn`, else `~/.cache/decompdn`; one folder per
+/// preset and generator version (`large-v4`).
+pub fn builtin_dataset_dir(preset: &str) -> Result<std::path::PathBuf> {
     let base = if let Some(p) = std::env::var_os("DECOMPDN_CACHE") {
         std::path::PathBuf::from(p)
     } else if let Some(p) = std::env::var_os("XDG_CACHE_HOME") {
@@ -255,5 +248,5 @@ pub fn default_dataset_dir() -> Result<std::path::PathBuf> {
         bail!("cannot find a cache folder: set DECOMPDN_CACHE or pass --data");
     };
     std::fs::create_dir_all(&base).with_context(|| format!("creating cache folder {}", base.display()))?;
-    Ok(base.join(format!("default-v{}", crate::render::GENERATOR_VERSION)))
+    Ok(base.join(format!("{preset}-v{}", crate::render::GENERATOR_VERSION)))
 }

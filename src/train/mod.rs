@@ -1,8 +1,10 @@
 //! `decompdn train`: one loop for every pixel method (Adam, schedules, variance-penalty
 //! schedule, validation, best/last checkpoints, exact resume, CSV log and loss plot).
 
-pub mod checkpoint;
 pub mod data;
+pub mod health;
+pub mod probe;
+pub mod session;
 
 use crate::config::{Config, LossKind, Schedule};
 use crate::metrics;
@@ -11,10 +13,11 @@ use anyhow::{bail, Context, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use checkpoint::{ckpt_dir, prune, read_state, write_atomic, TrainState};
+use crate::run_dir::{self, LogRow, TrainState};
 use data::{resolve_dataset, TrainData};
-use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 pub struct TrainArgs {
@@ -223,71 +226,78 @@ pub struct TrainReport {
     pub best_val: Option<f64>,
     pub skipped: usize,
     pub seconds: f64,
+    /// Why training stopped before its configured steps, if it did.
+    pub stopped: Option<String>,
 }
 
-pub fn train(args: TrainArgs) -> Result<TrainReport> {
-    let cfg = &args.config;
-    let run = &args.out;
-    let config_path = run.join("config.toml");
-    if args.resume {
-        if !run.join("last.json").exists() {
-            bail!(
-                "{}: no checkpoint to resume (last.json missing); start a new run without --resume",
-                run.display()
-            );
+/// Set by SIGINT/SIGTERM: the loop finishes its step, writes a checkpoint and stops.
+fn interrupt_flag() -> Arc<AtomicBool> {
+    static FLAG: std::sync::OnceLock<Arc<AtomicBool>> = std::sync::OnceLock::new();
+    FLAG.get_or_init(|| {
+        let flag = Arc::new(AtomicBool::new(false));
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            // A second signal while the checkpoint is written ends the process at once (the
+            // checkpoint's files are atomic, so the previous one stays loadable).
+            let _ = signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&flag));
+            let _ = signal_hook::flag::register(sig, Arc::clone(&flag));
         }
-        let stored = Config::load(&config_path, &[])?;
-        if stored.model != cfg.model {
-            bail!(
-                "{}: the run was trained with a different [model] section; resume with the run's own config ({})",
-                run.display(),
-                config_path.display()
-            );
-        }
-    } else if run.exists() {
-        bail!(
-            "{}: run folder exists; pass --resume to continue it, or choose another --out",
-            run.display()
-        );
-    }
-    std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
-    // The resolved config first: the run folder is self-contained from its first moment.
-    write_atomic(&config_path, cfg.to_toml().as_bytes())?;
+        flag
+    })
+    .clone()
+}
 
-    let ds = resolve_dataset(args.data.as_deref(), cfg)?;
+/// The training data of a run, loaded and checked against the config.
+struct Data {
+    train: TrainData,
+    val: TrainData,
+}
+
+fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
+    let ds = resolve_dataset(data, cfg)?;
     let mut warnings = Vec::new();
-    let train_data = TrainData::load(
-        &ds,
-        "train",
-        &cfg.data.spp,
-        None,
-        cfg.model.user_decomposition,
-        cfg.model.method == crate::config::MethodKind::Sld,
-        &mut warnings,
-    )?;
-    let val_data = TrainData::load(
-        &ds,
-        "val",
-        &[cfg.data.val_spp],
-        Some(1),
-        cfg.model.user_decomposition,
-        cfg.model.method == crate::config::MethodKind::Sld,
-        &mut warnings,
-    )?;
+    let sample_based = cfg.model.method == crate::config::MethodKind::Sld;
+    let user = cfg.model.user_decomposition;
+    let train = TrainData::load(&ds, "train", &cfg.data.spp, None, user, sample_based, &mut warnings)?;
+    let val = TrainData::load(&ds, "val", &[cfg.data.val_spp], Some(1), user, sample_based, &mut warnings)?;
     for w in warnings.iter().take(10) {
         eprintln!("warning: {w}");
     }
-    if train_data.min_size() < cfg.train.patch_size {
+    if train.min_size() < cfg.train.patch_size {
         bail!(
             "train.patch_size = {} is larger than the smallest training image ({} px); lower it (--set train.patch_size=N, a multiple of 4)",
             cfg.train.patch_size,
-            train_data.min_size()
+            train.min_size()
         );
     }
-    let val_set = val_data.validation_set(cfg.data.val_spp);
+    Ok(Data { train, val })
+}
+
+/// The step count a run plans for: `train.steps`, or under a time budget the count fixed at
+/// the first validation (recorded in last.json as `planned_steps`).
+fn planned(cfg: &Config, state: &TrainState) -> usize {
+    state.planned_steps.unwrap_or(cfg.train.steps).min(cfg.train.steps)
+}
+
+/// Under a time budget, fix the step count from the speed so far (`elapsed_s` over `step`
+/// steps, validations included), keeping 3% in reserve.
+fn plan_for_budget(cfg: &Config, state: &TrainState) -> Option<usize> {
+    let budget = cfg.train.max_minutes? * 60.0;
+    let per_step = state.elapsed_s / state.step.max(1) as f64;
+    let fit = ((budget * 0.97) / per_step.max(1e-9)).floor() as usize;
+    Some(fit.clamp(state.step, cfg.train.steps))
+}
+
+pub fn train(args: TrainArgs) -> Result<TrainReport> {
+    let run = &args.out;
+    let session = session::open(run, &args.config, args.data.as_deref(), args.resume)?;
+    let cfg = &session.config;
+    std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
+    // The resolved config first: the run folder is self-contained from its first moment.
+    run_dir::write_atomic(&run.join("config.toml"), cfg.to_toml().as_bytes())?;
+    let data = load_data(cfg, session.data.as_deref())?;
+    let val_set = data.val.validation_set(cfg.data.val_spp);
     let eval_device = args.device.clone();
     let device = args.device.clone().autodiff();
-
     let devices: Vec<Device> = std::iter::once(device.clone())
         .chain(args.extra_devices.iter().map(|d| d.clone().autodiff()))
         .collect();
@@ -296,110 +306,127 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     // Clipping is done by `clip_gradients` (value, then global norm, as S-LD's training code),
     // not by Burn's per-parameter clipping.
     let mut optim = AdamConfig::new().init();
-    let mut state = TrainState {
-        step: 0,
-        best_val: None,
-        best_step: None,
-        skipped: 0,
-        elapsed_s: 0.0,
-        dir: String::new(),
-    };
-    if args.resume {
-        state = read_state(&run.join("last.json"))?;
-        let dir = run.join(&state.dir);
+    let mut state = TrainState::default();
+    if let Some(s) = session.resumed {
+        let dir = run.join(&s.dir);
         model = model.load_weights(&dir.join("model.bpk"))?;
         optim = optim
             .load(dir.join("optim.bpk"))
             .map_err(|e| anyhow::anyhow!("{}: cannot load optimizer state: {e:?}", dir.display()))?;
-        eprintln!("resuming {} at step {}", run.display(), state.step);
+        eprintln!("resuming {} at step {}", run.display(), s.step);
+        state = s;
+        state.stopped = None;
     }
-
     let log_path = run.join("log.csv");
-    let mut rows = read_log(&log_path, state.step)?;
+    let mut rows = run_dir::read_log(&log_path, state.step)?;
     let (_, noisy_val) = validate(&model.valid(), &val_set, cfg, &eval_device)?;
-    let stop = args.until.unwrap_or(cfg.train.steps).min(cfg.train.steps);
-    let pb = crate::progress::bar((stop.saturating_sub(state.step)) as u64, "train");
+    let until = args.until.unwrap_or(cfg.train.steps).min(cfg.train.steps);
+    let pb = crate::progress::bar((until.min(planned(cfg, &state)).saturating_sub(state.step)) as u64, "train");
     if args.quiet {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    let interrupt = interrupt_flag();
+    interrupt.store(false, Ordering::SeqCst);
     let start = Instant::now();
     let base_elapsed = state.elapsed_s;
     let log_every = (cfg.train.validate_every / 10).max(1);
     let (mut loss_acc, mut loss_n) = (0.0f64, 0usize);
     let mut last_val = None;
-    while state.step < stop {
+    let budget_s = cfg.train.max_minutes.map(|m| m * 60.0);
+    let mut stopped = None;
+    while state.step < until.min(planned(cfg, &state)) {
+        // The schedule runs over the planned steps (the time budget's count, if any).
+        let mut step_cfg = cfg.clone();
+        step_cfg.train.steps = planned(cfg, &state);
         let step = state.step;
-        let lr = learning_rate(cfg, step);
+        let lr = learning_rate(&step_cfg, step);
         let pw = penalty_weight(cfg, step);
-        let (inputs, targets) = train_data.examples(cfg, step);
+        let (inputs, targets) = data.train.examples(cfg, step);
         let mut parts = Vec::with_capacity(devices.len());
         for (range, dev) in split_even(inputs.len(), devices.len()).into_iter().zip(&devices) {
             if range.is_empty() {
                 continue;
             }
             let weight = range.len() as f64 / inputs.len() as f64;
-            let (batch, target) = train_data.tensors(&inputs[range.clone()], &targets[range], dev)?;
+            let (batch, target) = data.train.tensors(&inputs[range.clone()], &targets[range], dev)?;
             parts.push((batch, target, weight, dev.clone()));
         }
         let (next, loss_value) = train_step(model, &mut optim, parts, cfg, lr, pw);
         model = next;
-        let skipped = loss_value.is_none();
-        if let Some(l) = loss_value {
-            loss_acc += l as f64;
-            loss_n += 1;
-        }
-        let loss_value = loss_value.unwrap_or(f32::NAN);
-        if skipped {
-            state.skipped += 1;
-            pb.println(format!(
-                "step {step}: non-finite loss or gradient, step skipped (weights untouched; {} so far)",
-                state.skipped
-            ));
+        match loss_value {
+            Some(l) => {
+                loss_acc += l as f64;
+                loss_n += 1;
+            }
+            None => {
+                state.skipped += 1;
+                crate::progress::say(
+                    &pb,
+                    format!(
+                        "step {step}: non-finite loss or gradient, step skipped (weights untouched; {} so far)",
+                        state.skipped
+                    ),
+                );
+            }
         }
         state.step += 1;
         state.elapsed_s = base_elapsed + start.elapsed().as_secs_f64();
         pb.inc(1);
-        pb.set_message(format!("step {} loss {:.4} lr {:.1e}", state.step, loss_value, lr));
+        pb.set_message(format!("step {} loss {:.4} lr {:.1e}", state.step, loss_value.unwrap_or(f32::NAN), lr));
 
-        let validate_now = state.step % cfg.train.validate_every == 0 || state.step == cfg.train.steps;
+        let validate_now = state.step % cfg.train.validate_every == 0 || state.step == planned(cfg, &state);
         let mut val = None;
         if validate_now {
-            let (v, _) = validate(&model.valid(), &val_set, cfg, &eval_device)?;
+            let v = validate_and_keep_best(&model, &optim, &val_set, cfg, &eval_device, run, &mut state, &pb)?;
             val = Some(v);
             last_val = Some(v);
-            if state.best_val.is_none_or(|b| v < b) {
-                state.best_val = Some(v);
-                state.best_step = Some(state.step);
-                let best = run.join("best");
-                std::fs::create_dir_all(&best)?;
-                save_model(&model, &best.join("model.bpk"))?;
-                let tmp = best.join("optim.bpk.tmp");
-                optim.save(&tmp).map_err(|e| anyhow::anyhow!("writing {}: {e:?}", tmp.display()))?;
-                std::fs::rename(&tmp, best.join("optim.bpk")).with_context(|| format!("renaming {}", tmp.display()))?;
-                write_atomic(&run.join("best.json"), serde_json::to_string_pretty(&state)?.as_bytes())?;
+            if state.planned_steps.is_none() {
+                state.planned_steps = plan_for_budget(cfg, &state);
+                if let Some(p) = state.planned_steps {
+                    crate::progress::say(&pb, format!("time budget {:.1} min: planning {p} steps", cfg.train.max_minutes.unwrap_or(0.0)));
+                    pb.set_length(until.min(p) as u64);
+                }
             }
         }
         if state.step % log_every == 0 || validate_now {
-            let train_loss = if loss_n > 0 { loss_acc / loss_n as f64 } else { f64::NAN };
             rows.push(LogRow {
                 step: state.step,
-                train_loss,
+                train_loss: if loss_n > 0 { loss_acc / loss_n as f64 } else { f64::NAN },
                 val_smape: val,
                 lr,
                 penalty_weight: pw,
                 elapsed_s: state.elapsed_s,
             });
             (loss_acc, loss_n) = (0.0, 0);
-            write_log(&log_path, &rows)?;
+            run_dir::write_log(&log_path, &rows)?;
             if validate_now {
                 plot_log(&run.join("loss.png"), &rows)?;
             }
         }
-        if state.step % cfg.train.checkpoint_every == 0 || state.step == stop {
-            save_checkpoint(run, &model, &optim, &mut state)?;
+        let end = until.min(planned(cfg, &state));
+        if interrupt.load(Ordering::SeqCst) {
+            stopped = Some("interrupted");
+        } else if budget_s.is_some_and(|b| state.elapsed_s >= b) && state.step < end {
+            stopped = Some("time budget");
+        } else if state.step == end && end < cfg.train.steps {
+            stopped = Some(if end == until && until < planned(cfg, &state) { "until" } else { "time budget" });
+        }
+        if stopped.is_some() || state.step % cfg.train.checkpoint_every == 0 || state.step == end {
+            state.stopped = stopped.map(str::to_string);
+            run_dir::state::save_checkpoint(run, &model, &optim, &mut state)?;
+        }
+        if stopped.is_some() {
+            break;
         }
     }
     pb.finish_and_clear();
+    if stopped == Some("interrupted") {
+        bail!(
+            "interrupted at step {}: checkpoint written; continue with `decompdn train --out {} --resume`",
+            state.step,
+            run.display()
+        );
+    }
     Ok(TrainReport {
         steps: state.step,
         final_val: last_val,
@@ -407,85 +434,34 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         best_val: state.best_val,
         skipped: state.skipped,
         seconds: state.elapsed_s,
+        stopped: state.stopped.clone(),
     })
 }
 
-fn save_model(model: &Denoiser, path: &Path) -> Result<()> {
-    let tmp = path.with_extension("bpk.tmp");
-    model.save_weights(&tmp)?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {}", tmp.display()))
-}
-
-fn save_checkpoint(run: &Path, model: &Denoiser, optim: &burn::optim::ModuleOptimizer, state: &mut TrainState) -> Result<()> {
-    let dir = ckpt_dir(run, state.step);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir)?;
-    }
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    save_model(model, &dir.join("model.bpk"))?;
-    optim
-        .save(dir.join("optim.bpk"))
-        .map_err(|e| anyhow::anyhow!("writing optimizer state in {}: {e:?}", dir.display()))?;
-    state.dir = dir.file_name().unwrap().to_string_lossy().to_string();
-    write_atomic(&run.join("last.json"), serde_json::to_string_pretty(state)?.as_bytes())?;
-    prune(run, &state.dir)
-}
-
-#[derive(Debug, Clone)]
-pub struct LogRow {
-    pub step: usize,
-    pub train_loss: f64,
-    pub val_smape: Option<f64>,
-    pub lr: f64,
-    pub penalty_weight: f64,
-    pub elapsed_s: f64,
-}
-
-const LOG_HEADER: &str = "step,train_loss,val_smape,lr,penalty_weight,elapsed_s";
-
-/// Read an existing log, dropping rows after `upto` (written after the checkpoint we resume).
-pub(crate) fn read_log(path: &Path, upto: usize) -> Result<Vec<LogRow>> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(Vec::new());
-    };
-    let mut rows = Vec::new();
-    for line in text.lines().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 6 {
-            continue;
+/// Validate, write the health line, and keep the best weights; returns the validation SMAPE.
+#[allow(clippy::too_many_arguments)]
+fn validate_and_keep_best(
+    model: &Denoiser,
+    optim: &burn::optim::ModuleOptimizer,
+    val_set: &[(&crate::batch::Render, &crate::frame::Frame)],
+    cfg: &Config,
+    device: &Device,
+    run: &Path,
+    state: &mut TrainState,
+    pb: &indicatif::ProgressBar,
+) -> Result<f64> {
+    let (v, _) = validate(&model.valid(), val_set, cfg, device)?;
+    if let Some((first, _)) = val_set.first() {
+        if let Some(line) = health::check(&model.valid(), first, cfg, device, run, state.step)? {
+            crate::progress::say(pb, format!("step {}: validation SMAPE {v:.4}; {line}", state.step));
         }
-        let step: usize = f[0].parse().unwrap_or(usize::MAX);
-        if step > upto {
-            continue;
-        }
-        rows.push(LogRow {
-            step,
-            train_loss: f[1].parse().unwrap_or(f64::NAN),
-            val_smape: f[2].parse().ok(),
-            lr: f[3].parse().unwrap_or(f64::NAN),
-            penalty_weight: f[4].parse().unwrap_or(f64::NAN),
-            elapsed_s: f[5].parse().unwrap_or(f64::NAN),
-        });
     }
-    Ok(rows)
-}
-
-fn write_log(path: &Path, rows: &[LogRow]) -> Result<()> {
-    let mut s = Vec::new();
-    writeln!(s, "{LOG_HEADER}")?;
-    for r in rows {
-        writeln!(
-            s,
-            "{},{:.6},{},{:.3e},{},{:.2}",
-            r.step,
-            r.train_loss,
-            r.val_smape.map(|v| format!("{v:.6}")).unwrap_or_default(),
-            r.lr,
-            r.penalty_weight,
-            r.elapsed_s
-        )?;
+    if state.best_val.is_none_or(|b| v < b) {
+        state.best_val = Some(v);
+        state.best_step = Some(state.step);
+        run_dir::state::save_best(run, model, optim, state)?;
     }
-    write_atomic(path, &s)
+    Ok(v)
 }
 
 /// Training loss (blue, moving average over 5 rows) and validation SMAPE (orange) vs step.

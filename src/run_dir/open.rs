@@ -1,4 +1,5 @@
 //! Opening a run folder for inference: its own config and the chosen checkpoint, nothing else.
+//! A folder of `models/` (a shipped model) is a run folder too.
 
 use crate::config::Config;
 use crate::model::Denoiser;
@@ -34,9 +35,9 @@ impl TrainedRun {
         }
         let config = Config::load(&cfg_path, &[])?;
         let weights = match which {
-            Checkpoint::Best => dir.join("best/model.bpk"),
+            Checkpoint::Best => super::state::best_dir(dir).join("model.bpk"),
             Checkpoint::Last => {
-                let state = crate::train::checkpoint::read_state(&dir.join("last.json"))?;
+                let state = super::read_state(&dir.join("last.json"))?;
                 dir.join(state.dir).join("model.bpk")
             }
         };

@@ -1,0 +1,91 @@
+//! The decomposition's wiring and its variance penalty's gradient path (see decomposition.rs).
+
+use super::tests_support::*;
+use super::*;
+use crate::backend::cpu;
+use crate::config::{MethodKind, UserDecomposition};
+
+/// K = 2 with the mask forced to 1: the right leaf is zero, and the output is the shared
+/// denoiser's output on the whole colour with the left leaf's features (plus the denoised zero
+/// right leaf, which is exactly zero since the kernels are normalised). Tolerance 1e-5.
+#[test]
+fn forced_mask_one_gives_the_denoiser_on_the_whole_colour() {
+    let dev = cpu();
+    dev.seed(3);
+    let mut m = Model::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap();
+    m.decomposers[0].force_mask_logit(40.0); // sigmoid(40) = 1 in f32
+    let b = batch(1, 8, 8, &dev, false);
+    let out = m.forward(&b);
+    let right = v(out.leaves[1].noisy.clone());
+    assert!(right.iter().all(|x| *x == 0.0), "right leaf must be zero");
+    let mask = v(out.leaves[0].mask.clone().unwrap());
+    assert!(mask.iter().all(|x| *x == 1.0));
+    let f = m.encode(&b.color, &b);
+    let split = m.decomposers[0].forward(b.color.clone(), f);
+    let want = v(m.denoiser.forward(b.color.clone(), split.left.features).output);
+    let got = v(out.image);
+    for (a, w) in got.iter().zip(&want) {
+        assert!((a - w).abs() < 1e-5 * (1.0 + w.abs()), "{a} vs {w}");
+    }
+}
+
+/// The mask head starts at zero: every mask of a new model is exactly 0.5, where the penalty
+/// has its minimum.
+#[test]
+fn new_masks_are_uniform() {
+    let dev = cpu();
+    let m = Model::new(&cfg(MethodKind::Ours, 4, UserDecomposition::None), &dev).unwrap();
+    let out = m.forward(&batch(1, 8, 8, &dev, false));
+    for l in &out.leaves {
+        assert!(v(l.mask.clone().unwrap()).iter().all(|x| (*x - 0.25).abs() < 1e-7));
+    }
+    let p: f32 = m.penalty(&out).unwrap().into_scalar();
+    assert_eq!(p, 0.0);
+}
+
+/// The penalty's gradient reaches the mask heads and nothing before them: not the
+/// decomposition U-Nets, not the feature encoder (which it used to drive dead).
+#[test]
+fn penalty_gradient_stops_at_the_mask_heads() {
+    let dev = cpu().autodiff();
+    dev.seed(5);
+    let mut m = Model::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap();
+    // A non-uniform mask, so that the penalty has a gradient.
+    m.decomposers[0].force_mask_logit(0.7);
+    let b = batch(1, 8, 8, &dev, false);
+    let out = m.forward(&b);
+    let grads = m.penalty(&out).unwrap().mul_scalar(10.0).backward();
+    let mass = |module: &dyn Fn(&mut GradMass)| {
+        let mut gm = GradMass {
+            grads: &grads,
+            total: 0.0,
+            count: 0,
+            zero: 0,
+        };
+        module(&mut gm);
+        gm.total
+    };
+    assert_eq!(mass(&|gm| m.encoder.visit(gm)), 0.0, "encoder");
+    assert_eq!(mass(&|gm| m.decomposers[0].unet_visit(gm)), 0.0, "decomposition U-Net");
+    assert!(mass(&|gm| m.decomposers[0].mask_head_visit(gm)) > 0.0, "mask head");
+}
+
+/// The zero-initialised mask head is trained: the loss's gradient reaches it at step 0.
+#[test]
+fn mask_head_learns_from_the_loss_at_init() {
+    let dev = cpu().autodiff();
+    dev.seed(9);
+    let m = Model::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap();
+    let b = batch(1, 8, 8, &dev, false);
+    let out = m.forward(&b);
+    let grads = smape_loss(out.image, b.color.clone().mul_scalar(0.5)).backward();
+    let mut gm = GradMass {
+        grads: &grads,
+        total: 0.0,
+        count: 0,
+        zero: 0,
+    };
+    m.decomposers[0].mask_head_visit(&mut gm);
+    assert_eq!(gm.count, 2, "weight and bias");
+    assert!(gm.total > 0.0 && gm.zero == 0, "mask head gets no gradient: {} of {} zero", gm.zero, gm.count);
+}
