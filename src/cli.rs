@@ -71,6 +71,13 @@ pub enum Command {
         /// Leave degenerate outputs out of the means.
         #[arg(long)]
         exclude_degenerate: bool,
+        /// Add Intel Open Image Denoise rows (colour + albedo + normal, and with prefiltered
+        /// auxiliaries); the library is loaded at run time (see --oidn-lib).
+        #[arg(long)]
+        oidn: bool,
+        /// libOpenImageDenoise.so.2 to load (default: $OIDN_LIBRARY, else pyoidn's in the active Python).
+        #[arg(long)]
+        oidn_lib: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "cpu")]
         backend: crate::backend::BackendChoice,
     },
@@ -82,6 +89,13 @@ pub enum Command {
         /// A shipped model of models/ (ours-c4, ours-c2, kpal-c); the default when no --run.
         #[arg(long)]
         model: Option<String>,
+        /// `oidn` or `oidn-prefiltered`: denoise with Intel Open Image Denoise instead of a
+        /// model (same inputs; needs albedo and normal).
+        #[arg(long, conflicts_with_all = ["run", "model"])]
+        method: Option<DenoiseMethod>,
+        /// libOpenImageDenoise.so.2 for --method oidn (default: $OIDN_LIBRARY, else pyoidn's).
+        #[arg(long)]
+        oidn_lib: Option<PathBuf>,
         #[arg(long)]
         input: PathBuf,
         #[arg(long)]
@@ -150,6 +164,14 @@ pub enum Command {
         #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
         sets: Vec<String>,
     },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DenoiseMethod {
+    /// Intel Open Image Denoise, RT filter on colour + albedo + normal.
+    Oidn,
+    /// The same with albedo and normal prefiltered by their own filters (cleanAux).
+    OidnPrefiltered,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -328,6 +350,8 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Eval {
             data,
+            oidn,
+            oidn_lib,
             runs,
             spp,
             seeds,
@@ -347,6 +371,8 @@ pub fn run(cli: Cli) -> Result<()> {
                 out: out.clone(),
                 tiling: None,
                 device: crate::backend::device(backend)?,
+                oidn,
+                oidn_lib,
             };
             let res = crate::eval::evaluate(&args)?;
             print!("{}", crate::eval::format(&res, format)?);
@@ -357,6 +383,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Denoise {
             run,
             model,
+            method,
+            oidn_lib,
             input,
             output,
             albedo,
@@ -371,9 +399,10 @@ pub fn run(cli: Cli) -> Result<()> {
             backend,
         } => {
             let t = std::time::Instant::now();
-            let run = match run {
-                Some(r) => r,
-                None => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
+            let run = match (&run, &method) {
+                (Some(r), _) => r.clone(),
+                (None, Some(_)) => PathBuf::new(),
+                (None, None) => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
             };
             let args = crate::denoise::DenoiseArgs {
                 run,
@@ -388,6 +417,7 @@ pub fn run(cli: Cli) -> Result<()> {
                 preview,
                 tile,
                 overlap,
+                oidn: method.map(|m| (m == DenoiseMethod::OidnPrefiltered, oidn_lib.clone())),
                 device: crate::backend::device(backend)?,
             };
             let (w, h) = crate::denoise::denoise(&args)?;

@@ -129,9 +129,10 @@ pub struct TrainConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grad_clip_value: Option<f64>,
     /// Wall-clock budget in minutes (optional, `--max-minutes`). Training measures its speed
-    /// over its first validation interval, fixes its step count so that it ends within the
-    /// budget (recorded in last.json; the schedule applies to that count), and stops at a
-    /// complete checkpoint when the budget is spent. Time already spent counts on resume.
+    /// at each validation and plans its step count so that it ends within the budget
+    /// (re-planned until 70% of the plan, then fixed; recorded in last.json; the schedule
+    /// applies to that count), and stops at a complete checkpoint when the budget is spent.
+    /// Time already spent counts on resume.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_minutes: Option<f64>,
 }

@@ -24,6 +24,8 @@ pub struct DenoiseArgs {
     /// Tile side for large frames, and context per side (None: the model's receptive radius).
     pub tile: usize,
     pub overlap: Option<usize>,
+    /// Denoise with Open Image Denoise instead of a run: (prefilter the auxiliaries, library).
+    pub oidn: Option<(bool, Option<PathBuf>)>,
     pub device: Device,
 }
 
@@ -109,15 +111,60 @@ pub fn peak_memory_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// Denoise with Open Image Denoise: the same inputs and outputs as a model's denoise.
+fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<(usize, usize)> {
+    let oidn = crate::oidn::Oidn::load(lib)?;
+    let (frame, report) = load_input(a)?;
+    for w in report.warnings(&a.input) {
+        eprintln!("warning: {w}");
+    }
+    for b in [Buffer::Albedo, Buffer::Normal] {
+        if frame.get(b).is_none() {
+            bail!(
+                "{}: Open Image Denoise needs the {} buffer ({}); give it as channels of the input EXR, or with --{} FILE",
+                a.input.display(),
+                b.name(),
+                b.channel_names().join(","),
+                b.name()
+            );
+        }
+    }
+    let mut image = crate::eval::oidn_denoise(&oidn, &frame, prefilter)?;
+    let bad = guard_finite(&mut image, frame.color());
+    if bad > 0 {
+        eprintln!("warning: {bad} output values were not finite; replaced by the noisy input's values");
+    }
+    let mut f = Frame::new(frame.width, frame.height);
+    f.origin = frame.origin;
+    f.buffers.insert(Buffer::Color, image.clone());
+    f.save(&a.output)?;
+    if let Some(p) = &a.preview {
+        let (w, h) = (frame.width, frame.height);
+        let mut strip = Rgb8::new(2 * w, h, [0, 0, 0]);
+        strip.blit(&Rgb8::from_linear(frame.color(), w, h), 0, 0);
+        strip.blit(&Rgb8::from_linear(&image, w, h), w, 0);
+        strip.save(p)?;
+    }
+    eprintln!("denoised with Open Image Denoise {} ({})", oidn.version, oidn.path.display());
+    Ok((frame.width, frame.height))
+}
+
+fn load_input(a: &DenoiseArgs) -> Result<(Frame, crate::frame::LoadReport)> {
+    let separate = a.albedo.is_some() || a.normal.is_some() || a.depth.is_some() || a.input.to_string_lossy().ends_with(".hdr.exr");
+    if separate {
+        Frame::load_separate(&a.input, a.albedo.as_deref(), a.normal.as_deref(), a.depth.as_deref())
+    } else {
+        Frame::load(&a.input)
+    }
+}
+
 pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     check_outputs(a)?;
+    if let Some((prefilter, lib)) = &a.oidn {
+        return denoise_oidn(a, *prefilter, lib.as_deref());
+    }
     let run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
-    let separate = a.albedo.is_some() || a.normal.is_some() || a.depth.is_some() || a.input.to_string_lossy().ends_with(".hdr.exr");
-    let (frame, report) = if separate {
-        Frame::load_separate(&a.input, a.albedo.as_deref(), a.normal.as_deref(), a.depth.as_deref())?
-    } else {
-        Frame::load(&a.input)?
-    };
+    let (frame, report) = load_input(a)?;
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
     }

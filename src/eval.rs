@@ -24,6 +24,8 @@ use std::path::{Path, PathBuf};
 
 pub const NOISY: &str = "Noisy input";
 pub const CLASSICAL: &str = "Cross-bilateral";
+pub const OIDN: &str = "OIDN (colour + albedo + normal)";
+pub const OIDN_PREFILTERED: &str = "OIDN, prefiltered auxiliaries";
 
 pub struct EvalArgs {
     pub data: PathBuf,
@@ -35,6 +37,17 @@ pub struct EvalArgs {
     pub out: Option<PathBuf>,
     pub tiling: Option<Tiling>,
     pub device: Device,
+    /// Add the two Open Image Denoise rows (`--oidn`), with the library from this path or
+    /// found as `crate::oidn::locate` says.
+    pub oidn: bool,
+    pub oidn_lib: Option<PathBuf>,
+}
+
+/// Seconds per megapixel of one method, over every frame it denoised in this run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Timing {
+    pub method: String,
+    pub seconds_per_megapixel: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -85,6 +98,11 @@ pub struct EvalResults {
     pub records: Vec<Record>,
     pub variance: Vec<Variance>,
     pub degenerate: Vec<Record>,
+    /// Time per megapixel of every row, measured on this machine in this run.
+    pub timing: Vec<Timing>,
+    /// The Open Image Denoise library of the OIDN rows and its version, when there are any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub oidn: Option<String>,
 }
 
 pub fn definitions() -> BTreeMap<String, String> {
@@ -154,7 +172,15 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     }
     let classical = CrossBilateral::default();
     let mut methods = vec![NOISY.to_string(), CLASSICAL.to_string()];
+    let oidn = if args.oidn { Some(crate::oidn::Oidn::load(args.oidn_lib.as_deref())?) } else { None };
+    if oidn.is_some() {
+        methods.extend([OIDN.to_string(), OIDN_PREFILTERED.to_string()]);
+    }
+    // Rows from here on are the trained runs (the degenerate rule applies to them).
+    let first_run = methods.len();
     methods.extend(names.iter().cloned());
+    let mut seconds = vec![0f64; methods.len()];
+    let mut megapixels = 0f64;
     let total = (split.scenes.len() * spp.len() * args.seeds as usize) as u64;
     let pb = crate::progress::bar(total, "eval");
     let mut records = Vec::new();
@@ -204,13 +230,27 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                     );
                 }
                 let noisy_smape = metrics::smape(noisy.color(), r);
-                let mut outs = vec![noisy.color().to_vec(), classical.apply(&noisy)];
-                for run in &runs {
+                megapixels += (noisy.width * noisy.height) as f64 / 1e6;
+                let mut outs = vec![noisy.color().to_vec()];
+                let mut timed = |m: usize, f: &mut dyn FnMut() -> Result<Vec<f32>>| -> Result<Vec<f32>> {
+                    let t = std::time::Instant::now();
+                    let out = f()?;
+                    seconds[m] += t.elapsed().as_secs_f64();
+                    Ok(out)
+                };
+                outs.push(timed(1, &mut || Ok(classical.apply(noisy)))?);
+                if let Some(o) = &oidn {
+                    for (i, prefilter) in [false, true].into_iter().enumerate() {
+                        outs.push(timed(2 + i, &mut || oidn_denoise(o, noisy, prefilter))?);
+                    }
+                }
+                for (i, run) in runs.iter().enumerate() {
                     check_buffers(noisy, run.config.model.user_decomposition, &render.path)?;
-                    outs.push(denoise_frame(&run.model, &input, run.config.model.user_decomposition, &args.device, args.tiling)?.image);
+                    let user = run.config.model.user_decomposition;
+                    outs.push(timed(first_run + i, &mut || Ok(denoise_frame(&run.model, &input, user, &args.device, args.tiling)?.image))?);
                 }
                 for (m, out) in outs.into_iter().enumerate() {
-                    let learned = m >= 2;
+                    let learned = m >= first_run;
                     let s = metrics::smape(&out, r);
                     let degenerate = if !learned {
                         None
@@ -300,6 +340,15 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
         })
         .collect::<Vec<_>>();
     let degenerate = records.iter().filter(|r| r.degenerate.is_some()).cloned().collect();
+    let timing = methods
+        .iter()
+        .zip(&seconds)
+        .skip(1)
+        .map(|(m, s)| Timing {
+            method: m.clone(),
+            seconds_per_megapixel: s / megapixels.max(1e-12),
+        })
+        .collect();
     let results = EvalResults {
         data: args.data.display().to_string(),
         methods,
@@ -312,6 +361,8 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
         records,
         variance,
         degenerate,
+        timing,
+        oidn: oidn.as_ref().map(|o| format!("Open Image Denoise {} ({})", o.version, o.path.display())),
     };
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -388,6 +439,15 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
         )?;
     }
     Ok(())
+}
+
+/// Denoise a frame with OIDN: its colour, albedo (black where absent) and normal.
+pub fn oidn_denoise(o: &crate::oidn::Oidn, f: &Frame, prefilter: bool) -> Result<Vec<f32>> {
+    use crate::channels::Buffer;
+    let zeros = vec![0.0; 3 * f.pixels()];
+    let albedo = f.get(Buffer::Albedo).unwrap_or(&zeros);
+    let normal = f.get(Buffer::Normal).unwrap_or(&zeros);
+    o.denoise(f.color(), albedo, normal, f.width, f.height, prefilter)
 }
 
 /// A table cell: the value, or "n/a" where there is none (every record excluded).
@@ -479,6 +539,21 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
                     });
                     row(&mut s, m, vals.collect(), prec)?;
                 }
+            }
+            // Time per megapixel (one number per row, over every frame of this run).
+            writeln!(s, "\nTime per megapixel on this machine (s/MP, every frame of this run){}", if md { "" } else { ":" })?;
+            if md {
+                writeln!(s, "| method | s/MP |\n|---|---:|")?;
+            }
+            for t in &res.timing {
+                if md {
+                    writeln!(s, "| {} | {:.3} |", t.method, t.seconds_per_megapixel)?;
+                } else {
+                    writeln!(s, "{:<width$} {:>10.3}", t.method, t.seconds_per_megapixel)?;
+                }
+            }
+            if let Some(o) = &res.oidn {
+                writeln!(s, "\nOIDN rows: {o}, CPU device, hdr on; prefiltered: albedo and normal denoised by their own RT filters, then cleanAux.")?;
             }
             if !res.variance.is_empty() {
                 header(

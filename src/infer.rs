@@ -137,3 +137,54 @@ fn denoise_tiled(model: &Denoiser, render: &Render, user: UserDecomposition, dev
     }
     out.ok_or_else(|| anyhow::anyhow!("empty frame"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::channels::Buffer;
+    use crate::config::{MethodKind, ModelConfig, SldVariant};
+    use crate::frame::Frame;
+
+    /// A frame whose depth range differs between its halves (0-1 left, 10-50 right), so that
+    /// per-tile depth normalisation would differ from the whole frame's.
+    fn frame(w: usize, h: usize, seed: u64) -> Frame {
+        let mut r = crate::render::math::Rng::new(seed);
+        let mut f = Frame::new(w, h);
+        for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal] {
+            f.buffers.insert(b, (0..b.channels() * w * h).map(|_| r.f32()).collect());
+        }
+        let depth = (0..w * h).map(|i| if i % w < w / 2 { r.f32() } else { 10.0 + 40.0 * r.f32() }).collect();
+        f.buffers.insert(Buffer::Depth, depth);
+        f
+    }
+
+    /// Tiled denoising at the default overlap (the model's receptive radius) equals
+    /// whole-frame denoising to float precision (1e-5 relative) for KPAL-C, Ours-C2 and S-LD.
+    #[test]
+    fn tiled_equals_whole_frame_at_the_default_overlap() {
+        let dev = crate::backend::cpu();
+        let cases = [
+            ModelConfig { method: MethodKind::Kpal, components: 1, width: 4, kernel_size: 5, ..Default::default() },
+            ModelConfig { method: MethodKind::Ours, components: 2, width: 4, kernel_size: 3, ..Default::default() },
+            ModelConfig { method: MethodKind::Sld, components: 2, width: 4, kernel_size: 3, sld_variant: SldVariant::Improved, ..Default::default() },
+        ];
+        for cfg in cases {
+            dev.seed(4);
+            let model = Denoiser::new(&cfg, &dev).unwrap();
+            let overlap = crate::model::receptive::default_overlap(&cfg);
+            let tile = 2 * overlap + 24;
+            let (w, h) = (tile + 40, tile / 2 + 30);
+            let samples = model.is_sample_based().then(|| (0..2).map(|s| frame(w, h, 10 + s)).collect());
+            let render = Render::new(frame(w, h, 1), samples);
+            let whole = denoise_frame(&model, &render, UserDecomposition::None, &dev, None).unwrap();
+            let tiled = denoise_frame(&model, &render, UserDecomposition::None, &dev, Some(Tiling { tile, overlap })).unwrap();
+            let max = whole
+                .image
+                .iter()
+                .zip(&tiled.image)
+                .map(|(a, b)| (a - b).abs() / (1.0 + a.abs()))
+                .fold(0.0f32, f32::max);
+            assert!(max < 1e-5, "{cfg:?}: tiled differs from whole by {max} (overlap {overlap})");
+        }
+    }
+}

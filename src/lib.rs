@@ -18,6 +18,7 @@ pub mod infer;
 pub mod inspect;
 pub mod metrics;
 pub mod model;
+pub mod oidn;
 pub mod plot;
 pub mod png_out;
 pub mod progress;

@@ -210,3 +210,33 @@ fn data_parallel_equals_one_device() {
     assert!(max < 1e-4 * scale, "weights differ by {max} (scale {scale})");
     assert_eq!(a.len(), b.len());
 }
+
+/// The guard of the penalty fix (README, "Why learned masks trailed"): Ours-C2 trained briefly
+/// with the variance penalty on (weight 10) still uses every auxiliary buffer, and its
+/// decomposition U-Net is not all dead. Before the fix the penalty drove that U-Net dead and
+/// the output stopped responding to albedo, normal and depth (7e-9 after 2000 steps).
+#[test]
+fn a_briefly_trained_decomposition_uses_every_auxiliary_buffer() {
+    let d = scratch("aux");
+    let mut sets: Vec<String> = TINY.iter().map(|s| s.to_string()).collect();
+    sets.extend(
+        ["train.steps=120", "train.batch_size=4", "train.validate_every=60", "train.checkpoint_every=120", "model.width=8"]
+            .map(String::from),
+    );
+    sets.push("train.variance_penalty={ weight = 10.0, until_step = 120 }".into());
+    let cfg = Config::load(Path::new("configs/cpu/ours-c2.toml"), &sets).unwrap();
+    train(args(cfg, &d.join("run"), false, None)).unwrap();
+    let dev = decompdn::backend::cpu();
+    let run = decompdn::run_dir::TrainedRun::open(&d.join("run"), decompdn::run_dir::Checkpoint::Last, &dev).unwrap();
+    let mut warnings = Vec::new();
+    let input = tiny_dataset().join("val/000_room/spp0004_seed00.exr");
+    let render = decompdn::batch::Render::load(&input, None, &mut warnings).unwrap();
+    let response = decompdn::train::probe::aux_response(&run.model, &render, run.config.model.user_decomposition, &dev).unwrap();
+    for (buffer, d) in &response {
+        assert!(*d > 1e-4, "the output does not respond to {buffer}: {response:?}");
+    }
+    let health = std::fs::read_to_string(d.join("run/health.csv")).unwrap();
+    let last: Vec<&str> = health.lines().filter(|l| l.starts_with("120,")).collect();
+    assert!(last.iter().any(|l| l.contains("decomposer1")), "{health}");
+    assert!(last.iter().all(|l| !l.ends_with(",1.0000")), "a module is all dead: {health}");
+}

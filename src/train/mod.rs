@@ -278,8 +278,8 @@ fn planned(cfg: &Config, state: &TrainState) -> usize {
     state.planned_steps.unwrap_or(cfg.train.steps).min(cfg.train.steps)
 }
 
-/// Under a time budget, fix the step count from the speed so far (`elapsed_s` over `step`
-/// steps, validations included), keeping 3% in reserve.
+/// Under a time budget, the step count that fits from the speed so far (`elapsed_s` over
+/// `step` steps, validations included), keeping 3% in reserve.
 fn plan_for_budget(cfg: &Config, state: &TrainState) -> Option<usize> {
     let budget = cfg.train.max_minutes? * 60.0;
     let per_step = state.elapsed_s / state.step.max(1) as f64;
@@ -328,6 +328,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let interrupt = interrupt_flag();
     interrupt.store(false, Ordering::SeqCst);
     let start = Instant::now();
+    let start_step = state.step;
     let base_elapsed = state.elapsed_s;
     let log_every = (cfg.train.validate_every / 10).max(1);
     let (mut loss_acc, mut loss_n) = (0.0f64, 0usize);
@@ -380,11 +381,16 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
             let v = validate_and_keep_best(&model, &optim, &val_set, cfg, &eval_device, run, &mut state, &pb)?;
             val = Some(v);
             last_val = Some(v);
-            if state.planned_steps.is_none() {
-                state.planned_steps = plan_for_budget(cfg, &state);
-                if let Some(p) = state.planned_steps {
-                    crate::progress::say(&pb, format!("time budget {:.1} min: planning {p} steps", cfg.train.max_minutes.unwrap_or(0.0)));
-                    pb.set_length(until.min(p) as u64);
+            // Under a time budget the step count is planned at the first validation and
+            // re-planned at later ones while under 70% of the plan (before any decay of the
+            // step schedule at 80%), as the measured speed settles.
+            if state.planned_steps.is_none_or(|p| (state.step as f64) < 0.7 * p as f64) {
+                if let Some(p) = plan_for_budget(cfg, &state) {
+                    if state.planned_steps != Some(p) {
+                        crate::progress::say(&pb, format!("time budget {:.1} min: planning {p} steps", cfg.train.max_minutes.unwrap_or(0.0)));
+                    }
+                    state.planned_steps = Some(p);
+                    pb.set_length(until.min(p).saturating_sub(start_step) as u64);
                 }
             }
         }

@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# Rebuild everything in models/ from the repository: render the large preset (into the cache,
+# once), train every shipped model with configs/cpu-long (all at once, one thread each, so that
+# each gets an equal share of the 2 cores and an equal wall-clock budget), evaluate them
+# together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
+# folder and card (models/NAME/MODEL.md) and models/EVAL.md.
+#   scripts/build_models.sh                  # about 75 minutes here, plus the render if not cached
+#   MODELS="kpal-c" MINUTES=10 scripts/build_models.sh   # a subset, another budget
+# Resumable: rerun after an interruption; finished runs are kept, interrupted ones resume.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+MODELS=${MODELS:-"ours-c4 ours-c2 kpal-c"}
+RUNS=${RUNS:-runs/models}
+BIN=target/release/decompdn
+cargo build --release --quiet
+mkdir -p "$RUNS" models
+LARGE=${DECOMPDN_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/decompdn}/large-v4
+if [ ! -f "$LARGE/dataset.toml" ]; then
+  echo "rendering the large preset into $LARGE (resumable)"
+  "$BIN" render --preset large --out "$LARGE"
+fi
+train_one() {
+  local name=$1 extra=()
+  [ -n "${MINUTES:-}" ] && extra+=(--max-minutes "$MINUTES")
+  if [ -f "$RUNS/$name/last.json" ]; then
+    if grep -q '"stopped": "interrupted"' "$RUNS/$name/last.json"; then
+      RAYON_NUM_THREADS=1 "$BIN" train --out "$RUNS/$name" --resume "${extra[@]}" >> "$RUNS/$name.log" 2>&1
+    else
+      echo "kept $RUNS/$name (finished)"
+    fi
+    return
+  fi
+  RAYON_NUM_THREADS=1 "$BIN" train --config "configs/cpu-long/$name.toml" --out "$RUNS/$name" "${extra[@]}" > "$RUNS/$name.log" 2>&1
+}
+for m in $MODELS; do train_one "$m" & done
+wait
+evargs=()
+for m in $MODELS; do evargs+=(--run "$RUNS/$m"); done
+"$BIN" eval --data "$LARGE/test" "${evargs[@]}" --seeds 3 --checkpoint best --format md > "$RUNS/eval.md"
+"$BIN" eval --data "$LARGE/test" "${evargs[@]}" --seeds 3 --checkpoint best --format json > "$RUNS/eval.json"
+cp "$RUNS/eval.md" models/EVAL.md
+CPU=$(lscpu | sed -n 's/^Model name: *//p' | head -1)
+for m in $MODELS; do
+  dst=models/$m
+  rm -rf "$dst.tmp" && mkdir -p "$dst.tmp/best"
+  cp "$RUNS/$m/config.toml" "$RUNS/$m/best.json" "$RUNS/$m/log.csv" "$RUNS/$m/loss.png" "$dst.tmp/"
+  cp "$RUNS/$m/best/model.bpk" "$RUNS/$m/best/state.json" "$dst.tmp/best/"
+  # The shipped config names the built-in preset, not this machine's dataset folder.
+  sed -i '/^path = /d' "$dst.tmp/config.toml"
+  python3 scripts/model_card.py "$m" "$RUNS/$m" "$RUNS/eval.json" "$CPU" > "$dst.tmp/MODEL.md"
+  rm -rf "$dst" && mv "$dst.tmp" "$dst"
+  echo "wrote $dst"
+done

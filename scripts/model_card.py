@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""Write the model card (MODEL.md) of a shipped model from its run folder and the joint eval.
+
+usage: model_card.py NAME RUN_DIR EVAL_JSON CPU_NAME   (called by scripts/build_models.sh)
+"""
+import json
+import sys
+import tomllib
+
+name, run, eval_json, cpu = sys.argv[1:5]
+cfg = tomllib.load(open(f"{run}/config.toml", "rb"))
+last = json.load(open(f"{run}/last.json"))
+best = json.load(open(f"{run}/best.json"))
+res = json.load(open(eval_json))
+methods, spp = res["methods"], res["spp"]
+summary = {(s["method"], s["spp"]): s for s in res["summary"]}
+method = {"kpal-c": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}.get(name, name)
+m, t = cfg["model"], cfg["train"]
+
+
+def table(metric, fmt):
+    out = ["| method | " + " | ".join(f"{p} spp" for p in spp) + " |", "|---|" + "---:|" * len(spp)]
+    for me in methods:
+        vals = [summary[(me, p)][metric] for p in spp]
+        cell = [fmt.format(v) if v is not None else "n/a" for v in vals]
+        bold = "**" if me == method else ""
+        out.append(f"| {bold}{me}{bold} | " + " | ".join(cell) + " |")
+    return "\n".join(out)
+
+
+beats = all(
+    summary[(method, p)]["smape"] < min(summary[("Noisy input", p)]["smape"], summary[("Cross-bilateral", p)]["smape"])
+    for p in spp
+)
+deg = [r for r in res["degenerate"] if r["method"] == method]
+n_rec = sum(1 for r in res["records"] if r["method"] == method)
+print(f"""# {method} (shipped model `{name}`)
+
+{method} as described in the README (method `{m['method']}`, K = {m['components']}, width {m['width']},
+{m['kernel_size']}x{m['kernel_size']} kernels at {m['kernel_scales']} scales), trained by
+`scripts/build_models.sh` with `configs/cpu-long/{name}.toml`.
+
+- **Data**: the built-in renderer only: `render --preset large` (256 train scenes of 96x96 from
+  the seven training families, 2 noisy seeds per spp level 2-32, 1024 spp references; the
+  held-out `motion-grid` family is never trained on).
+- **Training**: {last['step']} steps of batch {t['batch_size']} ({t['patch_size']} px crops) in
+  {last['elapsed_s'] / 60:.1f} min of wall-clock time (budget {t.get('max_minutes', 'none')} min,
+  planned {last.get('planned_steps', t['steps'])} steps), one thread on a 2-core {cpu}, beside the
+  other shipped models' training. Adam, lr {t['learning_rate']} with x0.1 at 80% and 90%,
+  variance penalty {t['variance_penalty']['weight']} until step {t['variance_penalty']['until_step']}.
+- **Weights**: `best/model.bpk`, the best validation checkpoint: step {best['best_step']},
+  validation SMAPE {best['best_val']:.4f} (large val split, 8 spp).
+- **Use**: `decompdn denoise --model {name} --input F.exr --output G.exr`
+  {'(the default when neither --run nor --model is given)' if name == 'ours-c4' else ''};
+  `decompdn eval --data DIR/test --run models/{name}`.
+
+## Evaluation
+
+`decompdn eval --data <large>/test --run models/ours-c4 --run models/ours-c2 --run models/kpal-c
+--seeds 3` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
+`motion-grid` family; 2048 spp references, whose own noise is about 0.009 SMAPE; 3 seeds).
+Degenerate outputs of this model: {len(deg)} of {n_rec}.
+
+SMAPE (lower is better):
+
+{table('smape', '{:.4f}')}
+
+relMSE:
+
+{table('relmse', '{:.4f}')}
+
+PSNR (dB, tonemapped):
+
+{table('psnr', '{:.2f}')}
+
+{method} {'beats' if beats else 'does NOT beat'} both the noisy input and the cross-bilateral filter at every spp level here.
+""")

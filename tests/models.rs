@@ -1,0 +1,50 @@
+//! The shipped models of models/: each loads and denoises a tiny frame to finite values, and
+//! `denoise` without --run uses the shipped Ours-C4.
+
+mod common;
+use common::*;
+
+const SHIPPED: [&str; 3] = ["ours-c4", "ours-c2", "kpal-c"];
+
+#[test]
+fn every_shipped_model_denoises_a_tiny_frame() {
+    let d = scratch("shipped");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    for name in SHIPPED {
+        let dir = std::path::Path::new("models").join(name);
+        for f in ["config.toml", "best.json", "best/model.bpk", "MODEL.md"] {
+            assert!(dir.join(f).exists(), "{name}: {f} missing");
+        }
+        let size = std::fs::metadata(dir.join("best/model.bpk")).unwrap().len();
+        assert!(size < 10 << 20, "{name}: {size} bytes is too large for git");
+        let out = d.join(format!("{name}.exr"));
+        let (ok, _, err) = run(&[
+            "denoise",
+            "--model",
+            name,
+            "--input",
+            input.to_str().unwrap(),
+            "--output",
+            out.to_str().unwrap(),
+        ]);
+        assert!(ok, "{name}: {err}");
+        let (f, _) = decompdn::frame::Frame::load(&out).unwrap();
+        assert!(f.color().iter().all(|v| v.is_finite()), "{name}: non-finite output");
+    }
+}
+
+#[test]
+fn denoise_without_a_run_uses_the_shipped_ours_c4() {
+    let d = scratch("default-model");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let (a, b) = (d.join("default.exr"), d.join("named.exr"));
+    let (ok, _, err) = run(&["denoise", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = run(&["denoise", "--model", "ours-c4", "--input", input.to_str().unwrap(), "--output", b.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert_fails(
+        &["denoise", "--model", "nope", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()],
+        &["no shipped model \"nope\"", "ours-c4"],
+    );
+}
