@@ -72,10 +72,7 @@ pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Devi
     })
 }
 
-/// A `[B, C, H, W]` tensor as a flat vector.
-pub fn to_vec(t: Tensor<4>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
-}
+pub use crate::model::to_vec;
 
 /// Pad a frame by edge replication so both sides are multiples of `m`. Returns the frame.
 pub fn pad_frame(f: &Frame, m: usize) -> Frame {
@@ -163,7 +160,7 @@ impl Render {
     }
 
     pub fn augment(&self, t: usize) -> Render {
-        use crate::train::data::augment;
+        use crate::frame::augment;
         Render {
             frame: augment(&self.frame, t),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| augment(f, t)).collect()),

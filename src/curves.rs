@@ -77,8 +77,8 @@ pub fn curves(runs: &[PathBuf], out: &Path, window: usize) -> Result<String> {
         false,
         &Labels {
             title: "training loss (smoothed) and validation SMAPE",
-            x: "step",
-            y: "loss",
+            x: "training step",
+            y: "SMAPE (log scale)",
         },
     )?;
     let mut s = String::new();

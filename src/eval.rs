@@ -100,6 +100,8 @@ pub struct EvalResults {
     pub degenerate: Vec<Record>,
     /// Time per megapixel of every row, measured on this machine in this run.
     pub timing: Vec<Timing>,
+    /// Index in `methods` of the first trained run (the rows before it are references).
+    pub first_run: usize,
     /// The Open Image Denoise library of the OIDN rows and its version, when there are any.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub oidn: Option<String>,
@@ -362,6 +364,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
         variance,
         degenerate,
         timing,
+        first_run,
         oidn: oidn.as_ref().map(|o| format!("Open Image Denoise {} ({})", o.version, o.path.display())),
     };
     if let Some(dir) = &args.out {
@@ -386,7 +389,7 @@ pub fn seed_variance(outs: &[Vec<f32>], r: &[f32]) -> (f64, f64) {
 }
 
 fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
-    use crate::plot::{plot, Labels, Series, COLORS};
+    use crate::plot::{color_for, plot, Labels, Series};
     let pts = |m: &str, f: &dyn Fn(&Summary) -> f64| {
         res.summary
             .iter()
@@ -400,7 +403,7 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
             .enumerate()
             .map(|(i, p)| Series {
                 points: p,
-                color: COLORS[i % COLORS.len()],
+                color: color_for(&res.methods[i], i.saturating_sub(res.first_run)),
                 label: &res.methods[i],
             })
             .collect();
@@ -412,8 +415,8 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
         &smape,
         &Labels {
             title: "SMAPE vs spp",
-            x: "spp",
-            y: "SMAPE",
+            x: "samples per pixel (spp)",
+            y: "SMAPE (mean over scenes and seeds)",
         },
     )?;
     if !res.variance.is_empty() {
@@ -433,8 +436,8 @@ fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
             &var,
             &Labels {
                 title: "multi-seed relative variance",
-                x: "spp",
-                y: "rel. variance",
+                x: "samples per pixel (spp)",
+                y: "relative variance across seeds",
             },
         )?;
     }

@@ -9,7 +9,7 @@ use anyhow::{bail, Result};
 use burn::prelude::*;
 
 /// The U-Net has 3 scales: inputs must be multiples of 4.
-pub const SIZE_MULTIPLE: usize = 4;
+pub use crate::model::blocks::SIZE_MULTIPLE;
 
 /// Per-leaf images of a denoised frame, each `[3, H, W]`.
 #[derive(Debug, Clone)]

@@ -12,7 +12,6 @@ pub mod denoise;
 pub mod eval;
 pub mod exr_io;
 pub mod flexops;
-pub mod font;
 pub mod frame;
 pub mod infer;
 pub mod inspect;

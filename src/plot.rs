@@ -1,11 +1,14 @@
-//! Line plots as PNG (loss curves, SMAPE vs spp), drawn by hand: axes with tick labels, a light
-//! grid at 1, 2, 5 x 10^k of the log-scale y axis, one coloured polyline per series, a title and
-//! a legend, in the 3x5 font of [`crate::font`].
+//! Line plots as PNG (loss curves, SMAPE and variance vs spp), drawn by plotters: log-scale y
+//! (and x where asked) with round tick values, labelled axes, a title, and a legend in a column
+//! of its own to the right of the chart, so it never covers data. Text is DejaVu Sans, embedded.
 
 use crate::png_out::Rgb8;
-use anyhow::Result;
+use anyhow::{anyhow, Result};
+use plotters::coord::combinators::BindKeyPoints;
+use plotters::prelude::*;
 use std::path::Path;
 
+/// The palette (matplotlib's tab10); see [`color_for`] for which row gets which.
 pub const COLORS: [[u8; 3]; 8] = [
     [31, 119, 180],
     [255, 127, 14],
@@ -23,141 +26,228 @@ pub struct Series<'a> {
     pub label: &'a str,
 }
 
-/// Axis and title text of a plot.
+/// Axis and title text of a plot (axis labels name their units).
 pub struct Labels<'a> {
     pub title: &'a str,
     pub x: &'a str,
     pub y: &'a str,
 }
 
+const FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid TTF (checked by the plot tests).
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// The range of `v` padded for a log axis: whole decades when they are few, else the data's.
+fn log_range(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let lo = v.clone().fold(f64::INFINITY, f64::min);
+    let hi = v.fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if hi > lo { (lo, hi) } else { (lo * 0.8, lo * 1.25) };
+    (lo / 1.15, hi * 1.15)
+}
+
+fn lin_range(v: impl Iterator<Item = f64> + Clone) -> (f64, f64) {
+    let lo = v.clone().fold(f64::INFINITY, f64::min);
+    let hi = v.fold(f64::NEG_INFINITY, f64::max);
+    if hi > lo {
+        (lo, hi)
+    } else {
+        (lo - 1.0, lo + 1.0)
+    }
+}
+
+/// Round tick values of a log axis over [lo, hi]: 1, 2, 5 x 10^k, or where that gives fewer
+/// than three, also 1.5, 3, 4, 6 and 8 x 10^k.
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let pick = |mantissas: &[f64]| -> Vec<f64> {
+        let (k0, k1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+        (k0..=k1)
+            .flat_map(|k| mantissas.iter().map(move |m| m * 10f64.powi(k)))
+            .filter(|v| *v >= lo && *v <= hi)
+            .collect()
+    };
+    let coarse = pick(&[1.0, 2.0, 5.0]);
+    if coarse.len() >= 3 {
+        return coarse;
+    }
+    pick(&[1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0])
+}
+
+/// A tick label: 3 significant digits, no trailing zeros.
 fn tick(v: f64) -> String {
     if v == 0.0 {
         return "0".into();
     }
     let a = v.abs();
     if (1e-3..1e5).contains(&a) {
-        let s = format!("{v:.4}");
-        let s = s.trim_end_matches('0').trim_end_matches('.');
-        s.to_string()
+        let digits = (2 - a.log10().floor() as i32).max(0) as usize;
+        let s = format!("{v:.digits$}");
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
     } else {
-        format!("{v:.0e}")
+        format!("{v:.1e}")
     }
 }
 
-/// Plot series with a log-scale y axis (and log-scale x when `log_x`).
+/// Plot series with a log-scale y axis (and log-scale x when `log_x`); non-positive or
+/// non-finite points are left out.
 pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Result<()> {
-    use crate::font::{draw, width};
-    let (w, h, m) = (720usize, 450usize, 60usize);
-    let mut img = Rgb8::new(w, h, [255, 255, 255]);
-    draw(&mut img, labels.title, (w - width(labels.title, 2)) / 2, 10, 2, [0, 0, 0]);
-    draw(&mut img, labels.x, (w - width(labels.x, 2)) / 2, h - 18, 2, [0, 0, 0]);
-    draw(&mut img, labels.y, 4, 10, 2, [0, 0, 0]);
-    let pts: Vec<(f64, f64)> = series
-        .iter()
-        .flat_map(|s| s.points.iter().copied())
-        .filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite())
-        .collect();
-    let fx = |x: f64| if log_x { x.max(1e-12).log10() } else { x };
-    if pts.is_empty() {
-        return img.save(path);
-    }
-    let (mut x0, mut x1) = (f64::INFINITY, f64::NEG_INFINITY);
-    let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &(x, y) in &pts {
-        x0 = x0.min(fx(x));
-        x1 = x1.max(fx(x));
-        y0 = y0.min(y.log10());
-        y1 = y1.max(y.log10());
-    }
-    if x1 <= x0 {
-        x1 = x0 + 1.0;
-    }
-    y0 = y0.floor().min(y1 - 0.1);
-    y1 = y1.ceil().max(y0 + 0.1);
-    let px = |x: f64| m as f64 + (fx(x) - x0) / (x1 - x0) * (w - 2 * m) as f64;
-    let py = |y: f64| (h - m) as f64 - (y.log10() - y0) / (y1 - y0) * (h - 2 * m) as f64;
-    // Grid at each decade and at 2x, 5x.
-    let mut d = y0.floor() as i32;
-    while (d as f64) <= y1 {
-        for (k, shade) in [(1.0, 200u8), (2.0, 235), (5.0, 235)] {
-            let y = k * 10f64.powi(d);
-            if y.log10() >= y0 && y.log10() <= y1 {
-                let yy = py(y) as usize;
-                for x in m..w - m {
-                    img.set(x, yy, [shade, shade, shade]);
-                }
-                let t = tick(y);
-                draw(
-                    &mut img,
-                    &t,
-                    m.saturating_sub(width(&t, 1) + 4),
-                    yy.saturating_sub(2),
-                    1,
-                    [60, 60, 60],
-                );
-            }
-        }
-        d += 1;
-    }
-    for x in m..w - m {
-        img.set(x, h - m, [0, 0, 0]);
-    }
-    // x ticks: the data's x values when few (spp levels), else 5 evenly spaced.
-    let mut xs: Vec<f64> = pts.iter().map(|p| p.0).collect();
-    xs.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    xs.dedup();
-    if xs.len() > 8 {
-        let (lo, hi) = (xs[0], xs[xs.len() - 1]);
-        xs = (0..5).map(|i| lo + (hi - lo) * i as f64 / 4.0).collect();
-    }
-    for &x in &xs {
-        let t = tick(x);
-        let xx = px(x) as usize;
-        for d in 0..4 {
-            img.set(xx, h - m + d, [0, 0, 0]);
-        }
-        draw(&mut img, &t, xx.saturating_sub(width(&t, 1) / 2), h - m + 7, 1, [60, 60, 60]);
-    }
-    for y in m..h - m + 1 {
-        img.set(m, y, [0, 0, 0]);
-    }
-    for (i, s) in series.iter().enumerate() {
-        let valid: Vec<(f64, f64)> = s
-            .points
+    register_font();
+    let (w, h) = (900u32, 480u32);
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        let (chart_area, legend_area) = root.split_horizontally(680);
+        let clean: Vec<Vec<(f64, f64)>> = series
             .iter()
-            .copied()
-            .filter(|(x, y)| x.is_finite() && *y > 0.0 && y.is_finite())
+            .map(|s| {
+                s.points
+                    .iter()
+                    .copied()
+                    .filter(|(x, y)| x.is_finite() && y.is_finite() && *y > 0.0 && (!log_x || *x > 0.0))
+                    .collect()
+            })
             .collect();
-        for pair in valid.windows(2) {
-            line(&mut img, px(pair[0].0), py(pair[0].1), px(pair[1].0), py(pair[1].1), s.color);
-        }
-        for &(x, y) in &valid {
-            for dy in 0..3 {
-                for dx in 0..3 {
-                    img.set(
-                        (px(x) as usize + dx).saturating_sub(1),
-                        (py(y) as usize + dy).saturating_sub(1),
-                        s.color,
-                    );
-                }
+        let all: Vec<(f64, f64)> = clean.iter().flatten().copied().collect();
+        let err = |e: &dyn std::fmt::Debug| anyhow!("drawing {}: {e:?}", path.display());
+        if all.is_empty() {
+            chart_area
+                .draw(&Text::new("no data", (300, 220), ("sans-serif", 18)))
+                .map_err(|e| err(&e))?;
+        } else {
+            let (y0, y1) = log_range(all.iter().map(|p| p.1));
+            let mut builder = ChartBuilder::on(&chart_area);
+            builder
+                .caption(labels.title, ("sans-serif", 20))
+                .margin(12)
+                .x_label_area_size(44)
+                .y_label_area_size(70);
+            let style = |c: [u8; 3]| RGBColor(c[0], c[1], c[2]);
+            macro_rules! draw {
+                ($chart:expr) => {{
+                    let mut chart = $chart;
+                    chart
+                        .configure_mesh()
+                        .x_desc(labels.x)
+                        .y_desc(labels.y)
+                        .x_label_formatter(&|v| tick(*v))
+                        .y_label_formatter(&|v| tick(*v))
+                        .label_style(("sans-serif", 13))
+                        .axis_desc_style(("sans-serif", 15))
+                        .light_line_style(RGBColor(238, 238, 238))
+                        .max_light_lines(1)
+                        .draw()
+                        .map_err(|e| err(&e))?;
+                    for (s, pts) in series.iter().zip(&clean) {
+                        let c = style(s.color);
+                        chart.draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2))).map_err(|e| err(&e))?;
+                        if pts.len() <= 12 {
+                            chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled()))).map_err(|e| err(&e))?;
+                        }
+                    }
+                }};
+            }
+            if log_x {
+                let (x0, x1) = log_range(all.iter().map(|p| p.0));
+                draw!(builder
+                    .build_cartesian_2d(
+                        (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
+                        (y0..y1).log_scale().with_key_points(log_ticks(y0, y1))
+                    )
+                    .map_err(|e| err(&e))?);
+            } else {
+                let (x0, x1) = lin_range(all.iter().map(|p| p.0));
+                draw!(builder
+                    .build_cartesian_2d(x0..x1, (y0..y1).log_scale().with_key_points(log_ticks(y0, y1)))
+                    .map_err(|e| err(&e))?);
             }
         }
-        let lx = w - m - 200;
-        let ly = m + 6 + i * 14;
-        for x in 0..16 {
-            for t in 0..3 {
-                img.set(lx + x, ly + 3 + t, s.color);
-            }
+        // The legend, in its own column.
+        for (i, s) in series.iter().enumerate() {
+            let y = 60 + 24 * i as i32;
+            let c = RGBColor(s.color[0], s.color[1], s.color[2]);
+            legend_area
+                .draw(&PathElement::new(vec![(8, y), (36, y)], c.stroke_width(3)))
+                .map_err(|e| err(&e))?;
+            let label: String = s.label.chars().take(30).collect();
+            legend_area
+                .draw(&Text::new(label, (42, y - 8), ("sans-serif", 13)))
+                .map_err(|e| err(&e))?;
         }
-        draw(&mut img, s.label, lx + 22, ly, 2, [0, 0, 0]);
+        root.present().map_err(|e| err(&e))?;
+    }
+    let mut img = Rgb8::new(w as usize, h as usize, [255, 255, 255]);
+    for y in 0..h as usize {
+        for x in 0..w as usize {
+            let i = 3 * (y * w as usize + x);
+            img.set(x, y, [buf[i], buf[i + 1], buf[i + 2]]);
+        }
     }
     img.save(path)
 }
 
-fn line(img: &mut Rgb8, x0: f64, y0: f64, x1: f64, y1: f64, c: [u8; 3]) {
-    let n = ((x1 - x0).abs().max((y1 - y0).abs()) as usize).max(1);
-    for i in 0..=n {
-        let t = i as f64 / n as f64;
-        img.set((x0 + (x1 - x0) * t) as usize, (y0 + (y1 - y0) * t) as usize, c);
+/// The colour of a table row, the same in every plot: the reference rows (noisy input,
+/// cross-bilateral, the two OIDN rows) have their own; runs take the rest in order.
+pub fn color_for(method: &str, run_index: usize) -> [u8; 3] {
+    match method {
+        crate::eval::NOISY => COLORS[7],
+        crate::eval::CLASSICAL => COLORS[5],
+        crate::eval::OIDN => COLORS[6],
+        crate::eval::OIDN_PREFILTERED => COLORS[4],
+        _ => [COLORS[0], COLORS[1], COLORS[2], COLORS[3]][run_index % 4],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_round() {
+        assert_eq!(tick(0.05), "0.05");
+        assert_eq!(tick(393.75), "394");
+        assert_eq!(tick(2.0), "2");
+        assert_eq!(tick(0.0123), "0.0123");
+        assert_eq!(tick(1e-5), "1.0e-5");
+    }
+
+    #[test]
+    fn log_ticks_are_round_and_inside() {
+        assert_eq!(log_ticks(0.03, 0.3), vec![0.05, 0.1, 0.2]);
+        let t = log_ticks(0.031, 0.08);
+        assert!(t.len() >= 3 && t.iter().all(|v| (0.031..=0.08).contains(v)), "{t:?}");
+        assert!(t.contains(&0.04) && t.contains(&0.05));
+    }
+
+    #[test]
+    fn draws_a_log_plot_with_text() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("p.png");
+        let pts = [(2.0, 0.2), (8.0, 0.1), (32.0, 0.05)];
+        plot(
+            &p,
+            &[Series {
+                points: &pts,
+                color: COLORS[0],
+                label: "noisy",
+            }],
+            true,
+            &Labels {
+                title: "SMAPE vs spp",
+                x: "samples per pixel",
+                y: "SMAPE",
+            },
+        )
+        .unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        assert!(bytes.len() > 2000, "a PNG with content");
     }
 }

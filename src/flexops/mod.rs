@@ -396,14 +396,22 @@ pub fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
     burn::tensor::activation::softmax(x, 1)
 }
 
-/// `cat([up2(coarse), skip], 1)` (the U-Net decoder's skip join, `model::blocks::up2`): one op
+/// Nearest-neighbour 2x up-sampling (Burn's interpolate). `[B, C, H, W] -> [B, C, 2H, 2W]`
+pub fn up2(x: Tensor<4>) -> Tensor<4> {
+    use burn::tensor::module::interpolate;
+    use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+    let [_, _, h, w] = x.dims();
+    interpolate(x, InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]))
+}
+
+/// `cat([up2(coarse), skip], 1)` (the U-Net decoder's skip join): one op
 /// on flex when `skip` is `coarse`'s batch at twice its size, else Burn's interpolate and cat.
 pub fn up2_cat(coarse: Tensor<4>, skip: Tensor<4>) -> Tensor<4> {
     #[cfg(feature = "flex")]
     if let Some(y) = flex::up2_cat(&coarse, &skip) {
         return y;
     }
-    Tensor::cat(vec![crate::model::blocks::up2(coarse), skip], 1)
+    Tensor::cat(vec![up2(coarse), skip], 1)
 }
 
 /// `Conv2d::forward`, on the project's kernels where they apply.

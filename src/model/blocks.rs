@@ -7,8 +7,6 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
 use burn::tensor::activation::relu;
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 /// 3x3 convolution with padding 1 (size preserving).
 pub fn conv3(cin: usize, cout: usize, device: &Device) -> Conv2d {
@@ -27,14 +25,10 @@ pub fn down2(cin: usize, cout: usize, device: &Device) -> Conv2d {
     Conv2dConfig::new([cin, cout], [2, 2]).with_stride([2, 2]).init(device)
 }
 
-/// Nearest-neighbour 2x up-sampling. `[B, C, H, W] -> [B, C, 2H, 2W]`
-pub fn up2(x: Tensor<4>) -> Tensor<4> {
-    let [_, _, h, w] = x.dims();
-    interpolate(
-        x,
-        InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]),
-    )
-}
+pub use crate::flexops::up2;
+
+/// The U-Net has 3 scales: inputs must have sides that are multiples of 4.
+pub const SIZE_MULTIPLE: usize = 4;
 
 /// Residual block (He et al. 2016): `relu(x + conv(relu(conv(x))))`, channels preserved.
 #[derive(Module, Debug)]

@@ -55,6 +55,11 @@ pub struct Output {
     pub leaves: Vec<Leaf>,
 }
 
+/// A `[B, C, H, W]` tensor as a flat vector.
+pub fn to_vec(t: Tensor<4>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
+}
+
 /// A component on its way to the denoiser, with its masks when it comes from the tree.
 struct Part {
     component: Component,
@@ -203,7 +208,7 @@ impl Model {
         fn dead(x: Tensor<4>) -> f64 {
             let c = x.dims()[1];
             let per_channel = x.swap_dims(0, 1).reshape([c as i32, -1]).max_dim(1); // [C, 1]
-            let v = crate::batch::to_vec(per_channel.reshape([1, c, 1, 1]));
+            let v = to_vec(per_channel.reshape([1, c, 1, 1]));
             v.iter().filter(|m| **m <= 0.0).count() as f64 / c.max(1) as f64
         }
         let mut out = vec![("encoder".to_string(), dead(self.encode(&b.color, b)))];

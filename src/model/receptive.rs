@@ -59,7 +59,7 @@ pub fn radius(cfg: &ModelConfig) -> usize {
 
 /// The default tile overlap for a model: its radius rounded up to a multiple of 4.
 pub fn default_overlap(cfg: &ModelConfig) -> usize {
-    radius(cfg).div_ceil(crate::infer::SIZE_MULTIPLE) * crate::infer::SIZE_MULTIPLE
+    radius(cfg).div_ceil(super::blocks::SIZE_MULTIPLE) * super::blocks::SIZE_MULTIPLE
 }
 
 #[cfg(test)]

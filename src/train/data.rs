@@ -5,7 +5,7 @@
 use crate::batch::{check_buffers, to_inputs, Render};
 use crate::config::{Config, UserDecomposition};
 use crate::dataset::{Dataset, Scene};
-use crate::frame::Frame;
+use crate::frame::{augment, Frame};
 use crate::model::Inputs;
 use crate::render::math::{hash, Rng};
 use anyhow::{bail, Context, Result};
@@ -166,39 +166,6 @@ impl TrainData {
     }
 }
 
-/// One of the 8 symmetries of the square: bit 0 = flip x, bit 1 = flip y, bit 2 = transpose.
-/// Only pixel positions move: buffer values are kept, normals included, since the built-in
-/// renderer writes world-space normals, which an image flip does not change
-/// (crate::transform).
-pub fn augment(f: &Frame, t: usize) -> Frame {
-    if t == 0 {
-        return f.clone();
-    }
-    let (w, h) = (f.width, f.height);
-    let transpose = t & 4 != 0;
-    let (ow, oh) = if transpose { (h, w) } else { (w, h) };
-    let mut out = Frame::new(ow, oh);
-    for (b, plane) in &f.buffers {
-        let c = b.channels();
-        let mut p = vec![0f32; c * w * h];
-        for ch in 0..c {
-            for y in 0..oh {
-                for x in 0..ow {
-                    let (mut sx, mut sy) = if transpose { (y, x) } else { (x, y) };
-                    if t & 1 != 0 {
-                        sx = w - 1 - sx;
-                    }
-                    if t & 2 != 0 {
-                        sy = h - 1 - sy;
-                    }
-                    p[ch * ow * oh + y * ow + x] = plane[ch * w * h + sy * w + sx];
-                }
-            }
-        }
-        out.buffers.insert(*b, p);
-    }
-    out
-}
 
 /// Resolve the dataset of a run: `--data`, else `data.path`, else the built-in dataset named
 /// by `data.preset` (rendered into the cache on first use; an interrupted render resumes).

@@ -500,8 +500,8 @@ fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
         false,
         &Labels {
             title: "training and validation loss",
-            x: "step",
-            y: "loss",
+            x: "training step",
+            y: "SMAPE (log scale)",
         },
     )
 }
