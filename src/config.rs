@@ -63,6 +63,12 @@ pub struct ModelConfig {
     pub kernel_size: usize,
     /// Scales of the multi-scale kernel reconstruction, 1..=3. Paper: 3.
     pub kernel_scales: usize,
+    /// Where a decomposition child's residual block adds its residual (learned methods):
+    /// `false` (the default, as the supplemental reads): onto the module's U-Net output;
+    /// `true`: onto the parent component's features, so the feature path from the encoder to
+    /// every leaf has an identity route that dead U-Net units cannot cut.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub feature_skip: bool,
 }
 
 impl Default for ModelConfig {
@@ -75,6 +81,7 @@ impl Default for ModelConfig {
             width: 64,
             kernel_size: 5,
             kernel_scales: 3,
+            feature_skip: false,
         }
     }
 }

@@ -47,8 +47,13 @@ impl ResBlock {
 
     /// `[B, C, H, W] -> [B, C, H, W]`
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = self.b.forward_fast(self.a.forward_fast_relu(x.clone()));
-        relu(x + y)
+        self.forward_onto(x.clone(), x)
+    }
+
+    /// The residual of `x` added onto `base` instead of `x`: `relu(base + conv(relu(conv(x))))`.
+    pub fn forward_onto(&self, x: Tensor<4>, base: Tensor<4>) -> Tensor<4> {
+        let y = self.b.forward_fast(self.a.forward_fast_relu(x));
+        relu(base + y)
     }
 }
 

@@ -22,6 +22,9 @@ pub struct DecompositionModule {
     mask_head: Conv2d,
     left: ResBlock,
     right: ResBlock,
+    /// Children's residual blocks add onto the parent's features (`ModelConfig::feature_skip`).
+    #[module(skip)]
+    feature_skip: bool,
 }
 
 /// A component: its noisy colour and its feature map.
@@ -44,17 +47,19 @@ pub struct Split {
 
 impl DecompositionModule {
     /// `width`: U-Net base width = feature channels.
-    pub fn new(width: usize, device: &Device) -> Self {
+    pub fn new(width: usize, feature_skip: bool, device: &Device) -> Self {
         DecompositionModule {
             unet: UNet::new(3 + width, width, device),
             mask_head: zero_conv1(width, 3, 0.0, device),
             left: ResBlock::new(width, device),
             right: ResBlock::new(width, device),
+            feature_skip,
         }
     }
 
     /// `color [B, 3, H, W]` (linear), `features [B, w, H, W]` -> Split.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> Split {
+        let base = self.feature_skip.then(|| features.clone());
         let u = self.unet.forward(Tensor::cat(vec![crate::transform::log_color(color.clone()), features], 1)).full; // [B, w, H, W]
         let mask = sigmoid(self.mask_head.forward_fast(u.clone()));
         let penalty_mask = sigmoid(self.mask_head.forward_fast(u.clone().detach()));
@@ -65,11 +70,11 @@ impl DecompositionModule {
             penalty_mask,
             left: Component {
                 color: left_c,
-                features: self.left.forward(u.clone()),
+                features: self.left.forward_onto(u.clone(), base.clone().unwrap_or_else(|| u.clone())),
             },
             right: Component {
                 color: right_c,
-                features: self.right.forward(u),
+                features: self.right.forward_onto(u.clone(), base.unwrap_or(u)),
             },
         }
     }

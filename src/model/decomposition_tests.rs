@@ -89,3 +89,34 @@ fn mask_head_learns_from_the_loss_at_init() {
     assert_eq!(gm.count, 2, "weight and bias");
     assert!(gm.total > 0.0 && gm.zero == 0, "mask head gets no gradient: {} of {} zero", gm.zero, gm.count);
 }
+
+/// With `feature_skip` the children's features are the parent's plus a residual: the encoder
+/// is one ReLU away from every leaf, and the loss's gradient reaches the encoder, every
+/// decomposition module and the denoiser.
+#[test]
+fn feature_skip_keeps_the_feature_path() {
+    let dev = cpu().autodiff();
+    dev.seed(2);
+    let mut c = cfg(MethodKind::Ours, 3, UserDecomposition::None);
+    c.feature_skip = true;
+    let m = Model::new(&c, &dev).unwrap();
+    let b = batch(1, 8, 8, &dev, false);
+    let out = m.forward(&b);
+    assert_eq!(out.leaves.len(), 3);
+    let grads = smape_loss(out.image, b.color.clone().mul_scalar(0.5)).backward();
+    let mass = |module: &dyn Fn(&mut GradMass)| {
+        let mut gm = GradMass {
+            grads: &grads,
+            total: 0.0,
+            count: 0,
+            zero: 0,
+        };
+        module(&mut gm);
+        gm.total
+    };
+    assert!(mass(&|gm| m.encoder.visit(gm)) > 0.0, "encoder");
+    for d in &m.decomposers {
+        assert!(mass(&|gm| d.visit(gm)) > 0.0, "decomposition module");
+    }
+    assert!(mass(&|gm| m.denoiser.visit(gm)) > 0.0, "denoiser");
+}

@@ -113,7 +113,7 @@ impl Model {
         };
         Ok(Model {
             encoder: FeatureEncoder::new(w, device),
-            decomposers: (0..modules).map(|_| DecompositionModule::new(w, device)).collect(),
+            decomposers: (0..modules).map(|_| DecompositionModule::new(w, cfg.feature_skip, device)).collect(),
             denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
             method: cfg.method,
             user: cfg.user_decomposition,
