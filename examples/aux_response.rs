@@ -8,7 +8,11 @@ fn main() -> anyhow::Result<()> {
     let (Some(run), Some(input)) = (args.get(1), args.get(2)) else {
         anyhow::bail!("usage: aux_response RUN NOISY.exr [best|last]");
     };
-    let which = if args.get(3).map(String::as_str) == Some("last") { Checkpoint::Last } else { Checkpoint::Best };
+    let which = if args.get(3).map(String::as_str) == Some("last") {
+        Checkpoint::Last
+    } else {
+        Checkpoint::Best
+    };
     let device = decompdn::backend::cpu();
     let run = TrainedRun::open(std::path::Path::new(run), which, &device)?;
     let mut warnings = Vec::new();

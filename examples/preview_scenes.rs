@@ -11,7 +11,11 @@ fn main() -> anyhow::Result<()> {
     let spp: u32 = args.get(3).map(|s| s.parse()).transpose()?.unwrap_or(256);
     let fams: Vec<String> = match args.get(4) {
         Some(list) => list.split(',').map(str::to_string).collect(),
-        None => generate::known_families().into_iter().chain([generate::HELD_OUT]).map(str::to_string).collect(),
+        None => generate::known_families()
+            .into_iter()
+            .chain([generate::HELD_OUT])
+            .map(str::to_string)
+            .collect(),
     };
     let rows = 3;
     let mut strip = Rgb8::new(size * fams.len(), size * rows, [0, 0, 0]);

@@ -2,9 +2,9 @@
 //! auxiliary features (albedo, normal, depth), as in many pre-learning MC denoisers. A learned
 //! model worse than this is visibly not worth its cost.
 
-use crate::transform::normalized_depth;
 use crate::channels::Buffer;
 use crate::frame::Frame;
+use crate::transform::normalized_depth;
 
 /// Filter parameters: spatial sigma (pixels), feature sigmas, window radius.
 #[derive(Debug, Clone, Copy)]

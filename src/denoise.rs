@@ -33,9 +33,17 @@ pub struct DenoiseArgs {
 /// as an input (also through a link), a directory, a name that is not `.exr`.
 fn check_outputs(a: &DenoiseArgs) -> Result<()> {
     let mut inputs: Vec<&Path> = vec![&a.input];
-    inputs.extend([&a.albedo, &a.normal, &a.depth, &a.samples].into_iter().flatten().map(|p| p.as_path()));
+    inputs.extend(
+        [&a.albedo, &a.normal, &a.depth, &a.samples]
+            .into_iter()
+            .flatten()
+            .map(|p| p.as_path()),
+    );
     let hdr = a.input.to_string_lossy().strip_suffix(".hdr.exr").map(str::to_string);
-    let siblings: Vec<PathBuf> = hdr.iter().flat_map(|s| [PathBuf::from(format!("{s}.alb.exr")), PathBuf::from(format!("{s}.nrm.exr"))]).collect();
+    let siblings: Vec<PathBuf> = hdr
+        .iter()
+        .flat_map(|s| [PathBuf::from(format!("{s}.alb.exr")), PathBuf::from(format!("{s}.nrm.exr"))])
+        .collect();
     inputs.extend(siblings.iter().map(|p| p.as_path()));
     let default_samples = a.input.with_extension("samples.exr");
     inputs.push(&default_samples);
@@ -45,7 +53,11 @@ fn check_outputs(a: &DenoiseArgs) -> Result<()> {
     }
     for (flag, out) in &outputs {
         if out.is_dir() {
-            bail!("{flag} {}: is a folder; give a file name such as {}/clean.exr", out.display(), out.display());
+            bail!(
+                "{flag} {}: is a folder; give a file name such as {}/clean.exr",
+                out.display(),
+                out.display()
+            );
         }
         for i in &inputs {
             if same_file(out, i) {
@@ -202,7 +214,9 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     let render = crate::batch::Render::new(frame, samples);
     let tiling = Tiling {
         tile: a.tile,
-        overlap: a.overlap.unwrap_or_else(|| crate::model::receptive::default_overlap(&run.config.model)),
+        overlap: a
+            .overlap
+            .unwrap_or_else(|| crate::model::receptive::default_overlap(&run.config.model)),
     };
     let mut out = denoise_frame(&run.model, &render, user, &a.device, Some(tiling))?;
     let frame = render.frame;

@@ -174,7 +174,11 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     }
     let classical = CrossBilateral::default();
     let mut methods = vec![NOISY.to_string(), CLASSICAL.to_string()];
-    let oidn = if args.oidn { Some(crate::oidn::Oidn::load(args.oidn_lib.as_deref())?) } else { None };
+    let oidn = if args.oidn {
+        Some(crate::oidn::Oidn::load(args.oidn_lib.as_deref())?)
+    } else {
+        None
+    };
     if oidn.is_some() {
         methods.extend([OIDN.to_string(), OIDN_PREFILTERED.to_string()]);
     }
@@ -249,7 +253,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                 for (i, run) in runs.iter().enumerate() {
                     check_buffers(noisy, run.config.model.user_decomposition, &render.path)?;
                     let user = run.config.model.user_decomposition;
-                    outs.push(timed(first_run + i, &mut || Ok(denoise_frame(&run.model, &input, user, &args.device, args.tiling)?.image))?);
+                    outs.push(timed(first_run + i, &mut || {
+                        Ok(denoise_frame(&run.model, &input, user, &args.device, args.tiling)?.image)
+                    })?);
                 }
                 for (m, out) in outs.into_iter().enumerate() {
                     let learned = m >= first_run;
@@ -365,7 +371,9 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
         degenerate,
         timing,
         first_run,
-        oidn: oidn.as_ref().map(|o| format!("Open Image Denoise {} ({})", o.version, o.path.display())),
+        oidn: oidn
+            .as_ref()
+            .map(|o| format!("Open Image Denoise {} ({})", o.version, o.path.display())),
     };
     if let Some(dir) = &args.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -544,7 +552,11 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
                 }
             }
             // Time per megapixel (one number per row, over every frame of this run).
-            writeln!(s, "\nTime per megapixel on this machine (s/MP, every frame of this run){}", if md { "" } else { ":" })?;
+            writeln!(
+                s,
+                "\nTime per megapixel on this machine (s/MP, every frame of this run){}",
+                if md { "" } else { ":" }
+            )?;
             if md {
                 writeln!(s, "| method | s/MP |\n|---|---:|")?;
             }
@@ -556,7 +568,10 @@ pub fn format(res: &EvalResults, fmt: Format) -> Result<String> {
                 }
             }
             if let Some(o) = &res.oidn {
-                writeln!(s, "\nOIDN rows: {o}, CPU device, hdr on; prefiltered: albedo and normal denoised by their own RT filters, then cleanAux.")?;
+                writeln!(
+                    s,
+                    "\nOIDN rows: {o}, CPU device, hdr on; prefiltered: albedo and normal denoised by their own RT filters, then cleanAux."
+                )?;
             }
             if !res.variance.is_empty() {
                 header(

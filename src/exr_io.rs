@@ -110,12 +110,7 @@ pub fn write_exr_at(path: &Path, width: usize, height: usize, origin: (i32, i32)
         .collect();
     let mut attributes = LayerAttributes::default();
     attributes.layer_position = Vec2(origin.0, origin.1);
-    let layer = Layer::new(
-        (width, height),
-        attributes,
-        Encoding::SMALL_LOSSLESS,
-        AnyChannels::sort(list),
-    );
+    let layer = Layer::new((width, height), attributes, Encoding::SMALL_LOSSLESS, AnyChannels::sort(list));
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

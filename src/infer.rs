@@ -153,7 +153,9 @@ mod tests {
         for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal] {
             f.buffers.insert(b, (0..b.channels() * w * h).map(|_| r.f32()).collect());
         }
-        let depth = (0..w * h).map(|i| if i % w < w / 2 { r.f32() } else { 10.0 + 40.0 * r.f32() }).collect();
+        let depth = (0..w * h)
+            .map(|i| if i % w < w / 2 { r.f32() } else { 10.0 + 40.0 * r.f32() })
+            .collect();
         f.buffers.insert(Buffer::Depth, depth);
         f
     }
@@ -164,9 +166,28 @@ mod tests {
     fn tiled_equals_whole_frame_at_the_default_overlap() {
         let dev = crate::backend::cpu();
         let cases = [
-            ModelConfig { method: MethodKind::Kpal, components: 1, width: 4, kernel_size: 5, ..Default::default() },
-            ModelConfig { method: MethodKind::Ours, components: 2, width: 4, kernel_size: 3, ..Default::default() },
-            ModelConfig { method: MethodKind::Sld, components: 2, width: 4, kernel_size: 3, sld_variant: SldVariant::Improved, ..Default::default() },
+            ModelConfig {
+                method: MethodKind::Kpal,
+                components: 1,
+                width: 4,
+                kernel_size: 5,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Ours,
+                components: 2,
+                width: 4,
+                kernel_size: 3,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Sld,
+                components: 2,
+                width: 4,
+                kernel_size: 3,
+                sld_variant: SldVariant::Improved,
+                ..Default::default()
+            },
         ];
         for cfg in cases {
             dev.seed(4);

@@ -120,7 +120,8 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
     }
     let mut bad_total = 0;
     for scene in &split.scenes {
-        let files = std::iter::once(&scene.reference).chain(scene.noisy.iter().flat_map(|n| std::iter::once(&n.path).chain(n.samples.as_ref())));
+        let files =
+            std::iter::once(&scene.reference).chain(scene.noisy.iter().flat_map(|n| std::iter::once(&n.path).chain(n.samples.as_ref())));
         let bad: Vec<String> = files
             .filter(|f| crate::exr_io::check_header(f).is_err())
             .map(|f| f.file_name().unwrap_or_default().to_string_lossy().to_string())
@@ -139,7 +140,11 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
         }
     }
     if bad_total > 0 {
-        writeln!(out, "split {}: {bad_total} files are not readable OpenEXR (re-render or replace them)", split.name)?;
+        writeln!(
+            out,
+            "split {}: {bad_total} files are not readable OpenEXR (re-render or replace them)",
+            split.name
+        )?;
     }
     Ok(())
 }

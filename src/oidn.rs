@@ -65,19 +65,30 @@ pub fn locate(explicit: Option<&Path>) -> Result<PathBuf> {
         .filter(|p| p.exists())
         .unwrap_or_else(|| PathBuf::from("python3"));
     let out = std::process::Command::new(&python)
-        .args(["-c", "import os, pyoidn; print(os.path.join(os.path.dirname(pyoidn.__file__), 'oidn', 'lib'))"])
+        .args([
+            "-c",
+            "import os, pyoidn; print(os.path.join(os.path.dirname(pyoidn.__file__), 'oidn', 'lib'))",
+        ])
         .output();
     if let Ok(out) = out {
         if out.status.success() {
             let dir = PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
-            for name in ["libOpenImageDenoise.so.2", "libOpenImageDenoise.so", "libOpenImageDenoise.2.dylib", "OpenImageDenoise.dll"] {
+            for name in [
+                "libOpenImageDenoise.so.2",
+                "libOpenImageDenoise.so",
+                "libOpenImageDenoise.2.dylib",
+                "OpenImageDenoise.dll",
+            ] {
                 if dir.join(name).exists() {
                     return Ok(dir.join(name));
                 }
             }
         }
     }
-    bail!("Intel Open Image Denoise not found (no --oidn-lib, no OIDN_LIBRARY, no pyoidn in {}); {HOW}", python.display())
+    bail!(
+        "Intel Open Image Denoise not found (no --oidn-lib, no OIDN_LIBRARY, no pyoidn in {}); {HOW}",
+        python.display()
+    )
 }
 
 fn cstr(s: &str) -> CString {
@@ -94,7 +105,11 @@ impl Oidn {
             ($name:literal) => {
                 // SAFETY: the types match OIDN 2.x's C API (include/OpenImageDenoise/oidn.h).
                 *unsafe { lib.get($name) }.with_context(|| {
-                    format!("{}: not an Open Image Denoise 2.x library (no {})", path.display(), String::from_utf8_lossy($name))
+                    format!(
+                        "{}: not an Open Image Denoise 2.x library (no {})",
+                        path.display(),
+                        String::from_utf8_lossy($name)
+                    )
                 })?
             };
         }
@@ -136,7 +151,11 @@ impl Oidn {
         // SAFETY: OIDN writes a pointer to a NUL-terminated string it owns, or null.
         let code = unsafe { (self.api.device_error)(self.device, &mut msg) };
         if code != 0 {
-            let text = if msg.is_null() { String::new() } else { unsafe { CStr::from_ptr(msg) }.to_string_lossy().to_string() };
+            let text = if msg.is_null() {
+                String::new()
+            } else {
+                unsafe { CStr::from_ptr(msg) }.to_string_lossy().to_string()
+            };
             bail!("Open Image Denoise ({}): error {code} while {what}: {text}", self.path.display());
         }
         Ok(())
@@ -155,9 +174,29 @@ impl Oidn {
                 bail!("Open Image Denoise: oidnNewFilter(\"RT\") failed");
             }
             for (name, data) in images.iter_mut() {
-                (self.api.set_shared_image)(filter, cstr(name).as_ptr(), data.as_mut_ptr() as *mut c_void, FORMAT_FLOAT3, w, h, 0, 12, 12 * w);
+                (self.api.set_shared_image)(
+                    filter,
+                    cstr(name).as_ptr(),
+                    data.as_mut_ptr() as *mut c_void,
+                    FORMAT_FLOAT3,
+                    w,
+                    h,
+                    0,
+                    12,
+                    12 * w,
+                );
             }
-            (self.api.set_shared_image)(filter, cstr("output").as_ptr(), output.as_mut_ptr() as *mut c_void, FORMAT_FLOAT3, w, h, 0, 12, 12 * w);
+            (self.api.set_shared_image)(
+                filter,
+                cstr("output").as_ptr(),
+                output.as_mut_ptr() as *mut c_void,
+                FORMAT_FLOAT3,
+                w,
+                h,
+                0,
+                12,
+                12 * w,
+            );
             for (name, v) in flags {
                 (self.api.set_filter_bool)(filter, cstr(name).as_ptr(), *v);
             }

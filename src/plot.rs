@@ -148,9 +148,13 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Res
                         .map_err(|e| err(&e))?;
                     for (s, pts) in series.iter().zip(&clean) {
                         let c = style(s.color);
-                        chart.draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2))).map_err(|e| err(&e))?;
+                        chart
+                            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                            .map_err(|e| err(&e))?;
                         if pts.len() <= 12 {
-                            chart.draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled()))).map_err(|e| err(&e))?;
+                            chart
+                                .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled())))
+                                .map_err(|e| err(&e))?;
                         }
                     }
                 }};

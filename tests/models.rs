@@ -40,11 +40,27 @@ fn denoise_without_a_run_uses_the_shipped_ours_c4() {
     let (a, b) = (d.join("default.exr"), d.join("named.exr"));
     let (ok, _, err) = run(&["denoise", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()]);
     assert!(ok, "{err}");
-    let (ok, _, err) = run(&["denoise", "--model", "ours-c4", "--input", input.to_str().unwrap(), "--output", b.to_str().unwrap()]);
+    let (ok, _, err) = run(&[
+        "denoise",
+        "--model",
+        "ours-c4",
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        b.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     assert_fails(
-        &["denoise", "--model", "nope", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()],
+        &[
+            "denoise",
+            "--model",
+            "nope",
+            "--input",
+            input.to_str().unwrap(),
+            "--output",
+            a.to_str().unwrap(),
+        ],
         &["no shipped model \"nope\"", "ours-c4"],
     );
 }

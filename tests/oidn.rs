@@ -18,7 +18,10 @@ fn oidn_denoises_a_gradient_or_says_how_to_get_it() {
         Ok(o) => o,
         Err(e) => {
             let msg = format!("{e:#}");
-            assert!(msg.contains("--oidn-lib") && msg.contains("OIDN_LIBRARY") && msg.contains("pip install pyoidn"), "{msg}");
+            assert!(
+                msg.contains("--oidn-lib") && msg.contains("OIDN_LIBRARY") && msg.contains("pip install pyoidn"),
+                "{msg}"
+            );
             assert!(
                 std::env::var_os("DECOMPDN_REQUIRE_OIDN").is_none(),
                 "DECOMPDN_REQUIRE_OIDN is set but the library is missing: {msg}"
@@ -45,7 +48,12 @@ fn oidn_denoises_a_gradient_or_says_how_to_get_it() {
 
 #[test]
 fn a_missing_library_is_a_clear_error() {
-    let e = Oidn::load(Some(std::path::Path::new("/nonexistent/libOpenImageDenoise.so.2"))).err().expect("must fail");
+    let e = Oidn::load(Some(std::path::Path::new("/nonexistent/libOpenImageDenoise.so.2")))
+        .err()
+        .expect("must fail");
     let msg = format!("{e:#}");
-    assert!(msg.contains("/nonexistent/libOpenImageDenoise.so.2") && msg.contains("pip install pyoidn"), "{msg}");
+    assert!(
+        msg.contains("/nonexistent/libOpenImageDenoise.so.2") && msg.contains("pip install pyoidn"),
+        "{msg}"
+    );
 }

@@ -7,7 +7,12 @@ use common::*;
 use std::path::Path;
 
 const KPAL: &str = "configs/cpu/kpal-c.toml";
-const TINY: [&str; 4] = ["train.patch_size=16", "data.spp=[2, 4, 8]", "data.val_spp=4", "train.validate_every=2"];
+const TINY: [&str; 4] = [
+    "train.patch_size=16",
+    "data.spp=[2, 4, 8]",
+    "data.val_spp=4",
+    "train.validate_every=2",
+];
 
 fn train(out: &Path, sets: &[&str], extra: &[&str]) -> (bool, String, String) {
     let mut all: Vec<&str> = TINY.to_vec();
@@ -38,18 +43,43 @@ fn output_equal_to_an_input_is_refused_and_the_input_survives() {
     let before = std::fs::read(&input).unwrap();
     let run = trained().to_str().unwrap();
     let i = input.to_str().unwrap();
-    assert_fails(&["denoise", "--run", run, "--input", i, "--output", i], &["destroy the input", "a.exr"]);
+    assert_fails(
+        &["denoise", "--run", run, "--input", i, "--output", i],
+        &["destroy the input", "a.exr"],
+    );
     // Through a hard link too.
     let link = d.join("link.exr");
     std::fs::hard_link(&input, &link).unwrap();
-    assert_fails(&["denoise", "--run", run, "--input", i, "--output", link.to_str().unwrap()], &["destroy the input"]);
+    assert_fails(
+        &["denoise", "--run", run, "--input", i, "--output", link.to_str().unwrap()],
+        &["destroy the input"],
+    );
     assert_eq!(std::fs::read(&input).unwrap(), before, "the input was changed");
     // A folder, and a name that is not .exr.
-    assert_fails(&["denoise", "--run", run, "--input", i, "--output", d.to_str().unwrap()], &["is a folder"]);
-    assert_fails(&["denoise", "--run", run, "--input", i, "--output", d.join("o.png").to_str().unwrap()], &[".exr", "--preview"]);
+    assert_fails(
+        &["denoise", "--run", run, "--input", i, "--output", d.to_str().unwrap()],
+        &["is a folder"],
+    );
+    assert_fails(
+        &["denoise", "--run", run, "--input", i, "--output", d.join("o.png").to_str().unwrap()],
+        &[".exr", "--preview"],
+    );
     assert!(!d.join("o.png").exists());
     // Bad tiling is refused even for a frame smaller than a tile.
-    assert_fails(&["denoise", "--run", run, "--input", i, "--output", d.join("o.exr").to_str().unwrap(), "--tile", "30"], &["--tile 30"]);
+    assert_fails(
+        &[
+            "denoise",
+            "--run",
+            run,
+            "--input",
+            i,
+            "--output",
+            d.join("o.exr").to_str().unwrap(),
+            "--tile",
+            "30",
+        ],
+        &["--tile 30"],
+    );
 }
 
 #[test]
@@ -77,7 +107,9 @@ fn resume_takes_the_runs_own_config_and_refuses_changes() {
     // A safe change is taken and logged.
     let (ok, _, err) = run(&["train", "--out", o, "--resume", "--set", "train.validate_every=3"]);
     assert!(ok, "{err}");
-    assert!(std::fs::read_to_string(out.join("changes.log")).unwrap().contains("train.validate_every: 2 -> 3"));
+    assert!(std::fs::read_to_string(out.join("changes.log"))
+        .unwrap()
+        .contains("train.validate_every: 2 -> 3"));
 }
 
 #[test]
@@ -111,14 +143,21 @@ fn sigint_writes_a_checkpoint_and_says_how_to_resume() {
     for s in TINY.iter().chain(&["train.steps=100000", "train.checkpoint_every=100000"]) {
         cmd.args(["--set", s]);
     }
-    let child = cmd.stderr(std::process::Stdio::piped()).stdout(std::process::Stdio::piped()).spawn().unwrap();
+    let child = cmd
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     // Wait until training runs (the log appears), then interrupt.
     let t = std::time::Instant::now();
     while !out.join("log.csv").exists() && t.elapsed().as_secs() < 120 {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     std::thread::sleep(std::time::Duration::from_millis(300));
-    let status = std::process::Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let status = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(status.success());
     let res = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&res.stderr);
@@ -162,7 +201,12 @@ fn huge_radiance_gives_a_finite_output_and_a_warning() {
     assert!(ok, "{err}");
     assert!(err.contains("clamped"), "{err}");
     let (out, _) = decompdn::frame::Frame::load(&output).unwrap();
-    assert!(out.color().iter().all(|v| v.is_finite() && *v <= decompdn::frame::MAX_RADIANCE * 1.01), "non-finite or overflowing output");
+    assert!(
+        out.color()
+            .iter()
+            .all(|v| v.is_finite() && *v <= decompdn::frame::MAX_RADIANCE * 1.01),
+        "non-finite or overflowing output"
+    );
 }
 
 #[test]
@@ -170,7 +214,8 @@ fn best_is_a_whole_folder_that_says_what_it_holds() {
     let run = trained();
     let best: decompdn::run_dir::TrainState = serde_json::from_str(&std::fs::read_to_string(run.join("best.json")).unwrap()).unwrap();
     assert_eq!(best.dir, "best");
-    let inner: decompdn::run_dir::TrainState = serde_json::from_str(&std::fs::read_to_string(run.join("best/state.json")).unwrap()).unwrap();
+    let inner: decompdn::run_dir::TrainState =
+        serde_json::from_str(&std::fs::read_to_string(run.join("best/state.json")).unwrap()).unwrap();
     assert_eq!(inner, best);
     for f in ["best/model.bpk", "best/optim.bpk"] {
         assert!(run.join(f).exists(), "{f}");
@@ -188,21 +233,48 @@ fn smaller_messages() {
     std::fs::write(broken.join("best/model.bpk"), b"not a burnpack").unwrap();
     let i = noisy_input();
     assert_fails(
-        &["denoise", "--run", broken.to_str().unwrap(), "--input", i.to_str().unwrap(), "--output", d.join("o.exr").to_str().unwrap()],
+        &[
+            "denoise",
+            "--run",
+            broken.to_str().unwrap(),
+            "--input",
+            i.to_str().unwrap(),
+            "--output",
+            d.join("o.exr").to_str().unwrap(),
+        ],
         &["--checkpoint last"],
     );
     // eval given a dataset root suggests its test split.
-    assert_fails(&["eval", "--data", tiny_dataset().to_str().unwrap(), "--run", run_dir], &["dataset root", "test"]);
+    assert_fails(
+        &["eval", "--data", tiny_dataset().to_str().unwrap(), "--run", run_dir],
+        &["dataset root", "test"],
+    );
     // The same run twice.
     assert_fails(
-        &["eval", "--data", tiny_dataset().join("test").to_str().unwrap(), "--run", run_dir, "--run", run_dir],
+        &[
+            "eval",
+            "--data",
+            tiny_dataset().join("test").to_str().unwrap(),
+            "--run",
+            run_dir,
+            "--run",
+            run_dir,
+        ],
         &["given twice"],
     );
     // data.val_spp the data lacks names data.val_spp.
     let (ok, _, err) = train(&d.join("v"), &["train.steps=2", "data.val_spp=64"], &[]);
     assert!(!ok && err.contains("data.val_spp"), "{err}");
     // A new schedule kind via --set replaces the old kind's keys.
-    let (ok, out, err) = run(&["config", "--config", KPAL, "--set", "train.schedule.kind=halve", "--set", "train.schedule.every=5"]);
+    let (ok, out, err) = run(&[
+        "config",
+        "--config",
+        KPAL,
+        "--set",
+        "train.schedule.kind=halve",
+        "--set",
+        "train.schedule.every=5",
+    ]);
     assert!(ok, "{err}");
     assert!(out.contains("kind = \"halve\"") && out.contains("every = 5"), "{out}");
     // A hidden folder in a split is not a scene; a text file named .exr is reported unreadable.
@@ -225,7 +297,15 @@ fn an_input_data_window_offset_is_kept() {
     let input = d.join("offset.exr");
     g.save(&input).unwrap();
     let output = d.join("out.exr");
-    let (ok, _, err) = run(&["denoise", "--run", trained().to_str().unwrap(), "--input", input.to_str().unwrap(), "--output", output.to_str().unwrap()]);
+    let (ok, _, err) = run(&[
+        "denoise",
+        "--run",
+        trained().to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        output.to_str().unwrap(),
+    ]);
     assert!(ok, "{err}");
     let (out, _) = decompdn::frame::Frame::load(&output).unwrap();
     assert_eq!(out.origin, (7, -3));

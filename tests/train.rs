@@ -220,8 +220,14 @@ fn a_briefly_trained_decomposition_uses_every_auxiliary_buffer() {
     let d = scratch("aux");
     let mut sets: Vec<String> = TINY.iter().map(|s| s.to_string()).collect();
     sets.extend(
-        ["train.steps=120", "train.batch_size=4", "train.validate_every=60", "train.checkpoint_every=120", "model.width=8"]
-            .map(String::from),
+        [
+            "train.steps=120",
+            "train.batch_size=4",
+            "train.validate_every=60",
+            "train.checkpoint_every=120",
+            "model.width=8",
+        ]
+        .map(String::from),
     );
     sets.push("train.variance_penalty={ weight = 10.0, until_step = 120 }".into());
     let cfg = Config::load(Path::new("configs/cpu/ours-c2.toml"), &sets).unwrap();

@@ -60,7 +60,10 @@ impl DecompositionModule {
     /// `color [B, 3, H, W]` (linear), `features [B, w, H, W]` -> Split.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> Split {
         let base = self.feature_skip.then(|| features.clone());
-        let u = self.unet.forward(Tensor::cat(vec![crate::transform::log_color(color.clone()), features], 1)).full; // [B, w, H, W]
+        let u = self
+            .unet
+            .forward(Tensor::cat(vec![crate::transform::log_color(color.clone()), features], 1))
+            .full; // [B, w, H, W]
         let mask = sigmoid(self.mask_head.forward_fast(u.clone()));
         let penalty_mask = sigmoid(self.mask_head.forward_fast(u.clone().detach()));
         let left_c = mask.clone() * color.clone();
@@ -81,7 +84,9 @@ impl DecompositionModule {
 
     /// The U-Net output (after its last ReLU) for health checks: `[B, w, H, W]`.
     pub fn unet_features(&self, color: Tensor<4>, features: Tensor<4>) -> Tensor<4> {
-        self.unet.forward(Tensor::cat(vec![crate::transform::log_color(color), features], 1)).full
+        self.unet
+            .forward(Tensor::cat(vec![crate::transform::log_color(color), features], 1))
+            .full
     }
 }
 
@@ -107,7 +112,9 @@ impl DecompositionModule {
 fn zero_conv1(cin: usize, cout: usize, bias: f64, device: &Device) -> Conv2d {
     use burn::nn::conv::Conv2dConfig;
     use burn::nn::Initializer;
-    let mut c = Conv2dConfig::new([cin, cout], [1, 1]).with_initializer(Initializer::Zeros).init(device);
+    let mut c = Conv2dConfig::new([cin, cout], [1, 1])
+        .with_initializer(Initializer::Zeros)
+        .init(device);
     c.bias = Some(Initializer::Constant { value: bias }.init([cout], device));
     c
 }

@@ -87,7 +87,12 @@ fn mask_head_learns_from_the_loss_at_init() {
     };
     m.decomposers[0].mask_head_visit(&mut gm);
     assert_eq!(gm.count, 2, "weight and bias");
-    assert!(gm.total > 0.0 && gm.zero == 0, "mask head gets no gradient: {} of {} zero", gm.zero, gm.count);
+    assert!(
+        gm.total > 0.0 && gm.zero == 0,
+        "mask head gets no gradient: {} of {} zero",
+        gm.zero,
+        gm.count
+    );
 }
 
 /// With `feature_skip` the children's features are the parent's plus a residual: the encoder

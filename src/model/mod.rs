@@ -113,7 +113,9 @@ impl Model {
         };
         Ok(Model {
             encoder: FeatureEncoder::new(w, device),
-            decomposers: (0..modules).map(|_| DecompositionModule::new(w, cfg.feature_skip, device)).collect(),
+            decomposers: (0..modules)
+                .map(|_| DecompositionModule::new(w, cfg.feature_skip, device))
+                .collect(),
             denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
             method: cfg.method,
             user: cfg.user_decomposition,
@@ -145,7 +147,15 @@ impl Model {
     }
 
     fn encode(&self, color: &Tensor<4>, b: &PixelBatch) -> Tensor<4> {
-        let x = Tensor::cat(vec![crate::transform::log_color(color.clone()), b.albedo.clone(), b.normal.clone(), b.depth.clone()], 1);
+        let x = Tensor::cat(
+            vec![
+                crate::transform::log_color(color.clone()),
+                b.albedo.clone(),
+                b.normal.clone(),
+                b.depth.clone(),
+            ],
+            1,
+        );
         self.encoder.forward(x)
     }
 

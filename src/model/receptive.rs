@@ -87,11 +87,43 @@ mod tests {
     fn impulse_response_stays_within_the_radius() {
         let dev = crate::backend::cpu();
         let cases: Vec<ModelConfig> = vec![
-            ModelConfig { method: MethodKind::Kpal, components: 1, width: 4, kernel_size: 5, ..Default::default() },
-            ModelConfig { method: MethodKind::Ours, components: 2, width: 4, kernel_size: 3, ..Default::default() },
-            ModelConfig { method: MethodKind::Ours, components: 4, width: 4, kernel_size: 3, ..Default::default() },
-            ModelConfig { method: MethodKind::Sld, components: 2, width: 4, kernel_size: 3, sld_variant: SldVariant::Improved, ..Default::default() },
-            ModelConfig { method: MethodKind::Sld, components: 2, width: 4, kernel_size: 9, sld_variant: SldVariant::Original, ..Default::default() },
+            ModelConfig {
+                method: MethodKind::Kpal,
+                components: 1,
+                width: 4,
+                kernel_size: 5,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Ours,
+                components: 2,
+                width: 4,
+                kernel_size: 3,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Ours,
+                components: 4,
+                width: 4,
+                kernel_size: 3,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Sld,
+                components: 2,
+                width: 4,
+                kernel_size: 3,
+                sld_variant: SldVariant::Improved,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Sld,
+                components: 2,
+                width: 4,
+                kernel_size: 9,
+                sld_variant: SldVariant::Original,
+                ..Default::default()
+            },
         ];
         for cfg in cases {
             dev.seed(11);
@@ -119,8 +151,12 @@ mod tests {
                 }
                 Render::new(pixel, model.is_sample_based().then_some(samples))
             };
-            let a = crate::infer::denoise_frame(&model, &make(false), UserDecomposition::None, &dev, None).unwrap().image;
-            let b = crate::infer::denoise_frame(&model, &make(true), UserDecomposition::None, &dev, None).unwrap().image;
+            let a = crate::infer::denoise_frame(&model, &make(false), UserDecomposition::None, &dev, None)
+                .unwrap()
+                .image;
+            let b = crate::infer::denoise_frame(&model, &make(true), UserDecomposition::None, &dev, None)
+                .unwrap()
+                .image;
             let mut reach = 0;
             for ch in 0..3 {
                 for y in 0..n {
@@ -135,7 +171,10 @@ mod tests {
                 }
             }
             assert!(reach > 0, "{cfg:?}: the impulse changed nothing");
-            assert!(reach <= r, "{cfg:?}: the output moved {reach} px away, beyond the counted radius {r}");
+            assert!(
+                reach <= r,
+                "{cfg:?}: the output moved {reach} px away, beyond the counted radius {r}"
+            );
         }
     }
 }

@@ -177,7 +177,10 @@ impl SldModel {
     /// Returns (weights `[B, S, L, H, W]`, embeddings `[B, S, E, H, W]`, context `[B, ctx, H, W]`).
     pub fn partition(&self, b: &SampleBatch) -> (Tensor<5>, Tensor<5>, Tensor<4>) {
         let [bsz, s, _, h, w] = b.radiance.dims();
-        let x = flat(Tensor::cat(vec![crate::transform::log_color5(b.radiance.clone()), b.features.clone()], 2)); // [B*S, 10, H, W]
+        let x = flat(Tensor::cat(
+            vec![crate::transform::log_color5(b.radiance.clone()), b.features.clone()],
+            2,
+        )); // [B*S, 10, H, W]
         let mut e = x;
         for c in &self.encoder {
             e = leaky_relu(c.forward_fast(e), 0.01);

@@ -2,12 +2,12 @@
 
 use super::kernels::{apply_kernels, combine_scales, down_avg};
 use super::penalty::variance_penalty;
+use super::tests_support::*;
 use super::tree::Topology;
 use super::*;
 use crate::backend::cpu;
 use crate::config::{MethodKind, ModelConfig, UserDecomposition};
 use burn::tensor::activation::softmax;
-use super::tests_support::*;
 
 /// Naive per-pixel loop with the same tap convention and replicated edges.
 fn naive_apply(img: &[f32], wts: &[f32], c: usize, h: usize, w: usize, k: usize) -> Vec<f32> {

@@ -63,4 +63,3 @@ impl burn::module::ModuleVisitor for GradMass<'_> {
         }
     }
 }
-

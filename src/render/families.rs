@@ -144,7 +144,13 @@ fn fence(rng: &mut Rng, objects: &mut Vec<Object>) {
     let (x0, x1) = (-2.5f32, 2.5f32);
     let thick = rng.range(0.015, 0.04);
     let height = rng.range(0.6, 1.4);
-    let mat = if rng.chance(0.5) { metal(rng) } else { Material::Diffuse { albedo: Texture::Solid(color(rng)) } };
+    let mat = if rng.chance(0.5) {
+        metal(rng)
+    } else {
+        Material::Diffuse {
+            albedo: Texture::Solid(color(rng)),
+        }
+    };
     for i in 0..n {
         let x = x0 + (x1 - x0) * i as f32 / (n - 1) as f32;
         objects.push(Object {
@@ -182,9 +188,14 @@ pub fn generate(family: &str, rng: &mut Rng) -> Option<Scene> {
         "glass" => {
             objects.push(floor(8.0, 0.0, fine_texture(rng, false)));
             if rng.chance(0.4) {
-                objects.push(quad(v3(-8.0, 0.0, -3.0), v3(16.0, 0.0, 0.0), v3(0.0, 6.0, 0.0), Material::Diffuse {
-                    albedo: texture(rng, false),
-                }));
+                objects.push(quad(
+                    v3(-8.0, 0.0, -3.0),
+                    v3(16.0, 0.0, 0.0),
+                    v3(0.0, 6.0, 0.0),
+                    Material::Diffuse {
+                        albedo: texture(rng, false),
+                    },
+                ));
             }
             for _ in 0..3 + rng.below(4) {
                 let at = v3(rng.range(-2.0, 2.0), 0.0, rng.range(-2.0, 1.5));
@@ -210,7 +221,11 @@ pub fn generate(family: &str, rng: &mut Rng) -> Option<Scene> {
                 let s = rng.range(0.5, 1.5);
                 objects.push(quad_light(c, s, rng.range(3.0, 8.0) / (s * s).max(0.5), rng));
             }
-            let env = if rng.chance(0.5) { sun_sky(rng, 1.0, 0.7, ANY) } else { sky(rng, 0.6) };
+            let env = if rng.chance(0.5) {
+                sun_sky(rng, 1.0, 0.7, ANY)
+            } else {
+                sky(rng, 0.6)
+            };
             (env, v3(0.0, 0.4, 0.0), rng.range(3.5, 5.5))
         }
         "interior" => {
@@ -218,7 +233,12 @@ pub fn generate(family: &str, rng: &mut Rng) -> Option<Scene> {
             // The sun on the window's side (+x), so that it shines in.
             let env = sun_sky(rng, 0.8, 3.0, (0.9, 2.2));
             let target = v3(0.0, 1.0, -0.5);
-            let cam = Camera::look_at(v3(rng.range(-0.6, 0.6), rng.range(1.0, 1.8), 4.5), target, rng.range(45.0, 55.0), 0.0);
+            let cam = Camera::look_at(
+                v3(rng.range(-0.6, 0.6), rng.range(1.0, 1.8), 4.5),
+                target,
+                rng.range(45.0, 55.0),
+                0.0,
+            );
             return Some(finish(objects, env, cam, family));
         }
         "outdoor" => {
@@ -270,6 +290,11 @@ fn interior(rng: &mut Rng, objects: &mut Vec<Object>) {
     if rng.chance(0.3) {
         // A dim ceiling light as well.
         let s = rng.range(0.3, 0.7);
-        objects.push(quad_light(v3(rng.range(-0.5, 0.5), h - 1e-3, rng.range(-0.8, 0.3)), s, rng.range(1.0, 4.0), rng));
+        objects.push(quad_light(
+            v3(rng.range(-0.5, 0.5), h - 1e-3, rng.range(-0.8, 0.3)),
+            s,
+            rng.range(1.0, 4.0),
+            rng,
+        ));
     }
 }

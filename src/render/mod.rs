@@ -289,7 +289,10 @@ impl RenderSpec {
                     generate::HELD_OUT
                 } else {
                     let f = &self.families[(sseed % self.families.len() as u64) as usize];
-                    generate::known_families().into_iter().find(|k| k == f).unwrap_or(generate::FAMILIES[0])
+                    generate::known_families()
+                        .into_iter()
+                        .find(|k| k == f)
+                        .unwrap_or(generate::FAMILIES[0])
                 };
                 out.push((split, i, family, sseed));
             }
@@ -311,7 +314,8 @@ impl RenderSpec {
         self.scenes()
             .iter()
             .map(|(split, ..)| {
-                px * (self.ref_spp_for(split) as u64 + self.seeds_for(split) as u64 * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
+                px * (self.ref_spp_for(split) as u64
+                    + self.seeds_for(split) as u64 * self.spp_levels().iter().map(|&s| s as u64).sum::<u64>())
             })
             .sum()
     }
@@ -401,11 +405,20 @@ fn check_folder(out: &Path, spec: &RenderSpec) -> Result<bool> {
         }
         return Ok(false);
     }
-    let non_empty = std::fs::read_dir(out).with_context(|| format!("listing {}", out.display()))?.next().is_some();
+    let non_empty = std::fs::read_dir(out)
+        .with_context(|| format!("listing {}", out.display()))?
+        .next()
+        .is_some();
     if non_empty {
-        bail!("{} is not empty and holds no render of decompdn: render into an empty or new folder", out.display());
+        bail!(
+            "{} is not empty and holds no render of decompdn: render into an empty or new folder",
+            out.display()
+        );
     }
-    write_text_atomic(&path, &toml::to_string_pretty(&progress).context("serialising the render progress")?)?;
+    write_text_atomic(
+        &path,
+        &toml::to_string_pretty(&progress).context("serialising the render progress")?,
+    )?;
     Ok(false)
 }
 
@@ -460,9 +473,13 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         let name = format!("{i:03}_{family}");
         let dir: PathBuf = out.join(split).join(&name);
         let ref_spp = spec.ref_spp_for(split);
-        let scene_paths = (w * h) as u64 * (ref_spp as u64 + spec.seeds_for(split) as u64 * spec.spp_levels().iter().map(|&s| s as u64).sum::<u64>());
+        let scene_paths =
+            (w * h) as u64 * (ref_spp as u64 + spec.seeds_for(split) as u64 * spec.spp_levels().iter().map(|&s| s as u64).sum::<u64>());
         let marker = dir.join(SCENE_FILE);
-        if let Some(entry) = std::fs::read_to_string(&marker).ok().and_then(|t| toml::from_str::<SceneEntry>(&t).ok()) {
+        if let Some(entry) = std::fs::read_to_string(&marker)
+            .ok()
+            .and_then(|t| toml::from_str::<SceneEntry>(&t).ok())
+        {
             pb.inc(scene_paths);
             pb.reset_eta();
             entries.push(entry);
@@ -496,7 +513,10 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         entries.push(entry);
         if pb.is_hidden() && !quiet {
             // Logs get a line per scene (the bar shows the same live on a terminal).
-            eprintln!("render: {}", crate::progress::eta_line(&pb, entries.len(), spec.scenes().len(), "scenes", "paths"));
+            eprintln!(
+                "render: {}",
+                crate::progress::eta_line(&pb, entries.len(), spec.scenes().len(), "scenes", "paths")
+            );
         }
     }
     pb.finish_and_clear();

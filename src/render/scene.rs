@@ -155,10 +155,9 @@ impl Material {
     pub fn albedo_feature(&self, p: Vec3, n: Vec3) -> Vec3 {
         match self {
             Material::Diffuse { albedo } | Material::Plastic { albedo, .. } => albedo.eval(p, n),
-            Material::Metal { tint, .. }
-            | Material::Mirror { tint }
-            | Material::Glass { tint, .. }
-            | Material::RoughGlass { tint, .. } => *tint,
+            Material::Metal { tint, .. } | Material::Mirror { tint } | Material::Glass { tint, .. } | Material::RoughGlass { tint, .. } => {
+                *tint
+            }
             Material::Emitter { radiance } => *radiance / radiance.max_comp().max(1e-6),
         }
     }
@@ -201,7 +200,10 @@ impl Environment {
     pub fn radiance(&self, d: Vec3) -> Vec3 {
         match *self {
             Environment::Uniform(c) => c,
-            Environment::Gradient { ground, horizon, zenith } | Environment::Sky { ground, horizon, zenith, .. } => {
+            Environment::Gradient { ground, horizon, zenith }
+            | Environment::Sky {
+                ground, horizon, zenith, ..
+            } => {
                 if d.y < 0.0 {
                     ground
                 } else {

@@ -354,7 +354,10 @@ fn a_killed_render_resumes_to_the_same_bytes() {
         spec: spec.clone(),
     };
     std::fs::write(b.path().join(PROGRESS_FILE), toml::to_string_pretty(&progress).unwrap()).unwrap();
-    let mut train: Vec<_> = std::fs::read_dir(b.path().join("train")).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut train: Vec<_> = std::fs::read_dir(b.path().join("train"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     train.sort();
     std::fs::remove_dir_all(&train[3]).unwrap();
     std::fs::remove_file(train[2].join(SCENE_FILE)).unwrap();

@@ -63,4 +63,3 @@ pub fn write_log(path: &Path, rows: &[LogRow]) -> Result<()> {
     }
     write_atomic(path, &s)
 }
-

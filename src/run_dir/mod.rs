@@ -16,8 +16,8 @@
 
 pub mod log;
 pub mod open;
-pub mod shipped;
 pub mod resume;
+pub mod shipped;
 pub mod state;
 
 pub use log::{read_log, write_log, LogRow};

@@ -40,7 +40,10 @@ pub fn differences(stored: &Config, requested: &Config) -> Vec<(String, String, 
     all.dedup();
     all.into_iter()
         .filter_map(|k| {
-            let (x, y) = (a.get(k).cloned().unwrap_or_else(|| "(unset)".into()), b.get(k).cloned().unwrap_or_else(|| "(unset)".into()));
+            let (x, y) = (
+                a.get(k).cloned().unwrap_or_else(|| "(unset)".into()),
+                b.get(k).cloned().unwrap_or_else(|| "(unset)".into()),
+            );
             (x != y).then(|| (k.clone(), x, y))
         })
         .collect()

@@ -44,6 +44,10 @@ pub fn find(name: &str) -> Result<PathBuf> {
     bail!(
         "no shipped model {name:?} (searched {}); shipped models: {}. Or pass --run RUN for a run folder of your own",
         dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
-        if known.is_empty() { "none found".to_string() } else { known.join(", ") }
+        if known.is_empty() {
+            "none found".to_string()
+        } else {
+            known.join(", ")
+        }
     )
 }

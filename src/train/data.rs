@@ -166,7 +166,6 @@ impl TrainData {
     }
 }
 
-
 /// Resolve the dataset of a run: `--data`, else `data.path`, else the built-in dataset named
 /// by `data.preset` (rendered into the cache on first use; an interrupted render resumes).
 pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Result<Dataset> {

@@ -9,11 +9,11 @@ pub mod session;
 use crate::config::{Config, LossKind, Schedule};
 use crate::metrics;
 use crate::model::{l1_loss, relmse_loss, smape_loss, Denoiser};
+use crate::run_dir::{self, LogRow, TrainState};
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use crate::run_dir::{self, LogRow, TrainState};
 use data::{resolve_dataset, TrainData};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -373,7 +373,12 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         state.step += 1;
         state.elapsed_s = base_elapsed + start.elapsed().as_secs_f64();
         pb.inc(1);
-        pb.set_message(format!("step {} loss {:.4} lr {:.1e}", state.step, loss_value.unwrap_or(f32::NAN), lr));
+        pb.set_message(format!(
+            "step {} loss {:.4} lr {:.1e}",
+            state.step,
+            loss_value.unwrap_or(f32::NAN),
+            lr
+        ));
 
         let validate_now = state.step % cfg.train.validate_every == 0 || state.step == planned(cfg, &state);
         let mut val = None;
@@ -387,7 +392,10 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
             if state.planned_steps.is_none_or(|p| (state.step as f64) < 0.7 * p as f64) {
                 if let Some(p) = plan_for_budget(cfg, &state) {
                     if state.planned_steps != Some(p) {
-                        crate::progress::say(&pb, format!("time budget {:.1} min: planning {p} steps", cfg.train.max_minutes.unwrap_or(0.0)));
+                        crate::progress::say(
+                            &pb,
+                            format!("time budget {:.1} min: planning {p} steps", cfg.train.max_minutes.unwrap_or(0.0)),
+                        );
                     }
                     state.planned_steps = Some(p);
                     pb.set_length(until.min(p).saturating_sub(start_step) as u64);
@@ -415,7 +423,11 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         } else if budget_s.is_some_and(|b| state.elapsed_s >= b) && state.step < end {
             stopped = Some("time budget");
         } else if state.step == end && end < cfg.train.steps {
-            stopped = Some(if end == until && until < planned(cfg, &state) { "until" } else { "time budget" });
+            stopped = Some(if end == until && until < planned(cfg, &state) {
+                "until"
+            } else {
+                "time budget"
+            });
         }
         if stopped.is_some() || state.step % cfg.train.checkpoint_every == 0 || state.step == end {
             state.stopped = stopped.map(str::to_string);

@@ -27,7 +27,11 @@ pub fn aux_response(model: &Denoiser, render: &Render, user: UserDecomposition, 
     };
     let mut out = Vec::new();
     for (name, b, f) in [
-        ("albedo", Buffer::Albedo, &(|x: usize, v: f32| if x < w / 2 { v * 0.3 } else { v }) as &dyn Fn(usize, f32) -> f32),
+        (
+            "albedo",
+            Buffer::Albedo,
+            &(|x: usize, v: f32| if x < w / 2 { v * 0.3 } else { v }) as &dyn Fn(usize, f32) -> f32,
+        ),
         ("normal", Buffer::Normal, &|x: usize, v: f32| if x < w / 2 { -v } else { v }),
         ("depth", Buffer::Depth, &|_x: usize, _v: f32| 0.0),
     ] {

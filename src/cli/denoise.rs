@@ -1,0 +1,112 @@
+//! `decompdn denoise`: its arguments and what it does.
+
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DenoiseMethod {
+    /// Intel Open Image Denoise, RT filter on colour + albedo + normal.
+    Oidn,
+    /// The same with albedo and normal prefiltered by their own filters (cleanAux).
+    OidnPrefiltered,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DenoiseCmd {
+    /// A run folder (from `decompdn train`); default: the shipped model --model.
+    #[arg(long, conflicts_with = "model")]
+    run: Option<PathBuf>,
+    /// A shipped model of models/ (ours-c4, ours-c2, kpal-c); the default when no --run.
+    #[arg(long)]
+    model: Option<String>,
+    /// `oidn` or `oidn-prefiltered`: denoise with Intel Open Image Denoise instead of a
+    /// model (same inputs; needs albedo and normal).
+    #[arg(long, conflicts_with_all = ["run", "model"])]
+    method: Option<DenoiseMethod>,
+    /// libOpenImageDenoise.so.2 for --method oidn (default: $OIDN_LIBRARY, else pyoidn's).
+    #[arg(long)]
+    oidn_lib: Option<PathBuf>,
+    #[arg(long)]
+    input: PathBuf,
+    #[arg(long)]
+    output: PathBuf,
+    #[arg(long)]
+    albedo: Option<PathBuf>,
+    #[arg(long)]
+    normal: Option<PathBuf>,
+    #[arg(long)]
+    depth: Option<PathBuf>,
+    /// Per-sample file of the input, for sample-based runs (default: INPUT.samples.exr).
+    #[arg(long)]
+    samples: Option<PathBuf>,
+    /// Write every leaf's noisy component, mask and denoised component here.
+    #[arg(long)]
+    components: Option<PathBuf>,
+    /// Write a PNG: noisy | denoised.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Tile side for large frames (multiple of 4).
+    #[arg(long, default_value_t = 512)]
+    tile: usize,
+    /// Pixels of context on each side of a tile (multiple of 4); default: the model's
+    /// receptive radius, with which tiled output equals whole-frame output.
+    #[arg(long)]
+    overlap: Option<usize>,
+    #[arg(long, value_enum, default_value = "best")]
+    checkpoint: crate::run_dir::Checkpoint,
+    #[arg(long, value_enum, default_value = "cpu")]
+    backend: crate::backend::BackendChoice,
+}
+
+pub fn run(a: DenoiseCmd) -> Result<()> {
+    let DenoiseCmd {
+        run,
+        model,
+        method,
+        oidn_lib,
+        input,
+        output,
+        albedo,
+        normal,
+        depth,
+        samples,
+        components,
+        preview,
+        tile,
+        overlap,
+        checkpoint,
+        backend,
+    } = a;
+    let t = std::time::Instant::now();
+    let run = match (&run, &method) {
+        (Some(r), _) => r.clone(),
+        (None, Some(_)) => PathBuf::new(),
+        (None, None) => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
+    };
+    let args = crate::denoise::DenoiseArgs {
+        run,
+        checkpoint,
+        input,
+        output: output.clone(),
+        albedo,
+        normal,
+        depth,
+        samples,
+        components,
+        preview,
+        tile,
+        overlap,
+        oidn: method.map(|m| (m == DenoiseMethod::OidnPrefiltered, oidn_lib.clone())),
+        device: crate::backend::device(backend)?,
+    };
+    let (w, h) = crate::denoise::denoise(&args)?;
+    println!(
+        "denoised {w}x{h} into {} in {:.2} s, peak memory {}",
+        output.display(),
+        t.elapsed().as_secs_f64(),
+        crate::denoise::peak_memory_mib()
+            .map(|m| format!("{m:.0} MiB"))
+            .unwrap_or_else(|| "unknown".into())
+    );
+    Ok(())
+}

@@ -1,0 +1,74 @@
+//! `decompdn eval`: its arguments and what it does.
+
+use anyhow::Result;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct EvalCmd {
+    /// A dataset split folder, e.g. DATA/test.
+    #[arg(long)]
+    data: PathBuf,
+    /// Run folders (repeatable).
+    #[arg(long = "run", required = true)]
+    runs: Vec<PathBuf>,
+    /// spp levels (default: all the split has).
+    #[arg(long, value_delimiter = ',')]
+    spp: Option<Vec<u32>>,
+    /// Seeds per spp level; > 1 adds the multi-seed variance study.
+    #[arg(long, default_value_t = 1)]
+    seeds: u32,
+    #[arg(long, value_enum, default_value = "table")]
+    format: crate::eval::Format,
+    /// Folder for results.json, plots, denoised EXRs and PNG strips.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "best")]
+    checkpoint: crate::run_dir::Checkpoint,
+    /// Leave degenerate outputs out of the means.
+    #[arg(long)]
+    exclude_degenerate: bool,
+    /// Add Intel Open Image Denoise rows (colour + albedo + normal, and with prefiltered
+    /// auxiliaries); the library is loaded at run time (see --oidn-lib).
+    #[arg(long)]
+    oidn: bool,
+    /// libOpenImageDenoise.so.2 to load (default: $OIDN_LIBRARY, else pyoidn's in the active Python).
+    #[arg(long)]
+    oidn_lib: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "cpu")]
+    backend: crate::backend::BackendChoice,
+}
+
+pub fn run(a: EvalCmd) -> Result<()> {
+    let EvalCmd {
+        data,
+        oidn,
+        oidn_lib,
+        runs,
+        spp,
+        seeds,
+        format,
+        out,
+        checkpoint,
+        exclude_degenerate,
+        backend,
+    } = a;
+    let args = crate::eval::EvalArgs {
+        data,
+        runs,
+        spp,
+        seeds,
+        checkpoint,
+        exclude_degenerate,
+        out: out.clone(),
+        tiling: None,
+        device: crate::backend::device(backend)?,
+        oidn,
+        oidn_lib,
+    };
+    let res = crate::eval::evaluate(&args)?;
+    print!("{}", crate::eval::format(&res, format)?);
+    if let Some(o) = out {
+        eprintln!("wrote results.json, plots and images to {}", o.display());
+    }
+    Ok(())
+}
