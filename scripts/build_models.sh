@@ -4,7 +4,8 @@
 # each gets an equal share of the 2 cores and an equal wall-clock budget), evaluate them
 # together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
 # folder and card (models/NAME/MODEL.md) and models/EVAL.md.
-#   scripts/build_models.sh                  # about 75 minutes here, plus the render if not cached
+#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 75 minutes here, plus the render if not cached
+#   (VIRTUAL_ENV: a venv with `pip install pyoidn`, for the OIDN rows of the table; optional)
 #   MODELS="kpal-c" MINUTES=10 scripts/build_models.sh   # a subset, another budget
 # Resumable: rerun after an interruption; finished runs are kept, interrupted ones resume.
 set -euo pipefail
@@ -36,9 +37,13 @@ for m in $MODELS; do train_one "$m" & done
 wait
 evargs=()
 for m in $MODELS; do evargs+=(--run "$RUNS/$m"); done
-"$BIN" eval --data "$LARGE/test" "${evargs[@]}" --seeds 3 --checkpoint best --format md > "$RUNS/eval.md"
-"$BIN" eval --data "$LARGE/test" "${evargs[@]}" --seeds 3 --checkpoint best --format json > "$RUNS/eval.json"
+# The OIDN rows when the library is there (pyoidn in $VIRTUAL_ENV, or OIDN_LIBRARY).
+oidn=()
+if [ -n "${VIRTUAL_ENV:-}${OIDN_LIBRARY:-}" ]; then oidn=(--oidn); fi
+"$BIN" eval --data "$LARGE/test" "${evargs[@]}" "${oidn[@]}" --seeds 3 --checkpoint best --format md --out "$RUNS/eval" > "$RUNS/eval.md"
+cp "$RUNS/eval/results.json" "$RUNS/eval.json"
 cp "$RUNS/eval.md" models/EVAL.md
+cp "$RUNS/eval/smape_vs_spp.png" "$RUNS/eval/variance_vs_spp.png" models/
 CPU=$(lscpu | sed -n 's/^Model name: *//p' | head -1)
 for m in $MODELS; do
   dst=models/$m

@@ -34,11 +34,28 @@ beats = all(
 )
 deg = [r for r in res["degenerate"] if r["method"] == method]
 n_rec = sum(1 for r in res["records"] if r["method"] == method)
+# SMAPE by family group: the held-out motion-grid scenes against the rest, every spp.
+def family_split():
+    rows = ["| method | scenes | " + " | ".join(f"{p} spp" for p in spp) + " |", "|---|---|" + "---:|" * len(spp)]
+    for me in methods:
+        for label, held in [("held-out motion-grid", True), ("the other families", False)]:
+            vals = []
+            for p in spp:
+                v = [r["smape"] for r in res["records"] if r["method"] == me and r["spp"] == p and ("motion-grid" in r["scene"]) == held]
+                vals.append(f"{sum(v) / len(v):.4f}" if v else "n/a")
+            rows.append(f"| {me} | {label} | " + " | ".join(vals) + " |")
+    return "\n".join(rows)
+
+
+default = " (the default when neither --run nor --model is given)" if name == "kpal-c" else ""
+skip = ", `model.feature_skip = true`: each child's residual block adds onto the parent's features" if m.get("feature_skip") else ""
+oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
+timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []))
 print(f"""# {method} (shipped model `{name}`)
 
 {method} as described in the README (method `{m['method']}`, K = {m['components']}, width {m['width']},
-{m['kernel_size']}x{m['kernel_size']} kernels at {m['kernel_scales']} scales), trained by
-`scripts/build_models.sh` with `configs/cpu-long/{name}.toml`.
+{m['kernel_size']}x{m['kernel_size']} kernels at {m['kernel_scales']} scales{skip}),
+trained with `configs/cpu-long/{name}.toml` (`scripts/build_models.sh`); its exact config is `config.toml` here.
 
 - **Data**: the built-in renderer only: `render --preset large` (256 train scenes of 96x96 from
   the seven training families, 2 noisy seeds per spp level 2-32, 1024 spp references; the
@@ -50,16 +67,15 @@ print(f"""# {method} (shipped model `{name}`)
   variance penalty {t['variance_penalty']['weight']} until step {t['variance_penalty']['until_step']}.
 - **Weights**: `best/model.bpk`, the best validation checkpoint: step {best['best_step']},
   validation SMAPE {best['best_val']:.4f} (large val split, 8 spp).
-- **Use**: `decompdn denoise --model {name} --input F.exr --output G.exr`
-  {'(the default when neither --run nor --model is given)' if name == 'ours-c4' else ''};
+- **Use**: `decompdn denoise --model {name} --input F.exr --output G.exr`{default};
   `decompdn eval --data DIR/test --run models/{name}`.
 
 ## Evaluation
 
 `decompdn eval --data <large>/test --run models/ours-c4 --run models/ours-c2 --run models/kpal-c
---seeds 3` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
+--seeds 3 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
 `motion-grid` family; 2048 spp references, whose own noise is about 0.009 SMAPE; 3 seeds).
-Degenerate outputs of this model: {len(deg)} of {n_rec}.
+Degenerate outputs of this model: {len(deg)} of {n_rec}. {oidn_note}
 
 SMAPE (lower is better):
 
@@ -72,6 +88,14 @@ relMSE:
 PSNR (dB, tonemapped):
 
 {table('psnr', '{:.2f}')}
+
+SMAPE on the held-out family and on the rest:
+
+{family_split()}
+
+Time per megapixel (s/MP, this machine, same run):
+
+{timing}
 
 {method} {'beats' if beats else 'does NOT beat'} both the noisy input and the cross-bilateral filter at every spp level here.
 """)

@@ -1,5 +1,5 @@
 //! The shipped models of models/: each loads and denoises a tiny frame to finite values, and
-//! `denoise` without --run uses the shipped Ours-C4.
+//! `denoise` without --run uses the default shipped model (KPAL-C, the best of models/EVAL.md).
 
 mod common;
 use common::*;
@@ -34,7 +34,7 @@ fn every_shipped_model_denoises_a_tiny_frame() {
 }
 
 #[test]
-fn denoise_without_a_run_uses_the_shipped_ours_c4() {
+fn denoise_without_a_run_uses_the_default_shipped_model() {
     let d = scratch("default-model");
     let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
     let (a, b) = (d.join("default.exr"), d.join("named.exr"));
@@ -43,7 +43,7 @@ fn denoise_without_a_run_uses_the_shipped_ours_c4() {
     let (ok, _, err) = run(&[
         "denoise",
         "--model",
-        "ours-c4",
+        decompdn::run_dir::shipped::DEFAULT,
         "--input",
         input.to_str().unwrap(),
         "--output",
@@ -61,6 +61,6 @@ fn denoise_without_a_run_uses_the_shipped_ours_c4() {
             "--output",
             a.to_str().unwrap(),
         ],
-        &["no shipped model \"nope\"", "ours-c4"],
+        &["no shipped model \"nope\"", "kpal-c", "ours-c2", "ours-c4"],
     );
 }

@@ -16,7 +16,7 @@ pub struct DenoiseCmd {
     /// A run folder (from `decompdn train`); default: the shipped model --model.
     #[arg(long, conflicts_with = "model")]
     run: Option<PathBuf>,
-    /// A shipped model of models/ (ours-c4, ours-c2, kpal-c); the default when no --run.
+    /// A shipped model of models/ (kpal-c, the default when no --run; ours-c2; ours-c4).
     #[arg(long)]
     model: Option<String>,
     /// `oidn` or `oidn-prefiltered`: denoise with Intel Open Image Denoise instead of a

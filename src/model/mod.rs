@@ -292,6 +292,9 @@ impl Model {
     }
 }
 
+/// Serialises weight initialisation (see [`Denoiser::new_seeded`]).
+static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Any method: a pixel model or the sample-based S-LD.
 #[derive(Module, Debug)]
 pub enum Denoiser {
@@ -308,6 +311,20 @@ pub enum Inputs {
 
 impl Denoiser {
     pub fn new(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
+        let _init = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        Self::build(cfg, device)
+    }
+
+    /// A model whose initial weights depend only on `seed`: the device's random generator is
+    /// seeded and the weights drawn under one lock, so models made at the same time on other
+    /// threads (tests, several runs in one process) cannot take numbers from between.
+    pub fn new_seeded(cfg: &ModelConfig, device: &Device, seed: u64) -> Result<Denoiser> {
+        let _init = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        device.seed(seed);
+        Self::build(cfg, device)
+    }
+
+    fn build(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
         Ok(match cfg.method {
             MethodKind::Sld => Denoiser::Sample(sld::SldModel::new(cfg, device)),
             _ => Denoiser::Pixel(Model::new(cfg, device)?),

@@ -5,8 +5,10 @@
 use anyhow::{bail, Result};
 use std::path::PathBuf;
 
-/// The model `decompdn denoise` uses when given neither --run nor --model.
-pub const DEFAULT: &str = "ours-c4";
+/// The model `decompdn denoise` uses when given neither --run nor --model: the shipped model
+/// with the lowest SMAPE at every spp of models/EVAL.md (KPAL-C; Ours-C4 trails it there and
+/// fails on the held-out family, see models/ours-c4/MODEL.md).
+pub const DEFAULT: &str = "kpal-c";
 
 /// The folders searched for shipped models, in order: `$DECOMPDN_MODELS`, `./models`, and the
 /// `models/` of the source tree this binary was built from.

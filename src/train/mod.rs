@@ -301,8 +301,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let devices: Vec<Device> = std::iter::once(device.clone())
         .chain(args.extra_devices.iter().map(|d| d.clone().autodiff()))
         .collect();
-    device.seed(cfg.train.seed);
-    let mut model = Denoiser::new(&cfg.model, &device)?;
+    let mut model = Denoiser::new_seeded(&cfg.model, &device, cfg.train.seed)?;
     // Clipping is done by `clip_gradients` (value, then global norm, as S-LD's training code),
     // not by Burn's per-parameter clipping.
     let mut optim = AdamConfig::new().init();
