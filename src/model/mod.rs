@@ -325,10 +325,19 @@ impl Denoiser {
     }
 
     fn build(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
-        Ok(match cfg.method {
+        let model = match cfg.method {
             MethodKind::Sld => Denoiser::Sample(sld::SldModel::new(cfg, device)),
             _ => Denoiser::Pixel(Model::new(cfg, device)?),
-        })
+        };
+        // Burn initialises parameters lazily, on first use: draw them all now, under the lock.
+        struct Touch;
+        impl burn::module::ModuleVisitor for Touch {
+            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+                let _ = p.val();
+            }
+        }
+        model.visit(&mut Touch);
+        Ok(model)
     }
 
     pub fn is_sample_based(&self) -> bool {
