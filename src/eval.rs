@@ -396,8 +396,25 @@ pub fn seed_variance(outs: &[Vec<f32>], r: &[f32]) -> (f64, f64) {
     (v / r.len() as f64, rv / r.len() as f64)
 }
 
+/// The colour of a table row, the same in every plot: the reference rows (noisy input,
+/// cross-bilateral, the two OIDN rows) have their own; runs take the rest in order.
+pub fn color_for(method: &str, run_index: usize) -> [u8; 3] {
+    match method {
+        NOISY => crate::plot::COLORS[7],
+        CLASSICAL => crate::plot::COLORS[5],
+        OIDN => crate::plot::COLORS[6],
+        OIDN_PREFILTERED => crate::plot::COLORS[4],
+        _ => [
+            crate::plot::COLORS[0],
+            crate::plot::COLORS[1],
+            crate::plot::COLORS[2],
+            crate::plot::COLORS[3],
+        ][run_index % 4],
+    }
+}
+
 fn write_plots(dir: &Path, res: &EvalResults) -> Result<()> {
-    use crate::plot::{color_for, plot, Labels, Series};
+    use crate::plot::{plot, Labels, Series};
     let pts = |m: &str, f: &dyn Fn(&Summary) -> f64| {
         res.summary
             .iter()

@@ -198,18 +198,6 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Res
     img.save(path)
 }
 
-/// The colour of a table row, the same in every plot: the reference rows (noisy input,
-/// cross-bilateral, the two OIDN rows) have their own; runs take the rest in order.
-pub fn color_for(method: &str, run_index: usize) -> [u8; 3] {
-    match method {
-        crate::eval::NOISY => COLORS[7],
-        crate::eval::CLASSICAL => COLORS[5],
-        crate::eval::OIDN => COLORS[6],
-        crate::eval::OIDN_PREFILTERED => COLORS[4],
-        _ => [COLORS[0], COLORS[1], COLORS[2], COLORS[3]][run_index % 4],
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
