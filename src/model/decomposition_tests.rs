@@ -125,3 +125,15 @@ fn feature_skip_keeps_the_feature_path() {
     }
     assert!(mass(&|gm| m.denoiser.visit(gm)) > 0.0, "denoiser");
 }
+
+/// The SMAPE the networks are trained on is the SMAPE eval reports (same epsilon, same mean),
+/// to 1e-6.
+#[test]
+fn smape_loss_equals_the_smape_metric() {
+    let dev = cpu();
+    let d = pseudo(2 * 3 * 5 * 7, 21).iter().map(|x| x * 3.0).collect::<Vec<_>>();
+    let r = pseudo(2 * 3 * 5 * 7, 22).iter().map(|x| x * 2.0).collect::<Vec<_>>();
+    let loss: f32 = smape_loss(t4(d.clone(), [2, 3, 5, 7], &dev), t4(r.clone(), [2, 3, 5, 7], &dev)).into_scalar();
+    let metric = crate::metrics::smape(&d, &r);
+    assert!((loss as f64 - metric).abs() < 1e-6, "loss {loss} vs metric {metric}");
+}
