@@ -47,6 +47,8 @@ def family_split():
     return "\n".join(rows)
 
 
+# scripts/build_models.sh trains its models side by side with one thread each (RAYON_NUM_THREADS=1).
+side = ", one thread, side by side with the other models of scripts/build_models.sh" if t.get("max_minutes", 0) >= 60 else ", alone (2 threads)"
 default = " (the default when neither --run nor --model is given)" if name == "kpal-c" else ""
 skip = ", `model.feature_skip = true`: each child's residual block adds onto the parent's features" if m.get("feature_skip") else ""
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
@@ -62,8 +64,7 @@ trained with `configs/cpu-long/{name}.toml` (`scripts/build_models.sh`); its exa
   held-out `motion-grid` family is never trained on).
 - **Training**: {last['step']} steps of batch {t['batch_size']} ({t['patch_size']} px crops) in
   {last['elapsed_s'] / 60:.1f} min of wall-clock time (budget {t.get('max_minutes', 'none')} min,
-  planned {last.get('planned_steps', t['steps'])} steps), one thread on a 2-core {cpu}, beside the
-  other shipped models' training. Adam, lr {t['learning_rate']} with x0.1 at 80% and 90%,
+  planned {last.get('planned_steps', t['steps'])} steps) on a 2-core {cpu}{side}. Adam, lr {t['learning_rate']} with x0.1 at 80% and 90%,
   variance penalty {t['variance_penalty']['weight']} until step {t['variance_penalty']['until_step']}.
 - **Weights**: `best/model.bpk`, the best validation checkpoint: step {best['best_step']},
   validation SMAPE {best['best_val']:.4f} (large val split, 8 spp).
