@@ -123,6 +123,29 @@ pub fn peak_memory_mib() -> Option<f64> {
     Some(kb / 1024.0)
 }
 
+/// Write a denoised image: non-finite values replaced by the noisy input's (counted in a
+/// warning), the input's data-window origin kept, and the `--preview` strip noisy | denoised.
+fn write_output(a: &DenoiseArgs, noisy: &Frame, image: &mut [f32]) -> Result<()> {
+    let bad = guard_finite(image, noisy.color());
+    if bad > 0 {
+        eprintln!(
+            "warning: {bad} output values were not finite (an input beyond the float range the denoiser handles?); they were replaced by the noisy input's values"
+        );
+    }
+    let (w, h) = (noisy.width, noisy.height);
+    let mut f = Frame::new(w, h);
+    f.origin = noisy.origin;
+    f.buffers.insert(Buffer::Color, image.to_vec());
+    f.save(&a.output)?;
+    if let Some(p) = &a.preview {
+        let mut strip = Rgb8::new(2 * w, h, [0, 0, 0]);
+        strip.blit(&Rgb8::from_linear(noisy.color(), w, h), 0, 0);
+        strip.blit(&Rgb8::from_linear(image, w, h), w, 0);
+        strip.save(p)?;
+    }
+    Ok(())
+}
+
 /// Denoise with Open Image Denoise: the same inputs and outputs as a model's denoise.
 fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<(usize, usize)> {
     let oidn = crate::oidn::Oidn::load(lib)?;
@@ -142,21 +165,7 @@ fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<
         }
     }
     let mut image = crate::eval::oidn_denoise(&oidn, &frame, prefilter)?;
-    let bad = guard_finite(&mut image, frame.color());
-    if bad > 0 {
-        eprintln!("warning: {bad} output values were not finite; replaced by the noisy input's values");
-    }
-    let mut f = Frame::new(frame.width, frame.height);
-    f.origin = frame.origin;
-    f.buffers.insert(Buffer::Color, image.clone());
-    f.save(&a.output)?;
-    if let Some(p) = &a.preview {
-        let (w, h) = (frame.width, frame.height);
-        let mut strip = Rgb8::new(2 * w, h, [0, 0, 0]);
-        strip.blit(&Rgb8::from_linear(frame.color(), w, h), 0, 0);
-        strip.blit(&Rgb8::from_linear(&image, w, h), w, 0);
-        strip.save(p)?;
-    }
+    write_output(a, &frame, &mut image)?;
     eprintln!("denoised with Open Image Denoise {} ({})", oidn.version, oidn.path.display());
     Ok((frame.width, frame.height))
 }
@@ -220,23 +229,7 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     };
     let mut out = denoise_frame(&run.model, &render, user, &a.device, Some(tiling))?;
     let frame = render.frame;
-    let bad = guard_finite(&mut out.image, frame.color());
-    if bad > 0 {
-        eprintln!(
-            "warning: {bad} output values were not finite (an input beyond the float range the network handles?); they were replaced by the noisy input's values"
-        );
-    }
-    let mut f = Frame::new(out.width, out.height);
-    f.origin = frame.origin;
-    f.buffers.insert(Buffer::Color, out.image.clone());
-    f.save(&a.output)?;
-    if let Some(p) = &a.preview {
-        let (w, h) = (out.width, out.height);
-        let mut strip = Rgb8::new(2 * w, h, [0, 0, 0]);
-        strip.blit(&Rgb8::from_linear(frame.color(), w, h), 0, 0);
-        strip.blit(&Rgb8::from_linear(&out.image, w, h), w, 0);
-        strip.save(p)?;
-    }
+    write_output(a, &frame, &mut out.image)?;
     if let Some(dir) = &a.components {
         write_components(dir, &out)?;
     }

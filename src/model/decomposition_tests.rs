@@ -56,12 +56,7 @@ fn penalty_gradient_stops_at_the_mask_heads() {
     let out = m.forward(&b);
     let grads = m.penalty(&out).unwrap().mul_scalar(10.0).backward();
     let mass = |module: &dyn Fn(&mut GradMass)| {
-        let mut gm = GradMass {
-            grads: &grads,
-            total: 0.0,
-            count: 0,
-            zero: 0,
-        };
+        let mut gm = GradMass::new(&grads);
         module(&mut gm);
         gm.total
     };
@@ -79,12 +74,7 @@ fn mask_head_learns_from_the_loss_at_init() {
     let b = batch(1, 8, 8, &dev, false);
     let out = m.forward(&b);
     let grads = smape_loss(out.image, b.color.clone().mul_scalar(0.5)).backward();
-    let mut gm = GradMass {
-        grads: &grads,
-        total: 0.0,
-        count: 0,
-        zero: 0,
-    };
+    let mut gm = GradMass::new(&grads);
     m.decomposers[0].mask_head_visit(&mut gm);
     assert_eq!(gm.count, 2, "weight and bias");
     assert!(
@@ -110,12 +100,7 @@ fn feature_skip_keeps_the_feature_path() {
     assert_eq!(out.leaves.len(), 3);
     let grads = smape_loss(out.image, b.color.clone().mul_scalar(0.5)).backward();
     let mass = |module: &dyn Fn(&mut GradMass)| {
-        let mut gm = GradMass {
-            grads: &grads,
-            total: 0.0,
-            count: 0,
-            zero: 0,
-        };
+        let mut gm = GradMass::new(&grads);
         module(&mut gm);
         gm.total
     };

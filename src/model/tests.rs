@@ -188,12 +188,7 @@ fn gradients_reach_every_module() {
     let loss = smape_loss(out.image.clone(), target) + m.penalty(&out).unwrap().mul_scalar(10.0);
     let grads = loss.backward();
     let check = |name: &str, module: &dyn Fn(&mut GradMass)| {
-        let mut gm = GradMass {
-            grads: &grads,
-            total: 0.0,
-            count: 0,
-            zero: 0,
-        };
+        let mut gm = GradMass::new(&grads);
         module(&mut gm);
         assert!(gm.count > 0 && gm.total > 0.0, "{name}: no gradient");
         // A ReLU unit can be dead at a random init, which zeroes its weights' gradient exactly;

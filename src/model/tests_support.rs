@@ -48,6 +48,17 @@ pub struct GradMass<'a> {
     pub zero: usize,
 }
 
+impl<'a> GradMass<'a> {
+    pub fn new(grads: &'a burn::tensor::Gradients) -> Self {
+        GradMass {
+            grads,
+            total: 0.0,
+            count: 0,
+            zero: 0,
+        }
+    }
+}
+
 impl burn::module::ModuleVisitor for GradMass<'_> {
     fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
         self.count += 1;

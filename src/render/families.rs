@@ -10,7 +10,7 @@
 //! Like the classic families these never put a fine grid on a background wall together with
 //! moving balls: that combination is the held-out `motion-grid` family of the test split.
 
-use super::generate::{camera, color, finish, floor, quad_light, sky, sphere_light, texture, velocity};
+use super::generate::{camera, color, finish, floor, quad_light, random_shape, sky, sphere_light, texture};
 use super::math::*;
 use super::scene::*;
 
@@ -113,20 +113,7 @@ fn rich_material(rng: &mut Rng, glass_share: f32, metal_share: f32) -> Material 
 }
 
 fn object(at: Vec3, size: f32, moving: f32, material: Material, rng: &mut Rng) -> Object {
-    let shape = if rng.chance(0.6) {
-        Shape::Sphere {
-            center: at + v3(0.0, size, 0.0),
-            radius: size,
-            velocity: velocity(rng, moving),
-        }
-    } else {
-        let h = v3(size * rng.range(0.5, 1.0), size * rng.range(0.5, 1.5), size * rng.range(0.5, 1.0));
-        Shape::Cuboid {
-            min: at - v3(h.x, 0.0, h.z),
-            max: at + v3(h.x, 2.0 * h.y, h.z),
-            velocity: velocity(rng, moving),
-        }
-    };
+    let shape = random_shape(at, size, moving, [(0.5, 1.0), (0.5, 1.5), (0.5, 1.0)], rng);
     Object { shape, material }
 }
 

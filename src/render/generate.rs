@@ -130,21 +130,31 @@ pub(super) fn velocity(rng: &mut Rng, p: f32) -> Vec3 {
 
 pub(super) fn random_object(at: Vec3, size: f32, moving: f32, rng: &mut Rng) -> Object {
     let material = material(rng);
-    let shape = if rng.chance(0.6) {
+    let shape = random_shape(at, size, moving, [(0.6, 1.0), (0.6, 1.4), (0.6, 1.0)], rng);
+    Object { shape, material }
+}
+
+/// A sphere of radius `size` resting on `at` (60%), else a box whose half-extents are `size`
+/// times a factor drawn from `half` per axis; moving with probability `moving`.
+pub(super) fn random_shape(at: Vec3, size: f32, moving: f32, half: [(f32, f32); 3], rng: &mut Rng) -> Shape {
+    if rng.chance(0.6) {
         Shape::Sphere {
             center: at + v3(0.0, size, 0.0),
             radius: size,
             velocity: velocity(rng, moving),
         }
     } else {
-        let h = v3(size * rng.range(0.6, 1.0), size * rng.range(0.6, 1.4), size * rng.range(0.6, 1.0));
+        let h = v3(
+            size * rng.range(half[0].0, half[0].1),
+            size * rng.range(half[1].0, half[1].1),
+            size * rng.range(half[2].0, half[2].1),
+        );
         Shape::Cuboid {
             min: at - v3(h.x, 0.0, h.z),
             max: at + v3(h.x, 2.0 * h.y, h.z),
             velocity: velocity(rng, moving),
         }
-    };
-    Object { shape, material }
+    }
 }
 
 pub(super) fn lights(rng: &mut Rng, objects: &mut Vec<Object>) {
