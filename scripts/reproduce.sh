@@ -1,92 +1,127 @@
 #!/usr/bin/env bash
-# The CPU-scale reproduction study: render the default dataset, train every configs/cpu/*.toml
-# on an equal budget, evaluate them all on the test split at every spp with 3 seeds, and write
-# docs/results.md with its figures.
+# The reproduction study (issue 16): every method of the paper's comparison, trained with the
+# long recipe (configs/cpu-long) on the large preset at an equal budget of CPU time, each
+# evaluated on the large test split (3 seeds, 2-32 spp; the S-LD pair at 8 spp, the spp with
+# per-sample files), then docs/results.md written from the committed results.
 #
-#   scripts/reproduce.sh                 # about 1.5 h on a 2-core CPU (see README)
-#   STEPS=1500 scripts/reproduce.sh      # the configs' own length, about 2.5 h of training alone
+#   scripts/reproduce.sh                       # about 5 hours here (19 runs of 25 CPU-minutes, 2 at a time)
+#   BUDGET=2 ONLY="kpal-c-seed0" scripts/reproduce.sh   # one run, another budget (a smoke test)
 #
-# Resumable: each step skips what is done. A run interrupted mid-training continues from its
-# last checkpoint (`train --resume`); a finished run (last.json at STEPS) is not touched; an
-# evaluation is redone only if its results.json is missing. Delete $OUT (default study/) to
-# start over. Equal-budget rule (supplemental §2): every method trains for the same number of
-# steps, with the batch sizes of configs/cpu (KPAL 8 : C2 4 : C4 2, the paper's 12 : 6 : 3
-# scaled; S-LD 4 as in [MH20]).
+# Equal-budget rule: every run gets BUDGET minutes of CPU time (train.budget_clock = "cpu",
+# one thread per run, JOBS runs side by side), with batch 8 for every pixel method (equal
+# patches per step) and 4 for S-LD. The supplemental equalises time per step instead (batch
+# 12 : 6 : 3); here the time itself is measured and equalised, and each run's step count is
+# whatever fits (it is in the report). CPU time rather than wall time, so that a run that
+# waits for a core (a build beside it) is not charged for the wait.
+#
+# Resumable across machines: each finished run's small outputs (config, log, checkpoint
+# pointers, best weights, its eval records as JSON) are copied into $RESULTS/RUN/ (committed
+# to git; COMMIT=1 commits each as it lands), and a run whose $RESULTS/RUN/eval.json exists is
+# skipped. Run folders live in $WORK (not committed): an interrupted run resumes from its last
+# checkpoint on the same machine, and starts over on a fresh one.
 set -euo pipefail
 cd "${ROOT:-$(dirname "$0")/..}"
-OUT=${OUT:-study}
-STEPS=${STEPS:-800}
-VAL_EVERY=${VAL_EVERY:-100}
-SEEDS=${SEEDS:-3}
-RESULTS=${RESULTS:-docs/results.md}
-# For a smoke test of the pipeline in a minute:
-#   OUT=/tmp/smoke RESULTS=/tmp/smoke/results.md STEPS=2 VAL_EVERY=1 \
-#   RENDER_ARGS="--preset tiny --seeds 3 --samples-spp 8 --test-samples-all true" TRAIN_SETS="train.patch_size=8" scripts/reproduce.sh
-RENDER_ARGS=${RENDER_ARGS:---preset default}
-TRAIN_SETS=${TRAIN_SETS:-}
+BUDGET=${BUDGET:-25}
+JOBS=${JOBS:-2}
+WORK=${WORK:-runs/study}
+RESULTS=${RESULTS:-study}
+REPORT=${REPORT:-docs/results.md}
+COMMIT=${COMMIT:-0}
+EVAL_SEEDS=${EVAL_SEEDS:-3}
+# Runs: CONFIG-seedN. Seed 0 of every method first, so that an interrupted study has the whole
+# comparison; then the headline methods' seeds 1 and 2 (the seed spread).
+METHODS="kpal-c ours-c4 ours-c2 kpal-ds kpal-di ours-c3 ours-ds-c2 sld-c4 sld-c4-original sld-c2 sld-c2-original kpal-c-8spp ours-c4-8spp"
+HEADLINE="kpal-c ours-c2 ours-c4"
+RUNS=()
+for m in $METHODS; do RUNS+=("$m-seed0"); done
+for s in 1 2; do for m in $HEADLINE; do RUNS+=("$m-seed$s"); done; done
+if [ -n "${ONLY:-}" ]; then read -r -a RUNS <<< "$ONLY"; fi
 
-log() { printf '[%s] %s\n' "$(date +%H:%M:%S)" "$*" | tee -a "$OUT/study.log"; }
-mkdir -p "$OUT/runs" "$OUT/eval" "$OUT/logs"
-START=$(date +%s)
-log "study: OUT=$OUT STEPS=$STEPS VAL_EVERY=$VAL_EVERY SEEDS=$SEEDS"
+mkdir -p "$WORK/logs" "$WORK/eval" "$RESULTS"
+log() { printf '[%s] %s\n' "$(date +%H:%M:%S)" "$*" | tee -a "$WORK/study.log"; }
 cargo build --release --quiet
 # The study runs its own copy of the binary: rebuilding the tree meanwhile does not change it.
-BIN="$OUT/decompdn"
-if [ ! -x "$BIN" ]; then cp target/release/decompdn "$BIN"; fi
-
-# 1. Data: the built-in default dataset (24 train / 4 val / 6 test scenes, 64x64).
-DATA="$OUT/data"
+BIN="$WORK/decompdn"
+if [ ! -x "$BIN" ] || ! cmp -s target/release/decompdn "$BIN"; then cp target/release/decompdn "$BIN"; fi
+DATA=${DATA:-${DECOMPDN_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/decompdn}/large-v4}
 if [ ! -f "$DATA/dataset.toml" ]; then
-    rm -rf "$DATA.partial"
-    log "render default dataset"
-    "$BIN" render $RENDER_ARGS --out "$DATA.partial" | tee -a "$OUT/study.log"
-    mv "$DATA.partial" "$DATA"
+  log "rendering the large preset into $DATA (resumable)"
+  "$BIN" render --preset large --out "$DATA"
 fi
+export BIN DATA WORK RESULTS BUDGET COMMIT EVAL_SEEDS
 
-# 2. Training, cheapest first so that an interrupted study has the most finished runs.
-CONFIGS=(kpal-c kpal-c-8spp kpal-ds kpal-di sld-c2 ours-ds-c2 sld-c4 ours-c2-8spp ours-c6 ours-c2
-         ours-c4 ours-c4-8spp ours-c3 sld-c2-original sld-c4-original)
-for name in "${CONFIGS[@]}"; do
-    run="$OUT/runs/$name"
-    if [ -f "$run/last.json" ] && grep -q "\"step\": $STEPS," "$run/last.json"; then
-        continue
-    fi
-    args=(train --config "configs/cpu/$name.toml" --data "$DATA" --out "$run"
-          --set "train.steps=$STEPS" --set "train.validate_every=$VAL_EVERY")
-    for s in $TRAIN_SETS; do args+=(--set "$s"); done
-    if [ -f "$run/last.json" ]; then
-        args+=(--resume)
-    else
-        rm -rf "$run" # started but no checkpoint yet: nothing finished to keep
-    fi
-    log "train $name"
-    t0=$(date +%s)
-    "$BIN" "${args[@]}" > "$OUT/logs/$name.txt" 2>&1
-    tail -n 3 "$OUT/logs/$name.txt" | tee -a "$OUT/study.log"
-    log "train $name done in $(( $(date +%s) - t0 )) s"
-done
-
-# 3. Evaluation (best-validation checkpoints, as the supplemental reports).
-evaluate() { # name, then the runs
-    local name=$1; shift
-    local dir="$OUT/eval/$name"
-    [ -f "$dir/results.json" ] && return 0
-    local runs=()
-    for r in "$@"; do runs+=(--run "$OUT/runs/$r"); done
-    log "eval $name"
-    rm -rf "$dir"
-    "$BIN" eval --data "$DATA/test" "${runs[@]}" --seeds "$SEEDS" --out "$dir" --format md > "$OUT/eval/$name.md.partial"
-    mv "$OUT/eval/$name.md.partial" "$OUT/eval/$name.md"
+# Whether a run folder holds a finished run: a last.json that was not interrupted and has
+# reached its planned step count (a run killed without a checkpoint pointer update is not).
+finished() {
+  python3 - "$1/last.json" <<'EOF'
+import json, sys
+try:
+    s = json.load(open(sys.argv[1]))
+except (OSError, ValueError):
+    sys.exit(1)
+stopped, planned = s.get("stopped"), s.get("planned_steps")
+done = stopped == "time budget" or (stopped is None and planned is not None and s["step"] >= planned)
+sys.exit(0 if done else 1)
+EOF
 }
-# Table order: pixel methods on all spp, then the 8 spp set with the sample-based methods.
-evaluate all kpal-c kpal-ds kpal-di ours-c2 ours-c3 ours-c4 ours-c6 ours-ds-c2 \
-             kpal-c-8spp ours-c2-8spp ours-c4-8spp sld-c2 sld-c4 sld-c2-original sld-c4-original
-evaluate sld sld-c4 sld-c4-original sld-c2-original sld-c2   # Figure 1
-evaluate variance kpal-c ours-c4                              # Figure 3
-if [ ! -f "$OUT/eval/curves.png" ]; then                      # Figure 2
-    "$BIN" curves --run "$OUT/runs/ours-c4" --run "$OUT/runs/sld-c4" --out "$OUT/eval/curves.png" > "$OUT/eval/curves.md"
+export -f finished
+
+one_run() {
+  local name=$1 config=${1%-seed*} seed=${1##*-seed}
+  local run="$WORK/$name" out="$RESULTS/$name" txt="$WORK/logs/$name.txt"
+  [ -f "$out/eval.json" ] && { echo "[$(date +%H:%M:%S)] kept $name (results committed)"; return 0; }
+  if ! finished "$run"; then
+    local args=(train --out "$run")
+    if [ -f "$run/last.json" ]; then
+      args+=(--resume)
+    else
+      rm -rf "$run"
+      args+=(--config "configs/cpu-long/$config.toml" --max-minutes "$BUDGET"
+             --set train.budget_clock=cpu --set "train.seed=$seed")
+    fi
+    echo "[$(date +%H:%M:%S)] train $name"
+    RAYON_NUM_THREADS=1 "$BIN" "${args[@]}" >> "$txt" 2>&1 || { echo "train $name failed: see $txt"; return 1; }
+  fi
+  local spp=()
+  case $config in sld-*) spp=(--spp 8) ;; esac
+  echo "[$(date +%H:%M:%S)] eval $name"
+  rm -rf "$WORK/eval/$name"
+  RAYON_NUM_THREADS=1 "$BIN" eval --data "$DATA/test" --run "$run" --seeds "$EVAL_SEEDS" "${spp[@]}" \
+      --format md --out "$WORK/eval/$name" > "$WORK/eval/$name.md" 2>> "$txt" || { echo "eval $name failed: see $txt"; return 1; }
+  # The small outputs, written as a whole folder then renamed into place.
+  rm -rf "$out.part"
+  mkdir -p "$out.part"
+  cp "$run/config.toml" "$run/log.csv" "$run/last.json" "$run/best.json" "$out.part/"
+  [ -f "$run/health.csv" ] && cp "$run/health.csv" "$out.part/"
+  cp -r "$run/best" "$out.part/best"
+  cp "$WORK/eval/$name.md" "$out.part/eval.md"
+  cp "$WORK/eval/$name/results.json" "$out.part/eval.json"
+  tail -n 5 "$txt" > "$out.part/train.txt"
+  rm -rf "$out"
+  mv "$out.part" "$out"
+  echo "[$(date +%H:%M:%S)] done $name: $(grep -o '"best_val": [0-9.]*' "$out/best.json" || true)"
+  if [ "$COMMIT" = 1 ]; then
+    git add "$out" && git commit --quiet -m "study: $name" -- "$out" || echo "commit of $out failed; commit it by hand"
+  fi
+}
+export -f one_run
+
+START=$(date +%s)
+log "study: ${#RUNS[@]} runs, BUDGET=$BUDGET CPU-min, JOBS=$JOBS, DATA=$DATA"
+printf '%s\n' "${RUNS[@]}" | xargs -P "$JOBS" -I{} bash -c 'one_run "$@"' _ {} 2>&1 | tee -a "$WORK/study.log"
+log "runs done in $(( $(date +%s) - START )) s of this invocation"
+
+# The baseline rows (noisy input, cross-bilateral, OIDN when the library is there) once.
+if [ ! -f "$RESULTS/baselines/eval.json" ]; then
+  oidn=()
+  if [ -n "${VIRTUAL_ENV:-}${OIDN_LIBRARY:-}" ]; then oidn=(--oidn); fi
+  rm -rf "$WORK/eval/baselines" "$RESULTS/baselines.part"
+  "$BIN" eval --data "$DATA/test" --seeds "$EVAL_SEEDS" "${oidn[@]}" --format md --out "$WORK/eval/baselines" > "$WORK/eval/baselines.md"
+  mkdir -p "$RESULTS/baselines.part"
+  cp "$WORK/eval/baselines/results.json" "$RESULTS/baselines.part/eval.json"
+  cp "$WORK/eval/baselines.md" "$RESULTS/baselines.part/eval.md"
+  mv "$RESULTS/baselines.part" "$RESULTS/baselines"
 fi
 
-# 4. The report: tables and figures from the evaluations, discussion from docs/results-discussion.md.
-python3 scripts/results_report.py --study "$OUT" --out "$RESULTS" --bin "$BIN" --render-args "$RENDER_ARGS"
-log "study done in $(( $(date +%s) - START )) s of this invocation; $RESULTS written"
+python3 scripts/results_report.py --study "$RESULTS" --out "$REPORT" --bin "$BIN"
+log "study done in $(( $(date +%s) - START )) s of this invocation; $REPORT written"

@@ -142,6 +142,33 @@ pub struct TrainConfig {
     /// Time already spent counts on resume.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_minutes: Option<f64>,
+    /// The clock `max_minutes` is measured on: "wall" (the default) or "cpu", this process's
+    /// CPU time over all its threads. On a shared machine (two runs side by side, a build
+    /// beside them) CPU time is the fairer equal budget: a run that waits for a core is not
+    /// charged for the wait.
+    #[serde(default, skip_serializing_if = "BudgetClock::is_wall")]
+    pub budget_clock: BudgetClock,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BudgetClock {
+    #[default]
+    Wall,
+    Cpu,
+}
+
+impl BudgetClock {
+    pub fn name(&self) -> &'static str {
+        match self {
+            BudgetClock::Wall => "wall",
+            BudgetClock::Cpu => "cpu",
+        }
+    }
+
+    fn is_wall(&self) -> bool {
+        *self == BudgetClock::Wall
+    }
 }
 
 impl Default for TrainConfig {
@@ -166,6 +193,7 @@ impl Default for TrainConfig {
             grad_clip_norm: None,
             grad_clip_value: None,
             max_minutes: None,
+            budget_clock: BudgetClock::Wall,
         }
     }
 }

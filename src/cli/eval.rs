@@ -8,8 +8,8 @@ pub struct EvalCmd {
     /// A dataset split folder, e.g. DATA/test.
     #[arg(long)]
     data: PathBuf,
-    /// Run folders (repeatable).
-    #[arg(long = "run", required = true)]
+    /// Run folders (repeatable; none: only the baseline rows, noisy input, cross-bilateral and --oidn).
+    #[arg(long = "run")]
     runs: Vec<PathBuf>,
     /// spp levels (default: all the split has).
     #[arg(long, value_delimiter = ',')]

@@ -21,6 +21,10 @@ pub struct TrainState {
     pub skipped: usize,
     /// Wall-clock seconds of training so far.
     pub elapsed_s: f64,
+    /// CPU seconds of training so far (all threads; `train.budget_clock = "cpu"`). Absent in
+    /// run folders written before it was recorded: 0.
+    #[serde(default)]
+    pub cpu_s: f64,
     /// Folder of this checkpoint, relative to the run folder.
     pub dir: String,
     /// Why training stopped before `train.steps`, when it did: "until", "time budget",

@@ -1,6 +1,7 @@
 //! `decompdn train`: one loop for every pixel method (Adam, schedules, variance-penalty
 //! schedule, validation, best/last checkpoints, exact resume, CSV log and loss plot).
 
+pub mod budget;
 pub mod data;
 pub mod health;
 pub mod probe;
@@ -14,11 +15,11 @@ use anyhow::{bail, Context, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
+use budget::planned;
 use data::{resolve_dataset, TrainData};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
 
 pub struct TrainArgs {
     pub config: Config,
@@ -272,25 +273,11 @@ fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
     Ok(Data { train, val })
 }
 
-/// The step count a run plans for: `train.steps`, or under a time budget the count fixed at
-/// the first validation (recorded in last.json as `planned_steps`).
-fn planned(cfg: &Config, state: &TrainState) -> usize {
-    state.planned_steps.unwrap_or(cfg.train.steps).min(cfg.train.steps)
-}
-
-/// Under a time budget, the step count that fits from the speed so far (`elapsed_s` over
-/// `step` steps, validations included), keeping 3% in reserve.
-fn plan_for_budget(cfg: &Config, state: &TrainState) -> Option<usize> {
-    let budget = cfg.train.max_minutes? * 60.0;
-    let per_step = state.elapsed_s / state.step.max(1) as f64;
-    let fit = ((budget * 0.97) / per_step.max(1e-9)).floor() as usize;
-    Some(fit.clamp(state.step, cfg.train.steps))
-}
-
 pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let run = &args.out;
     let session = session::open(run, &args.config, args.data.as_deref(), args.resume)?;
     let cfg = &session.config;
+    budget::check_clock(cfg.train.budget_clock)?;
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     // The resolved config first: the run folder is self-contained from its first moment.
     run_dir::write_atomic(&run.join("config.toml"), cfg.to_toml().as_bytes())?;
@@ -326,13 +313,11 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     }
     let interrupt = interrupt_flag();
     interrupt.store(false, Ordering::SeqCst);
-    let start = Instant::now();
+    let clocks = budget::Clocks::start(&state);
     let start_step = state.step;
-    let base_elapsed = state.elapsed_s;
     let log_every = (cfg.train.validate_every / 10).max(1);
     let (mut loss_acc, mut loss_n) = (0.0f64, 0usize);
     let mut last_val = None;
-    let budget_s = cfg.train.max_minutes.map(|m| m * 60.0);
     let mut stopped = None;
     while state.step < until.min(planned(cfg, &state)) {
         // The schedule runs over the planned steps (the time budget's count, if any).
@@ -370,7 +355,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
             }
         }
         state.step += 1;
-        state.elapsed_s = base_elapsed + start.elapsed().as_secs_f64();
+        clocks.update(&mut state);
         pb.inc(1);
         pb.set_message(format!(
             "step {} loss {:.4} lr {:.1e}",
@@ -389,11 +374,15 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
             // re-planned at later ones while under 70% of the plan (before any decay of the
             // step schedule at 80%), as the measured speed settles.
             if state.planned_steps.is_none_or(|p| (state.step as f64) < 0.7 * p as f64) {
-                if let Some(p) = plan_for_budget(cfg, &state) {
+                if let Some(p) = budget::plan(cfg, &state) {
                     if state.planned_steps != Some(p) {
                         crate::progress::say(
                             &pb,
-                            format!("time budget {:.1} min: planning {p} steps", cfg.train.max_minutes.unwrap_or(0.0)),
+                            format!(
+                                "time budget {:.1} min ({} clock): planning {p} steps",
+                                cfg.train.max_minutes.unwrap_or(0.0),
+                                cfg.train.budget_clock.name()
+                            ),
                         );
                     }
                     state.planned_steps = Some(p);
@@ -419,7 +408,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         let end = until.min(planned(cfg, &state));
         if interrupt.load(Ordering::SeqCst) {
             stopped = Some("interrupted");
-        } else if budget_s.is_some_and(|b| state.elapsed_s >= b) && state.step < end {
+        } else if budget::exhausted(cfg, &state) && state.step < end {
             stopped = Some("time budget");
         } else if state.step == end && end < cfg.train.steps {
             stopped = Some(if end == until && until < planned(cfg, &state) {
