@@ -11,15 +11,15 @@
 //! x the clock of /proc/cpuinfo.
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use decompdn::batch::{to_inputs, Render};
-use decompdn::channels::Buffer;
 use decompdn::config::{Config, MethodKind};
-use decompdn::frame::Frame;
+use decompdn::data::inputs::Render;
+use decompdn::io::channels::Buffer;
+use decompdn::io::frame::Frame;
 use decompdn::model::Denoiser;
 use std::time::Instant;
 
 fn synthetic(w: usize, h: usize, spp: Option<usize>, seed: u64) -> Render {
-    let mut rng = decompdn::render::math::Rng::new(seed);
+    let mut rng = decompdn::rng::Rng::new(seed);
     let mut frame = |w: usize| {
         let mut f = Frame::new(w, h);
         for b in Buffer::ALL {
@@ -97,7 +97,7 @@ fn bench_unet(args: &[String]) -> anyhow::Result<()> {
     let (w, b, px, cin) = (get("--unet", 64), get("--batch", 4), get("--size", 128), get("--cin", 64));
     let dev = bench_device()?;
     let ad = dev.clone().autodiff();
-    let flops = b as f64 * decompdn::model::flops::unet(cin, w, px * px);
+    let flops = decompdn::model::flops::unet(cin, w, px, b);
     let run = |device: &Device, backward: bool| -> f64 {
         let net = decompdn::model::blocks::UNet::new(cin, w, device);
         let x: Tensor<4> = Tensor::ones([b, cin, px, px], device);
@@ -129,7 +129,7 @@ fn bench_unet(args: &[String]) -> anyhow::Result<()> {
         flops / f / 1e9,
         100.0 * flops / f / 1e9 / peak,
         3.0 * flops / fb / 1e9,
-        decompdn::denoise::peak_memory_mib().unwrap_or(f64::NAN)
+        decompdn::infer::denoise::peak_memory_mib().unwrap_or(f64::NAN)
     );
     Ok(())
 }
@@ -171,7 +171,7 @@ fn split_kpal(args: &[String]) -> anyhow::Result<()> {
     });
     println!(
         "width {w}, {px}x{px}: U-Net backbone {t_unet:.3} s ({:.1} GFLOP/s), one 5x5 kernel application {t_apply:.3} s, whole KPAL denoiser {t_den:.3} s",
-        decompdn::model::flops::unet(3 + w, w, px * px) / t_unet / 1e9
+        decompdn::model::flops::unet(3 + w, w, px, 1) / t_unet / 1e9
     );
     Ok(())
 }
@@ -207,7 +207,7 @@ fn main() -> anyhow::Result<()> {
     let p = cfg.train.patch_size;
     let renders: Vec<Render> = (0..cfg.train.batch_size).map(|k| synthetic(p, p, spp, k as u64)).collect();
     let refs: Vec<&Render> = renders.iter().collect();
-    let inputs = to_inputs(&refs, cfg.model.user_decomposition, model.is_sample_based(), &ad)?;
+    let inputs = model.inputs(&refs, &ad)?;
     let target: Tensor<4> = Tensor::ones([cfg.train.batch_size, 3, p, p], &ad);
     let mut times = Vec::new();
     let mut phases = [Vec::new(), Vec::new(), Vec::new()];
@@ -251,7 +251,7 @@ fn main() -> anyhow::Result<()> {
         }
         let f0 = minor_faults();
         let t = Instant::now();
-        let d = decompdn::infer::denoise_frame(&model, &big, cfg.model.user_decomposition, &dev, None)?;
+        let d = decompdn::infer::denoise_frame(&model, &big, &dev, None)?;
         std::hint::black_box(d.image[0]);
         if it >= 1 {
             itimes.push(t.elapsed().as_secs_f64());
@@ -262,8 +262,8 @@ fn main() -> anyhow::Result<()> {
     let inf = median(itimes);
     let mp = (infer * infer) as f64 / 1e6;
     let s_count = spp.unwrap_or(1);
-    let train_flops = 3.0 * decompdn::model::flops::model_forward(&cfg.model, cfg.train.batch_size, p * p, s_count);
-    let infer_flops = decompdn::model::flops::model_forward(&cfg.model, 1, infer * infer, s_count);
+    let train_flops = 3.0 * decompdn::model::flops::model_forward(&cfg.model, cfg.train.batch_size, p, s_count)?;
+    let infer_flops = decompdn::model::flops::model_forward(&cfg.model, 1, infer, s_count)?;
     let (peak, _) = peak_gflops();
     println!(
         "{} ({}): train step {:.3} s ({:.1} GFLOP/s) (batch {}, patch {}{}), inference {:.3} s/MP ({:.1} GFLOP/s, {:.0}% of {:.0} peak) ({}x{}), peak RSS {:.0} MiB",
@@ -280,7 +280,7 @@ fn main() -> anyhow::Result<()> {
         peak,
         infer,
         infer,
-        decompdn::denoise::peak_memory_mib().unwrap_or(f64::NAN)
+        decompdn::infer::denoise::peak_memory_mib().unwrap_or(f64::NAN)
     );
     Ok(())
 }

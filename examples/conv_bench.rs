@@ -1,6 +1,6 @@
 //! One convolution at the shapes the networks use, on burn-flex: Burn's own `Conv2d::forward`
 //! (flex's convolution; Burn's default backward) against the project's kernels
-//! (`decompdn::flexops`, im2col tiles + gemm, reached through `ConvForward::forward_fast`).
+//! (`decompdn::ops`, im2col tiles + gemm, reached through `ConvForward::forward_fast`).
 //! Forward alone and forward + backward; GFLOP/s count 2*Cout*Cin*k*k per output pixel (3x that
 //! for forward + backward). Prints the agreement of the two outputs too.
 //!
@@ -8,7 +8,7 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
-use decompdn::flexops::ConvForward;
+use decompdn::ops::ConvForward;
 use std::time::Instant;
 
 /// Median seconds of `f`: one warm-up run, then at least 3 timed runs and more until 2 s are timed.

@@ -1,9 +1,9 @@
-//! The three passes of the project's convolution (`decompdn::flexops::conv`: forward, input
+//! The three passes of the project's convolution (`decompdn::ops::conv`: forward, input
 //! gradient, weight gradient) timed one by one at the shapes of a paper-width KPAL-C training
 //! step (batch 1, 128 px). `scripts/torch_twin.py conv-passes` times PyTorch's at the same shapes.
 //!
 //! `cargo run --release --example conv_passes [N]` (N: only the N-th shape, for a profiler)
-use decompdn::flexops::conv::{self, ConvShape};
+use decompdn::ops::conv::{self, ConvShape};
 use std::time::Instant;
 
 /// Median seconds of `f`: one warm-up run, then at least 5 timed runs and more until 1 s is timed.

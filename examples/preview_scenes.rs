@@ -1,7 +1,7 @@
 //! Render one image of every scene family and write a PNG strip (a look at the generator).
 //! `cargo run --release --example preview_scenes -- OUT.png [SIZE] [SPP] [FAMILY,FAMILY...]`
 //! (default: every family, the large preset's included, then the held-out one)
-use decompdn::png_out::Rgb8;
+use decompdn::io::png::Rgb8;
 use decompdn::render::{generate, render_image};
 
 fn main() -> anyhow::Result<()> {

@@ -4,7 +4,10 @@ file of src/ is an arrow from that file's module to the module it names. Modules
 top-level folders and files of src/ (io-level granularity: `model`, `train`, `eval.rs`...).
 Exit 1 if there is a cycle, printing each one.
 
-usage: scripts/import_cycles.py [--files]   (--files: the same at the level of single files)
+At the module level it also checks the pipeline's order (LAYERS, the order of src/lib.rs):
+every arrow must point to the same layer or one below, never up; exit 1 otherwise.
+
+usage: scripts/import_cycles.py [--files]   (--files: cycles at the level of single files)
 """
 import os
 import re
@@ -91,4 +94,33 @@ for v in sorted(edges):
 for c in comps:
     inner = [f"{a} -> {b}" for a in c for b in sorted(edges[a]) if b in c]
     print("cycle among " + ", ".join(c) + ": " + "; ".join(inner))
-sys.exit(1 if comps else 0)
+
+# The pipeline, bottom up: base, files, the renderer, the config, frames to network inputs,
+# kernels, networks, run folders, inference, training and evaluation, the command line.
+LAYERS = [
+    {"backend", "metrics", "progress", "rng"},
+    {"io"},
+    {"render"},
+    {"config"},
+    {"data"},
+    {"ops"},
+    {"model"},
+    {"run_dir"},
+    {"infer"},
+    {"train", "eval"},
+    {"cli"},
+    {"lib", "main"},
+]
+upward = []
+if not by_file:
+    layer = {m: i for i, group in enumerate(LAYERS) for m in group}
+    for m in sorted(known):
+        if m not in layer:
+            upward.append(f"{m} is in no layer: add it to LAYERS in scripts/import_cycles.py")
+    for a in sorted(edges):
+        for b in sorted(edges[a]):
+            if a in layer and b in layer and layer[b] > layer[a]:
+                upward.append(f"{a} -> {b} points up the pipeline")
+    for u in upward:
+        print(u)
+sys.exit(1 if comps or upward else 0)

@@ -104,3 +104,8 @@ pub fn devices(choice: BackendChoice, n: usize) -> Result<Vec<Device>> {
 pub fn cpu() -> Device {
     device(BackendChoice::Cpu).expect("the default build has the flex backend")
 }
+
+/// A `[B, C, H, W]` tensor as a flat vector.
+pub fn to_vec(t: burn::prelude::Tensor<4>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
+}

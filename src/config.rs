@@ -258,99 +258,14 @@ impl Config {
         toml::to_string_pretty(self).expect("a Config always serialises")
     }
 
+    /// Check every section; the error names the key and how to fix it.
     pub fn validate(&self) -> Result<()> {
-        let m = &self.model;
-        let t = &self.train;
-        match m.method {
-            MethodKind::Kpal => {
-                let want = if m.user_decomposition == UserDecomposition::None { 1 } else { 2 };
-                if m.components != want {
-                    bail!(
-                        "model.components = {} but method \"kpal\" with user_decomposition = {:?} has {want} \
-                         component(s); set model.components = {want}",
-                        m.components,
-                        m.user_decomposition
-                    );
-                }
-            }
-            MethodKind::Ours => {
-                if m.components < 2 {
-                    bail!(
-                        "model.components = {} but method \"ours\" needs K >= 2 (use method = \"kpal\" for K = 1)",
-                        m.components
-                    );
-                }
-            }
-            MethodKind::Sld => {
-                if m.components < 1 {
-                    bail!("model.components = 0: S-LD needs at least one layer");
-                }
-                if m.user_decomposition != UserDecomposition::None {
-                    bail!("model.user_decomposition must be \"none\" for method = \"sld\"");
-                }
-            }
-        }
-        if m.components > 64 {
-            bail!("model.components = {} is too large (at most 64)", m.components);
-        }
-        if m.width == 0 || m.width > 1024 {
-            bail!("model.width = {} must be in 1..=1024", m.width);
-        }
-        if m.kernel_size % 2 == 0 || m.kernel_size == 0 || m.kernel_size > 21 {
-            bail!("model.kernel_size = {} must be odd, in 1..=21 (paper: 5)", m.kernel_size);
-        }
-        if !(1..=3).contains(&m.kernel_scales) {
-            bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);
-        }
-        if t.steps == 0 {
-            bail!("train.steps must be >= 1");
-        }
-        if t.batch_size == 0 {
-            bail!("train.batch_size must be >= 1");
-        }
-        if t.patch_size < 8 || t.patch_size % 4 != 0 {
-            bail!("train.patch_size = {} must be a multiple of 4 and >= 8", t.patch_size);
-        }
-        if !(t.learning_rate > 0.0 && t.learning_rate.is_finite()) {
-            bail!("train.learning_rate = {} must be a positive number", t.learning_rate);
-        }
-        match &t.schedule {
-            Schedule::Step { at, factor } => {
-                if at.iter().any(|a| !(0.0..=1.0).contains(a)) {
-                    bail!("train.schedule.at = {at:?}: every entry must be a fraction of training in [0, 1]");
-                }
-                if !(*factor > 0.0) {
-                    bail!("train.schedule.factor = {factor} must be > 0");
-                }
-            }
-            Schedule::Halve { every } => {
-                if *every == 0 {
-                    bail!("train.schedule.every must be >= 1");
-                }
-            }
-            Schedule::Constant => {}
-        }
-        if t.variance_penalty.weight < 0.0 {
-            bail!("train.variance_penalty.weight must be >= 0");
-        }
-        if let Some(m) = t.max_minutes {
-            if !(m > 0.0 && m.is_finite()) {
-                bail!("train.max_minutes = {m} must be a positive number of minutes");
-            }
-        }
-        if t.validate_every == 0 || t.checkpoint_every == 0 {
-            bail!("train.validate_every and train.checkpoint_every must be >= 1");
-        }
-        for (key, v) in [
-            ("train.grad_clip_norm", t.grad_clip_norm),
-            ("train.grad_clip_value", t.grad_clip_value),
-        ] {
-            if let Some(v) = v {
-                if !(v > 0.0) {
-                    bail!("{key} = {v} must be > 0 (omit it to disable clipping)");
-                }
-            }
-        }
+        validate_model(&self.model)?;
+        validate_train(&self.train)?;
+        self.validate_data()
+    }
+
+    fn validate_data(&self) -> Result<()> {
         if !crate::render::BUILTIN_PRESETS.contains(&self.data.preset.as_str()) {
             bail!(
                 "data.preset = {:?}: the built-in datasets are {} (or give data.path / --data)",
@@ -381,6 +296,104 @@ impl Config {
             ),
         }
     }
+}
+
+fn validate_model(m: &ModelConfig) -> Result<()> {
+    match m.method {
+        MethodKind::Kpal => {
+            let want = if m.user_decomposition == UserDecomposition::None { 1 } else { 2 };
+            if m.components != want {
+                bail!(
+                    "model.components = {} but method \"kpal\" with user_decomposition = {:?} has {want} \
+                     component(s); set model.components = {want}",
+                    m.components,
+                    m.user_decomposition
+                );
+            }
+        }
+        MethodKind::Ours => {
+            if m.components < 2 {
+                bail!(
+                    "model.components = {} but method \"ours\" needs K >= 2 (use method = \"kpal\" for K = 1)",
+                    m.components
+                );
+            }
+        }
+        MethodKind::Sld => {
+            if m.components < 1 {
+                bail!("model.components = 0: S-LD needs at least one layer");
+            }
+            if m.user_decomposition != UserDecomposition::None {
+                bail!("model.user_decomposition must be \"none\" for method = \"sld\"");
+            }
+        }
+    }
+    if m.components > 64 {
+        bail!("model.components = {} is too large (at most 64)", m.components);
+    }
+    if m.width == 0 || m.width > 1024 {
+        bail!("model.width = {} must be in 1..=1024", m.width);
+    }
+    if m.kernel_size % 2 == 0 || m.kernel_size == 0 || m.kernel_size > 21 {
+        bail!("model.kernel_size = {} must be odd, in 1..=21 (paper: 5)", m.kernel_size);
+    }
+    if !(1..=3).contains(&m.kernel_scales) {
+        bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);
+    }
+    Ok(())
+}
+
+fn validate_train(t: &TrainConfig) -> Result<()> {
+    if t.steps == 0 {
+        bail!("train.steps must be >= 1");
+    }
+    if t.batch_size == 0 {
+        bail!("train.batch_size must be >= 1");
+    }
+    if t.patch_size < 8 || t.patch_size % 4 != 0 {
+        bail!("train.patch_size = {} must be a multiple of 4 and >= 8", t.patch_size);
+    }
+    if !(t.learning_rate > 0.0 && t.learning_rate.is_finite()) {
+        bail!("train.learning_rate = {} must be a positive number", t.learning_rate);
+    }
+    match &t.schedule {
+        Schedule::Step { at, factor } => {
+            if at.iter().any(|a| !(0.0..=1.0).contains(a)) {
+                bail!("train.schedule.at = {at:?}: every entry must be a fraction of training in [0, 1]");
+            }
+            if !(*factor > 0.0) {
+                bail!("train.schedule.factor = {factor} must be > 0");
+            }
+        }
+        Schedule::Halve { every } => {
+            if *every == 0 {
+                bail!("train.schedule.every must be >= 1");
+            }
+        }
+        Schedule::Constant => {}
+    }
+    if t.variance_penalty.weight < 0.0 {
+        bail!("train.variance_penalty.weight must be >= 0");
+    }
+    if let Some(m) = t.max_minutes {
+        if !(m > 0.0 && m.is_finite()) {
+            bail!("train.max_minutes = {m} must be a positive number of minutes");
+        }
+    }
+    if t.validate_every == 0 || t.checkpoint_every == 0 {
+        bail!("train.validate_every and train.checkpoint_every must be >= 1");
+    }
+    for (key, v) in [
+        ("train.grad_clip_norm", t.grad_clip_norm),
+        ("train.grad_clip_value", t.grad_clip_value),
+    ] {
+        if let Some(v) = v {
+            if !(v > 0.0) {
+                bail!("{key} = {v} must be > 0 (omit it to disable clipping)");
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Apply one `section.key=value` override to the TOML table. The value is parsed as a TOML

@@ -1,30 +1,32 @@
 //! decompdn: Deep Compositional Denoising (Zhang et al., EGSR 2021) and its baselines, in Burn.
 
+// The pipeline, bottom up; every import points up this list, never down (scripts/import_cycles.py).
+// Base: devices and tensor helpers, progress bars, image metrics, the seeded RNG.
 pub mod backend;
-pub mod batch;
-pub mod channels;
-pub mod classical;
-pub mod cli;
-pub mod config;
-pub mod curves;
-pub mod dataset;
-pub mod denoise;
-pub mod eval;
-pub mod exr_io;
-pub mod flexops;
-pub mod frame;
-pub mod infer;
-pub mod inspect;
 pub mod metrics;
-pub mod model;
-pub mod oidn;
-pub mod plot;
-pub mod png_out;
 pub mod progress;
+pub mod rng;
+// Files: channel names, EXR, frames, dataset folders, PNG, plots.
+pub mod io;
+// The built-in path tracer and its dataset presets.
 pub mod render;
+// The run config (model, train, data sections).
+pub mod config;
+// Frames to network inputs: the input transform, the per-method buffers, training batches.
+pub mod data;
+// The CPU kernels (convolution, kernel application, resampling) on burn-flex.
+pub mod ops;
+// The networks: the decomposition tree, KPAL, S-LD, losses, FLOPs.
+pub mod model;
+// The run-folder format: config, checkpoints, logs, shipped models.
 pub mod run_dir;
+// Denoising a frame: learned (whole-frame and tiled), classical, OIDN; a file in, a file out.
+pub mod infer;
+// Training and evaluation.
+pub mod eval;
 pub mod train;
-pub mod transform;
+// The command line, one file per command.
+pub mod cli;
 
 /// See Cargo.toml: big tensor buffers are reused instead of being mapped afresh every step.
 #[global_allocator]

@@ -58,16 +58,16 @@ fn inspect_foreign_multilayer_exr() {
     let line = out.lines().find(|l| l.starts_with("beauty.B")).unwrap();
     assert!(line.split_whitespace().nth(4) == Some("1"), "{line}");
     // decompdn's loader accepts beauty.* as colour, clamps albedo and sanitises the NaN.
-    let (frame, report) = decompdn::frame::Frame::load(&f).unwrap();
+    let (frame, report) = decompdn::io::frame::Frame::load(&f).unwrap();
     assert_eq!(report.non_finite, 1);
     assert_eq!(report.albedo_clamped, 15);
-    assert!(frame.get(decompdn::channels::Buffer::Depth).is_some());
+    assert!(frame.get(decompdn::io::channels::Buffer::Depth).is_some());
 }
 
 #[test]
 fn oidn_style_file_set() {
-    use decompdn::channels::Buffer;
-    use decompdn::exr_io::write_exr;
+    use decompdn::io::channels::Buffer;
+    use decompdn::io::exr::write_exr;
     let d = scratch("oidn");
     let (w, h) = (4, 4);
     let v = |x: f32| vec![x; w * h];
@@ -100,7 +100,7 @@ fn oidn_style_file_set() {
         let (ok, out, err) = run(&["inspect", d.join(f).to_str().unwrap()]);
         assert!(ok && out.contains("4x4"), "{err}");
     }
-    let (frame, report) = decompdn::frame::Frame::load_separate(&d.join("view.hdr.exr"), None, None, None).unwrap();
+    let (frame, report) = decompdn::io::frame::Frame::load_separate(&d.join("view.hdr.exr"), None, None, None).unwrap();
     assert!(report.normal_decoded);
     assert_eq!(frame.get(Buffer::Albedo).unwrap()[0], 0.5);
     let n = frame.get(Buffer::Normal).unwrap();
@@ -226,14 +226,14 @@ fn bad_exr_inputs() {
     // Missing channel: a file with only albedo; the message lists what is there.
     let only = d.join("only_albedo.exr");
     let a = vec![0.5f32; 4];
-    decompdn::exr_io::write_exr(
+    decompdn::io::exr::write_exr(
         &only,
         2,
         2,
         &[("albedo.R".into(), &a), ("albedo.G".into(), &a), ("albedo.B".into(), &a)],
     )
     .unwrap();
-    let e = format!("{:#}", decompdn::frame::Frame::load(&only).unwrap_err());
+    let e = format!("{:#}", decompdn::io::frame::Frame::load(&only).unwrap_err());
     assert!(
         e.contains("only_albedo.exr") && e.contains("R,G,B") && e.contains("albedo.R"),
         "{e}"
@@ -269,7 +269,7 @@ fn size_mismatch_between_render_and_reference() {
     copy_dir(tiny_dataset(), &data);
     // Replace one reference by a smaller image.
     let scene = data.join("train/000_objects");
-    let (f, _) = decompdn::frame::Frame::load(&scene.join("ref.exr")).unwrap();
+    let (f, _) = decompdn::io::frame::Frame::load(&scene.join("ref.exr")).unwrap();
     f.crop(0, 0, 8, 8).save(&scene.join("ref.exr")).unwrap();
     assert_fails(
         &[

@@ -119,8 +119,8 @@ fn eval_gives_every_row_and_column_and_json() {
         .find(|r| r["method"] == "Noisy input" && r["spp"] == 2 && r["scene"] == "001_objects")
         .unwrap();
     let scene = test.join("001_objects");
-    let (n, _) = decompdn::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
-    let (r, _) = decompdn::frame::Frame::load(&scene.join("ref.exr")).unwrap();
+    let (n, _) = decompdn::io::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
+    let (r, _) = decompdn::io::frame::Frame::load(&scene.join("ref.exr")).unwrap();
     assert!((rec["smape"].as_f64().unwrap() - decompdn::metrics::smape(n.color(), r.color())).abs() < 1e-9);
     let csv = run(&[
         "eval",
@@ -170,7 +170,7 @@ fn eval_and_denoise_bad_inputs() {
     // A colour-only input lacks the features the model needs.
     let col = d.join("colour_only.exr");
     let c = vec![1.0f32; 16];
-    decompdn::exr_io::write_exr(&col, 4, 4, &[("R".into(), &c), ("G".into(), &c), ("B".into(), &c)]).unwrap();
+    decompdn::io::exr::write_exr(&col, 4, 4, &[("R".into(), &c), ("G".into(), &c), ("B".into(), &c)]).unwrap();
     assert_fails(
         &[
             "denoise",
@@ -207,7 +207,7 @@ fn eval_reports_broken_data() {
     copy_dir(&tiny_dataset().join("test"), &data);
     // A noisy render smaller than its reference.
     let scene = data.join("001_objects");
-    let (f, _) = decompdn::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
+    let (f, _) = decompdn::io::frame::Frame::load(&scene.join("spp0002_seed00.exr")).unwrap();
     f.crop(0, 0, 12, 12).save(&scene.join("spp0002_seed00.exr")).unwrap();
     assert_fails(
         &["eval", "--data", data.to_str().unwrap(), "--run", a.to_str().unwrap(), "--spp", "2"],
@@ -250,7 +250,7 @@ fn denoise_writes_image_components_and_preview() {
     ]);
     assert!(ok, "{err}");
     assert!(stdout.contains("peak memory") && stdout.contains("16x16"), "{stdout}");
-    let (f, _) = decompdn::frame::Frame::load(&out).unwrap();
+    let (f, _) = decompdn::io::frame::Frame::load(&out).unwrap();
     assert_eq!((f.width, f.height), (16, 16));
     for leaf in 0..2 {
         for k in ["noisy", "mask", "denoised"] {
@@ -258,9 +258,9 @@ fn denoise_writes_image_components_and_preview() {
         }
     }
     // The leaves' noisy components sum to the input colour.
-    let (n, _) = decompdn::frame::Frame::load(&input).unwrap();
-    let (l0, _) = decompdn::frame::Frame::load(&d.join("comp/leaf0_noisy.exr")).unwrap();
-    let (l1, _) = decompdn::frame::Frame::load(&d.join("comp/leaf1_noisy.exr")).unwrap();
+    let (n, _) = decompdn::io::frame::Frame::load(&input).unwrap();
+    let (l0, _) = decompdn::io::frame::Frame::load(&d.join("comp/leaf0_noisy.exr")).unwrap();
+    let (l1, _) = decompdn::io::frame::Frame::load(&d.join("comp/leaf1_noisy.exr")).unwrap();
     for i in 0..n.color().len() {
         assert!((l0.color()[i] + l1.color()[i] - n.color()[i]).abs() < 1e-4 * (1.0 + n.color()[i]));
     }
@@ -269,9 +269,9 @@ fn denoise_writes_image_components_and_preview() {
 
 #[test]
 fn tiled_equals_untiled() {
-    use decompdn::channels::Buffer;
-    use decompdn::config::{MethodKind, ModelConfig, UserDecomposition};
+    use decompdn::config::{MethodKind, ModelConfig};
     use decompdn::infer::{denoise_frame, Tiling};
+    use decompdn::io::channels::Buffer;
     let dev = decompdn::backend::cpu();
     dev.seed(3);
     let cfg = ModelConfig {
@@ -283,15 +283,15 @@ fn tiled_equals_untiled() {
     };
     let model = decompdn::model::Denoiser::new(&cfg, &dev).unwrap();
     let (w, h) = (150, 98);
-    let mut f = decompdn::frame::Frame::new(w, h);
-    let mut rng = decompdn::render::math::Rng::new(5);
+    let mut f = decompdn::io::frame::Frame::new(w, h);
+    let mut rng = decompdn::rng::Rng::new(5);
     for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
         f.buffers.insert(b, (0..b.channels() * w * h).map(|_| rng.f32()).collect());
     }
-    let f = decompdn::batch::Render::pixels_only(f);
-    let whole = denoise_frame(&model, &f, UserDecomposition::None, &dev, None).unwrap();
+    let f = decompdn::data::inputs::Render::pixels_only(f);
+    let whole = denoise_frame(&model, &f, &dev, None).unwrap();
     // The KPAL-C receptive field is < 64 px: an overlap of 64 makes tiles exact.
-    let tiled = denoise_frame(&model, &f, UserDecomposition::None, &dev, Some(Tiling { tile: 136, overlap: 64 })).unwrap();
+    let tiled = denoise_frame(&model, &f, &dev, Some(Tiling { tile: 136, overlap: 64 })).unwrap();
     let diff = whole
         .image
         .iter()
@@ -301,7 +301,7 @@ fn tiled_equals_untiled() {
     eprintln!("tiled diff {diff}");
     assert!(diff < 1e-5, "tiled differs from whole by {diff}");
     // With too little context the seams show: the comparison above can fail.
-    let seamy = denoise_frame(&model, &f, UserDecomposition::None, &dev, Some(Tiling { tile: 40, overlap: 4 })).unwrap();
+    let seamy = denoise_frame(&model, &f, &dev, Some(Tiling { tile: 40, overlap: 4 })).unwrap();
     let diff = whole
         .image
         .iter()

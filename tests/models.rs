@@ -28,7 +28,7 @@ fn every_shipped_model_denoises_a_tiny_frame() {
             out.to_str().unwrap(),
         ]);
         assert!(ok, "{name}: {err}");
-        let (f, _) = decompdn::frame::Frame::load(&out).unwrap();
+        let (f, _) = decompdn::io::frame::Frame::load(&out).unwrap();
         assert!(f.color().iter().all(|v| v.is_finite()), "{name}: non-finite output");
     }
 }

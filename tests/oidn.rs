@@ -3,10 +3,10 @@
 //! tiny noisy gradient is finite, keeps its orientation, and beats the noisy input. Without it:
 //! the error names the three ways to provide the library.
 
-use decompdn::oidn::Oidn;
+use decompdn::infer::oidn::Oidn;
 
 fn gradient(w: usize, h: usize, noise: f32) -> (Vec<f32>, Vec<f32>) {
-    let mut r = decompdn::render::math::Rng::new(3);
+    let mut r = decompdn::rng::Rng::new(3);
     let clean: Vec<f32> = (0..3 * w * h).map(|i| 0.1 + 2.0 * ((i % (w * h)) % w) as f32 / w as f32).collect();
     let noisy = clean.iter().map(|c| (c * (1.0 + noise * (r.f32() * 2.0 - 1.0))).max(0.0)).collect();
     (clean, noisy)

@@ -182,8 +182,8 @@ fn a_time_budget_stops_at_a_checkpoint() {
 #[test]
 fn huge_radiance_gives_a_finite_output_and_a_warning() {
     let d = scratch("rel-huge");
-    let (mut f, _) = decompdn::frame::Frame::load(&noisy_input()).unwrap();
-    let c = f.buffers.get_mut(&decompdn::channels::Buffer::Color).unwrap();
+    let (mut f, _) = decompdn::io::frame::Frame::load(&noisy_input()).unwrap();
+    let c = f.buffers.get_mut(&decompdn::io::channels::Buffer::Color).unwrap();
     c.iter_mut().for_each(|v| *v = 1e38);
     c[0] = 3e38;
     let input = d.join("huge.exr");
@@ -200,11 +200,11 @@ fn huge_radiance_gives_a_finite_output_and_a_warning() {
     ]);
     assert!(ok, "{err}");
     assert!(err.contains("clamped"), "{err}");
-    let (out, _) = decompdn::frame::Frame::load(&output).unwrap();
+    let (out, _) = decompdn::io::frame::Frame::load(&output).unwrap();
     assert!(
         out.color()
             .iter()
-            .all(|v| v.is_finite() && *v <= decompdn::frame::MAX_RADIANCE * 1.01),
+            .all(|v| v.is_finite() && *v <= decompdn::io::frame::MAX_RADIANCE * 1.01),
         "non-finite or overflowing output"
     );
 }
@@ -291,7 +291,7 @@ fn smaller_messages() {
 #[test]
 fn an_input_data_window_offset_is_kept() {
     let d = scratch("rel-window");
-    let (f, _) = decompdn::frame::Frame::load(&noisy_input()).unwrap();
+    let (f, _) = decompdn::io::frame::Frame::load(&noisy_input()).unwrap();
     let mut g = f.clone();
     g.origin = (7, -3);
     let input = d.join("offset.exr");
@@ -307,6 +307,6 @@ fn an_input_data_window_offset_is_kept() {
         output.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    let (out, _) = decompdn::frame::Frame::load(&output).unwrap();
+    let (out, _) = decompdn::io::frame::Frame::load(&output).unwrap();
     assert_eq!(out.origin, (7, -3));
 }

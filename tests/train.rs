@@ -236,8 +236,8 @@ fn a_briefly_trained_decomposition_uses_every_auxiliary_buffer() {
     let run = decompdn::run_dir::TrainedRun::open(&d.join("run"), decompdn::run_dir::Checkpoint::Last, &dev).unwrap();
     let mut warnings = Vec::new();
     let input = tiny_dataset().join("val/000_room/spp0004_seed00.exr");
-    let render = decompdn::batch::Render::load(&input, None, &mut warnings).unwrap();
-    let response = decompdn::train::probe::aux_response(&run.model, &render, run.config.model.user_decomposition, &dev).unwrap();
+    let render = decompdn::data::inputs::Render::load(&input, None, &mut warnings).unwrap();
+    let response = decompdn::train::probe::aux_response(&run.model, &render, &dev).unwrap();
     for (buffer, d) in &response {
         // Before the fix the response was 7e-9; a used buffer moves the output by far more.
         assert!(*d > 1e-6, "the output does not respond to {buffer}: {response:?}");

@@ -83,7 +83,7 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
         (None, Some(_)) => PathBuf::new(),
         (None, None) => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
     };
-    let args = crate::denoise::DenoiseArgs {
+    let args = crate::infer::denoise::DenoiseArgs {
         run,
         checkpoint,
         input,
@@ -99,12 +99,12 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
         oidn: method.map(|m| (m == DenoiseMethod::OidnPrefiltered, oidn_lib.clone())),
         device: crate::backend::device(backend)?,
     };
-    let (w, h) = crate::denoise::denoise(&args)?;
+    let (w, h) = crate::infer::denoise::denoise(&args)?;
     println!(
         "denoised {w}x{h} into {} in {:.2} s, peak memory {}",
         output.display(),
         t.elapsed().as_secs_f64(),
-        crate::denoise::peak_memory_mib()
+        crate::infer::denoise::peak_memory_mib()
             .map(|m| format!("{m:.0} MiB"))
             .unwrap_or_else(|| "unknown".into())
     );

@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 pub mod denoise;
 pub mod eval;
+pub mod inspect;
 pub mod train;
 use std::path::PathBuf;
 
@@ -164,14 +165,14 @@ pub fn run(cli: Cli) -> Result<()> {
             );
         }
         Command::Curves { runs, out, smooth } => {
-            print!("{}", crate::curves::curves(&runs, &out, smooth)?);
+            print!("{}", crate::eval::curves::curves(&runs, &out, smooth)?);
             println!("wrote {}", out.display());
         }
         Command::Inspect { path, png } => {
-            print!("{}", crate::inspect::inspect(&path)?);
+            print!("{}", crate::cli::inspect::inspect(&path)?);
             if let Some(out) = png {
-                let (f, _) = crate::frame::Frame::load(&path)?;
-                crate::png_out::Rgb8::from_linear(f.color(), f.width, f.height).save(&out)?;
+                let (f, _) = crate::io::frame::Frame::load(&path)?;
+                crate::io::png::Rgb8::from_linear(f.color(), f.width, f.height).save(&out)?;
                 println!("wrote {}", out.display());
             }
         }

@@ -2,7 +2,7 @@
 //! (supplemental 2.1: 64/128/256 channels, 2x2 stride-2 conv down, nearest up, concatenating
 //! skips, ReLU, 3x3 convs).
 
-use crate::flexops::{up2_cat, ConvForward};
+use crate::ops::{up2_cat, ConvForward};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
@@ -25,7 +25,7 @@ pub fn down2(cin: usize, cout: usize, device: &Device) -> Conv2d {
     Conv2dConfig::new([cin, cout], [2, 2]).with_stride([2, 2]).init(device)
 }
 
-pub use crate::flexops::up2;
+pub use crate::ops::up2;
 
 /// The U-Net has 3 scales: inputs must have sides that are multiples of 4.
 pub const SIZE_MULTIPLE: usize = 4;

@@ -11,7 +11,7 @@
 //! buffers) off from the output.
 
 use super::blocks::{ResBlock, UNet};
-use crate::flexops::ConvForward;
+use crate::ops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
@@ -62,7 +62,7 @@ impl DecompositionModule {
         let base = self.feature_skip.then(|| features.clone());
         let u = self
             .unet
-            .forward(Tensor::cat(vec![crate::transform::log_color(color.clone()), features], 1))
+            .forward(Tensor::cat(vec![crate::data::transform::log_color(color.clone()), features], 1))
             .full; // [B, w, H, W]
         let mask = sigmoid(self.mask_head.forward_fast(u.clone()));
         let penalty_mask = sigmoid(self.mask_head.forward_fast(u.clone().detach()));
@@ -85,7 +85,7 @@ impl DecompositionModule {
     /// The U-Net output (after its last ReLU) for health checks: `[B, w, H, W]`.
     pub fn unet_features(&self, color: Tensor<4>, features: Tensor<4>) -> Tensor<4> {
         self.unet
-            .forward(Tensor::cat(vec![crate::transform::log_color(color), features], 1))
+            .forward(Tensor::cat(vec![crate::data::transform::log_color(color), features], 1))
             .full
     }
 }

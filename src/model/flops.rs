@@ -1,108 +1,107 @@
-//! Convolution FLOP counts of a forward pass (2 FLOPs per multiply-add), from the architecture
-//! as built in this crate. Benchmarks divide them by measured times to report GFLOP/s; a
-//! training step counts 3x the forward (forward, and backward for inputs and weights).
+//! Convolution FLOP counts of a forward pass (2 FLOPs per multiply-add), counted by running the
+//! networks themselves on a constant input of the given size while `ops::count_conv_flops`
+//! tallies every convolution they run (its weight's shape times its output's size). Nothing
+//! here describes the architecture a second time: a change to a network changes its count.
+//! Benchmarks divide the counts by measured times to report GFLOP/s; a training step counts 3x
+//! the forward (forward, and backward for inputs and weights).
 
-use crate::config::{MethodKind, ModelConfig, SldVariant, UserDecomposition};
-use crate::model::blocks::ENCODER_INPUT;
-use crate::model::sld::SAMPLE_INPUT;
+use super::blocks::UNet;
+use super::Denoiser;
+use crate::config::ModelConfig;
+use crate::data::inputs::Render;
+use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
+use crate::ops::count_conv_flops;
+use anyhow::Result;
+use burn::prelude::*;
 
-/// FLOPs of a k x k convolution `cin -> cout` producing `pixels` outputs, per image.
-fn conv(cin: usize, cout: usize, k: usize, pixels: usize) -> f64 {
-    2.0 * (cin * cout * k * k) as f64 * pixels as f64
+/// The 3-scale U-Net of [`UNet`] (`cin` inputs, widths w/2w/4w) on `batch` images of `side`^2
+/// pixels (`side` a multiple of 4).
+pub fn unet(cin: usize, w: usize, side: usize, batch: usize) -> f64 {
+    let device = crate::backend::cpu();
+    let net = UNet::new(cin, w, &device);
+    let x: Tensor<4> = Tensor::zeros([batch, cin, side, side], &device);
+    count_conv_flops(|| net.forward(x)).1
 }
 
-/// The 3-scale U-Net of [`crate::model::blocks::UNet`] on an `h x w` image.
-pub fn unet(cin: usize, w: usize, pixels: usize) -> f64 {
-    let (p0, p1, p2) = (pixels, pixels / 4, pixels / 16);
-    conv(cin, w, 3, p0)
-        + conv(w, w, 3, p0)
-        + conv(w, 2 * w, 2, p1)
-        + 2.0 * conv(2 * w, 2 * w, 3, p1)
-        + conv(2 * w, 4 * w, 2, p2)
-        + 2.0 * conv(4 * w, 4 * w, 3, p2)
-        + conv(6 * w, 2 * w, 3, p1)
-        + conv(2 * w, 2 * w, 3, p1)
-        + conv(3 * w, w, 3, p0)
-        + conv(w, w, 3, p0)
-}
-
-fn resblock(w: usize, pixels: usize) -> f64 {
-    2.0 * conv(w, w, 3, pixels)
-}
-
-fn encoder(w: usize, pixels: usize) -> f64 {
-    conv(ENCODER_INPUT, w, 3, pixels) + 2.0 * resblock(w, pixels)
-}
-
-fn kpal(features: usize, w: usize, k: usize, scales: usize, pixels: usize) -> f64 {
-    let ch = [w, 2 * w, 4 * w];
-    let mut f = unet(3 + features, w, pixels);
-    for (s, &c) in ch.iter().enumerate().take(scales) {
-        let p = pixels >> (2 * s);
-        f += conv(c, k * k, 1, p);
-        if s + 1 < scales {
-            f += conv(c, 1, 1, p);
+/// A frame of `side`^2 pixels with every buffer at 0.5 (and `spp` per-sample frames).
+fn constant_render(side: usize, spp: Option<usize>) -> Render {
+    let frame = || {
+        let mut f = Frame::new(side, side);
+        for b in Buffer::ALL {
+            f.buffers.insert(b, vec![0.5; b.channels() * side * side]);
         }
-    }
-    f
+        f
+    };
+    Render::new(frame(), spp.map(|s| (0..s).map(|_| frame()).collect()))
 }
 
-fn decomposer(w: usize, pixels: usize) -> f64 {
-    unet(3 + w, w, pixels) + conv(w, 3, 1, pixels) + 2.0 * resblock(w, pixels)
+/// Forward convolution FLOPs of `model` on `batch` images of `side`^2 pixels (`side` a
+/// multiple of 4), with `spp` samples per pixel for the sample-based S-LD.
+pub fn forward(model: &Denoiser, batch: usize, side: usize, spp: usize, device: &Device) -> Result<f64> {
+    let render = constant_render(side, model.is_sample_based().then_some(spp));
+    let renders: Vec<&Render> = std::iter::repeat_n(&render, batch).collect();
+    let inputs = model.inputs(&renders, device)?;
+    Ok(count_conv_flops(|| model.forward(&inputs)).1)
 }
 
-/// Forward convolution FLOPs of a whole model on `batch` images of `pixels` pixels with `spp`
-/// samples (S-LD only).
-pub fn model_forward(cfg: &ModelConfig, batch: usize, pixels: usize, spp: usize) -> f64 {
-    let (w, k) = (cfg.width, cfg.kernel_size);
-    let b = batch as f64;
-    match cfg.method {
-        MethodKind::Kpal => {
-            let n = if cfg.user_decomposition == UserDecomposition::None {
-                1.0
-            } else {
-                2.0
-            };
-            n * b * (encoder(w, pixels) + kpal(w, w, k, cfg.kernel_scales, pixels))
-        }
-        MethodKind::Ours => {
-            let kk = cfg.components as f64;
-            b * (encoder(w, pixels) + (kk - 1.0) * decomposer(w, pixels) + kk * kpal(w, w, k, cfg.kernel_scales, pixels))
-        }
-        MethodKind::Sld => {
-            let layers = cfg.components;
-            let s = spp as f64;
-            let e = 32;
-            match cfg.sld_variant {
-                SldVariant::Original => {
-                    let ctx = 2 * w;
-                    b * (s * (conv(SAMPLE_INPUT, e, 1, pixels) + 2.0 * conv(e, e, 1, pixels))
-                        + unet(e, ctx, pixels)
-                        + s * (conv(e + ctx, 32, 1, pixels) + conv(32, 16, 1, pixels) + conv(16, layers, 1, pixels))
-                        + layers as f64 * (conv(e + ctx, 4 * w, 1, pixels) + conv(4 * w, 4 * w, 1, pixels) + conv(4 * w, k * k, 1, pixels)))
-                }
-                SldVariant::Improved => {
-                    let ctx = (w / 2).max(1);
-                    b * (s * conv(SAMPLE_INPUT, e, 1, pixels)
-                        + unet(e, ctx, pixels)
-                        + s * conv(e + ctx, layers, 1, pixels)
-                        + layers as f64 * (conv(e + ctx, w, 1, pixels) + kpal(w, w, k, cfg.kernel_scales, pixels)))
-                }
-            }
-        }
-    }
+/// [`forward`] for a fresh model of `cfg` on the CPU.
+pub fn model_forward(cfg: &ModelConfig, batch: usize, side: usize, spp: usize) -> Result<f64> {
+    let device = crate::backend::cpu();
+    forward(&Denoiser::new(cfg, &device)?, batch, side, spp, &device)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::MethodKind;
 
     #[test]
     fn unet_by_hand() {
-        // cin 1, w 1, 4x4 image (16 px): full-res convs 1*1*9*16 x4 (enc0 a,b; dec0 b) ... by hand:
-        // enc0: 9*16 + 9*16; down0: 1*2*4*4=8 per px * 4 px; enc1: 2*(2*2*9)*4; down1: 2*4*4 * 1;
+        // cin 1, w 1, 4x4 image (16 px), multiply-adds by hand:
+        // enc0: 9*16 + 9*16; down0: 1*2*4 per px * 4 px; enc1: 2*(2*2*9)*4; down1: 2*4*4 * 1;
         // bottleneck: 2*(4*4*9)*1; dec1: 6*2*9*4 + 2*2*9*4; dec0: 3*1*9*16 + 1*1*9*16.
         let macs = 9 * 16 + 9 * 16 + 8 * 4 + 2 * 36 * 4 + 32 + 2 * 144 + 108 * 4 + 36 * 4 + 27 * 16 + 9 * 16;
-        assert_eq!(unet(1, 1, 16), 2.0 * macs as f64);
+        assert_eq!(unet(1, 1, 4, 1), 2.0 * macs as f64);
+        assert_eq!(unet(1, 1, 4, 3), 3.0 * 2.0 * macs as f64, "linear in the batch");
+    }
+
+    #[test]
+    fn kpal_c_by_hand() {
+        // KPAL-C, width 2, kernel 3, 1 scale, on 4x4: the feature encoder (lift 10->2 3x3,
+        // two residual blocks of two 2->2 3x3), the backbone U-Net on colour 3 + features 2,
+        // and the 1x1 kernel head 2 -> 9.
+        let cfg = ModelConfig {
+            method: MethodKind::Kpal,
+            components: 1,
+            width: 2,
+            kernel_size: 3,
+            kernel_scales: 1,
+            ..Default::default()
+        };
+        let px = 16.0;
+        let encoder = 2.0 * (10.0 * 2.0 * 9.0 + 4.0 * 2.0 * 2.0 * 9.0) * px;
+        let head = 2.0 * (2.0 * 9.0) * px;
+        let want = encoder + unet(5, 2, 4, 1) + head;
+        assert_eq!(model_forward(&cfg, 1, 4, 1).unwrap(), want);
+        assert_eq!(model_forward(&cfg, 2, 4, 1).unwrap(), 2.0 * want);
+    }
+
+    #[test]
+    fn more_components_cost_more() {
+        let cfg = |method, components| ModelConfig {
+            method,
+            components,
+            width: 4,
+            ..Default::default()
+        };
+        let kpal = model_forward(&cfg(MethodKind::Kpal, 1), 1, 8, 1).unwrap();
+        let c2 = model_forward(&cfg(MethodKind::Ours, 2), 1, 8, 1).unwrap();
+        let c4 = model_forward(&cfg(MethodKind::Ours, 4), 1, 8, 1).unwrap();
+        let sld = model_forward(&cfg(MethodKind::Sld, 2), 1, 8, 4).unwrap();
+        assert!(kpal > 0.0 && c2 > kpal && c4 > c2 && sld > 0.0, "{kpal} {c2} {c4} {sld}");
+        // The decomposition's cost: K - 1 decomposition modules and K passes of the denoiser.
+        let one_module_and_pass = c2 - kpal;
+        assert!((c4 - kpal - 3.0 * one_module_and_pass).abs() < 1e-6 * c4, "{kpal} {c2} {c4}");
     }
 }

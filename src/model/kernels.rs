@@ -15,10 +15,10 @@ pub fn down_avg(x: Tensor<4>) -> Tensor<4> {
 /// Apply per-pixel kernels: `out[b,c,y,x] = sum_t w[b,t,y,x] * img[b,c,y+dy(t),x+dx(t)]` with
 /// tap `t = (dy + r) * k + (dx + r)`, `r = k / 2`, edges replicated.
 /// `img: [B, C, H, W]`, `weights: [B, k*k, H, W]` -> `[B, C, H, W]`
-/// On flex this runs the project's kernel (`flexops::kpa`); elsewhere [`apply_kernels_composed`].
+/// On flex this runs the project's kernel (`ops::kpa`); elsewhere [`apply_kernels_composed`].
 pub fn apply_kernels(img: Tensor<4>, weights: Tensor<4>, k: usize) -> Tensor<4> {
     if k > 1 {
-        if let Some(out) = crate::flexops::try_apply_kernels(&img, &weights, k) {
+        if let Some(out) = crate::ops::try_apply_kernels(&img, &weights, k) {
             return out;
         }
     }

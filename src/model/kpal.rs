@@ -4,7 +4,7 @@
 
 use super::blocks::{conv1, UNet};
 use super::kernels::{apply_kernels, combine_scales, down_avg};
-use crate::flexops::ConvForward;
+use crate::ops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
@@ -48,7 +48,7 @@ impl KpalDenoiser {
 
     /// `color`: linear radiance `[B, 3, H, W]`; `features`: `[B, F, H, W]` -> denoised `[B, 3, H, W]`.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> KpalOut {
-        let net_in = Tensor::cat(vec![crate::transform::log_color(color.clone()), features], 1);
+        let net_in = Tensor::cat(vec![crate::data::transform::log_color(color.clone()), features], 1);
         let u = self.backbone.forward(net_in);
         let feats = [u.full, u.half, u.quarter];
         let mut radiance = color;
@@ -58,7 +58,7 @@ impl KpalDenoiser {
             if s > 0 {
                 radiance = down_avg(radiance);
             }
-            let w = crate::flexops::softmax_dim1(head.forward_fast(feats[s].clone()));
+            let w = crate::ops::softmax_dim1(head.forward_fast(feats[s].clone()));
             filtered.push(apply_kernels(radiance.clone(), w.clone(), self.kernel_size));
             kernels.push(w);
         }

@@ -4,13 +4,16 @@
 pub mod blocks;
 pub mod decomposition;
 pub mod flops;
+pub mod inputs;
 pub mod kernels;
 pub mod kpal;
+pub mod loss;
 pub mod penalty;
 pub mod receptive;
 pub mod sld;
 pub mod tree;
 
+use crate::backend::to_vec;
 use crate::config::{MethodKind, ModelConfig, UserDecomposition};
 use anyhow::{bail, Result};
 use blocks::FeatureEncoder;
@@ -19,20 +22,8 @@ use decomposition::{Component, DecompositionModule};
 use kpal::KpalDenoiser;
 use tree::Topology;
 
-/// A batch of noisy pixel buffers (the network's inputs), all `[B, C, H, W]` on one device.
-#[derive(Debug, Clone)]
-pub struct PixelBatch {
-    /// Linear noisy radiance `[B, 3, H, W]`.
-    pub color: Tensor<4>,
-    /// `[B, 3, H, W]` in [0, 1].
-    pub albedo: Tensor<4>,
-    /// `[B, 3, H, W]` in [-1, 1].
-    pub normal: Tensor<4>,
-    /// `[B, 1, H, W]`, normalised per image to [0, 1].
-    pub depth: Tensor<4>,
-    /// The user-defined components (KPAL-DS/DI): two `[B, 3, H, W]` that sum to `color`.
-    pub components: Option<[Tensor<4>; 2]>,
-}
+pub use inputs::{Inputs, PixelBatch};
+pub use loss::{l1_loss, relmse_loss, smape_loss};
 
 /// One leaf of a forward pass, kept for inspection (eval and denoise write them out).
 #[derive(Debug, Clone)]
@@ -53,11 +44,6 @@ pub struct Output {
     /// Sum of the denoised components `[B, 3, H, W]`.
     pub image: Tensor<4>,
     pub leaves: Vec<Leaf>,
-}
-
-/// A `[B, C, H, W]` tensor as a flat vector.
-pub fn to_vec(t: Tensor<4>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor data")
 }
 
 /// A component on its way to the denoiser, with its masks when it comes from the tree.
@@ -149,7 +135,7 @@ impl Model {
     fn encode(&self, color: &Tensor<4>, b: &PixelBatch) -> Tensor<4> {
         let x = Tensor::cat(
             vec![
-                crate::transform::log_color(color.clone()),
+                crate::data::transform::log_color(color.clone()),
                 b.albedo.clone(),
                 b.normal.clone(),
                 b.depth.clone(),
@@ -302,13 +288,6 @@ pub enum Denoiser {
     Sample(sld::SldModel),
 }
 
-/// The inputs of a [`Denoiser`].
-#[derive(Debug, Clone)]
-pub enum Inputs {
-    Pixel(PixelBatch),
-    Sample(sld::SampleBatch),
-}
-
 impl Denoiser {
     pub fn new(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
         let _init = INIT.lock().unwrap_or_else(|e| e.into_inner());
@@ -338,6 +317,14 @@ impl Denoiser {
         }
         model.visit(&mut Touch);
         Ok(model)
+    }
+
+    /// The user-defined components the model reads (KPAL-DS/DI, Ours-DS); None for S-LD.
+    pub fn user_decomposition(&self) -> UserDecomposition {
+        match self {
+            Denoiser::Pixel(m) => m.user,
+            Denoiser::Sample(_) => UserDecomposition::None,
+        }
     }
 
     pub fn is_sample_based(&self) -> bool {
@@ -395,23 +382,6 @@ impl Denoiser {
             Denoiser::Sample(m) => Denoiser::Sample(m.try_load_file(path).map_err(short)?),
         })
     }
-}
-
-/// SMAPE (epsilon 0.01) as a differentiable loss: mean of |d-r| / (|d|+|r|+0.01).
-pub fn smape_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
-    let num = (d.clone() - r.clone()).abs();
-    let den = d.abs() + r.abs() + crate::metrics::SMAPE_EPS;
-    (num / den).mean()
-}
-
-/// relMSE (epsilon 0.01) as a loss: mean of (d-r)^2 / (r^2 + 0.01).
-pub fn relmse_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
-    let den = r.clone().powi_scalar(2) + crate::metrics::RELMSE_EPS;
-    ((d - r).powi_scalar(2) / den).mean()
-}
-
-pub fn l1_loss(d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
-    (d - r).abs().mean()
 }
 
 #[cfg(test)]

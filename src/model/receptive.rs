@@ -65,14 +65,13 @@ pub fn default_overlap(cfg: &ModelConfig) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::batch::Render;
-    use crate::channels::Buffer;
-    use crate::config::UserDecomposition;
-    use crate::frame::Frame;
+    use crate::data::inputs::Render;
+    use crate::io::channels::Buffer;
+    use crate::io::frame::Frame;
     use crate::model::Denoiser;
 
     fn frame(n: usize, seed: u64) -> Frame {
-        let mut r = crate::render::math::Rng::new(seed);
+        let mut r = crate::rng::Rng::new(seed);
         let mut f = Frame::new(n, n);
         for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
             f.buffers.insert(b, (0..b.channels() * n * n).map(|_| r.f32()).collect());
@@ -151,12 +150,8 @@ mod tests {
                 }
                 Render::new(pixel, model.is_sample_based().then_some(samples))
             };
-            let a = crate::infer::denoise_frame(&model, &make(false), UserDecomposition::None, &dev, None)
-                .unwrap()
-                .image;
-            let b = crate::infer::denoise_frame(&model, &make(true), UserDecomposition::None, &dev, None)
-                .unwrap()
-                .image;
+            let a = crate::infer::denoise_frame(&model, &make(false), &dev, None).unwrap().image;
+            let b = crate::infer::denoise_frame(&model, &make(true), &dev, None).unwrap().image;
             let mut reach = 0;
             for ch in 0..3 {
                 for y in 0..n {

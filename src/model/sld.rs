@@ -23,7 +23,7 @@ use super::blocks::{conv1, UNet};
 use super::kpal::KpalDenoiser;
 use super::{Leaf, Output};
 use crate::config::{ModelConfig, SldVariant};
-use crate::flexops::ConvForward;
+use crate::ops::ConvForward;
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
@@ -46,10 +46,10 @@ const EMBED: usize = 32;
 /// Apply per-pixel kernels in splat form: source pixel q adds `w[q, t] * x[q]` to pixel
 /// `q + d(t)`, tap `t = (dy + r) * k + (dx + r)`; nothing is splatted from outside the image.
 /// `x: [B, C, H, W]`, `w: [B, k*k, H, W]` -> `[B, C, H, W]`
-/// On flex this runs the project's kernel (`flexops::kpa::splat_forward`), elsewhere
+/// On flex this runs the project's kernel (`ops::kpa::splat_forward`), elsewhere
 /// [`splat_composed`].
 pub fn splat(x: Tensor<4>, w: Tensor<4>, k: usize) -> Tensor<4> {
-    if let Some(out) = crate::flexops::try_splat(&x, &w, k) {
+    if let Some(out) = crate::ops::try_splat(&x, &w, k) {
         return out;
     }
     splat_composed(x, w, k)
@@ -178,7 +178,7 @@ impl SldModel {
     pub fn partition(&self, b: &SampleBatch) -> (Tensor<5>, Tensor<5>, Tensor<4>) {
         let [bsz, s, _, h, w] = b.radiance.dims();
         let x = flat(Tensor::cat(
-            vec![crate::transform::log_color5(b.radiance.clone()), b.features.clone()],
+            vec![crate::data::transform::log_color5(b.radiance.clone()), b.features.clone()],
             2,
         )); // [B*S, 10, H, W]
         let mut e = x;
@@ -200,7 +200,7 @@ impl SldModel {
         }
         // Softmax over the layers: dim 1 of the flat [B*S, L, H, W] (the project's op on flex;
         // Burn's softmax on an inner dim of the 5-D tensor permutes it to the last dim and back).
-        let weights = unflat(crate::flexops::softmax_dim1(p), bsz).div_scalar(s as f32); // [B, S, L, H, W]
+        let weights = unflat(crate::ops::softmax_dim1(p), bsz).div_scalar(s as f32); // [B, S, L, H, W]
         (weights, emb, context)
     }
 

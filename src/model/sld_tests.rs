@@ -11,12 +11,12 @@ fn t4(data: Vec<f32>, shape: [usize; 4], dev: &Device) -> Tensor<4> {
 }
 
 fn pseudo(n: usize, seed: u64) -> Vec<f32> {
-    let mut r = crate::render::math::Rng::new(seed);
+    let mut r = crate::rng::Rng::new(seed);
     (0..n).map(|_| r.f32()).collect()
 }
 
 fn v4(t: Tensor<4>) -> Vec<f32> {
-    crate::batch::to_vec(t)
+    crate::backend::to_vec(t)
 }
 
 /// Naive splat: every source q adds w[q,t] x[q] to q + d(t) when inside the image.
@@ -121,7 +121,7 @@ fn layer_weights_of_every_sample_sum_to_one() {
     for variant in [SldVariant::Original, SldVariant::Improved] {
         let m = SldModel::new(&cfg(variant, 3), &dev);
         let (w, _, _) = m.partition(&batch(2, 4, 8, 8, &dev, 5));
-        let sums = crate::batch::to_vec(w.sum_dim(2).reshape([2 * 4, 1, 8, 8]).mul_scalar(4.0));
+        let sums = crate::backend::to_vec(w.sum_dim(2).reshape([2 * 4, 1, 8, 8]).mul_scalar(4.0));
         assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-5), "{variant:?}");
     }
 }

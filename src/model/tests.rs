@@ -113,12 +113,12 @@ fn shapes_for_every_k() {
 fn odd_sizes_are_padded_and_cropped() {
     let dev = cpu();
     let m = Denoiser::new(&cfg(MethodKind::Ours, 3, UserDecomposition::None), &dev).unwrap();
-    let mut f = crate::frame::Frame::new(13, 7);
-    use crate::channels::Buffer;
+    let mut f = crate::io::frame::Frame::new(13, 7);
+    use crate::io::channels::Buffer;
     for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
         f.buffers.insert(b, pseudo(b.channels() * 13 * 7, 3));
     }
-    let out = crate::infer::denoise_frame(&m, &crate::batch::Render::pixels_only(f), UserDecomposition::None, &dev, None).unwrap();
+    let out = crate::infer::denoise_frame(&m, &crate::data::inputs::Render::pixels_only(f), &dev, None).unwrap();
     assert_eq!((out.width, out.height), (13, 7));
     assert_eq!(out.image.len(), 3 * 13 * 7);
     assert_eq!(out.leaves.len(), 3);

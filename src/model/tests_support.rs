@@ -9,11 +9,11 @@ pub fn t4(data: Vec<f32>, shape: [usize; 4], dev: &Device) -> Tensor<4> {
 }
 
 pub fn v(t: Tensor<4>) -> Vec<f32> {
-    crate::batch::to_vec(t)
+    crate::backend::to_vec(t)
 }
 
 pub fn pseudo(n: usize, seed: u32) -> Vec<f32> {
-    let mut r = crate::render::math::Rng::new(seed as u64);
+    let mut r = crate::rng::Rng::new(seed as u64);
     (0..n).map(|_| r.f32()).collect()
 }
 

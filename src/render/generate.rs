@@ -179,155 +179,171 @@ pub(super) fn camera(target: Vec3, dist: f32, rng: &mut Rng) -> Camera {
 }
 
 /// Generate the scene of one family from a seed.
+/// The scene of `family` for `seed`: the classic families here, the large preset's in
+/// `families.rs`. Every family draws the sky first, so each seed's random stream is the same
+/// whichever family uses it.
 pub fn generate(family: &str, seed: u64) -> Scene {
     let mut rng = Rng::new(seed);
     let rng = &mut rng;
-    let mut objects = Vec::new();
-    let mut environment = sky(rng, 1.0);
-    let target;
-    match family {
-        "objects" => {
-            objects.push(floor(8.0, 0.0, texture(rng, false)));
-            if rng.chance(0.5) {
-                objects.push(Object {
-                    shape: Shape::Quad {
-                        origin: v3(-8.0, 0.0, -3.0),
-                        u: v3(16.0, 0.0, 0.0),
-                        v: v3(0.0, 6.0, 0.0),
-                    },
-                    material: Material::Diffuse {
-                        albedo: texture(rng, false),
-                    },
-                });
-            }
-            for _ in 0..3 + rng.below(5) {
-                let at = v3(rng.range(-2.0, 2.0), 0.0, rng.range(-2.0, 1.5));
-                objects.push(random_object(at, rng.range(0.25, 0.7), 0.25, rng));
-            }
-            lights(rng, &mut objects);
-            target = v3(0.0, 0.5, 0.0);
-        }
-        "field" => {
-            objects.push(floor(8.0, 0.0, texture(rng, false)));
-            let n = 4 + rng.below(3);
-            for i in 0..n {
-                for j in 0..n {
-                    let at = v3(
-                        -1.8 + 3.6 * i as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15),
-                        0.0,
-                        -1.8 + 3.6 * j as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15),
-                    );
-                    objects.push(random_object(at, rng.range(0.1, 0.22), 0.1, rng));
-                }
-            }
-            lights(rng, &mut objects);
-            target = v3(0.0, 0.2, 0.0);
-        }
-        "room" => {
-            // A closed-on-five-sides room lit mostly by a ceiling light: strong indirect light.
-            let (w, h, d) = (2.5f32, 3.0f32, 2.5f32);
-            let wall = |rng: &mut Rng| Material::Diffuse {
-                albedo: Texture::Solid(color(rng) * 0.8 + Vec3::splat(0.1)),
-            };
-            objects.push(floor(w, 0.0, texture(rng, false)));
-            objects.push(Object {
-                shape: Shape::Quad {
-                    origin: v3(-w, h, -d),
-                    u: v3(2.0 * w, 0.0, 0.0),
-                    v: v3(0.0, 0.0, 2.0 * d),
-                },
-                material: wall(rng),
-            });
-            objects.push(Object {
-                shape: Shape::Quad {
-                    origin: v3(-w, 0.0, -d),
-                    u: v3(2.0 * w, 0.0, 0.0),
-                    v: v3(0.0, h, 0.0),
-                },
-                material: wall(rng),
-            });
-            objects.push(Object {
-                shape: Shape::Quad {
-                    origin: v3(-w, 0.0, -d),
-                    u: v3(0.0, h, 0.0),
-                    v: v3(0.0, 0.0, 2.0 * d),
-                },
-                material: wall(rng),
-            });
-            objects.push(Object {
-                shape: Shape::Quad {
-                    origin: v3(w, 0.0, -d),
-                    u: v3(0.0, 0.0, 2.0 * d),
-                    v: v3(0.0, h, 0.0),
-                },
-                material: wall(rng),
-            });
-            for _ in 0..2 + rng.below(3) {
-                let at = v3(rng.range(-1.5, 1.5), 0.0, rng.range(-1.5, 1.0));
-                objects.push(random_object(at, rng.range(0.25, 0.55), 0.2, rng));
-            }
-            let s = rng.range(0.4, 1.0);
-            objects.push(quad_light(
-                v3(rng.range(-0.5, 0.5), h - 1e-3, rng.range(-0.8, 0.3)),
-                s,
-                rng.range(6.0, 15.0),
-                rng,
-            ));
-            environment = sky(rng, 0.3);
-            target = v3(0.0, 1.0, -0.5);
-            let cam = Camera::look_at(
-                v3(rng.range(-0.5, 0.5), rng.range(1.0, 1.8), d + 2.0),
-                target,
-                rng.range(45.0, 55.0),
-                0.0,
-            );
-            return finish(objects, environment, cam, family);
-        }
-        HELD_OUT => {
-            objects.push(floor(8.0, 0.0, Texture::Solid(color(rng) * 0.6)));
-            // Lines every 1/scale units: 3-5 px apart in a 64 px image of this framing, so the
-            // grid is resolved by the reference and aliased by the noisy renders' few samples.
-            objects.push(Object {
-                shape: Shape::Quad {
-                    origin: v3(-8.0, 0.0, -2.0),
-                    u: v3(16.0, 0.0, 0.0),
-                    v: v3(0.0, 8.0, 0.0),
-                },
-                material: Material::Diffuse {
-                    albedo: Texture::Grid {
-                        line: v3(0.05, 0.05, 0.05),
-                        bg: Vec3::splat(rng.range(0.6, 0.9)),
-                        scale: rng.range(1.5, 3.0),
-                        width: 0.12,
-                    },
-                },
-            });
-            for _ in 0..2 + rng.below(3) {
-                let r = rng.range(0.2, 0.45);
-                let c = v3(rng.range(-1.5, 1.5), r + rng.range(0.0, 1.0), rng.range(-1.0, 1.0));
-                let v = v3(
-                    rng.range(0.5, 1.2) * if rng.chance(0.5) { 1.0 } else { -1.0 },
-                    rng.range(-0.2, 0.2),
-                    0.0,
-                );
-                objects.push(Object {
-                    shape: Shape::Sphere {
-                        center: c,
-                        radius: r,
-                        velocity: v,
-                    },
-                    material: material(rng),
-                });
-            }
-            // A broad light in front of the wall so that the grid is well lit.
-            objects.push(quad_light(v3(0.0, 3.5, 0.5), 2.0, rng.range(3.0, 6.0), rng));
-            lights(rng, &mut objects);
-            target = v3(0.0, 0.8, 0.0);
-        }
+    let environment = sky(rng, 1.0);
+    let (objects, target) = match family {
+        "objects" => objects_family(rng),
+        "field" => field(rng),
+        "room" => return room(rng, family),
+        HELD_OUT => motion_grid(rng),
         other => return super::families::generate(other, rng).unwrap_or_else(|| panic!("unknown scene family {other}")),
-    }
+    };
     let cam = camera(target, rng.range(4.0, 6.0), rng);
     finish(objects, environment, cam, family)
+}
+
+/// A textured floor, sometimes a back wall, 3-7 random objects, lights.
+fn objects_family(rng: &mut Rng) -> (Vec<Object>, Vec3) {
+    let mut objects = Vec::new();
+    objects.push(floor(8.0, 0.0, texture(rng, false)));
+    if rng.chance(0.5) {
+        objects.push(Object {
+            shape: Shape::Quad {
+                origin: v3(-8.0, 0.0, -3.0),
+                u: v3(16.0, 0.0, 0.0),
+                v: v3(0.0, 6.0, 0.0),
+            },
+            material: Material::Diffuse {
+                albedo: texture(rng, false),
+            },
+        });
+    }
+    for _ in 0..3 + rng.below(5) {
+        let at = v3(rng.range(-2.0, 2.0), 0.0, rng.range(-2.0, 1.5));
+        objects.push(random_object(at, rng.range(0.25, 0.7), 0.25, rng));
+    }
+    lights(rng, &mut objects);
+    (objects, v3(0.0, 0.5, 0.0))
+}
+
+/// A grid of 16-36 small random objects on a floor.
+fn field(rng: &mut Rng) -> (Vec<Object>, Vec3) {
+    let mut objects = Vec::new();
+    objects.push(floor(8.0, 0.0, texture(rng, false)));
+    let n = 4 + rng.below(3);
+    for i in 0..n {
+        for j in 0..n {
+            let at = v3(
+                -1.8 + 3.6 * i as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15),
+                0.0,
+                -1.8 + 3.6 * j as f32 / (n - 1) as f32 + rng.range(-0.15, 0.15),
+            );
+            objects.push(random_object(at, rng.range(0.1, 0.22), 0.1, rng));
+        }
+    }
+    lights(rng, &mut objects);
+    (objects, v3(0.0, 0.2, 0.0))
+}
+
+/// A closed-on-five-sides room lit mostly by a ceiling light: strong indirect light.
+fn room(rng: &mut Rng, family: &str) -> Scene {
+    let mut objects = Vec::new();
+    let (w, h, d) = (2.5f32, 3.0f32, 2.5f32);
+    let wall = |rng: &mut Rng| Material::Diffuse {
+        albedo: Texture::Solid(color(rng) * 0.8 + Vec3::splat(0.1)),
+    };
+    objects.push(floor(w, 0.0, texture(rng, false)));
+    objects.push(Object {
+        shape: Shape::Quad {
+            origin: v3(-w, h, -d),
+            u: v3(2.0 * w, 0.0, 0.0),
+            v: v3(0.0, 0.0, 2.0 * d),
+        },
+        material: wall(rng),
+    });
+    objects.push(Object {
+        shape: Shape::Quad {
+            origin: v3(-w, 0.0, -d),
+            u: v3(2.0 * w, 0.0, 0.0),
+            v: v3(0.0, h, 0.0),
+        },
+        material: wall(rng),
+    });
+    objects.push(Object {
+        shape: Shape::Quad {
+            origin: v3(-w, 0.0, -d),
+            u: v3(0.0, h, 0.0),
+            v: v3(0.0, 0.0, 2.0 * d),
+        },
+        material: wall(rng),
+    });
+    objects.push(Object {
+        shape: Shape::Quad {
+            origin: v3(w, 0.0, -d),
+            u: v3(0.0, 0.0, 2.0 * d),
+            v: v3(0.0, h, 0.0),
+        },
+        material: wall(rng),
+    });
+    for _ in 0..2 + rng.below(3) {
+        let at = v3(rng.range(-1.5, 1.5), 0.0, rng.range(-1.5, 1.0));
+        objects.push(random_object(at, rng.range(0.25, 0.55), 0.2, rng));
+    }
+    let s = rng.range(0.4, 1.0);
+    objects.push(quad_light(
+        v3(rng.range(-0.5, 0.5), h - 1e-3, rng.range(-0.8, 0.3)),
+        s,
+        rng.range(6.0, 15.0),
+        rng,
+    ));
+    let environment = sky(rng, 0.3);
+    let target = v3(0.0, 1.0, -0.5);
+    let cam = Camera::look_at(
+        v3(rng.range(-0.5, 0.5), rng.range(1.0, 1.8), d + 2.0),
+        target,
+        rng.range(45.0, 55.0),
+        0.0,
+    );
+    finish(objects, environment, cam, family)
+}
+
+/// The held-out family: a fine grid on a wall behind spheres in motion.
+fn motion_grid(rng: &mut Rng) -> (Vec<Object>, Vec3) {
+    let mut objects = Vec::new();
+    objects.push(floor(8.0, 0.0, Texture::Solid(color(rng) * 0.6)));
+    // Lines every 1/scale units: 3-5 px apart in a 64 px image of this framing, so the
+    // grid is resolved by the reference and aliased by the noisy renders' few samples.
+    objects.push(Object {
+        shape: Shape::Quad {
+            origin: v3(-8.0, 0.0, -2.0),
+            u: v3(16.0, 0.0, 0.0),
+            v: v3(0.0, 8.0, 0.0),
+        },
+        material: Material::Diffuse {
+            albedo: Texture::Grid {
+                line: v3(0.05, 0.05, 0.05),
+                bg: Vec3::splat(rng.range(0.6, 0.9)),
+                scale: rng.range(1.5, 3.0),
+                width: 0.12,
+            },
+        },
+    });
+    for _ in 0..2 + rng.below(3) {
+        let r = rng.range(0.2, 0.45);
+        let c = v3(rng.range(-1.5, 1.5), r + rng.range(0.0, 1.0), rng.range(-1.0, 1.0));
+        let v = v3(
+            rng.range(0.5, 1.2) * if rng.chance(0.5) { 1.0 } else { -1.0 },
+            rng.range(-0.2, 0.2),
+            0.0,
+        );
+        objects.push(Object {
+            shape: Shape::Sphere {
+                center: c,
+                radius: r,
+                velocity: v,
+            },
+            material: material(rng),
+        });
+    }
+    // A broad light in front of the wall so that the grid is well lit.
+    objects.push(quad_light(v3(0.0, 3.5, 0.5), 2.0, rng.range(3.0, 6.0), rng));
+    lights(rng, &mut objects);
+    (objects, v3(0.0, 0.8, 0.0))
 }
 
 pub(super) fn finish(objects: Vec<Object>, environment: Environment, camera: Camera, family: &str) -> Scene {

@@ -7,9 +7,9 @@ pub mod math;
 pub mod scene;
 pub mod tracer;
 
-use crate::channels::Buffer;
-use crate::dataset::{noisy_name, samples_name};
-use crate::frame::Frame;
+use crate::io::channels::Buffer;
+use crate::io::dataset::{noisy_name, samples_name};
+use crate::io::frame::Frame;
 use anyhow::{bail, Context, Result};
 use math::{hash, Vec3};
 use rayon::prelude::*;
@@ -451,6 +451,44 @@ fn render_reference(scene: &Scene, size: usize, spp: u32, sseed: u64, ref_noise:
     (out, Some(est))
 }
 
+/// Render one scene into `dir`: its reference and every noisy render (and per-sample file),
+/// advancing `pb` by the paths traced; returns its entry for dataset.toml.
+fn render_scene(
+    dir: &Path,
+    spec: &RenderSpec,
+    split: &str,
+    name: &str,
+    family: &str,
+    sseed: u64,
+    pb: &indicatif::ProgressBar,
+) -> Result<SceneEntry> {
+    let (w, h) = (spec.size, spec.size);
+    let ref_spp = spec.ref_spp_for(split);
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let scene = generate::generate(family, sseed);
+    pb.set_message(format!("{split}/{name}"));
+    let (reference, ref_noise_smape) = render_reference(&scene, w, ref_spp, sseed, spec.ref_noise);
+    reference.save(&dir.join("ref.exr"))?;
+    pb.inc((w * h) as u64 * ref_spp as u64);
+    for spp in spec.spp_levels() {
+        for s in 0..spec.seeds_for(split) {
+            let keep = spp == spec.samples_spp || (split == "test" && spec.test_samples_all);
+            let (frame, samples) = render_image(&scene, w, h, spp, hash(&[sseed, 0x5EED, spp as u64, s as u64]), keep);
+            frame.save(&dir.join(noisy_name(spp, s)))?;
+            if let Some(samples) = samples {
+                samples.save(&dir.join(samples_name(spp, s)))?;
+            }
+            pb.inc((w * h) as u64 * spp as u64);
+        }
+    }
+    Ok(SceneEntry {
+        split: split.into(),
+        name: name.to_string(),
+        family: family.into(),
+        ref_noise_smape,
+    })
+}
+
 /// Render a whole dataset into `out`. Same spec, same bytes. Resumable: a rerun after an
 /// interruption skips the finished scenes (and a finished dataset) and goes on.
 pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> {
@@ -486,29 +524,7 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
             resumed += 1;
             continue;
         }
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let scene = generate::generate(family, sseed);
-        pb.set_message(format!("{split}/{name}"));
-        let (reference, ref_noise_smape) = render_reference(&scene, w, ref_spp, sseed, spec.ref_noise);
-        reference.save(&dir.join("ref.exr"))?;
-        pb.inc((w * h) as u64 * ref_spp as u64);
-        for spp in spec.spp_levels() {
-            for s in 0..spec.seeds_for(split) {
-                let keep = spp == spec.samples_spp || (split == "test" && spec.test_samples_all);
-                let (frame, samples) = render_image(&scene, w, h, spp, hash(&[sseed, 0x5EED, spp as u64, s as u64]), keep);
-                frame.save(&dir.join(noisy_name(spp, s)))?;
-                if let Some(samples) = samples {
-                    samples.save(&dir.join(samples_name(spp, s)))?;
-                }
-                pb.inc((w * h) as u64 * spp as u64);
-            }
-        }
-        let entry = SceneEntry {
-            split: split.into(),
-            name,
-            family: family.into(),
-            ref_noise_smape,
-        };
+        let entry = render_scene(&dir, spec, split, &name, family, sseed, &pb)?;
         write_text_atomic(&marker, &toml::to_string_pretty(&entry).context("serialising scene.toml")?)?;
         entries.push(entry);
         if pb.is_hidden() && !quiet {

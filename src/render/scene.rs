@@ -297,89 +297,15 @@ pub struct Hit {
 const T_MIN: f32 = 1e-4;
 
 impl Shape {
+    /// The nearest hit in (T_MIN, t_max): (t, normal, surface coordinates for textures).
     pub fn intersect(&self, r: &Ray, t_max: f32) -> Option<(f32, Vec3, Vec3)> {
         match *self {
-            Shape::Sphere { center, radius, velocity } => {
-                let c = center + velocity * r.time;
-                let oc = r.o - c;
-                let b = oc.dot(r.d);
-                let cc = oc.dot(oc) - radius * radius;
-                let disc = b * b - cc;
-                if disc < 0.0 {
-                    return None;
-                }
-                let sq = disc.sqrt();
-                let mut t = -b - sq;
-                if t < T_MIN {
-                    t = -b + sq;
-                }
-                if t < T_MIN || t > t_max {
-                    return None;
-                }
-                let p = r.o + r.d * t;
-                Some((t, (p - c) / radius, p - c))
-            }
+            Shape::Sphere { center, radius, velocity } => hit_sphere(r, t_max, center + velocity * r.time, radius),
             Shape::Cuboid { min, max, velocity } => {
                 let off = velocity * r.time;
-                let (lo, hi) = (min + off, max + off);
-                let (mut t0, mut t1) = (T_MIN, t_max);
-                let (mut axis0, mut axis1) = (0usize, 0usize);
-                for a in 0..3 {
-                    let inv = 1.0 / r.d.get(a);
-                    let mut ta = (lo.get(a) - r.o.get(a)) * inv;
-                    let mut tb = (hi.get(a) - r.o.get(a)) * inv;
-                    if ta > tb {
-                        std::mem::swap(&mut ta, &mut tb);
-                    }
-                    if ta > t0 {
-                        t0 = ta;
-                        axis0 = a;
-                    }
-                    if tb < t1 {
-                        t1 = tb;
-                        axis1 = a;
-                    }
-                    if t0 > t1 {
-                        return None;
-                    }
-                }
-                // Entering hit if the origin is outside, else the exit hit.
-                let inside = (0..3).all(|a| r.o.get(a) > lo.get(a) && r.o.get(a) < hi.get(a));
-                let (t, axis) = if inside { (t1, axis1) } else { (t0, axis0) };
-                if t < T_MIN || t > t_max {
-                    return None;
-                }
-                let p = r.o + r.d * t;
-                let mid = (lo + hi) * 0.5;
-                let mut n = Vec3::ZERO;
-                let s = if p.get(axis) > mid.get(axis) { 1.0 } else { -1.0 };
-                match axis {
-                    0 => n.x = s,
-                    1 => n.y = s,
-                    _ => n.z = s,
-                }
-                Some((t, n, p - lo))
+                hit_cuboid(r, t_max, min + off, max + off)
             }
-            Shape::Quad { origin, u, v } => {
-                let n = u.cross(v);
-                let denom = n.dot(r.d);
-                if denom.abs() < 1e-9 {
-                    return None;
-                }
-                let t = n.dot(origin - r.o) / denom;
-                if t < T_MIN || t > t_max {
-                    return None;
-                }
-                let p = r.o + r.d * t;
-                let w = n / n.dot(n);
-                let rel = p - origin;
-                let s = w.dot(rel.cross(v));
-                let tt = w.dot(u.cross(rel));
-                if !(0.0..=1.0).contains(&s) || !(0.0..=1.0).contains(&tt) {
-                    return None;
-                }
-                Some((t, n.normalize(), v3(s * u.length(), tt * v.length(), 0.0)))
-            }
+            Shape::Quad { origin, u, v } => hit_quad(r, t_max, origin, u, v),
         }
     }
 
@@ -404,6 +330,92 @@ impl Shape {
             Shape::Cuboid { .. } => unreachable!("cuboid emitters are not generated"),
         }
     }
+}
+
+#[inline]
+fn hit_sphere(r: &Ray, t_max: f32, c: Vec3, radius: f32) -> Option<(f32, Vec3, Vec3)> {
+    let oc = r.o - c;
+    let b = oc.dot(r.d);
+    let cc = oc.dot(oc) - radius * radius;
+    let disc = b * b - cc;
+    if disc < 0.0 {
+        return None;
+    }
+    let sq = disc.sqrt();
+    let mut t = -b - sq;
+    if t < T_MIN {
+        t = -b + sq;
+    }
+    if t < T_MIN || t > t_max {
+        return None;
+    }
+    let p = r.o + r.d * t;
+    Some((t, (p - c) / radius, p - c))
+}
+
+/// A box [lo, hi] (slabs): the entering hit, or the exit hit from inside.
+#[inline]
+fn hit_cuboid(r: &Ray, t_max: f32, lo: Vec3, hi: Vec3) -> Option<(f32, Vec3, Vec3)> {
+    let (mut t0, mut t1) = (T_MIN, t_max);
+    let (mut axis0, mut axis1) = (0usize, 0usize);
+    for a in 0..3 {
+        let inv = 1.0 / r.d.get(a);
+        let mut ta = (lo.get(a) - r.o.get(a)) * inv;
+        let mut tb = (hi.get(a) - r.o.get(a)) * inv;
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        if ta > t0 {
+            t0 = ta;
+            axis0 = a;
+        }
+        if tb < t1 {
+            t1 = tb;
+            axis1 = a;
+        }
+        if t0 > t1 {
+            return None;
+        }
+    }
+    // Entering hit if the origin is outside, else the exit hit.
+    let inside = (0..3).all(|a| r.o.get(a) > lo.get(a) && r.o.get(a) < hi.get(a));
+    let (t, axis) = if inside { (t1, axis1) } else { (t0, axis0) };
+    if t < T_MIN || t > t_max {
+        return None;
+    }
+    let p = r.o + r.d * t;
+    let mid = (lo + hi) * 0.5;
+    let mut n = Vec3::ZERO;
+    let s = if p.get(axis) > mid.get(axis) { 1.0 } else { -1.0 };
+    match axis {
+        0 => n.x = s,
+        1 => n.y = s,
+        _ => n.z = s,
+    }
+    Some((t, n, p - lo))
+}
+
+/// The parallelogram origin + s u + t v, s and t in [0, 1].
+#[inline]
+fn hit_quad(r: &Ray, t_max: f32, origin: Vec3, u: Vec3, v: Vec3) -> Option<(f32, Vec3, Vec3)> {
+    let n = u.cross(v);
+    let denom = n.dot(r.d);
+    if denom.abs() < 1e-9 {
+        return None;
+    }
+    let t = n.dot(origin - r.o) / denom;
+    if t < T_MIN || t > t_max {
+        return None;
+    }
+    let p = r.o + r.d * t;
+    let w = n / n.dot(n);
+    let rel = p - origin;
+    let s = w.dot(rel.cross(v));
+    let tt = w.dot(u.cross(rel));
+    if !(0.0..=1.0).contains(&s) || !(0.0..=1.0).contains(&tt) {
+        return None;
+    }
+    Some((t, n.normalize(), v3(s * u.length(), tt * v.length(), 0.0)))
 }
 
 impl Scene {

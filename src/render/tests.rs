@@ -3,7 +3,7 @@
 use super::math::*;
 use super::scene::*;
 use super::*;
-use crate::channels::Buffer;
+use crate::io::channels::Buffer;
 
 fn furnace_scene(albedo: f32, with_floor: bool) -> Scene {
     let mut objects = vec![Object {
@@ -37,7 +37,7 @@ fn furnace_scene(albedo: f32, with_floor: bool) -> Scene {
     }
 }
 
-fn plane(f: &crate::frame::Frame, b: Buffer) -> &[f32] {
+fn plane(f: &crate::io::frame::Frame, b: Buffer) -> &[f32] {
     f.get(b).unwrap()
 }
 
@@ -76,7 +76,7 @@ fn white_furnace_with_interreflection() {
     assert!((mean - 1.0).abs() < 0.01, "mean {mean}");
 }
 
-fn assert_sums(f: &crate::frame::Frame) {
+fn assert_sums(f: &crate::io::frame::Frame) {
     let c = f.color();
     for (a, b) in [(Buffer::Diffuse, Buffer::Specular), (Buffer::Direct, Buffer::Indirect)] {
         for (i, ((x, y), z)) in plane(f, a).iter().zip(plane(f, b)).zip(c).enumerate() {
@@ -182,9 +182,9 @@ fn noisy_mean_converges_to_reference() {
         let scene = generate::generate(fam, 1234 + i as u64);
         let (w, h) = (8, 8);
         let n = 48;
-        let means: Vec<crate::frame::Frame> = (0..n).map(|s| render_image(&scene, w, h, 8, 5000 + s, false).0).collect();
+        let means: Vec<crate::io::frame::Frame> = (0..n).map(|s| render_image(&scene, w, h, 8, 5000 + s, false).0).collect();
         let (reference, _) = render_image(&scene, w, h, 4096, 99, false);
-        let img_mean = |f: &crate::frame::Frame| f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64;
+        let img_mean = |f: &crate::io::frame::Frame| f.color().iter().map(|&v| v as f64).sum::<f64>() / f.color().len() as f64;
         let per: Vec<f64> = means.iter().map(img_mean).collect();
         let m = per.iter().sum::<f64>() / n as f64;
         let var = per.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64;
@@ -244,14 +244,14 @@ fn test_split_keeps_samples_at_every_level_when_asked() {
     render_dataset(dir.path(), &spec, true).unwrap();
     let has = |split: &str, spp: u32| {
         let scene = std::fs::read_dir(dir.path().join(split)).unwrap().next().unwrap().unwrap().path();
-        scene.join(crate::dataset::samples_name(spp, 0)).is_file()
+        scene.join(crate::io::dataset::samples_name(spp, 0)).is_file()
     };
     assert!(has("test", 1) && has("test", 2), "test split: per-sample files at every level");
     assert!(!has("train", 1) && has("train", 2), "train split: only at samples_spp");
     // And the per-sample file averages to the noisy render of the same level.
     let scene = std::fs::read_dir(dir.path().join("test")).unwrap().next().unwrap().unwrap().path();
-    let (mean, _) = crate::frame::Frame::load(&scene.join(crate::dataset::noisy_name(1, 0))).unwrap();
-    let (samples, _) = crate::frame::Frame::load(&scene.join(crate::dataset::samples_name(1, 0))).unwrap();
+    let (mean, _) = crate::io::frame::Frame::load(&scene.join(crate::io::dataset::noisy_name(1, 0))).unwrap();
+    let (samples, _) = crate::io::frame::Frame::load(&scene.join(crate::io::dataset::samples_name(1, 0))).unwrap();
     assert_eq!(samples.width, mean.width);
     assert_eq!(plane(&samples, Buffer::Color), plane(&mean, Buffer::Color));
 }
@@ -361,7 +361,7 @@ fn a_killed_render_resumes_to_the_same_bytes() {
     train.sort();
     std::fs::remove_dir_all(&train[3]).unwrap();
     std::fs::remove_file(train[2].join(SCENE_FILE)).unwrap();
-    std::fs::remove_file(train[2].join(crate::dataset::noisy_name(2, 1))).unwrap();
+    std::fs::remove_file(train[2].join(crate::io::dataset::noisy_name(2, 1))).unwrap();
     render_dataset(b.path(), &spec, true).unwrap();
     assert!(!b.path().join(PROGRESS_FILE).exists());
     assert_eq!(files(b.path()), want);

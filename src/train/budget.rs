@@ -106,11 +106,21 @@ mod tests {
     #[test]
     fn plan_uses_the_configured_clock() {
         // 10 steps: 6 s of wall time but 3 s of CPU time (the process waited for a core).
-        let state = TrainState { step: 10, elapsed_s: 6.0, cpu_s: 3.0, ..Default::default() };
+        let state = TrainState {
+            step: 10,
+            elapsed_s: 6.0,
+            cpu_s: 3.0,
+            ..Default::default()
+        };
         // 60 s * 0.97 / 0.6 s per step = 97 steps on the wall clock, 194 on the CPU clock.
         assert_eq!(plan(&cfg(BudgetClock::Wall), &state), Some(97));
         assert_eq!(plan(&cfg(BudgetClock::Cpu), &state), Some(194));
-        let spent_wall = TrainState { step: 10, elapsed_s: 61.0, cpu_s: 30.0, ..Default::default() };
+        let spent_wall = TrainState {
+            step: 10,
+            elapsed_s: 61.0,
+            cpu_s: 30.0,
+            ..Default::default()
+        };
         assert!(exhausted(&cfg(BudgetClock::Wall), &spent_wall));
         assert!(!exhausted(&cfg(BudgetClock::Cpu), &spent_wall));
     }

@@ -4,10 +4,9 @@
 //! (`masks/step-NNNNNNNN.png`: one column per leaf, the mask's RGB as grey-to-colour), to see
 //! whether the masks are noisy, saturated or flipping as training goes on.
 
-use crate::batch::Render;
-use crate::config::Config;
+use crate::data::inputs::Render;
+use crate::io::png::Rgb8;
 use crate::model::Denoiser;
-use crate::png_out::Rgb8;
 use anyhow::{Context, Result};
 use burn::prelude::*;
 use std::io::Write;
@@ -15,12 +14,12 @@ use std::path::Path;
 
 /// Check the model on one validation render; append to `run/health.csv`, write the mask
 /// strip, and return the summary ("dead units: encoder 0%, decomposer1 3%").
-pub fn check(model: &Denoiser, render: &Render, cfg: &Config, device: &Device, run: &Path, step: usize) -> Result<Option<String>> {
+pub fn check(model: &Denoiser, render: &Render, device: &Device, run: &Path, step: usize) -> Result<Option<String>> {
     let Denoiser::Pixel(m) = model else {
         return Ok(None);
     };
     let padded = render.pad(crate::infer::SIZE_MULTIPLE);
-    let crate::model::Inputs::Pixel(batch) = crate::batch::to_inputs(&[&padded], cfg.model.user_decomposition, false, device)? else {
+    let crate::model::Inputs::Pixel(batch) = model.inputs(&[&padded], device)? else {
         return Ok(None);
     };
     let dead = m.dead_units(&batch);
@@ -37,7 +36,7 @@ pub fn check(model: &Denoiser, render: &Render, cfg: &Config, device: &Device, r
     for (name, frac) in &dead {
         writeln!(f, "{step},{name},{frac:.4}")?;
     }
-    let out = crate::infer::denoise_frame(model, render, cfg.model.user_decomposition, device, None)?;
+    let out = crate::infer::denoise_frame(model, render, device, None)?;
     let masks: Vec<&Vec<f32>> = out.leaves.iter().filter_map(|l| l.mask.as_ref()).collect();
     if !masks.is_empty() {
         let (w, h) = (out.width, out.height);

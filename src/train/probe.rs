@@ -3,17 +3,16 @@
 //! set to zero. A model whose feature path died (README, "Why learned masks trailed")
 //! responds to none of them. Used by the guard test and `examples/aux_response`.
 
-use crate::batch::Render;
-use crate::channels::Buffer;
-use crate::config::UserDecomposition;
+use crate::data::inputs::Render;
+use crate::io::channels::Buffer;
 use crate::model::Denoiser;
 use anyhow::Result;
 use burn::prelude::*;
 
 /// Largest absolute change of the denoised colour under each edit, in the order
 /// `[("albedo", d), ("normal", d), ("depth", d)]`.
-pub fn aux_response(model: &Denoiser, render: &Render, user: UserDecomposition, device: &Device) -> Result<Vec<(&'static str, f32)>> {
-    let base = crate::infer::denoise_frame(model, render, user, device, None)?.image;
+pub fn aux_response(model: &Denoiser, render: &Render, device: &Device) -> Result<Vec<(&'static str, f32)>> {
+    let base = crate::infer::denoise_frame(model, render, device, None)?.image;
     let w = render.frame.width;
     let hw = w * render.frame.height;
     let edit = |b: Buffer, f: &dyn Fn(usize, f32) -> f32| -> Render {
@@ -35,7 +34,7 @@ pub fn aux_response(model: &Denoiser, render: &Render, user: UserDecomposition, 
         ("normal", Buffer::Normal, &|x: usize, v: f32| if x < w / 2 { -v } else { v }),
         ("depth", Buffer::Depth, &|_x: usize, _v: f32| 0.0),
     ] {
-        let edited = crate::infer::denoise_frame(model, &edit(b, f), user, device, None)?.image;
+        let edited = crate::infer::denoise_frame(model, &edit(b, f), device, None)?.image;
         let d = base.iter().zip(&edited).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         out.push((name, d));
     }

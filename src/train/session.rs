@@ -22,32 +22,43 @@ pub struct Session {
 
 /// Decide the config, the dataset and the starting state of a run in `run`.
 pub fn open(run: &Path, requested: &Config, data: Option<&Path>, resume: bool) -> Result<Session> {
-    let config_path = run.join("config.toml");
-    if !resume {
-        if run.exists() && run_dir::has_trained_state(run) {
-            bail!(
-                "{}: run folder exists and holds trained state; pass --resume to continue it, or choose another --out",
-                run.display()
-            );
-        }
-        if run.exists() {
-            eprintln!(
-                "{}: the folder holds no checkpoint (an earlier start stopped before its first one): starting afresh",
-                run.display()
-            );
-            run_dir::clear_untrained(run)?;
-        }
-        let mut config = requested.clone();
-        if let Some(d) = data {
-            // The run folder records its dataset, so that --resume needs no --data.
-            config.data.path = Some(std::path::absolute(d).unwrap_or_else(|_| d.to_path_buf()));
-        }
-        return Ok(Session {
-            data: config.data.path.clone(),
-            config,
-            resumed: None,
-        });
+    if resume {
+        open_resumed(run, requested, data)
+    } else {
+        open_new(run, requested, data)
     }
+}
+
+/// A new run: the folder must hold no trained state (a failed start's leftovers are cleared).
+fn open_new(run: &Path, requested: &Config, data: Option<&Path>) -> Result<Session> {
+    if run.exists() && run_dir::has_trained_state(run) {
+        bail!(
+            "{}: run folder exists and holds trained state; pass --resume to continue it, or choose another --out",
+            run.display()
+        );
+    }
+    if run.exists() {
+        eprintln!(
+            "{}: the folder holds no checkpoint (an earlier start stopped before its first one): starting afresh",
+            run.display()
+        );
+        run_dir::clear_untrained(run)?;
+    }
+    let mut config = requested.clone();
+    if let Some(d) = data {
+        // The run folder records its dataset, so that --resume needs no --data.
+        config.data.path = Some(std::path::absolute(d).unwrap_or_else(|_| d.to_path_buf()));
+    }
+    Ok(Session {
+        data: config.data.path.clone(),
+        config,
+        resumed: None,
+    })
+}
+
+/// A resumed run: its own config (with the safe changes of `requested`) and its last state.
+fn open_resumed(run: &Path, requested: &Config, data: Option<&Path>) -> Result<Session> {
+    let config_path = run.join("config.toml");
     if !run.join("last.json").exists() {
         if run.exists() && !run_dir::has_trained_state(run) {
             bail!(

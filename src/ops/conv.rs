@@ -661,7 +661,7 @@ mod tests {
     use super::*;
 
     fn pseudo(n: usize, seed: u64) -> Vec<f32> {
-        let mut rng = crate::render::math::Rng::new(seed);
+        let mut rng = crate::rng::Rng::new(seed);
         (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
     }
 

@@ -244,3 +244,14 @@ impl Drop for Oidn {
         unsafe { (self.api.release_device)(self.device) };
     }
 }
+
+impl Oidn {
+    /// Denoise a frame: its colour, albedo (black where absent) and normal.
+    pub fn denoise_frame(&self, f: &crate::io::frame::Frame, prefilter: bool) -> anyhow::Result<Vec<f32>> {
+        use crate::io::channels::Buffer;
+        let zeros = vec![0.0; 3 * f.pixels()];
+        let albedo = f.get(Buffer::Albedo).unwrap_or(&zeros);
+        let normal = f.get(Buffer::Normal).unwrap_or(&zeros);
+        self.denoise(f.color(), albedo, normal, f.width, f.height, prefilter)
+    }
+}

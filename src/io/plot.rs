@@ -2,7 +2,7 @@
 //! (and x where asked) with round tick values, labelled axes, a title, and a legend in a column
 //! of its own to the right of the chart, so it never covers data. Text is DejaVu Sans, embedded.
 
-use crate::png_out::Rgb8;
+use crate::io::png::Rgb8;
 use anyhow::{anyhow, Result};
 use plotters::coord::combinators::BindKeyPoints;
 use plotters::prelude::*;
@@ -33,7 +33,7 @@ pub struct Labels<'a> {
     pub y: &'a str,
 }
 
-const FONT: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
+const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
@@ -97,6 +97,9 @@ fn tick(v: f64) -> String {
     }
 }
 
+/// The drawing area of a plot (plotters' bitmap backend on our buffer).
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
 /// Plot series with a log-scale y axis (and log-scale x when `log_x`); non-positive or
 /// non-finite points are left out.
 pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Result<()> {
@@ -106,86 +109,9 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Res
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         let (chart_area, legend_area) = root.split_horizontally(680);
-        let clean: Vec<Vec<(f64, f64)>> = series
-            .iter()
-            .map(|s| {
-                s.points
-                    .iter()
-                    .copied()
-                    .filter(|(x, y)| x.is_finite() && y.is_finite() && *y > 0.0 && (!log_x || *x > 0.0))
-                    .collect()
-            })
-            .collect();
-        let all: Vec<(f64, f64)> = clean.iter().flatten().copied().collect();
         let err = |e: &dyn std::fmt::Debug| anyhow!("drawing {}: {e:?}", path.display());
-        if all.is_empty() {
-            chart_area
-                .draw(&Text::new("no data", (300, 220), ("sans-serif", 18)))
-                .map_err(|e| err(&e))?;
-        } else {
-            let (y0, y1) = log_range(all.iter().map(|p| p.1));
-            let mut builder = ChartBuilder::on(&chart_area);
-            builder
-                .caption(labels.title, ("sans-serif", 20))
-                .margin(12)
-                .x_label_area_size(44)
-                .y_label_area_size(70);
-            let style = |c: [u8; 3]| RGBColor(c[0], c[1], c[2]);
-            macro_rules! draw {
-                ($chart:expr) => {{
-                    let mut chart = $chart;
-                    chart
-                        .configure_mesh()
-                        .x_desc(labels.x)
-                        .y_desc(labels.y)
-                        .x_label_formatter(&|v| tick(*v))
-                        .y_label_formatter(&|v| tick(*v))
-                        .label_style(("sans-serif", 13))
-                        .axis_desc_style(("sans-serif", 15))
-                        .light_line_style(RGBColor(238, 238, 238))
-                        .max_light_lines(1)
-                        .draw()
-                        .map_err(|e| err(&e))?;
-                    for (s, pts) in series.iter().zip(&clean) {
-                        let c = style(s.color);
-                        chart
-                            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
-                            .map_err(|e| err(&e))?;
-                        if pts.len() <= 12 {
-                            chart
-                                .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled())))
-                                .map_err(|e| err(&e))?;
-                        }
-                    }
-                }};
-            }
-            if log_x {
-                let (x0, x1) = log_range(all.iter().map(|p| p.0));
-                draw!(builder
-                    .build_cartesian_2d(
-                        (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
-                        (y0..y1).log_scale().with_key_points(log_ticks(y0, y1))
-                    )
-                    .map_err(|e| err(&e))?);
-            } else {
-                let (x0, x1) = lin_range(all.iter().map(|p| p.0));
-                draw!(builder
-                    .build_cartesian_2d(x0..x1, (y0..y1).log_scale().with_key_points(log_ticks(y0, y1)))
-                    .map_err(|e| err(&e))?);
-            }
-        }
-        // The legend, in its own column.
-        for (i, s) in series.iter().enumerate() {
-            let y = 60 + 24 * i as i32;
-            let c = RGBColor(s.color[0], s.color[1], s.color[2]);
-            legend_area
-                .draw(&PathElement::new(vec![(8, y), (36, y)], c.stroke_width(3)))
-                .map_err(|e| err(&e))?;
-            let label: String = s.label.chars().take(30).collect();
-            legend_area
-                .draw(&Text::new(label, (42, y - 8), ("sans-serif", 13)))
-                .map_err(|e| err(&e))?;
-        }
+        draw_chart(&chart_area, series, log_x, labels, &err)?;
+        draw_legend(&legend_area, series, &err)?;
         root.present().map_err(|e| err(&e))?;
     }
     let mut img = Rgb8::new(w as usize, h as usize, [255, 255, 255]);
@@ -196,6 +122,92 @@ pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Res
         }
     }
     img.save(path)
+}
+
+type DrawError<'e> = &'e dyn Fn(&dyn std::fmt::Debug) -> anyhow::Error;
+
+/// The axes and the series (points left out where a log axis cannot show them).
+fn draw_chart(area: &Area, series: &[Series], log_x: bool, labels: &Labels, err: DrawError) -> Result<()> {
+    let clean: Vec<Vec<(f64, f64)>> = series
+        .iter()
+        .map(|s| {
+            s.points
+                .iter()
+                .copied()
+                .filter(|(x, y)| x.is_finite() && y.is_finite() && *y > 0.0 && (!log_x || *x > 0.0))
+                .collect()
+        })
+        .collect();
+    let all: Vec<(f64, f64)> = clean.iter().flatten().copied().collect();
+    if all.is_empty() {
+        area.draw(&Text::new("no data", (300, 220), ("sans-serif", 18)))
+            .map_err(|e| err(&e))?;
+        return Ok(());
+    }
+    let (y0, y1) = log_range(all.iter().map(|p| p.1));
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .caption(labels.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(70);
+    let style = |c: [u8; 3]| RGBColor(c[0], c[1], c[2]);
+    macro_rules! draw {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_desc(labels.x)
+                .y_desc(labels.y)
+                .x_label_formatter(&|v| tick(*v))
+                .y_label_formatter(&|v| tick(*v))
+                .label_style(("sans-serif", 13))
+                .axis_desc_style(("sans-serif", 15))
+                .light_line_style(RGBColor(238, 238, 238))
+                .max_light_lines(1)
+                .draw()
+                .map_err(|e| err(&e))?;
+            for (s, pts) in series.iter().zip(&clean) {
+                let c = style(s.color);
+                chart
+                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                    .map_err(|e| err(&e))?;
+                if pts.len() <= 12 {
+                    chart
+                        .draw_series(pts.iter().map(|p| Circle::new(*p, 3, c.filled())))
+                        .map_err(|e| err(&e))?;
+                }
+            }
+        }};
+    }
+    if log_x {
+        let (x0, x1) = log_range(all.iter().map(|p| p.0));
+        draw!(builder
+            .build_cartesian_2d(
+                (x0..x1).log_scale().with_key_points(log_ticks(x0, x1)),
+                (y0..y1).log_scale().with_key_points(log_ticks(y0, y1))
+            )
+            .map_err(|e| err(&e))?);
+    } else {
+        let (x0, x1) = lin_range(all.iter().map(|p| p.0));
+        draw!(builder
+            .build_cartesian_2d(x0..x1, (y0..y1).log_scale().with_key_points(log_ticks(y0, y1)))
+            .map_err(|e| err(&e))?);
+    }
+    Ok(())
+}
+
+/// The legend, in its own column.
+fn draw_legend(area: &Area, series: &[Series], err: DrawError) -> Result<()> {
+    for (i, s) in series.iter().enumerate() {
+        let y = 60 + 24 * i as i32;
+        let c = RGBColor(s.color[0], s.color[1], s.color[2]);
+        area.draw(&PathElement::new(vec![(8, y), (36, y)], c.stroke_width(3)))
+            .map_err(|e| err(&e))?;
+        let label: String = s.label.chars().take(30).collect();
+        area.draw(&Text::new(label, (42, y - 8), ("sans-serif", 13))).map_err(|e| err(&e))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,8 +1,8 @@
 //! `decompdn inspect`: what is in an EXR file or a dataset folder.
 
-use crate::channels::Buffer;
-use crate::dataset::{Dataset, Split};
-use crate::exr_io::{read_exr, ExrChannels};
+use crate::io::channels::Buffer;
+use crate::io::dataset::{Dataset, Split};
+use crate::io::exr::{read_exr, ExrChannels};
 use anyhow::Result;
 use std::fmt::Write;
 use std::path::Path;
@@ -123,7 +123,7 @@ fn describe_split(out: &mut String, split: &Split) -> Result<()> {
         let files =
             std::iter::once(&scene.reference).chain(scene.noisy.iter().flat_map(|n| std::iter::once(&n.path).chain(n.samples.as_ref())));
         let bad: Vec<String> = files
-            .filter(|f| crate::exr_io::check_header(f).is_err())
+            .filter(|f| crate::io::exr::check_header(f).is_err())
             .map(|f| f.file_name().unwrap_or_default().to_string_lossy().to_string())
             .collect();
         bad_total += bad.len();

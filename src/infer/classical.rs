@@ -2,9 +2,9 @@
 //! auxiliary features (albedo, normal, depth), as in many pre-learning MC denoisers. A learned
 //! model worse than this is visibly not worth its cost.
 
-use crate::channels::Buffer;
-use crate::frame::Frame;
-use crate::transform::normalized_depth;
+use crate::data::transform::normalized_depth;
+use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
 
 /// Filter parameters: spatial sigma (pixels), feature sigmas, window radius.
 #[derive(Debug, Clone, Copy)]

@@ -77,7 +77,7 @@ mod flex {
     }
 
     fn values(t: &FlexTensor) -> &[f32] {
-        t.as_slice::<f32>().expect("flexops: a contiguous f32 tensor")
+        t.as_slice::<f32>().expect("ops: a contiguous f32 tensor")
     }
 
     fn from_vec<const D: usize>(v: Vec<f32>, shape: [usize; D]) -> FlexTensor {
@@ -427,20 +427,56 @@ pub trait ConvForward {
 
 impl ConvForward for Conv2d {
     fn forward_fast(&self, x: Tensor<4>) -> Tensor<4> {
-        #[cfg(feature = "flex")]
-        if let Some((stride, pad)) = flex::conv_case(self, &x) {
-            return flex::conv2d(self, x, stride, pad, false);
-        }
-        self.forward(x)
+        let out = conv_fast(self, x, false);
+        tally_conv(self, &out);
+        out
     }
 
     fn forward_fast_relu(&self, x: Tensor<4>) -> Tensor<4> {
-        #[cfg(feature = "flex")]
-        if let Some((stride, pad)) = flex::conv_case(self, &x) {
-            return flex::conv2d(self, x, stride, pad, true);
-        }
-        burn::tensor::activation::relu(self.forward(x))
+        let out = conv_fast(self, x, true);
+        tally_conv(self, &out);
+        out
     }
+}
+
+fn conv_fast(conv: &Conv2d, x: Tensor<4>, relu: bool) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if let Some((stride, pad)) = flex::conv_case(conv, &x) {
+        return flex::conv2d(conv, x, stride, pad, relu);
+    }
+    let y = conv.forward(x);
+    if relu {
+        burn::tensor::activation::relu(y)
+    } else {
+        y
+    }
+}
+
+thread_local! {
+    /// The convolution FLOPs counted on this thread (None: not counting).
+    static CONV_FLOPS: std::cell::Cell<Option<f64>> = const { std::cell::Cell::new(None) };
+}
+
+/// 2 FLOPs per multiply-add of `conv` for the outputs in `out`, when counting.
+fn tally_conv(conv: &Conv2d, out: &Tensor<4>) {
+    CONV_FLOPS.with(|c| {
+        if let Some(n) = c.get() {
+            let [cout, cin_per_group, kh, kw] = conv.weight.dims();
+            let [b, oc, oh, ow] = out.dims();
+            debug_assert_eq!(oc, cout);
+            let macs = (cout * cin_per_group * kh * kw) as f64 * (b * oh * ow) as f64;
+            c.set(Some(n + 2.0 * macs));
+        }
+    });
+}
+
+/// Run `f` and count the FLOPs of every convolution it runs on this thread through
+/// [`ConvForward`] (every convolution of the networks; 2 FLOPs per multiply-add).
+pub fn count_conv_flops<R>(f: impl FnOnce() -> R) -> (R, f64) {
+    let outer = CONV_FLOPS.with(|c| c.replace(Some(0.0)));
+    let r = f();
+    let n = CONV_FLOPS.with(|c| c.replace(outer.map(|o| o + c.get().unwrap_or(0.0))));
+    (r, n.unwrap_or(0.0))
 }
 
 /// Per-pixel kernels on the project's kernel (see `model::kernels::apply_kernels`), when both
@@ -475,7 +511,7 @@ mod tests {
     use burn::tensor::TensorData;
 
     fn pseudo(dims: [usize; 4], seed: u64, dev: &Device) -> Tensor<4> {
-        let mut rng = crate::render::math::Rng::new(seed);
+        let mut rng = crate::rng::Rng::new(seed);
         let v: Vec<f32> = (0..dims.iter().product::<usize>()).map(|_| rng.f32() * 2.0 - 1.0).collect();
         Tensor::from_data(TensorData::new(v, dims), dev)
     }

@@ -2,14 +2,12 @@
 //! square, the spp of each example drawn from the configured levels. The
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
-use crate::batch::{check_buffers, to_inputs, Render};
 use crate::config::{Config, UserDecomposition};
-use crate::dataset::{Dataset, Scene};
-use crate::frame::{augment, Frame};
-use crate::model::Inputs;
-use crate::render::math::{hash, Rng};
+use crate::data::inputs::{check_buffers, Render};
+use crate::io::dataset::{Dataset, Scene};
+use crate::io::frame::{augment, Frame};
+use crate::rng::{hash, Rng};
 use anyhow::{bail, Context, Result};
-use burn::prelude::*;
 
 /// One scene's noisy renders (of the configured spp levels, all seeds) and its reference.
 pub struct SceneData {
@@ -25,14 +23,14 @@ pub struct TrainData {
     pub samples: bool,
 }
 
-fn load_checked(n: &crate::dataset::NoisyRender, user: UserDecomposition, samples: bool, warnings: &mut Vec<String>) -> Result<Render> {
+fn load_checked(n: &crate::io::dataset::NoisyRender, user: UserDecomposition, samples: bool, warnings: &mut Vec<String>) -> Result<Render> {
     let sp = if samples {
         match &n.samples {
             Some(p) => Some(p.as_path()),
             None => bail!(
                 "{}: a sample-based method needs its per-sample file {}; render the dataset with --samples-spp {} or set data.spp to the level that has per-sample files",
                 n.path.display(),
-                crate::dataset::samples_name(n.spp, n.seed),
+                crate::io::dataset::samples_name(n.spp, n.seed),
                 n.spp
             ),
         }
@@ -114,12 +112,6 @@ impl TrainData {
             .unwrap_or(0)
     }
 
-    /// The random training batch of `step`: (inputs, target colour).
-    pub fn batch(&self, cfg: &Config, step: usize, device: &Device) -> Result<(Inputs, Tensor<4>)> {
-        let (inputs, targets) = self.examples(cfg, step);
-        self.tensors(&inputs, &targets, device)
-    }
-
     /// The examples of `step`'s batch (noisy crops and reference crops), before they become
     /// tensors: data-parallel training puts each device's share on its own device.
     pub fn examples(&self, cfg: &Config, step: usize) -> (Vec<Render>, Vec<Frame>) {
@@ -145,16 +137,6 @@ impl TrainData {
             targets.push(augment(&scene.reference.crop(x0, y0, p, p), t));
         }
         (inputs, targets)
-    }
-
-    /// Examples as (model inputs, target colour) tensors on `device`.
-    pub fn tensors(&self, inputs: &[Render], targets: &[Frame], device: &Device) -> Result<(Inputs, Tensor<4>)> {
-        let p = targets[0].width;
-        let refs: Vec<&Render> = inputs.iter().collect();
-        let batch = to_inputs(&refs, self.user, self.samples, device)?;
-        let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
-        let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
-        Ok((batch, target))
     }
 
     /// Whole images at one spp (seed 0) for validation: (input frame, reference colour).

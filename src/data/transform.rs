@@ -11,8 +11,8 @@
 //!   [-1, 1] by the loader). Normals are world-space in the built-in data, so the training
 //!   augmentations (flips, transposes of the image) leave their values alone.
 
-use crate::channels::Buffer;
-use crate::frame::Frame;
+use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
 use burn::prelude::*;
 
 /// The colour as the networks see it: log1p of linear radiance.

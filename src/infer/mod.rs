@@ -1,9 +1,13 @@
 //! Inference on whole frames: one fixed sequence (pad to a multiple of 4 by edge replication ->
 //! network -> crop), optionally in overlapping tiles so memory stays bounded on large frames.
 
-use crate::batch::{to_inputs, to_vec, Render};
-use crate::config::UserDecomposition;
-use crate::frame::crop_plane;
+pub mod classical;
+pub mod denoise;
+pub mod oidn;
+
+use crate::backend::to_vec;
+use crate::data::inputs::Render;
+use crate::io::frame::crop_plane;
 use crate::model::Denoiser;
 use anyhow::{bail, Result};
 use burn::prelude::*;
@@ -52,26 +56,20 @@ impl Tiling {
 
 /// Denoise a frame of any size >= 1x1. With `tiling`, frames larger than a tile are cut into
 /// overlapping tiles whose centres are stitched together.
-pub fn denoise_frame(
-    model: &Denoiser,
-    render: &Render,
-    user: UserDecomposition,
-    device: &Device,
-    tiling: Option<Tiling>,
-) -> Result<Denoised> {
+pub fn denoise_frame(model: &Denoiser, render: &Render, device: &Device, tiling: Option<Tiling>) -> Result<Denoised> {
     let frame = &render.frame;
     if let Some(t) = tiling {
         t.check()?;
     }
     match tiling {
-        Some(t) if frame.width > t.tile || frame.height > t.tile => denoise_tiled(model, render, user, device, t),
-        _ => denoise_whole(model, render, user, device),
+        Some(t) if frame.width > t.tile || frame.height > t.tile => denoise_tiled(model, render, device, t),
+        _ => denoise_whole(model, render, device),
     }
 }
 
-fn denoise_whole(model: &Denoiser, render: &Render, user: UserDecomposition, device: &Device) -> Result<Denoised> {
+fn denoise_whole(model: &Denoiser, render: &Render, device: &Device) -> Result<Denoised> {
     let padded = render.pad(SIZE_MULTIPLE);
-    let inputs = to_inputs(&[&padded], user, model.is_sample_based(), device)?;
+    let inputs = model.inputs(&[&padded], device)?;
     let out = model.forward(&inputs);
     let (pw, ph, w, h) = (padded.frame.width, padded.frame.height, render.frame.width, render.frame.height);
     let crop = |t: Tensor<4>| crop_plane(&to_vec(t), 3, pw, ph, 0, 0, w, h);
@@ -91,7 +89,7 @@ fn denoise_whole(model: &Denoiser, render: &Render, user: UserDecomposition, dev
     })
 }
 
-fn denoise_tiled(model: &Denoiser, render: &Render, user: UserDecomposition, device: &Device, t: Tiling) -> Result<Denoised> {
+fn denoise_tiled(model: &Denoiser, render: &Render, device: &Device, t: Tiling) -> Result<Denoised> {
     let (w, h) = (render.frame.width, render.frame.height);
     let core = t.tile - 2 * t.overlap;
     let mut out: Option<Denoised> = None;
@@ -99,7 +97,7 @@ fn denoise_tiled(model: &Denoiser, render: &Render, user: UserDecomposition, dev
         for cx in (0..w).step_by(core) {
             let (x0, y0) = (cx.saturating_sub(t.overlap), cy.saturating_sub(t.overlap));
             let (x1, y1) = ((cx + core + t.overlap).min(w), (cy + core + t.overlap).min(h));
-            let tile = denoise_whole(model, &render.crop(x0, y0, x1 - x0, y1 - y0), user, device)?;
+            let tile = denoise_whole(model, &render.crop(x0, y0, x1 - x0, y1 - y0), device)?;
             let acc = out.get_or_insert_with(|| Denoised {
                 width: w,
                 height: h,
@@ -141,14 +139,14 @@ fn denoise_tiled(model: &Denoiser, render: &Render, user: UserDecomposition, dev
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::channels::Buffer;
     use crate::config::{MethodKind, ModelConfig, SldVariant};
-    use crate::frame::Frame;
+    use crate::io::channels::Buffer;
+    use crate::io::frame::Frame;
 
     /// A frame whose depth range differs between its halves (0-1 left, 10-50 right), so that
     /// per-tile depth normalisation would differ from the whole frame's.
     fn frame(w: usize, h: usize, seed: u64) -> Frame {
-        let mut r = crate::render::math::Rng::new(seed);
+        let mut r = crate::rng::Rng::new(seed);
         let mut f = Frame::new(w, h);
         for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal] {
             f.buffers.insert(b, (0..b.channels() * w * h).map(|_| r.f32()).collect());
@@ -197,8 +195,8 @@ mod tests {
             let (w, h) = (tile + 40, tile / 2 + 30);
             let samples = model.is_sample_based().then(|| (0..2).map(|s| frame(w, h, 10 + s)).collect());
             let render = Render::new(frame(w, h, 1), samples);
-            let whole = denoise_frame(&model, &render, UserDecomposition::None, &dev, None).unwrap();
-            let tiled = denoise_frame(&model, &render, UserDecomposition::None, &dev, Some(Tiling { tile, overlap })).unwrap();
+            let whole = denoise_frame(&model, &render, &dev, None).unwrap();
+            let tiled = denoise_frame(&model, &render, &dev, Some(Tiling { tile, overlap })).unwrap();
             let max = whole
                 .image
                 .iter()

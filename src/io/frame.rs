@@ -4,8 +4,8 @@
 //! Planes are channel-major `[C, H, W]`, row-major within a channel, so they become tensors
 //! without reshuffling.
 
-use crate::channels::{aliases, Buffer};
-use crate::exr_io::{read_exr, write_exr_at, ExrChannels};
+use crate::io::channels::{aliases, Buffer};
+use crate::io::exr::{read_exr, write_exr_at, ExrChannels};
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -319,7 +319,7 @@ pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
 /// One of the 8 symmetries of the square: bit 0 = flip x, bit 1 = flip y, bit 2 = transpose.
 /// Only pixel positions move: buffer values are kept, normals included, since the built-in
 /// renderer writes world-space normals, which an image flip does not change
-/// (crate::transform).
+/// (crate::data::transform).
 pub fn augment(f: &Frame, t: usize) -> Frame {
     if t == 0 {
         return f.clone();

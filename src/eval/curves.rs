@@ -3,7 +3,7 @@
 //! `log.csv`. The training loss is a moving average over `smooth` logged rows, as the
 //! supplemental smooths its curves; validation SMAPE is drawn as logged.
 
-use crate::plot::{plot, Labels, Series, COLORS};
+use crate::io::plot::{plot, Labels, Series, COLORS};
 use crate::run_dir::{read_log, LogRow};
 use anyhow::{bail, Result};
 use std::fmt::Write as _;

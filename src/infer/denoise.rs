@@ -1,9 +1,9 @@
 //! `decompdn denoise`: clean one frame with a trained run.
 
-use crate::channels::Buffer;
-use crate::frame::Frame;
 use crate::infer::{denoise_frame, Tiling};
-use crate::png_out::Rgb8;
+use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
+use crate::io::png::Rgb8;
 use crate::run_dir::{Checkpoint, TrainedRun};
 use anyhow::{bail, Result};
 use burn::prelude::*;
@@ -148,7 +148,7 @@ fn write_output(a: &DenoiseArgs, noisy: &Frame, image: &mut [f32]) -> Result<()>
 
 /// Denoise with Open Image Denoise: the same inputs and outputs as a model's denoise.
 fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<(usize, usize)> {
-    let oidn = crate::oidn::Oidn::load(lib)?;
+    let oidn = crate::infer::oidn::Oidn::load(lib)?;
     let (frame, report) = load_input(a)?;
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
@@ -164,13 +164,13 @@ fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<
             );
         }
     }
-    let mut image = crate::eval::oidn_denoise(&oidn, &frame, prefilter)?;
+    let mut image = oidn.denoise_frame(&frame, prefilter)?;
     write_output(a, &frame, &mut image)?;
     eprintln!("denoised with Open Image Denoise {} ({})", oidn.version, oidn.path.display());
     Ok((frame.width, frame.height))
 }
 
-fn load_input(a: &DenoiseArgs) -> Result<(Frame, crate::frame::LoadReport)> {
+fn load_input(a: &DenoiseArgs) -> Result<(Frame, crate::io::frame::LoadReport)> {
     let separate = a.albedo.is_some() || a.normal.is_some() || a.depth.is_some() || a.input.to_string_lossy().ends_with(".hdr.exr");
     if separate {
         Frame::load_separate(&a.input, a.albedo.as_deref(), a.normal.as_deref(), a.depth.as_deref())
@@ -190,7 +190,7 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
         eprintln!("warning: {w}");
     }
     let user = run.config.model.user_decomposition;
-    for b in crate::batch::required_buffers(user) {
+    for b in crate::data::inputs::required_buffers(user) {
         if frame.get(b).is_none() {
             bail!(
                 "{}: the model of {} ({}) needs the {} buffer ({}); it is not in the input. Give it as channels of the input EXR, or with --{} FILE",
@@ -214,20 +214,20 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
             );
         }
         let mut warnings = Vec::new();
-        let r = crate::batch::Render::load(&a.input, Some(&p), &mut warnings)?;
+        let r = crate::data::inputs::Render::load(&a.input, Some(&p), &mut warnings)?;
         warnings.iter().for_each(|w| eprintln!("warning: {w}"));
         r.samples
     } else {
         None
     };
-    let render = crate::batch::Render::new(frame, samples);
+    let render = crate::data::inputs::Render::new(frame, samples);
     let tiling = Tiling {
         tile: a.tile,
         overlap: a
             .overlap
             .unwrap_or_else(|| crate::model::receptive::default_overlap(&run.config.model)),
     };
-    let mut out = denoise_frame(&run.model, &render, user, &a.device, Some(tiling))?;
+    let mut out = denoise_frame(&run.model, &render, &a.device, Some(tiling))?;
     let frame = render.frame;
     write_output(a, &frame, &mut out.image)?;
     if let Some(dir) = &a.components {

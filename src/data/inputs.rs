@@ -1,11 +1,11 @@
-//! From in-memory frames to typed tensor batches, and back.
+//! Noisy renders as the networks take them, before they become tensors: the `Render` type
+//! (a frame and its samples, put through the input transform), each method's buffers, padding,
+//! crops, augmentation and the per-sample split. The tensors are built by `model::inputs`.
 
-use crate::channels::Buffer;
 use crate::config::UserDecomposition;
-use crate::frame::Frame;
-use crate::model::PixelBatch;
+use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
 use anyhow::{bail, Result};
-use burn::prelude::*;
 use std::path::Path;
 
 /// Which buffers a model reads, for clear errors before any work.
@@ -34,45 +34,6 @@ pub fn check_buffers(frame: &Frame, user: UserDecomposition, source: &Path) -> R
     }
     Ok(())
 }
-
-/// Stack equally sized frames into a batch. Frames must have the buffers of `user`.
-pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
-    let Some(first) = frames.first() else {
-        bail!("internal: empty batch")
-    };
-    let (w, h) = (first.width, first.height);
-    let stack = |b: Buffer, f: &dyn Fn(&Frame) -> Vec<f32>| -> Result<Tensor<4>> {
-        let mut data = Vec::with_capacity(frames.len() * b.channels() * w * h);
-        for fr in frames {
-            if (fr.width, fr.height) != (w, h) {
-                bail!("internal: batch frames differ in size");
-            }
-            data.extend(f(fr));
-        }
-        Ok(Tensor::from_data(TensorData::new(data, [frames.len(), b.channels(), h, w]), device))
-    };
-    let plain = |b: Buffer| {
-        move |fr: &Frame| {
-            fr.get(b)
-                .map(|v| v.to_vec())
-                .unwrap_or_else(|| vec![0.0; b.channels() * fr.pixels()])
-        }
-    };
-    let components = match user_pair(user) {
-        None => None,
-        Some([a, b]) => Some([stack(a, &plain(a))?, stack(b, &plain(b))?]),
-    };
-    Ok(PixelBatch {
-        color: stack(Buffer::Color, &plain(Buffer::Color))?,
-        albedo: stack(Buffer::Albedo, &plain(Buffer::Albedo))?,
-        normal: stack(Buffer::Normal, &plain(Buffer::Normal))?,
-        // Already normalised over the whole frame when its Render was made (crate::transform).
-        depth: stack(Buffer::Depth, &plain(Buffer::Depth))?,
-        components,
-    })
-}
-
-pub use crate::model::to_vec;
 
 /// Pad a frame by edge replication so both sides are multiples of `m`. Returns the frame.
 pub fn pad_frame(f: &Frame, m: usize) -> Frame {
@@ -108,9 +69,9 @@ pub struct Render {
 
 impl Render {
     /// A render of a whole frame (and its samples), put through the input transform's depth
-    /// normalisation (crate::transform): crops and tiles of it keep the whole frame's values.
+    /// normalisation (crate::data::transform): crops and tiles of it keep the whole frame's values.
     pub fn new(mut frame: Frame, mut samples: Option<Vec<Frame>>) -> Render {
-        crate::transform::normalize_depth(&mut frame, samples.as_mut());
+        crate::data::transform::normalize_depth(&mut frame, samples.as_mut());
         Render { frame, samples }
     }
 
@@ -160,7 +121,7 @@ impl Render {
     }
 
     pub fn augment(&self, t: usize) -> Render {
-        use crate::frame::augment;
+        use crate::io::frame::augment;
         Render {
             frame: augment(&self.frame, t),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| augment(f, t)).collect()),
@@ -190,49 +151,4 @@ pub fn split_samples(wide: &Frame, s: usize) -> Vec<Frame> {
             f
         })
         .collect()
-}
-
-/// Build the inputs of a model from renders of equal size.
-pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: bool, device: &Device) -> Result<crate::model::Inputs> {
-    use crate::model::{sld::SampleBatch, Inputs};
-    if !sample_based {
-        let frames: Vec<&Frame> = renders.iter().map(|r| &r.frame).collect();
-        return Ok(Inputs::Pixel(frames_to_batch(&frames, user, device)?));
-    }
-    let Some(first) = renders.first() else {
-        bail!("internal: empty batch")
-    };
-    let s = first.samples.as_ref().map(|v| v.len()).unwrap_or(0);
-    let (w, h) = (first.frame.width, first.frame.height);
-    let (mut rad, mut feat) = (Vec::new(), Vec::new());
-    for r in renders {
-        let Some(samples) = &r.samples else {
-            bail!("internal: a sample-based model got a render without samples")
-        };
-        if samples.len() != s {
-            bail!(
-                "per-sample files of one batch have different sample counts ({} and {s}); train on one spp level (data.spp)",
-                samples.len()
-            );
-        }
-        for f in samples {
-            rad.extend_from_slice(f.color());
-            for b in [Buffer::Albedo, Buffer::Normal] {
-                match f.get(b) {
-                    Some(v) => feat.extend_from_slice(v),
-                    None => feat.extend(std::iter::repeat_n(0.0, 3 * w * h)),
-                }
-            }
-            // Normalised over all samples of the whole frame when the Render was made.
-            match f.get(Buffer::Depth) {
-                Some(d) => feat.extend_from_slice(d),
-                None => feat.extend(std::iter::repeat_n(0.0, w * h)),
-            }
-        }
-    }
-    let b = renders.len();
-    Ok(Inputs::Sample(SampleBatch {
-        radiance: Tensor::from_data(TensorData::new(rad, [b, s, 3, h, w]), device),
-        features: Tensor::from_data(TensorData::new(feat, [b, s, 7, h, w]), device),
-    }))
 }

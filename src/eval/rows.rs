@@ -1,0 +1,112 @@
+//! The rows of an evaluation: the reference rows (the noisy input, the cross-bilateral filter,
+//! and with `--oidn` the two Open Image Denoise rows), then the trained runs, which the
+//! degenerate rule applies to.
+
+use super::{EvalArgs, CLASSICAL, NOISY, OIDN, OIDN_PREFILTERED};
+use crate::data::inputs::{check_buffers, Render};
+use crate::infer::classical::CrossBilateral;
+use crate::infer::denoise_frame;
+use crate::infer::oidn::Oidn;
+use crate::run_dir::TrainedRun;
+use anyhow::{bail, Result};
+use std::path::{Path, PathBuf};
+
+/// What makes one row's outputs.
+enum Row {
+    Noisy,
+    Classical,
+    Oidn {
+        prefilter: bool,
+    },
+    /// Index into `Rows::runs`.
+    Run(usize),
+}
+
+pub struct Rows {
+    /// Table names, one per row.
+    pub names: Vec<String>,
+    rows: Vec<Row>,
+    runs: Vec<TrainedRun>,
+    classical: CrossBilateral,
+    pub oidn: Option<Oidn>,
+}
+
+impl Rows {
+    /// The reference rows and the runs of `args` (each given once).
+    pub fn open(args: &EvalArgs) -> Result<Rows> {
+        let mut runs = Vec::new();
+        let mut seen: Vec<PathBuf> = Vec::new();
+        for r in &args.runs {
+            let canon = std::fs::canonicalize(r).unwrap_or_else(|_| r.clone());
+            if seen.contains(&canon) {
+                bail!("--run {} is given twice; give each run once", r.display());
+            }
+            seen.push(canon);
+            runs.push(TrainedRun::open(r, args.checkpoint, &args.device)?);
+        }
+        let oidn = if args.oidn {
+            Some(Oidn::load(args.oidn_lib.as_deref())?)
+        } else {
+            None
+        };
+        let mut names = vec![NOISY.to_string(), CLASSICAL.to_string()];
+        let mut rows = vec![Row::Noisy, Row::Classical];
+        if oidn.is_some() {
+            names.extend([OIDN.to_string(), OIDN_PREFILTERED.to_string()]);
+            rows.extend([Row::Oidn { prefilter: false }, Row::Oidn { prefilter: true }]);
+        }
+        names.extend(super::unique_names(
+            &runs.iter().map(|r| (r.name.clone(), r.dir.clone())).collect::<Vec<_>>(),
+        ));
+        rows.extend((0..runs.len()).map(Row::Run));
+        Ok(Rows {
+            names,
+            rows,
+            runs,
+            classical: CrossBilateral::default(),
+            oidn,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// Index of the first trained run (the rows before it are references).
+    pub fn first_run(&self) -> usize {
+        self.rows.iter().position(|r| matches!(r, Row::Run(_))).unwrap_or(self.rows.len())
+    }
+
+    /// Whether the row is a trained run (the degenerate rule applies to it).
+    pub fn is_learned(&self, m: usize) -> bool {
+        matches!(self.rows[m], Row::Run(_))
+    }
+
+    /// Whether any run is sample-based (the inputs must carry their per-sample files).
+    pub fn need_samples(&self) -> bool {
+        self.runs.iter().any(|r| r.model.is_sample_based())
+    }
+
+    /// Row `m`'s output on `input` (read from `source`, named in errors).
+    pub fn denoise(&self, m: usize, input: &Render, source: &Path, args: &EvalArgs) -> Result<Vec<f32>> {
+        let noisy = &input.frame;
+        match self.rows[m] {
+            Row::Noisy => Ok(noisy.color().to_vec()),
+            Row::Classical => Ok(self.classical.apply(noisy)),
+            Row::Oidn { prefilter } => self
+                .oidn
+                .as_ref()
+                .expect("OIDN rows exist only with the library")
+                .denoise_frame(noisy, prefilter),
+            Row::Run(i) => {
+                let run = &self.runs[i];
+                check_buffers(noisy, run.config.model.user_decomposition, source)?;
+                Ok(denoise_frame(&run.model, input, &args.device, args.tiling)?.image)
+            }
+        }
+    }
+}

@@ -1,0 +1,140 @@
+//! The inputs of the networks as tensors, built from renders (`data::inputs::Render`, already
+//! through the input transform): a pixel batch for the pixel methods, per-sample tensors for
+//! S-LD. A model builds its own inputs ([`Denoiser::inputs`]), so what it reads follows from its
+//! config, and a missing buffer is an error instead of zeros.
+
+use super::sld::SampleBatch;
+use super::Denoiser;
+use crate::config::UserDecomposition;
+use crate::data::inputs::{required_buffers, user_pair, Render};
+use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
+use anyhow::{bail, Result};
+use burn::prelude::*;
+
+/// A batch of noisy pixel buffers (the network's inputs), all `[B, C, H, W]` on one device.
+#[derive(Debug, Clone)]
+pub struct PixelBatch {
+    /// Linear noisy radiance `[B, 3, H, W]`.
+    pub color: Tensor<4>,
+    /// `[B, 3, H, W]` in [0, 1].
+    pub albedo: Tensor<4>,
+    /// `[B, 3, H, W]` in [-1, 1].
+    pub normal: Tensor<4>,
+    /// `[B, 1, H, W]`, normalised per image to [0, 1].
+    pub depth: Tensor<4>,
+    /// The user-defined components (KPAL-DS/DI): two `[B, 3, H, W]` that sum to `color`.
+    pub components: Option<[Tensor<4>; 2]>,
+}
+
+/// The inputs of a [`Denoiser`].
+#[derive(Debug, Clone)]
+pub enum Inputs {
+    Pixel(PixelBatch),
+    Sample(SampleBatch),
+}
+
+impl Denoiser {
+    /// This model's inputs from renders of equal size: the buffers its method reads (the
+    /// user-defined components of KPAL-DS/DI, the per-sample files of S-LD). An error names
+    /// the buffer a render lacks.
+    pub fn inputs(&self, renders: &[&Render], device: &Device) -> Result<Inputs> {
+        let user = self.user_decomposition();
+        for r in renders {
+            for b in required_buffers(user) {
+                if r.frame.get(b).is_none() {
+                    bail!(
+                        "the model reads the {} buffer ({}), which its input lacks; give it a render with that buffer",
+                        b.name(),
+                        b.channel_names().join(", ")
+                    );
+                }
+            }
+            if self.is_sample_based() && r.samples.is_none() {
+                bail!("the model is sample-based (S-LD) and needs the per-sample file of its input");
+            }
+        }
+        to_inputs(renders, user, self.is_sample_based(), device)
+    }
+}
+
+/// Stack equally sized frames into a batch. Frames must have the buffers of `user`.
+pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
+    let Some(first) = frames.first() else {
+        bail!("internal: empty batch")
+    };
+    let (w, h) = (first.width, first.height);
+    let stack = |b: Buffer, f: &dyn Fn(&Frame) -> Vec<f32>| -> Result<Tensor<4>> {
+        let mut data = Vec::with_capacity(frames.len() * b.channels() * w * h);
+        for fr in frames {
+            if (fr.width, fr.height) != (w, h) {
+                bail!("internal: batch frames differ in size");
+            }
+            data.extend(f(fr));
+        }
+        Ok(Tensor::from_data(TensorData::new(data, [frames.len(), b.channels(), h, w]), device))
+    };
+    let plain = |b: Buffer| {
+        move |fr: &Frame| {
+            fr.get(b)
+                .map(|v| v.to_vec())
+                .unwrap_or_else(|| vec![0.0; b.channels() * fr.pixels()])
+        }
+    };
+    let components = match user_pair(user) {
+        None => None,
+        Some([a, b]) => Some([stack(a, &plain(a))?, stack(b, &plain(b))?]),
+    };
+    Ok(PixelBatch {
+        color: stack(Buffer::Color, &plain(Buffer::Color))?,
+        albedo: stack(Buffer::Albedo, &plain(Buffer::Albedo))?,
+        normal: stack(Buffer::Normal, &plain(Buffer::Normal))?,
+        // Already normalised over the whole frame when its Render was made (crate::data::transform).
+        depth: stack(Buffer::Depth, &plain(Buffer::Depth))?,
+        components,
+    })
+}
+
+/// Build the inputs of a model from renders of equal size.
+pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: bool, device: &Device) -> Result<Inputs> {
+    if !sample_based {
+        let frames: Vec<&Frame> = renders.iter().map(|r| &r.frame).collect();
+        return Ok(Inputs::Pixel(frames_to_batch(&frames, user, device)?));
+    }
+    let Some(first) = renders.first() else {
+        bail!("internal: empty batch")
+    };
+    let s = first.samples.as_ref().map(|v| v.len()).unwrap_or(0);
+    let (w, h) = (first.frame.width, first.frame.height);
+    let (mut rad, mut feat) = (Vec::new(), Vec::new());
+    for r in renders {
+        let Some(samples) = &r.samples else {
+            bail!("internal: a sample-based model got a render without samples")
+        };
+        if samples.len() != s {
+            bail!(
+                "per-sample files of one batch have different sample counts ({} and {s}); train on one spp level (data.spp)",
+                samples.len()
+            );
+        }
+        for f in samples {
+            rad.extend_from_slice(f.color());
+            for b in [Buffer::Albedo, Buffer::Normal] {
+                match f.get(b) {
+                    Some(v) => feat.extend_from_slice(v),
+                    None => feat.extend(std::iter::repeat_n(0.0, 3 * w * h)),
+                }
+            }
+            // Normalised over all samples of the whole frame when the Render was made.
+            match f.get(Buffer::Depth) {
+                Some(d) => feat.extend_from_slice(d),
+                None => feat.extend(std::iter::repeat_n(0.0, w * h)),
+            }
+        }
+    }
+    let b = renders.len();
+    Ok(Inputs::Sample(SampleBatch {
+        radiance: Tensor::from_data(TensorData::new(rad, [b, s, 3, h, w]), device),
+        features: Tensor::from_data(TensorData::new(feat, [b, s, 7, h, w]), device),
+    }))
+}

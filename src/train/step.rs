@@ -1,0 +1,271 @@
+//! One optimizer step: the batch as tensors, forward and backward on one device or several,
+//! the loss with the variance penalty, the finite check, gradient clipping, Adam.
+
+use crate::config::{Config, LossKind};
+use crate::data::inputs::Render;
+use crate::io::frame::Frame;
+use crate::model::{l1_loss, relmse_loss, smape_loss, Denoiser, Inputs};
+use anyhow::Result;
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+
+fn loss_fn(kind: LossKind, d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
+    match kind {
+        LossKind::Smape => smape_loss(d, r),
+        LossKind::Relmse => relmse_loss(d, r),
+        LossKind::L1 => l1_loss(d, r),
+    }
+}
+
+/// Are all gradients of `model` in `grads` finite?
+struct FiniteGrads<'a> {
+    grads: &'a GradientsParams,
+    finite: bool,
+}
+impl ModuleVisitor for FiniteGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        if !self.finite {
+            return;
+        }
+        if let Some(g) = self.grads.get::<D>(p.id) {
+            let s: f32 = g.abs().sum().into_scalar();
+            if !s.is_finite() {
+                self.finite = false;
+            }
+        }
+    }
+}
+
+/// One optimizer step over a batch given as parts, each `(inputs, target, weight, device)`,
+/// with the weights (each part's share of the batch) summing to 1. The first part's device holds
+/// the model; with several parts every other part runs on a replica (`fork`) and its gradients
+/// come back to the model's device, where they are summed (Burn's `GradientsAccumulator`).
+/// Since the loss is a mean over pixels and the parts are equal-sized image crops, the weighted
+/// sum of the parts' losses is the loss of the whole batch: one part or several give the same
+/// step up to float rounding (tested). Returns the new model and the configured loss of the
+/// batch (without the variance penalty), or None when the step was skipped (non-finite).
+pub fn train_step(
+    model: Denoiser,
+    optim: &mut burn::optim::ModuleOptimizer,
+    parts: Vec<(crate::model::Inputs, Tensor<4>, f64, Device)>,
+    cfg: &Config,
+    lr: f64,
+    penalty_weight: f64,
+) -> (Denoiser, Option<f32>) {
+    let single = parts.len() == 1;
+    let main = parts[0].3.clone();
+    let mut acc = burn::optim::GradientsAccumulator::<Denoiser>::new();
+    let mut total = 0f32;
+    for (inputs, target, weight, dev) in parts {
+        let replica = if single { model.clone() } else { model.clone().fork(&dev) };
+        let out = replica.forward(&inputs);
+        let image_loss = loss_fn(cfg.train.loss, out.image.clone(), target).mul_scalar(weight);
+        // The logged value is the configured loss alone, comparable across methods and steps;
+        // the variance penalty (a regulariser of the first steps) is added for the gradient only.
+        let loss_value: f32 = image_loss.clone().into_scalar();
+        let mut loss = image_loss;
+        if penalty_weight > 0.0 {
+            if let Some(p) = replica.penalty(&out) {
+                // A non-finite penalty makes the gradients non-finite: the check below skips it.
+                loss = loss + p.mul_scalar(penalty_weight * weight);
+            }
+        }
+        if !loss_value.is_finite() {
+            return (model, None);
+        }
+        total += loss_value;
+        let grads = GradientsParams::from_grads(loss.backward(), &replica);
+        acc.accumulate(&model, if single { grads } else { grads.to_device(&main, &replica) });
+    }
+    let grads = acc.grads();
+    let mut check = FiniteGrads {
+        grads: &grads,
+        finite: true,
+    };
+    model.visit(&mut check);
+    if !check.finite {
+        return (model, None);
+    }
+    let grads = clip_gradients(&model, grads, cfg.train.grad_clip_value, cfg.train.grad_clip_norm);
+    (optim.step(lr, model, grads), Some(total))
+}
+
+/// Examples as (the model's inputs, target colour) tensors on `device`.
+pub fn batch_tensors(model: &Denoiser, inputs: &[Render], targets: &[Frame], device: &Device) -> Result<(Inputs, Tensor<4>)> {
+    let p = targets[0].width;
+    let refs: Vec<&Render> = inputs.iter().collect();
+    let batch = model.inputs(&refs, device)?;
+    let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
+    let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
+    Ok((batch, target))
+}
+
+/// Split `n` examples into `k` contiguous, nearly equal ranges (the first ones one larger).
+pub fn split_even(n: usize, k: usize) -> Vec<std::ops::Range<usize>> {
+    let (q, r) = (n / k, n % k);
+    let mut start = 0;
+    (0..k)
+        .map(|i| {
+            let len = q + usize::from(i < r);
+            let range = start..start + len;
+            start += len;
+            range
+        })
+        .collect()
+}
+
+/// Clip every gradient value to [-value, value], then scale all gradients so that their global
+/// L2 norm is at most `norm` (S-LD's training code uses both: 0.25 and 0.001).
+pub fn clip_gradients(model: &Denoiser, mut grads: GradientsParams, value: Option<f64>, norm: Option<f64>) -> GradientsParams {
+    struct Clip<'a> {
+        grads: &'a mut GradientsParams,
+        value: Option<f32>,
+        scale: Option<f32>,
+        sum_sq: f64,
+    }
+    impl ModuleVisitor for Clip<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            if let Some(mut g) = self.grads.remove::<D>(p.id) {
+                if let Some(v) = self.value {
+                    g = g.clamp(-v, v);
+                }
+                if let Some(s) = self.scale {
+                    g = g.mul_scalar(s);
+                }
+                let sq: f32 = g.clone().powi_scalar(2).sum().into_scalar();
+                self.sum_sq += sq as f64;
+                self.grads.register(p.id, g);
+            }
+        }
+    }
+    if value.is_none() && norm.is_none() {
+        return grads;
+    }
+    let mut c = Clip {
+        grads: &mut grads,
+        value: value.map(|v| v as f32),
+        scale: None,
+        sum_sq: 0.0,
+    };
+    model.visit(&mut c);
+    if let Some(n) = norm {
+        let total = c.sum_sq.sqrt();
+        if total > n {
+            let mut s = Clip {
+                grads: &mut grads,
+                value: None,
+                scale: Some((n / total) as f32),
+                sum_sq: 0.0,
+            };
+            model.visit(&mut s);
+        }
+    }
+    grads
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{MethodKind, ModelConfig};
+    use burn::optim::AdamConfig;
+
+    fn config(sets: &[&str]) -> Config {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::from_str_with(
+            "[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n",
+            "t",
+            &sets,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn batch_splits_evenly() {
+        assert_eq!(split_even(8, 2), vec![0..4, 4..8]);
+        assert_eq!(split_even(5, 3), vec![0..2, 2..4, 4..5]);
+        assert_eq!(split_even(1, 2), vec![0..1, 1..1]);
+    }
+
+    #[test]
+    fn non_finite_loss_skips_the_step() {
+        struct Collect(Vec<f32>);
+        impl ModuleVisitor for Collect {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+            }
+        }
+        let dev = crate::backend::cpu().autodiff();
+        let cfg = config(&["model.method=\"kpal\"", "model.components=1"]);
+        let model = Denoiser::new(&cfg.model, &dev).unwrap();
+        let mut optim = AdamConfig::new().init();
+        let mut f = crate::io::frame::Frame::new(8, 8);
+        for b in crate::io::channels::Buffer::ALL {
+            f.buffers.insert(b, vec![0.5; b.channels() * 64]);
+        }
+        let x = model.inputs(&[&crate::data::inputs::Render::pixels_only(f)], &dev).unwrap();
+        let mut before = Collect(Vec::new());
+        model.visit(&mut before);
+        let nan: Tensor<4> = Tensor::ones([1, 3, 8, 8], &dev).mul_scalar(f32::NAN);
+        let (model, loss) = train_step(model, &mut optim, vec![(x.clone(), nan, 1.0, dev.clone())], &cfg, 1e-2, 0.0);
+        assert!(loss.is_none(), "NaN target: the step is skipped");
+        let mut after = Collect(Vec::new());
+        model.visit(&mut after);
+        assert_eq!(before.0, after.0, "weights untouched");
+        let (model, loss) = train_step(
+            model,
+            &mut optim,
+            vec![(x, Tensor::ones([1, 3, 8, 8], &dev), 1.0, dev.clone())],
+            &cfg,
+            1e-2,
+            0.0,
+        );
+        assert!(loss.is_some_and(f32::is_finite));
+        let mut stepped = Collect(Vec::new());
+        model.visit(&mut stepped);
+        assert_ne!(before.0, stepped.0, "a finite step changes the weights");
+    }
+
+    #[test]
+    fn gradient_clipping_by_value_and_norm() {
+        struct Stats<'a>(&'a GradientsParams, f32, f64);
+        impl ModuleVisitor for Stats<'_> {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                if let Some(g) = self.0.get::<D>(p.id) {
+                    let m: f32 = g.clone().abs().max().into_scalar();
+                    let s: f32 = g.powi_scalar(2).sum().into_scalar();
+                    self.1 = self.1.max(m);
+                    self.2 += s as f64;
+                }
+            }
+        }
+        let dev = crate::backend::cpu().autodiff();
+        let cfg = ModelConfig {
+            method: MethodKind::Kpal,
+            components: 1,
+            width: 4,
+            ..Default::default()
+        };
+        let model = Denoiser::new(&cfg, &dev).unwrap();
+        let grads_of = || {
+            let r = crate::data::inputs::Render::pixels_only({
+                let mut f = crate::io::frame::Frame::new(8, 8);
+                for b in crate::io::channels::Buffer::ALL {
+                    f.buffers.insert(b, (0..b.channels() * 64).map(|i| (i % 7) as f32 * 0.3).collect());
+                }
+                f
+            });
+            let x = model.inputs(&[&r], &dev).unwrap();
+            let loss = smape_loss(model.forward(&x).image, Tensor::ones([1, 3, 8, 8], &dev));
+            GradientsParams::from_grads(loss.backward(), &model)
+        };
+        let g = clip_gradients(&model, grads_of(), Some(1e-4), None);
+        let mut s = Stats(&g, 0.0, 0.0);
+        model.visit(&mut s);
+        assert!(s.1 <= 1e-4 + 1e-9 && s.1 > 0.0, "max |g| {}", s.1);
+        let g = clip_gradients(&model, grads_of(), None, Some(1e-3));
+        let mut s = Stats(&g, 0.0, 0.0);
+        model.visit(&mut s);
+        assert!((s.2.sqrt() - 1e-3).abs() < 1e-6, "norm {}", s.2.sqrt());
+    }
+}
