@@ -154,6 +154,15 @@ impl Model {
             },
             masks: None,
         };
+        // Inputs come from `Denoiser::inputs`, which builds the user components exactly when
+        // the model reads them: a KPAL-DS batch without them must never run as KPAL-C.
+        assert_eq!(
+            self.user != UserDecomposition::None,
+            b.components.is_some(),
+            "internal: a {:?} model got a batch {} user components",
+            self.user,
+            if b.components.is_some() { "with" } else { "without" }
+        );
         match (self.method, &b.components) {
             (MethodKind::Kpal, None) => vec![plain(&b.color)],
             (MethodKind::Kpal, Some(cs)) => cs.iter().map(plain).collect(),

@@ -89,25 +89,48 @@ fn unflat(x: Tensor<4>, b: usize) -> Tensor<5> {
     x.reshape([b, bs / b, c, h, w])
 }
 
+/// S-LD, one variant or the other. Each variant is its own record, whose parameter paths
+/// (`encoder.0.weight`, `kernel_gen.1.bias`, `denoiser.backbone...`) are those the model had
+/// when it was one struct with both variants' fields, so older checkpoints load unchanged.
 #[derive(Module, Debug)]
-pub struct SldModel {
-    /// Per-sample encoder: 1x1 convs (original 10 -> 32 -> 32 -> 32; improved 10 -> 32).
+pub enum SldModel {
+    /// Per-layer splat kernels, alpha-composited front to back.
+    Original(OriginalSld),
+    /// The shared KPAL denoiser on each layer, summed.
+    Improved(ImprovedSld),
+}
+
+/// The original S-LD [MH20].
+#[derive(Module, Debug)]
+pub struct OriginalSld {
+    /// Per-sample encoder: 1x1 convs 10 -> 32 -> 32 -> 32.
     encoder: Vec<Conv2d>,
     /// Context U-Net on the mean embedding.
     context: UNet,
     /// Per-sample partitioner: 1x1 convs on (embedding, context) -> L logits.
     partitioner: Vec<Conv2d>,
-    /// Original: kernel generator on (E_j, context) -> k*k splat weights.
+    /// Kernel generator on (E_j, context) -> k*k splat weights.
     kernel_gen: Vec<Conv2d>,
-    /// Improved: layer features for the shared KPAL denoiser.
-    layer_features: Vec<Conv2d>,
-    denoiser: Option<KpalDenoiser>,
     #[module(skip)]
     layers: usize,
     #[module(skip)]
     kernel_size: usize,
+}
+
+/// The improved S-LD of supplemental §3.
+#[derive(Module, Debug)]
+pub struct ImprovedSld {
+    /// Per-sample encoder: one 1x1 conv 10 -> 32.
+    encoder: Vec<Conv2d>,
+    /// Half-width context U-Net on the mean embedding.
+    context: UNet,
+    /// Per-sample partitioner: one 1x1 conv on (embedding, context) -> L logits.
+    partitioner: Vec<Conv2d>,
+    /// Layer features for the shared KPAL denoiser, from (E_j, context).
+    layer_features: Vec<Conv2d>,
+    denoiser: KpalDenoiser,
     #[module(skip)]
-    variant: SldVariant,
+    layers: usize,
 }
 
 impl SldModel {
@@ -117,7 +140,7 @@ impl SldModel {
         match cfg.sld_variant {
             SldVariant::Original => {
                 let ctx = 2 * w;
-                SldModel {
+                SldModel::Original(OriginalSld {
                     encoder: vec![
                         conv1(SAMPLE_INPUT, EMBED, device),
                         conv1(EMBED, EMBED, device),
@@ -130,26 +153,20 @@ impl SldModel {
                         conv1(4 * w, 4 * w, device),
                         conv1(4 * w, cfg.kernel_size * cfg.kernel_size, device),
                     ],
-                    layer_features: vec![],
-                    denoiser: None,
                     layers,
                     kernel_size: cfg.kernel_size,
-                    variant: cfg.sld_variant,
-                }
+                })
             }
             SldVariant::Improved => {
                 let ctx = (w / 2).max(1);
-                SldModel {
+                SldModel::Improved(ImprovedSld {
                     encoder: vec![conv1(SAMPLE_INPUT, EMBED, device)],
                     context: UNet::new(EMBED, ctx, device),
                     partitioner: vec![conv1(EMBED + ctx, layers, device)],
-                    kernel_gen: vec![],
                     layer_features: vec![conv1(EMBED + ctx, w, device)],
-                    denoiser: Some(KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device)),
+                    denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
                     layers,
-                    kernel_size: cfg.kernel_size,
-                    variant: cfg.sld_variant,
-                }
+                })
             }
         }
     }
@@ -158,125 +175,186 @@ impl SldModel {
     pub fn parts(&self) -> Vec<(String, usize)> {
         use burn::module::Module;
         let count = |v: &Vec<Conv2d>| v.iter().map(|c| c.num_params()).sum::<usize>();
-        let mut v = vec![
-            ("per-sample encoder".to_string(), count(&self.encoder)),
-            ("context U-Net".to_string(), self.context.num_params()),
-            ("sample partitioner".to_string(), count(&self.partitioner)),
-        ];
-        if !self.kernel_gen.is_empty() {
-            v.push(("per-layer kernel generator".to_string(), count(&self.kernel_gen)));
+        let shared = |encoder: &Vec<Conv2d>, context: &UNet, partitioner: &Vec<Conv2d>| {
+            vec![
+                ("per-sample encoder".to_string(), count(encoder)),
+                ("context U-Net".to_string(), context.num_params()),
+                ("sample partitioner".to_string(), count(partitioner)),
+            ]
+        };
+        match self {
+            SldModel::Original(m) => {
+                let mut v = shared(&m.encoder, &m.context, &m.partitioner);
+                v.push(("per-layer kernel generator".to_string(), count(&m.kernel_gen)));
+                v
+            }
+            SldModel::Improved(m) => {
+                let mut v = shared(&m.encoder, &m.context, &m.partitioner);
+                v.push(("layer features".to_string(), count(&m.layer_features)));
+                v.push(("shared KPAL denoiser".to_string(), m.denoiser.num_params()));
+                v
+            }
         }
-        if let Some(d) = &self.denoiser {
-            v.push(("layer features".to_string(), count(&self.layer_features)));
-            v.push(("shared KPAL denoiser".to_string(), d.num_params()));
-        }
-        v
     }
 
     /// Per-sample layer weights w_ij (softmax over layers, divided by S) and embeddings.
     /// Returns (weights `[B, S, L, H, W]`, embeddings `[B, S, E, H, W]`, context `[B, ctx, H, W]`).
     pub fn partition(&self, b: &SampleBatch) -> (Tensor<5>, Tensor<5>, Tensor<4>) {
-        let [bsz, s, _, h, w] = b.radiance.dims();
-        let x = flat(Tensor::cat(
-            vec![crate::data::transform::log_color5(b.radiance.clone()), b.features.clone()],
-            2,
-        )); // [B*S, 10, H, W]
-        let mut e = x;
-        for c in &self.encoder {
-            e = leaky_relu(c.forward_fast(e), 0.01);
+        match self {
+            SldModel::Original(m) => partition(&m.encoder, &m.context, &m.partitioner, b),
+            SldModel::Improved(m) => partition(&m.encoder, &m.context, &m.partitioner, b),
         }
-        let emb = unflat(e, bsz); // [B, S, E, H, W]
-        let mean = emb.clone().mean_dim(1).squeeze_dim::<4>(1); // [B, E, H, W]
-        let context = self.context.forward(mean).full; // [B, ctx, H, W]
-        let ctx_ch = context.dims()[1];
-        let ctx_s = context.clone().unsqueeze_dim::<5>(1).expand([bsz, s, ctx_ch, h, w]);
-        let mut p = flat(Tensor::cat(vec![emb.clone(), ctx_s], 2)); // [B*S, E+ctx, H, W]
-        let n = self.partitioner.len();
-        for (i, c) in self.partitioner.iter().enumerate() {
-            p = c.forward_fast(p);
-            if i + 1 < n {
-                p = leaky_relu(p, 0.01);
-            }
-        }
-        // Softmax over the layers: dim 1 of the flat [B*S, L, H, W] (the project's op on flex;
-        // Burn's softmax on an inner dim of the 5-D tensor permutes it to the last dim and back).
-        let weights = unflat(crate::ops::softmax_dim1(p), bsz).div_scalar(s as f32); // [B, S, L, H, W]
-        (weights, emb, context)
     }
 
     pub fn forward(&self, b: &SampleBatch) -> Output {
-        let [bsz, _, _, h, w] = b.radiance.dims();
         let (weights, emb, context) = self.partition(b);
-        let e_ch = emb.dims()[2];
-        // Per-layer sums over the samples.
-        let layer = |j: usize| weights.clone().narrow(2, j, 1); // [B, S, 1, H, W]
-        let radiance: Vec<Tensor<4>> = (0..self.layers)
-            .map(|j| (layer(j) * b.radiance.clone()).sum_dim(1).reshape([bsz, 3, h, w]))
-            .collect();
-        let alpha: Vec<Tensor<4>> = (0..self.layers).map(|j| layer(j).sum_dim(1).reshape([bsz, 1, h, w])).collect();
-        let embed: Vec<Tensor<4>> = (0..self.layers)
-            .map(|j| (layer(j) * emb.clone()).sum_dim(1).reshape([bsz, e_ch, h, w]))
-            .collect();
-        match (&self.denoiser, self.variant) {
-            (Some(den), SldVariant::Improved) => {
-                let feats: Vec<Tensor<4>> = embed
-                    .iter()
-                    .map(|e| self.layer_features[0].forward_fast_relu(Tensor::cat(vec![e.clone(), context.clone()], 1)))
-                    .collect();
-                let out = den.forward(Tensor::cat(radiance.clone(), 0), Tensor::cat(feats, 0)).output; // [L*B, 3, H, W]
-                let mut leaves = Vec::new();
-                let mut image: Option<Tensor<4>> = None;
-                for (j, r) in radiance.into_iter().enumerate() {
-                    let d = out.clone().narrow(0, j * bsz, bsz);
-                    image = Some(match image {
-                        Some(a) => a + d.clone(),
-                        None => d.clone(),
-                    });
-                    leaves.push(Leaf {
-                        noisy: r,
-                        mask: Some(alpha[j].clone().repeat_dim(1, 3)),
-                        penalty_mask: None,
-                        denoised: d,
-                    });
-                }
-                Output {
-                    image: image.expect("L >= 1"),
-                    leaves,
-                }
-            }
-            _ => {
-                // Kernel logits of every layer, exp(w - max) with the max over layers and taps.
-                let logits: Vec<Tensor<4>> = embed
-                    .iter()
-                    .map(|e| {
-                        let mut k = Tensor::cat(vec![e.clone(), context.clone()], 1);
-                        let n = self.kernel_gen.len();
-                        for (i, c) in self.kernel_gen.iter().enumerate() {
-                            k = c.forward_fast(k);
-                            if i + 1 < n {
-                                k = leaky_relu(k, 0.01);
-                            }
-                        }
-                        k
-                    })
-                    .collect();
-                let all = Tensor::cat(logits.clone(), 1); // [B, L*k*k, H, W]
-                let max = all.max_dim(1).detach(); // [B, 1, H, W]; a constant shift, cancels in the ratios
-                let kernels: Vec<Tensor<4>> = logits.into_iter().map(|l| (l - max.clone()).exp()).collect();
-                let (image, contribs) = splat_composite(&radiance, &alpha, &kernels, self.kernel_size);
-                let leaves = contribs
-                    .into_iter()
-                    .enumerate()
-                    .map(|(j, c)| Leaf {
-                        noisy: radiance[j].clone(),
-                        mask: Some(alpha[j].clone().repeat_dim(1, 3)),
-                        penalty_mask: None,
-                        denoised: c,
-                    })
-                    .collect();
-                Output { image, leaves }
-            }
+        match self {
+            SldModel::Original(m) => m.reconstruct(&Layers::sum(&weights, &emb, b, m.layers), context),
+            SldModel::Improved(m) => m.reconstruct(&Layers::sum(&weights, &emb, b, m.layers), context),
         }
+    }
+
+    /// Save the weights of the variant's own record (see the type's docs), as a burnpack file.
+    pub fn save_file(self, path: &std::path::Path) -> Result<(), burn::store::RecordError> {
+        match self {
+            SldModel::Original(m) => m.save_file(path),
+            SldModel::Improved(m) => m.save_file(path),
+        }
+    }
+
+    /// Load weights written by [`SldModel::save_file`] into a model of the same config.
+    pub fn try_load_file(self, path: &std::path::Path) -> Result<SldModel, burn::store::RecordError> {
+        Ok(match self {
+            SldModel::Original(m) => SldModel::Original(m.try_load_file(path)?),
+            SldModel::Improved(m) => SldModel::Improved(m.try_load_file(path)?),
+        })
+    }
+}
+
+/// The partitioner both variants share: per-sample embeddings, the context of their mean, and
+/// the softmax layer weights (see [`SldModel::partition`]).
+fn partition(encoder: &[Conv2d], context: &UNet, partitioner: &[Conv2d], b: &SampleBatch) -> (Tensor<5>, Tensor<5>, Tensor<4>) {
+    let [bsz, s, _, h, w] = b.radiance.dims();
+    let x = flat(Tensor::cat(
+        vec![crate::data::transform::log_color5(b.radiance.clone()), b.features.clone()],
+        2,
+    )); // [B*S, 10, H, W]
+    let mut e = x;
+    for c in encoder {
+        e = leaky_relu(c.forward_fast(e), 0.01);
+    }
+    let emb = unflat(e, bsz); // [B, S, E, H, W]
+    let mean = emb.clone().mean_dim(1).squeeze_dim::<4>(1); // [B, E, H, W]
+    let context = context.forward(mean).full; // [B, ctx, H, W]
+    let ctx_ch = context.dims()[1];
+    let ctx_s = context.clone().unsqueeze_dim::<5>(1).expand([bsz, s, ctx_ch, h, w]);
+    let mut p = flat(Tensor::cat(vec![emb.clone(), ctx_s], 2)); // [B*S, E+ctx, H, W]
+    let n = partitioner.len();
+    for (i, c) in partitioner.iter().enumerate() {
+        p = c.forward_fast(p);
+        if i + 1 < n {
+            p = leaky_relu(p, 0.01);
+        }
+    }
+    // Softmax over the layers: dim 1 of the flat [B*S, L, H, W] (the project's op on flex;
+    // Burn's softmax on an inner dim of the 5-D tensor permutes it to the last dim and back).
+    let weights = unflat(crate::ops::softmax_dim1(p), bsz).div_scalar(s as f32); // [B, S, L, H, W]
+    (weights, emb, context)
+}
+
+/// Per-layer sums over the samples: radiance R_j, alpha mass A_j and embedding E_j.
+struct Layers {
+    /// `[B, 3, H, W]` each.
+    radiance: Vec<Tensor<4>>,
+    /// `[B, 1, H, W]` each.
+    alpha: Vec<Tensor<4>>,
+    /// `[B, E, H, W]` each.
+    embed: Vec<Tensor<4>>,
+}
+
+impl Layers {
+    fn sum(weights: &Tensor<5>, emb: &Tensor<5>, b: &SampleBatch, layers: usize) -> Layers {
+        let [bsz, _, _, h, w] = b.radiance.dims();
+        let e_ch = emb.dims()[2];
+        let layer = |j: usize| weights.clone().narrow(2, j, 1); // [B, S, 1, H, W]
+        Layers {
+            radiance: (0..layers)
+                .map(|j| (layer(j) * b.radiance.clone()).sum_dim(1).reshape([bsz, 3, h, w]))
+                .collect(),
+            alpha: (0..layers).map(|j| layer(j).sum_dim(1).reshape([bsz, 1, h, w])).collect(),
+            embed: (0..layers)
+                .map(|j| (layer(j) * emb.clone()).sum_dim(1).reshape([bsz, e_ch, h, w]))
+                .collect(),
+        }
+    }
+}
+
+impl ImprovedSld {
+    /// The shared KPAL denoiser on every layer's radiance, the layers summed.
+    fn reconstruct(&self, l: &Layers, context: Tensor<4>) -> Output {
+        let bsz = context.dims()[0];
+        let feats: Vec<Tensor<4>> = l
+            .embed
+            .iter()
+            .map(|e| self.layer_features[0].forward_fast_relu(Tensor::cat(vec![e.clone(), context.clone()], 1)))
+            .collect();
+        let out = self.denoiser.forward(Tensor::cat(l.radiance.clone(), 0), Tensor::cat(feats, 0)).output; // [L*B, 3, H, W]
+        let mut leaves = Vec::new();
+        let mut image: Option<Tensor<4>> = None;
+        for (j, r) in l.radiance.iter().enumerate() {
+            let d = out.clone().narrow(0, j * bsz, bsz);
+            image = Some(match image {
+                Some(a) => a + d.clone(),
+                None => d.clone(),
+            });
+            leaves.push(Leaf {
+                noisy: r.clone(),
+                mask: Some(l.alpha[j].clone().repeat_dim(1, 3)),
+                penalty_mask: None,
+                denoised: d,
+            });
+        }
+        Output {
+            image: image.expect("L >= 1"),
+            leaves,
+        }
+    }
+}
+
+impl OriginalSld {
+    /// Per-layer splat kernels, the layers alpha-composited front to back.
+    fn reconstruct(&self, l: &Layers, context: Tensor<4>) -> Output {
+        // Kernel logits of every layer, exp(w - max) with the max over layers and taps.
+        let logits: Vec<Tensor<4>> = l
+            .embed
+            .iter()
+            .map(|e| {
+                let mut k = Tensor::cat(vec![e.clone(), context.clone()], 1);
+                let n = self.kernel_gen.len();
+                for (i, c) in self.kernel_gen.iter().enumerate() {
+                    k = c.forward_fast(k);
+                    if i + 1 < n {
+                        k = leaky_relu(k, 0.01);
+                    }
+                }
+                k
+            })
+            .collect();
+        let all = Tensor::cat(logits.clone(), 1); // [B, L*k*k, H, W]
+        let max = all.max_dim(1).detach(); // [B, 1, H, W]; a constant shift, cancels in the ratios
+        let kernels: Vec<Tensor<4>> = logits.into_iter().map(|x| (x - max.clone()).exp()).collect();
+        let (image, contribs) = splat_composite(&l.radiance, &l.alpha, &kernels, self.kernel_size);
+        let leaves = contribs
+            .into_iter()
+            .enumerate()
+            .map(|(j, c)| Leaf {
+                noisy: l.radiance[j].clone(),
+                mask: Some(l.alpha[j].clone().repeat_dim(1, 3)),
+                penalty_mask: None,
+                denoised: c,
+            })
+            .collect();
+        Output { image, leaves }
     }
 }
 
