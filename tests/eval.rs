@@ -444,3 +444,26 @@ fn curves_plot_several_runs_and_reject_a_non_run() {
         &["no log.csv", "decompdn train"],
     );
 }
+
+#[test]
+fn eval_without_runs_gives_the_reference_rows() {
+    let test = tiny_dataset().join("test");
+    let (ok, json, err) = run(&["eval", "--data", test.to_str().unwrap(), "--format", "json", "--seeds", "2"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let methods: Vec<&str> = v["methods"].as_array().unwrap().iter().map(|m| m.as_str().unwrap()).collect();
+    assert_eq!(methods, ["Noisy input", "Cross-bilateral"]);
+    assert_eq!(v["first_run"], 2);
+    let smape = |m: &str| {
+        v["summary"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|s| s["method"] == m)
+            .map(|s| s["smape"].as_f64().unwrap())
+            .collect::<Vec<_>>()
+    };
+    assert!(smape("Noisy input").iter().all(|s| s.is_finite() && *s > 0.0));
+    assert!(smape("Cross-bilateral").iter().all(|s| s.is_finite() && *s > 0.0));
+    assert!(v["degenerate"].as_array().unwrap().is_empty());
+}

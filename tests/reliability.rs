@@ -180,6 +180,29 @@ fn a_time_budget_stops_at_a_checkpoint() {
 }
 
 #[test]
+fn a_cpu_time_budget_stops_and_has_best_weights() {
+    let d = scratch("rel-cpu-budget");
+    let out = d.join("run");
+    // validate_every far beyond the budget: the run validates when the time runs out instead.
+    let (ok, stdout, err) = train(
+        &out,
+        &["train.steps=100000", "train.budget_clock=\"cpu\"", "train.validate_every=50000"],
+        &["--max-minutes", "0.02"],
+    );
+    assert!(ok, "{err}");
+    assert!(stdout.contains("stopped: time budget"), "{stdout}");
+    let state = decompdn::run_dir::read_state(&out.join("last.json")).unwrap();
+    assert!(state.step < 100000 && state.cpu_s >= 0.02 * 60.0, "{state:?}");
+    assert!(state.best_val.is_some() && out.join("best/model.bpk").exists(), "{state:?}");
+    let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(cfg.contains("budget_clock = \"cpu\""), "{cfg}");
+    assert_fails(
+        &["train", "--config", KPAL, "--out", d.join("bad").to_str().unwrap(), "--set", "train.budget_clock=\"gpu\""],
+        &["budget_clock"],
+    );
+}
+
+#[test]
 fn huge_radiance_gives_a_finite_output_and_a_warning() {
     let d = scratch("rel-huge");
     let (mut f, _) = decompdn::io::frame::Frame::load(&noisy_input()).unwrap();
