@@ -4,7 +4,8 @@
 //! supplemental smooths its curves; validation SMAPE is drawn as logged.
 
 use crate::io::plot::{plot, Labels, Series, COLORS};
-use crate::run_dir::{read_log, LogRow};
+use crate::run_dir::log::smooth;
+use crate::run_dir::read_log;
 use anyhow::{bail, Result};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -14,18 +15,6 @@ pub struct Curves {
     pub name: String,
     pub train: Vec<(f64, f64)>,
     pub val: Vec<(f64, f64)>,
-}
-
-/// Moving average of the last `window` finite values, one point per logged row.
-pub fn smooth(rows: &[LogRow], window: usize) -> Vec<(f64, f64)> {
-    let window = window.max(1);
-    (0..rows.len())
-        .filter_map(|i| {
-            let lo = (i + 1).saturating_sub(window);
-            let w: Vec<f64> = rows[lo..=i].iter().map(|r| r.train_loss).filter(|v| v.is_finite()).collect();
-            (!w.is_empty()).then(|| (rows[i].step as f64, w.iter().sum::<f64>() / w.len() as f64))
-        })
-        .collect()
 }
 
 pub fn load(run: &Path, window: usize) -> Result<Curves> {
@@ -107,6 +96,7 @@ pub fn curves(runs: &[PathBuf], out: &Path, window: usize) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::run_dir::LogRow;
 
     fn row(step: usize, loss: f64) -> LogRow {
         LogRow {

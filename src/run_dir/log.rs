@@ -63,3 +63,15 @@ pub fn write_log(path: &Path, rows: &[LogRow]) -> Result<()> {
     }
     write_atomic(path, &s)
 }
+/// Moving average of the last `window` finite values, one point per logged row.
+pub fn smooth(rows: &[LogRow], window: usize) -> Vec<(f64, f64)> {
+    let window = window.max(1);
+    (0..rows.len())
+        .filter_map(|i| {
+            let lo = (i + 1).saturating_sub(window);
+            let w: Vec<f64> = rows[lo..=i].iter().map(|r| r.train_loss).filter(|v| v.is_finite()).collect();
+            (!w.is_empty()).then(|| (rows[i].step as f64, w.iter().sum::<f64>() / w.len() as f64))
+        })
+        .collect()
+}
+

@@ -1,20 +1,13 @@
 //! The training log's plot (the log itself is part of the run folder: `run_dir::log`).
 
+use crate::run_dir::log::smooth;
 use crate::run_dir::LogRow;
 use anyhow::Result;
 use std::path::Path;
 
 /// Training loss (blue, moving average over 5 rows) and validation SMAPE (orange) vs step.
 pub fn plot_log(path: &Path, rows: &[LogRow]) -> Result<()> {
-    let train: Vec<(f64, f64)> = rows
-        .iter()
-        .enumerate()
-        .map(|(i, r)| {
-            let lo = i.saturating_sub(4);
-            let w: Vec<f64> = rows[lo..=i].iter().map(|r| r.train_loss).filter(|v| v.is_finite()).collect();
-            (r.step as f64, w.iter().sum::<f64>() / w.len().max(1) as f64)
-        })
-        .collect();
+    let train = smooth(rows, 5);
     let val: Vec<(f64, f64)> = rows.iter().filter_map(|r| r.val_smape.map(|v| (r.step as f64, v))).collect();
     use crate::io::plot::{plot, Labels, Series, COLORS};
     plot(
