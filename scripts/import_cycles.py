@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """List import cycles between the crate's modules (issue 18): every `crate::a::b` path in a
 file of src/ is an arrow from that file's module to the module it names. Modules are the
-top-level folders and files of src/ (io-level granularity: `model`, `train`, `eval.rs`...).
+top-level folders and files of src/ (`io`, `model`, `train`, `metrics.rs`...).
 Exit 1 if there is a cycle, printing each one.
 
 At the module level it also checks the pipeline's order (LAYERS, the order of src/lib.rs):
-every arrow must point to the same layer or one below, never up; exit 1 otherwise.
+a module may import from its own layer and the layers listed before it, never from a later
+one; exit 1 otherwise.
 
 usage: scripts/import_cycles.py [--files]   (--files: cycles at the level of single files)
 """

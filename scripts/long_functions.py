@@ -23,12 +23,28 @@ def code_only(line):
     return line.split("//", 1)[0]
 
 
+def skip_item(lines, i):
+    """Index of the line after the item starting at line i (a `mod x;` or a braced block)."""
+    depth, opened = 0, False
+    while i < len(lines):
+        code = code_only(lines[i])
+        if not opened and code.strip().endswith(";") and "{" not in code:
+            return i + 1
+        depth += code.count("{") - code.count("}")
+        opened = opened or "{" in code
+        i += 1
+        if opened and depth <= 0:
+            return i
+    return i
+
+
 def functions(path):
     lines = open(path, encoding="utf-8").read().split("\n")
     out, i = [], 0
     while i < len(lines):
-        if lines[i].strip() == "#[cfg(test)]":
-            break  # the test module closes the file in this codebase
+        if lines[i].strip().startswith("#[cfg(") and "test" in lines[i] and "not(test)" not in lines[i]:
+            i = skip_item(lines, i + 1)  # test code: the item under the attribute
+            continue
         m = FN.match(lines[i])
         if not m:
             i += 1

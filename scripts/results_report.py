@@ -1,61 +1,83 @@
 #!/usr/bin/env python3
-"""Write docs/results.md from a finished study folder (scripts/reproduce.sh).
+"""Write docs/results.md from the reproduction study's committed results (scripts/reproduce.sh).
 
-Everything numeric comes from the study's files: eval/*/results.json (decompdn eval --out),
-eval/curves.md (decompdn curves), runs/*/last.json and study.log. The figures are copied next
-to the report (docs/images/results/). The discussion is hand-written in
-docs/results-discussion.md and included verbatim, so rerunning the study refreshes every number
-and image without losing it. Standard library only.
+Everything numeric comes from study/RUN/ (eval.json: `decompdn eval --format json` of that run
+on the large test split; last.json, best.json, log.csv, config.toml of the run) and
+study/baselines/eval.json (the reference rows). Figure 2 is drawn by `decompdn curves` from the
+committed logs. A study that is not finished gives a report that says so and which runs are
+missing; every claim whose runs are missing reads "pending". Standard library only.
+
+usage: scripts/results_report.py [--study study] [--out docs/results.md] [--bin target/release/decompdn]
 """
 import argparse
 import json
 import math
 import os
-import shutil
+import statistics
 import subprocess
-import sys
 import tomllib
 
-
-def load(path):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except FileNotFoundError:
-        sys.exit(f"{path}: missing; run scripts/reproduce.sh to the end first")
-
-
-def table(res, metric, fmt, methods=None, best=min):
-    spp = res["spp"]
-    cell = {(s["method"], s["spp"]): s[metric] for s in res["summary"]}
-    methods = methods or res["methods"]
-    out = ["| method | " + " | ".join(f"{s} spp" for s in spp) + " |", "|---" * (len(spp) + 1) + "|"]
-    learned = [m for m in methods if m not in res["methods"][:2]]  # eval puts noisy, classical first
-    for m in methods:
-        row = []
-        for s in spp:
-            v = cell.get((m, s))
-            if v is None:
-                row.append("-")
-                continue
-            text = fmt.format(v)
-            col = [cell[(k, s)] for k in learned if (k, s) in cell]
-            if m in learned and col and v == best(col):
-                text = f"**{text}**"
-            row.append(text)
-        out.append(f"| {m} | " + " | ".join(row) + " |")
-    return "\n".join(out)
+# The runs of scripts/reproduce.sh: every method at seed 0, the headline methods at seeds 1 and 2.
+METHODS = ["kpal-c", "ours-c4", "ours-c2", "kpal-ds", "kpal-di", "ours-c3", "ours-ds-c2", "sld-c4",
+           "sld-c4-original", "sld-c2", "sld-c2-original", "kpal-c-8spp", "ours-c4-8spp"]
+HEADLINE = ["kpal-c", "ours-c2", "ours-c4"]
+SEEDS = [0, 1, 2]
+PIXEL_ALL_SPP = ["kpal-c", "kpal-ds", "kpal-di", "ours-c2", "ours-c3", "ours-c4", "ours-ds-c2"]
+AT_8SPP = ["kpal-c-8spp", "ours-c4-8spp", "sld-c2", "sld-c4", "sld-c2-original", "sld-c4-original"]
+METRICS = [("smape", "SMAPE (lower is better)", "{:.4f}", min), ("relmse", "relMSE (lower is better)", "{:.4f}", min),
+           ("psnr", "PSNR, dB (higher is better)", "{:.2f}", max)]
 
 
-def excluded_means(res):
-    """SMAPE means per (method, spp) with the degenerate outputs left out (the paper's rule)."""
-    acc = {}
-    for r in res["records"]:
-        if r["degenerate"] is None:
-            a = acc.setdefault((r["method"], r["spp"]), [0.0, 0])
-            a[0] += r["smape"]
-            a[1] += 1
-    return {k: v[0] / v[1] for k, v in acc.items() if v[1]}
+def read_json(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def read_log(path):
+    rows = []
+    with open(path) as f:
+        head = f.readline().strip().split(",")
+        for line in f:
+            v = dict(zip(head, line.strip().split(",")))
+            rows.append({k: (float(x) if x not in ("", "NaN", "nan") else math.nan) for k, x in v.items()})
+    return rows
+
+
+class Run:
+    """One finished run of the study: its eval, state and log."""
+
+    def __init__(self, d, name):
+        self.name = name
+        self.eval = read_json(f"{d}/eval.json")
+        self.last = read_json(f"{d}/last.json")
+        with open(f"{d}/config.toml", "rb") as f:
+            self.config = tomllib.load(f)
+        self.log = read_log(f"{d}/log.csv")
+        self.method = self.eval["methods"][self.eval["first_run"]]
+        self.spp = self.eval["spp"]
+
+    def mean(self, metric, spp):
+        for s in self.eval["summary"]:
+            if s["method"] == self.method and s["spp"] == spp:
+                return s[metric]
+        return None
+
+    def variance(self, spp):
+        for v in self.eval["variance"]:
+            if v["method"] == self.method and v["spp"] == spp:
+                return v["relative_variance"]
+        return None
+
+    def records(self):
+        return [r for r in self.eval["records"] if r["method"] == self.method]
+
+
+def stats(values):
+    """(mean, sample standard deviation or None for one value)."""
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return None, None
+    return statistics.fmean(vals), (statistics.stdev(vals) if len(vals) > 1 else None)
 
 
 def main():
@@ -63,194 +85,271 @@ def main():
     ap.add_argument("--study", default="study")
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--bin", default="target/release/decompdn")
-    ap.add_argument("--discussion", default="docs/results-discussion.md")
-    ap.add_argument("--render-args", default="--preset default")
+    ap.add_argument("--appendix", default="docs/results-800-steps.md")
     a = ap.parse_args()
     st = a.study
     docs = os.path.dirname(os.path.abspath(a.out))
     img_dir = os.path.join(docs, "images", "results")
     os.makedirs(img_dir, exist_ok=True)
-    rel = lambda p: os.path.relpath(p, docs)
 
-    def copy(src, name):
-        dst = os.path.join(img_dir, name)
-        shutil.copyfile(src, dst)
-        return rel(dst)
+    expected = [f"{m}-seed0" for m in METHODS] + [f"{m}-seed{s}" for s in SEEDS[1:] for m in HEADLINE]
+    runs = {n: Run(f"{st}/{n}", n) for n in expected if os.path.exists(f"{st}/{n}/eval.json")}
+    missing = [n for n in expected if n not in runs]
+    base = read_json(f"{st}/baselines/eval.json") if os.path.exists(f"{st}/baselines/eval.json") else None
+    if not runs:
+        raise SystemExit(f"{st}: no finished run yet; run scripts/reproduce.sh first")
+    any_run = next(iter(runs.values()))
+    spp_all = max((r.spp for r in runs.values()), key=len)
 
-    allr = load(f"{st}/eval/all/results.json")
-    sld = load(f"{st}/eval/sld/results.json")
-    var = load(f"{st}/eval/variance/results.json")
-    with open(f"{st}/data/dataset.toml", "rb") as f:
-        spec = tomllib.load(f)["spec"]
+    def seeds_of(m):
+        return [runs[f"{m}-seed{s}"] for s in SEEDS if f"{m}-seed{s}" in runs]
+
+    def value(m, metric, spp):
+        """Mean over the training seeds of method config m, its spread, and the seed count."""
+        rs = seeds_of(m)
+        mu, sd = stats([r.mean(metric, spp) for r in rs])
+        return mu, sd, len(rs)
+
     L = []
     w = L.append
-    w("# Reproduction study at CPU scale\n")
-    w("Generated by `scripts/reproduce.sh` (this file: `scripts/results_report.py`; the discussion at the end is")
-    w("`docs/results-discussion.md`). Every number below comes from the study folder of that run.\n")
+    w("# Reproduction study on the large data\n")
+    w("Generated by `scripts/results_report.py` from the committed results of `scripts/reproduce.sh` "
+      "(`study/RUN/`: each run's eval records as JSON, its log, checkpoint pointers and best weights).\n")
+    if missing:
+        w(f"**Partial: {len(runs)} of {len(expected)} runs finished.** Missing: "
+          + ", ".join(f"`{n}`" for n in missing)
+          + ". `scripts/reproduce.sh` skips the finished runs and trains these; then rerun this script.\n")
 
-    # Setup: steps, times.
-    runs = sorted(os.listdir(f"{st}/runs"))
+    # Setup.
+    budget = any_run.config["train"].get("max_minutes")
+    clock = any_run.config["train"].get("budget_clock", "wall")
     w("## Setup\n")
-    w(f"- Data: `decompdn render {a.render_args}`: {spec['train']} train / "
-      f"{spec['val']} val / {spec['test']} test scenes, {spec['size']}x{spec['size']} px, references at "
-      f"{spec['ref_spp']} spp, noisy renders at {spec['spp']} spp, per-sample files at {spec['samples_spp']} spp "
-      "(and at every level in the test split).")
-    w(f"- Test split: {len({r['scene'] for r in allr['records']})} scenes (every third is the held-out "
-      f"`motion-grid` family), spp {allr['spp']}, {allr['seeds']} seeds per level; checkpoint `{allr['checkpoint']}` "
-      "(best validation SMAPE, as the supplemental reports).")
-    w("- Every `configs/cpu/*.toml` trained for the same number of steps with its own batch size "
-      "(KPAL 8 : C2 4 : C3 3 : C4 2 : C6 1, the paper's 12 : 6 : 3 ratio scaled; S-LD 4).\n")
-    w("| run | method | steps | best val SMAPE | at step | training time (s) | skipped steps |")
-    w("|---|---|---|---|---|---|---|")
-    total = 0.0
-    for r in runs:
-        p = f"{st}/runs/{r}/last.json"
-        if not os.path.exists(p):
-            continue
-        j = load(p)
-        total += j["elapsed_s"]
-        method = [l.split("=")[1].strip().strip('"') for l in open(f"{st}/runs/{r}/config.toml") if l.startswith("method")][0]
-        w(f"| {r} | {method} | {j['step']} | {j['best_val']:.4f} | {j['best_step']} | {j['elapsed_s']:.0f} | {j['skipped']} |")
-    w(f"\nTraining time in all: {total:.0f} s ({total / 60:.1f} min).\n")
+    w(f"- Data: the large preset of the built-in renderer (`render --preset large`); test split "
+      f"`{os.path.basename(os.path.dirname(any_run.eval['data']))}/test`: "
+      f"{len({r['scene'] for r in any_run.eval['records']})} scenes, "
+      f"{sum('motion-grid' in s for s in {r['scene'] for r in any_run.eval['records']})} of them the held-out "
+      f"`motion-grid` family, {any_run.eval['seeds']} noisy seeds per spp level; checkpoint `{any_run.eval['checkpoint']}`.")
+    w(f"- Recipe: `configs/cpu-long/NAME.toml`; every run gets the same budget of **{budget:g} minutes of "
+      f"{'CPU' if clock == 'cpu' else 'wall-clock'} time** (`train.budget_clock = \"{clock}\"`, one thread per run, "
+      "two runs side by side), batch 8 for every pixel method (equal patches per step) and 4 for S-LD. The "
+      "supplemental equalises time per step instead (batch 12 : 6 : 3); here the time itself is equalised, "
+      "so a method that is slower per step gets fewer steps (the table says how many).")
+    w("- Headline methods (KPAL-C, Ours-C2, Ours-C4) are trained with 3 seeds (`train.seed` 0, 1, 2); "
+      "their rows give the mean and the sample standard deviation over the seeds. The others have one seed.\n")
+    w("| run | method | steps | CPU min | wall min | best val SMAPE | at step |")
+    w("|---|---|---:|---:|---:|---:|---:|")
+    for n in expected:
+        if n in runs:
+            r = runs[n]
+            j = r.last
+            w(f"| {n} | {r.method} | {j['step']} | {j.get('cpu_s', math.nan) / 60:.1f} | {j['elapsed_s'] / 60:.1f} "
+              f"| {j['best_val']:.4f} | {j['best_step']} |")
+        else:
+            w(f"| {n} | | not run yet | | | | |")
+    w("")
 
-    # Main table.
+    # Main tables.
+    ref_res = base or any_run.eval
+    ref_rows = [m for m in ref_res["methods"][:ref_res["first_run"]]]
+
+    def ref(metric, method, spp):
+        for s in ref_res["summary"]:
+            if s["method"] == method and s["spp"] == spp:
+                return s[metric]
+        return None
+
     w("## SMAPE, relMSE and PSNR on the test split\n")
-    w("Means over scenes and seeds; **bold**: the best learned method per column. All outputs are "
-      "included here (see Degenerate outputs below for the paper's exclusion rule).\n")
-    w("### SMAPE (lower is better)\n")
-    w(table(allr, "smape", "{:.4f}"))
-    w("\n### relMSE (lower is better)\n")
-    w(table(allr, "relmse", "{:.4f}"))
-    w("\n### PSNR, dB (higher is better)\n")
-    w(table(allr, "psnr", "{:.2f}", best=max))
-    w(f"\n![SMAPE vs spp, every method]({copy(f'{st}/eval/all/smape_vs_spp.png', 'smape_vs_spp_all.png')})\n")
+    w("Means over scenes and noisy seeds; headline methods: mean ± standard deviation over 3 training seeds. "
+      "**Bold**: the best learned method per column.\n")
+    for metric, title, fmt, best in METRICS:
+        w(f"### {title}\n")
+        w("| method | " + " | ".join(f"{s} spp" for s in spp_all) + " |")
+        w("|---" + "|---:" * len(spp_all) + "|")
+        for m in ref_rows:
+            w(f"| {m} | " + " | ".join(fmt.format(ref(metric, m, s)) if ref(metric, m, s) is not None else "-" for s in spp_all) + " |")
+        cols = {s: [value(m, metric, s)[0] for m in PIXEL_ALL_SPP if value(m, metric, s)[0] is not None] for s in spp_all}
+        for m in PIXEL_ALL_SPP:
+            if not seeds_of(m):
+                w(f"| {m} | " + " | ".join("pending" for _ in spp_all) + " |")
+                continue
+            name = seeds_of(m)[0].method
+            cells = []
+            for s in spp_all:
+                mu, sd, n = value(m, metric, s)
+                text = fmt.format(mu) + (f" ± {fmt.format(sd)}" if sd is not None else "")
+                if cols[s] and mu == best(cols[s]):
+                    text = f"**{text}**"
+                cells.append(text)
+            w(f"| {name}{f' ({n} seeds)' if n > 1 else ''} | " + " | ".join(cells) + " |")
+        w("")
 
-    # Figure 1.
-    w("## Figure 1: S-LD original vs improved\n")
-    w("SMAPE vs spp of the sample-based methods (trained on 8 spp, like [MH20]; evaluated at every level "
-      "from the per-sample files of the test split).\n")
-    w(table(sld, "smape", "{:.4f}"))
-    ex = excluded_means(sld)
-    if len(ex) != len(sld["summary"]) or any(r["degenerate"] for r in sld["records"]):
-        w("\nWith degenerate outputs excluded (the supplemental's rule for its Figure 1):\n")
-        spp = sld["spp"]
-        w("| method | " + " | ".join(f"{s} spp" for s in spp) + " |")
-        w("|---" * (len(spp) + 1) + "|")
-        for m in sld["methods"]:
-            w(f"| {m} | " + " | ".join(f"{ex[(m, s)]:.4f}" if (m, s) in ex else "-" for s in spp) + " |")
-    w(f"\n![Figure 1]({copy(f'{st}/eval/sld/smape_vs_spp.png', 'fig1_sld_smape_vs_spp.png')})\n")
-    w("Series order: noisy, cross-bilateral, then " + ", ".join(sld["methods"][2:]) + ".\n")
+    # Every learned method against the noisy input.
+    worse = []
+    for n, r in runs.items():
+        for s in r.spp:
+            if r.mean("smape", s) is not None and ref("smape", "Noisy input", s) is not None and r.mean("smape", s) >= ref("smape", "Noisy input", s):
+                worse.append(f"{n} at {s} spp")
+    w("Every finished learned run beats the noisy input in mean SMAPE at every spp level it was evaluated at."
+      if not worse else "Runs that do **not** beat the noisy input: " + ", ".join(worse) + ".")
+    w("")
 
-    # Figure 2.
-    w("## Figure 2: training and validation loss of Ours-C4 and S-LD-C4\n")
-    w("\n".join(l for l in open(f"{st}/eval/curves.md").read().splitlines() if l.startswith("|")))
-    w(f"\n![Figure 2]({copy(f'{st}/eval/curves.png', 'fig2_loss_curves.png')})\n")
-    w("Training loss: the configured loss (SMAPE) on each step's batch, without the variance penalty, "
-      "moving average over 5 logged rows; validation: SMAPE on the whole val images at 8 spp.\n")
+    # Figure 1: the 8 spp comparison.
+    w("## Figure 1: the 8 spp comparison (S-LD original and improved, KPAL-C and Ours-C4 trained at 8 spp)\n")
+    w("Trained on 8 spp only, as in [MH20]; evaluated at 8 spp (the level with per-sample files).\n")
+    w("| method | SMAPE | relMSE | PSNR |")
+    w("|---|---:|---:|---:|")
+    for m in ref_rows:
+        w(f"| {m} | {ref('smape', m, 8):.4f} | {ref('relmse', m, 8):.4f} | {ref('psnr', m, 8):.2f} |")
+    for m in AT_8SPP:
+        if not seeds_of(m):
+            w(f"| {m} | pending | | |")
+            continue
+        r = seeds_of(m)[0]
+        w(f"| {r.method} ({m}) | {r.mean('smape', 8):.4f} | {r.mean('relmse', 8):.4f} | {r.mean('psnr', 8):.2f} |")
+    w("")
 
-    # Figure 3.
-    w("## Figure 3: multi-seed variance, Ours-C4 vs KPAL-C\n")
-    w("Per-pixel variance across the 3 seeds of the denoised images, averaged (relative: each pixel divided "
-      "by reference² + 0.01).\n")
-    spp = var["spp"]
-    v = {(x["method"], x["spp"]): x for x in var["variance"]}
-    for key, title in (("relative_variance", "relative variance"), ("variance", "variance")):
-        w(f"\n{title}:\n")
-        w("| method | " + " | ".join(f"{s} spp" for s in spp) + " |")
-        w("|---" * (len(spp) + 1) + "|")
-        for m in var["methods"]:
-            w(f"| {m} | " + " | ".join(f"{v[(m, s)][key]:.4g}" if (m, s) in v else "-" for s in spp) + " |")
-    w(f"\n![Figure 3]({copy(f'{st}/eval/variance/variance_vs_spp.png', 'fig3_variance_vs_spp.png')})\n")
+    # Figure 2: curves of Ours-C4 and S-LD-C4 (both on 8 spp data).
+    w("## Figure 2: training and validation loss, Ours-C4 (8 spp) and S-LD-C4\n")
+    pair = [n for n in ("ours-c4-8spp-seed0", "sld-c4-seed0") if n in runs]
+    if len(pair) == 2 and os.path.exists(a.bin):
+        png = os.path.join(img_dir, "fig2_loss_curves.png")
+        out = subprocess.run([a.bin, "curves", "--run", f"{st}/{pair[0]}", "--run", f"{st}/{pair[1]}", "--out", png],
+                             capture_output=True, text=True, check=True).stdout
+        w("\n".join(l for l in out.splitlines() if l.startswith("|")))
+        w(f"\n![Figure 2]({os.path.relpath(png, docs)})\n")
+    else:
+        w("pending (needs both runs and the decompdn binary).\n")
+    w("Overfitting, as the gap between the validation SMAPE and the training loss (SMAPE) at the end of training "
+      "(training loss: mean of the last 5 logged rows):\n")
+    w("| run | final train loss | final val SMAPE | gap |")
+    w("|---|---:|---:|---:|")
+    gaps = {}
+    for n in ("ours-c4-8spp-seed0", "sld-c4-seed0", "sld-c4-original-seed0", "kpal-c-8spp-seed0"):
+        if n not in runs:
+            continue
+        rows = runs[n].log
+        tl = statistics.fmean([x["train_loss"] for x in rows[-5:] if not math.isnan(x["train_loss"])])
+        vl = [x["val_smape"] for x in rows if not math.isnan(x["val_smape"])][-1]
+        gaps[n] = vl - tl
+        w(f"| {n} | {tl:.4f} | {vl:.4f} | {vl - tl:+.4f} |")
+    w("")
 
-    # Degenerate outputs.
+    # Figure 3: multi-seed variance.
+    w("## Figure 3: multi-seed variance, Ours-C4 against KPAL-C\n")
+    w("Per-pixel variance across the 3 noisy seeds of the denoised images, relative to reference² + 0.01, "
+      "averaged; mean ± sd over the training seeds.\n")
+    w("| method | " + " | ".join(f"{s} spp" for s in spp_all) + " |")
+    w("|---" + "|---:" * len(spp_all) + "|")
+    for m in ref_rows:
+        vals = {v["spp"]: v["relative_variance"] for v in ref_res["variance"] if v["method"] == m}
+        w(f"| {m} | " + " | ".join(f"{vals[s]:.5f}" if s in vals else "-" for s in spp_all) + " |")
+    for m in HEADLINE:
+        if not seeds_of(m):
+            continue
+        cells = []
+        for s in spp_all:
+            mu, sd = stats([r.variance(s) for r in seeds_of(m)])
+            cells.append("-" if mu is None else f"{mu:.5f}" + (f" ± {sd:.5f}" if sd is not None else ""))
+        w(f"| {seeds_of(m)[0].method} | " + " | ".join(cells) + " |")
+    w("")
+
+    # Degenerate outputs and the held-out family.
     w("## Degenerate outputs\n")
     w("Rule (`decompdn eval`): an output is degenerate if it is not finite or its SMAPE is above the noisy "
-      "input's for the same scene, spp and seed.\n")
-    deg = allr["degenerate"]
-    if not deg:
-        w("None found.\n")
+      "input's for the same scene, spp and seed. Included in every mean above.\n")
+    w("| run | degenerate | of |")
+    w("|---|---:|---:|")
+    for n, r in runs.items():
+        rec = r.records()
+        w(f"| {n} | {sum(x['degenerate'] is not None for x in rec)} | {len(rec)} |")
+    w("")
+    w("## The held-out family (`motion-grid`, never trained on)\n")
+    w("SMAPE on the held-out scenes only, seed 0 of each method:\n")
+    w("| method | " + " | ".join(f"{s} spp" for s in spp_all) + " |")
+    w("|---" + "|---:" * len(spp_all) + "|")
+
+    def held(res, method, s):
+        v = [x["smape"] for x in res["records"] if x["method"] == method and x["spp"] == s and "motion-grid" in x["scene"]]
+        return statistics.fmean(v) if v else None
+
+    for m in ref_rows:
+        w(f"| {m} | " + " | ".join(f"{held(ref_res, m, s):.4f}" if held(ref_res, m, s) is not None else "-" for s in spp_all) + " |")
+    for m in METHODS:
+        if f"{m}-seed0" in runs:
+            r = runs[f"{m}-seed0"]
+            w(f"| {r.method} ({m}) | " + " | ".join(f"{held(r.eval, r.method, s):.4f}" if held(r.eval, r.method, s) is not None else "-" for s in spp_all) + " |")
+    w("")
+
+    # Claims.
+    w("## The paper's claims\n")
+    w("Margin: how much lower (better) the claimed winner's mean SMAPE is, per spp (negative: the claim fails "
+      "there). Beyond the spread: the margin is larger than the two methods' training-seed standard deviations "
+      "added; for a method with one seed the headline methods' mean seed sd at that spp stands in for its own.\n")
+    pooled = {s: statistics.fmean([sd for m in HEADLINE for sd in [value(m, 'smape', s)[1]] if sd is not None] or [math.nan])
+              for s in spp_all}
+
+    def claim(title, winner, loser, levels, key="smape", lower=True):
+        w(f"### {title}\n")
+        if not seeds_of(winner) or not seeds_of(loser):
+            w("pending.\n")
+            return
+        w("| spp | " + f"{seeds_of(winner)[0].method} | {seeds_of(loser)[0].method} | margin | beyond the spread |")
+        w("|---:|---:|---:|---:|---|")
+        held_all, beyond_all = True, True
+        for s in levels:
+            if key == "variance":
+                a_mu, a_sd = stats([r.variance(s) for r in seeds_of(winner)])
+                b_mu, b_sd = stats([r.variance(s) for r in seeds_of(loser)])
+            else:
+                a_mu, a_sd, _ = value(winner, key, s)
+                b_mu, b_sd, _ = value(loser, key, s)
+            if a_mu is None or b_mu is None:
+                continue
+            margin = (b_mu - a_mu) if lower else (a_mu - b_mu)
+            if key == "variance":
+                spread = (a_sd or 0.0) + (b_sd or 0.0) if a_sd is not None and b_sd is not None else math.nan
+            else:
+                spread = (a_sd if a_sd is not None else pooled[s]) + (b_sd if b_sd is not None else pooled[s])
+            beyond = (abs(margin) > spread) if not math.isnan(spread) else None
+            held_all &= margin > 0
+            beyond_all &= bool(beyond) and margin > 0
+            w(f"| {s} | {a_mu:.5g} | {b_mu:.5g} | {margin:+.5g} | "
+              + ("n/a (one seed each)" if beyond is None else ("yes" if beyond else "no")) + f" (spread {spread:.2g}) |")
+        verdict = "**held** at every level" if held_all else "**did not hold** at every level"
+        if held_all:
+            verdict += ", beyond the seed spread everywhere" if beyond_all else ", but not beyond the seed spread everywhere"
+        w(f"\nVerdict: {verdict}.\n")
+
+    claim("Ours-C4 beats KPAL-C", "ours-c4", "kpal-c", spp_all)
+    claim("A learned decomposition beats user-defined components: Ours-C2 against KPAL-DS", "ours-c2", "kpal-ds", spp_all)
+    claim("... and against KPAL-DI", "ours-c2", "kpal-di", spp_all)
+    claim("... and Ours-DS-C2 (learned on top of diffuse/specular) against KPAL-DS", "ours-ds-c2", "kpal-ds", spp_all)
+    claim("More components help: Ours-C4 against Ours-C2", "ours-c4", "ours-c2", spp_all)
+    claim("... and Ours-C3 against Ours-C2", "ours-c3", "ours-c2", spp_all)
+    claim("Improved S-LD beats the original: S-LD-C4", "sld-c4", "sld-c4-original", [8])
+    claim("... and S-LD-C2", "sld-c2", "sld-c2-original", [8])
+    claim("Ours-C4's multi-seed variance is below KPAL-C's", "ours-c4", "kpal-c", spp_all, key="variance")
+    w("### S-LD overfits more than Ours (Figure 2)\n")
+    if "ours-c4-8spp-seed0" in gaps and "sld-c4-seed0" in gaps:
+        g_o, g_s = gaps["ours-c4-8spp-seed0"], gaps["sld-c4-seed0"]
+        w(f"Gap between validation SMAPE and training loss at the end: S-LD-C4 {g_s:+.4f}, Ours-C4 (8 spp) {g_o:+.4f}: "
+          + ("**held**" if g_s > g_o else "**did not hold**") + f" (margin {g_s - g_o:+.4f}; one seed each, no spread).\n")
     else:
-        by = {}
-        for r in deg:
-            by.setdefault(r["method"], []).append(r)
-        w("| method | count | of | scenes |")
-        w("|---|---|---|---|")
-        n_per = {}
-        for r in allr["records"]:
-            n_per[r["method"]] = n_per.get(r["method"], 0) + 1
-        for m, rs in by.items():
-            w(f"| {m} | {len(rs)} | {n_per[m]} | {', '.join(sorted({r['scene'] for r in rs}))} |")
-        ex = excluded_means(allr)
-        w("\nSMAPE means with them excluded (the paper's rule):\n")
-        spp = allr["spp"]
-        w("| method | " + " | ".join(f"{s} spp" for s in spp) + " |")
-        w("|---" * (len(spp) + 1) + "|")
-        for m in by:
-            w(f"| {m} | " + " | ".join(f"{ex[(m, s)]:.4f}" if (m, s) in ex else "-" for s in spp) + " |")
-        noisy = {(r["scene"], r["spp"], r["seed"]): r["smape"] for r in allr["records"] if r["method"] == allr["methods"][0]}
-        ratio = lambda r: r["smape"] / noisy[(r["scene"], r["spp"], r["seed"])] if math.isfinite(r["smape"]) else math.inf
-        per = len({(r["scene"], r["seed"]) for r in allr["records"]})
-        w(f"\nBy spp level: degenerate outputs summed over the {len(allr['methods']) - 2} learned methods "
-          f"({per} outputs per method and level), and how many are severe (non-finite, or SMAPE at "
-          "least 1.5x the noisy input's):\n")
-        spp = allr["spp"]
-        w("| | " + " | ".join(f"{s} spp" for s in spp) + " |")
-        w("|---" * (len(spp) + 1) + "|")
-        w("| degenerate | " + " | ".join(str(sum(r["spp"] == s for r in deg)) for s in spp) + " |")
-        w("| severe | " + " | ".join(str(sum(r["spp"] == s and ratio(r) >= 1.5 for r in deg)) for s in spp) + " |")
-        severe = {}
-        for r in deg:
-            if ratio(r) >= 1.5:
-                severe.setdefault(r["method"], []).append(r)
-        if severe:
-            w("\nSevere ones per method: " + "; ".join(
-                f"{m} {len(v)} ({', '.join(sorted({r['scene'] for r in v}))})" for m, v in severe.items()) + ".\n")
-        w("\nThe worst examples relative to their input (noisy | output | reference; tonemapped, "
-          "64×64 shown at 192 px):\n")
-        shown, seen = [], set()
-        for r in sorted(deg, key=ratio, reverse=True):  # the worst of each (method, scene)
-            if (r["method"], r["scene"]) not in seen and len(shown) < 6:
-                seen.add((r["method"], r["scene"]))
-                shown.append(r)
-        for i, r in enumerate(shown):
-            slug = "".join(c if c.isalnum() or c == "-" else "_" for c in r["method"])
-            exr = f"{st}/eval/all/images/{r['scene']}/{slug}_spp{r['spp']:04}_seed{r['seed']:02}.exr"
-            srcs = [f"{st}/data/test/{r['scene']}/spp{r['spp']:04}_seed{r['seed']:02}.exr", exr, f"{st}/data/test/{r['scene']}/ref.exr"]
-            cells = []
-            for j, s in enumerate(srcs):
-                png = os.path.join(img_dir, f"degenerate{i}_{j}.png")
-                subprocess.run([a.bin, "inspect", s, "--png", png], check=True, stdout=subprocess.DEVNULL)
-                cells.append(f'<img src="{rel(png)}" width="192">')
-            w(f"- {r['method']}, {r['scene']}, {r['spp']} spp, seed {r['seed']}: SMAPE {r['smape']:.4f}, "
-              f"{ratio(r):.2f}x the noisy input's\n\n  " + " ".join(cells) + "\n")
+        w("pending.\n")
 
-    # Held-out scenes: strips from the S-LD/variance evaluations (fewer columns).
-    strips = sorted(f for f in os.listdir(f"{st}/eval/sld/images") if f.endswith(".png") and "motion-grid" in f)
-    if strips:
-        w("## Held-out family (motion-grid), 8 spp\n")
-        w("Noisy | cross-bilateral | " + " | ".join(sld["methods"][2:]) + " | reference:\n")
-        w(f"![motion-grid, S-LD]({copy(f'{st}/eval/sld/images/{strips[0]}', 'motion-grid-sld.png')})\n")
-        vstrip = f"{st}/eval/variance/images/{strips[0]}"
-        if os.path.exists(vstrip):
-            w("Noisy | cross-bilateral | " + " | ".join(var["methods"][2:]) + " | reference:\n")
-            w(f"![motion-grid, pixel]({copy(vstrip, 'motion-grid-pixel.png')})\n")
+    # Appendix.
+    if os.path.exists(a.appendix):
+        w("## Appendix: the first study, at 800 steps on the default data\n")
+        w(f"From [{os.path.basename(a.appendix)}]({os.path.relpath(a.appendix, docs)}) (the earlier "
+          "`scripts/reproduce.sh`: 800 steps per method on 24 train scenes of 64x64), its SMAPE table:\n")
+        text = open(a.appendix).read()
+        start = text.index("### SMAPE (lower is better)")
+        end = text.index("###", start + 5)
+        w(text[start:end].strip().replace("### SMAPE (lower is better)", "SMAPE (lower is better):") + "\n")
 
-    # Wall time.
-    log = open(f"{st}/study.log").read().strip().splitlines()
-    w("## Study log\n")
-    w("```")
-    w("\n".join(l for l in log if " done in " in l or "study:" in l))
-    w("```\n")
-
-    w("## Discussion\n")
-    if os.path.exists(a.discussion):
-        w(open(a.discussion).read().strip() + "\n")
-    else:
-        w(f"(no {a.discussion} yet)\n")
-    with open(a.out + ".partial", "w") as f:
-        f.write("\n".join(L))
-    os.replace(a.out + ".partial", a.out)
-    print(f"wrote {a.out}")
+    with open(a.out, "w") as f:
+        f.write("\n".join(L) + "\n")
+    print(f"wrote {a.out} ({len(runs)} of {len(expected)} runs)")
 
 
 if __name__ == "__main__":

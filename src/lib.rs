@@ -1,6 +1,7 @@
 //! decompdn: Deep Compositional Denoising (Zhang et al., EGSR 2021) and its baselines, in Burn.
 
-// The pipeline, bottom up; every import points up this list, never down (scripts/import_cycles.py).
+// The pipeline, bottom up: a module imports only from modules listed before its own, never from
+// a later one (scripts/import_cycles.py checks it).
 // Base: devices and tensor helpers, progress bars, image metrics, the seeded RNG.
 pub mod backend;
 pub mod metrics;

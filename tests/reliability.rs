@@ -197,7 +197,15 @@ fn a_cpu_time_budget_stops_and_has_best_weights() {
     let cfg = std::fs::read_to_string(out.join("config.toml")).unwrap();
     assert!(cfg.contains("budget_clock = \"cpu\""), "{cfg}");
     assert_fails(
-        &["train", "--config", KPAL, "--out", d.join("bad").to_str().unwrap(), "--set", "train.budget_clock=\"gpu\""],
+        &[
+            "train",
+            "--config",
+            KPAL,
+            "--out",
+            d.join("bad").to_str().unwrap(),
+            "--set",
+            "train.budget_clock=\"gpu\"",
+        ],
         &["budget_clock"],
     );
 }

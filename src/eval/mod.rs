@@ -67,16 +67,16 @@ pub fn unique_names(runs: &[(String, PathBuf)]) -> Vec<String> {
 /// Score every row on every (scene, spp, seed) of the split; with `--out`, also write
 /// results.json, the learned outputs, the strips and the plots.
 pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
+    if args.seeds == 0 {
+        bail!("--seeds must be >= 1");
+    }
     let split = Split::open(&args.data)?;
     let rows = rows::Rows::open(args)?;
     let spp = match &args.spp {
         Some(s) => s.clone(),
         None => split.scenes[0].spp_levels(),
     };
-    if args.seeds == 0 {
-        bail!("--seeds must be >= 1");
-    }
-    let mut seconds = vec![0f64; rows.len()];
+    let mut seconds = vec![0f64; rows.names.len()];
     let mut megapixels = 0f64;
     let pb = crate::progress::bar((split.scenes.len() * spp.len() * args.seeds as usize) as u64, "eval");
     let mut records = Vec::new();
@@ -86,7 +86,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
         let r = reference.color();
         for &level in &spp {
             // Every row's output for each seed.
-            let mut outputs: Vec<Vec<Vec<f32>>> = vec![Vec::new(); rows.len()];
+            let mut outputs: Vec<Vec<Vec<f32>>> = vec![Vec::new(); rows.names.len()];
             for seed in 0..args.seeds {
                 let (input, source) = load_input(scene, level, seed, &reference, rows.need_samples(), &pb)?;
                 let noisy = &input.frame;

@@ -68,14 +68,6 @@ impl Rows {
         })
     }
 
-    pub fn len(&self) -> usize {
-        self.rows.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.rows.is_empty()
-    }
-
     /// Index of the first trained run (the rows before it are references).
     pub fn first_run(&self) -> usize {
         self.rows.iter().position(|r| matches!(r, Row::Run(_))).unwrap_or(self.rows.len())

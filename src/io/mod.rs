@@ -1,4 +1,4 @@
-//! Files: channel names and layouts, EXR reading and writing, frames (crop, pad, augment),
+//! Files: channel names and layouts, EXR reading and writing, frames (crop, augment),
 //! dataset folders, PNG previews and plots. Nothing here knows about networks.
 
 pub mod channels;

@@ -1,9 +1,13 @@
 //! Convolution FLOP counts of a forward pass (2 FLOPs per multiply-add), counted by running the
-//! networks themselves on a constant input of the given size while `ops::count_conv_flops`
+//! networks themselves on a constant 4x4 input (one image) while `ops::count_conv_flops`
 //! tallies every convolution they run (its weight's shape times its output's size). Nothing
 //! here describes the architecture a second time: a change to a network changes its count.
-//! Benchmarks divide the counts by measured times to report GFLOP/s; a training step counts 3x
-//! the forward (forward, and backward for inputs and weights).
+//! Every convolution's output has (side/4)^2 times the pixels of the 4x4 case at any side that
+//! is a multiple of 4 (a frame of another side is padded to one, as inference does), and the
+//! count is linear in the batch, so the 4x4 count scales exactly. It includes what runs: the
+//! decomposition module's 1x1 mask head runs twice, once more on the detached U-Net output for
+//! the variance penalty. Benchmarks divide the counts by measured times to report GFLOP/s; a
+//! training step counts 3x the forward (forward, and backward for inputs and weights).
 
 use super::blocks::UNet;
 use super::Denoiser;
@@ -15,13 +19,22 @@ use crate::ops::count_conv_flops;
 use anyhow::Result;
 use burn::prelude::*;
 
+/// How many times the 4x4 count a frame of `side`^2 pixels (padded to a multiple of 4) costs.
+fn scale(side: usize) -> f64 {
+    let padded = side.div_ceil(super::blocks::SIZE_MULTIPLE) * super::blocks::SIZE_MULTIPLE;
+    ((padded / 4) * (padded / 4)) as f64
+}
+
 /// The 3-scale U-Net of [`UNet`] (`cin` inputs, widths w/2w/4w) on `batch` images of `side`^2
-/// pixels (`side` a multiple of 4).
+/// pixels.
 pub fn unet(cin: usize, w: usize, side: usize, batch: usize) -> f64 {
     let device = crate::backend::cpu();
-    let net = UNet::new(cin, w, &device);
-    let x: Tensor<4> = Tensor::zeros([batch, cin, side, side], &device);
-    count_conv_flops(|| net.forward(x)).1
+    let net = {
+        let _init = super::init_lock();
+        UNet::new(cin, w, &device)
+    };
+    let x: Tensor<4> = Tensor::zeros([1, cin, 4, 4], &device);
+    count_conv_flops(|| net.forward(x)).1 * scale(side) * batch as f64
 }
 
 /// A frame of `side`^2 pixels with every buffer at 0.5 (and `spp` per-sample frames).
@@ -36,13 +49,12 @@ fn constant_render(side: usize, spp: Option<usize>) -> Render {
     Render::new(frame(), spp.map(|s| (0..s).map(|_| frame()).collect()))
 }
 
-/// Forward convolution FLOPs of `model` on `batch` images of `side`^2 pixels (`side` a
+/// Forward convolution FLOPs of `model` on `batch` images of `side`^2 pixels (padded to a
 /// multiple of 4), with `spp` samples per pixel for the sample-based S-LD.
 pub fn forward(model: &Denoiser, batch: usize, side: usize, spp: usize, device: &Device) -> Result<f64> {
-    let render = constant_render(side, model.is_sample_based().then_some(spp));
-    let renders: Vec<&Render> = std::iter::repeat_n(&render, batch).collect();
-    let inputs = model.inputs(&renders, device)?;
-    Ok(count_conv_flops(|| model.forward(&inputs)).1)
+    let render = constant_render(4, model.is_sample_based().then_some(spp));
+    let inputs = model.inputs(&[&render], device)?;
+    Ok(count_conv_flops(|| model.forward(&inputs)).1 * scale(side) * batch as f64)
 }
 
 /// [`forward`] for a fresh model of `cfg` on the CPU.
@@ -85,6 +97,32 @@ mod tests {
         let want = encoder + unet(5, 2, 4, 1) + head;
         assert_eq!(model_forward(&cfg, 1, 4, 1).unwrap(), want);
         assert_eq!(model_forward(&cfg, 2, 4, 1).unwrap(), 2.0 * want);
+    }
+
+    #[test]
+    fn counts_scale_with_the_frame_as_a_full_count_does() {
+        // The 4x4 count scaled to 12x12 equals a count of the network run at 12x12, and a side
+        // of 10 costs what its padded 12 does.
+        let device = crate::backend::cpu();
+        let net = {
+            let _init = super::super::init_lock();
+            UNet::new(3, 2, &device)
+        };
+        let x: Tensor<4> = Tensor::zeros([2, 3, 12, 12], &device);
+        let full = count_conv_flops(|| net.forward(x)).1;
+        assert_eq!(unet(3, 2, 12, 2), full);
+        assert_eq!(unet(3, 2, 10, 2), full);
+        let cfg = ModelConfig {
+            method: MethodKind::Ours,
+            components: 3,
+            width: 2,
+            ..Default::default()
+        };
+        let model = Denoiser::new(&cfg, &device).unwrap();
+        let render = constant_render(12, None);
+        let inputs = model.inputs(&[&render], &device).unwrap();
+        let full = count_conv_flops(|| model.forward(&inputs)).1;
+        assert_eq!(forward(&model, 1, 12, 1, &device).unwrap(), full);
     }
 
     #[test]

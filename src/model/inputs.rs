@@ -50,35 +50,48 @@ impl Denoiser {
                     );
                 }
             }
-            if self.is_sample_based() && r.samples.is_none() {
-                bail!("the model is sample-based (S-LD) and needs the per-sample file of its input");
+            if self.is_sample_based() {
+                let Some(samples) = &r.samples else {
+                    bail!("the model is sample-based (S-LD) and needs the per-sample file of its input");
+                };
+                for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
+                    if samples.iter().any(|f| f.get(b).is_none()) {
+                        bail!(
+                            "the model (S-LD) reads the {} buffer ({}) of every sample, which the per-sample file lacks; render it with that buffer",
+                            b.name(),
+                            b.channel_names().join(", ")
+                        );
+                    }
+                }
             }
         }
         to_inputs(renders, user, self.is_sample_based(), device)
     }
 }
 
-/// Stack equally sized frames into a batch. Frames must have the buffers of `user`.
-pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
+/// Stack equally sized frames into a batch. Frames must have the buffers of `user` (checked by
+/// [`Denoiser::inputs`]).
+fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
     let Some(first) = frames.first() else {
         bail!("internal: empty batch")
     };
     let (w, h) = (first.width, first.height);
-    let stack = |b: Buffer, f: &dyn Fn(&Frame) -> Vec<f32>| -> Result<Tensor<4>> {
+    let stack = |b: Buffer, f: &dyn Fn(&Frame) -> Result<Vec<f32>>| -> Result<Tensor<4>> {
         let mut data = Vec::with_capacity(frames.len() * b.channels() * w * h);
         for fr in frames {
             if (fr.width, fr.height) != (w, h) {
                 bail!("internal: batch frames differ in size");
             }
-            data.extend(f(fr));
+            data.extend(f(fr)?);
         }
         Ok(Tensor::from_data(TensorData::new(data, [frames.len(), b.channels(), h, w]), device))
     };
     let plain = |b: Buffer| {
-        move |fr: &Frame| {
-            fr.get(b)
-                .map(|v| v.to_vec())
-                .unwrap_or_else(|| vec![0.0; b.channels() * fr.pixels()])
+        move |fr: &Frame| -> Result<Vec<f32>> {
+            match fr.get(b) {
+                Some(v) => Ok(v.to_vec()),
+                None => bail!("internal: a batch frame lacks the {} buffer", b.name()),
+            }
         }
     };
     let components = match user_pair(user) {
@@ -95,8 +108,9 @@ pub fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Devi
     })
 }
 
-/// Build the inputs of a model from renders of equal size.
-pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: bool, device: &Device) -> Result<Inputs> {
+/// The inputs of a model from renders of equal size, which have every buffer it reads (checked
+/// by [`Denoiser::inputs`]).
+fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: bool, device: &Device) -> Result<Inputs> {
     if !sample_based {
         let frames: Vec<&Frame> = renders.iter().map(|r| &r.frame).collect();
         return Ok(Inputs::Pixel(frames_to_batch(&frames, user, device)?));
@@ -119,16 +133,12 @@ pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: boo
         }
         for f in samples {
             rad.extend_from_slice(f.color());
-            for b in [Buffer::Albedo, Buffer::Normal] {
-                match f.get(b) {
-                    Some(v) => feat.extend_from_slice(v),
-                    None => feat.extend(std::iter::repeat_n(0.0, 3 * w * h)),
-                }
-            }
-            // Normalised over all samples of the whole frame when the Render was made.
-            match f.get(Buffer::Depth) {
-                Some(d) => feat.extend_from_slice(d),
-                None => feat.extend(std::iter::repeat_n(0.0, w * h)),
+            // Depth: normalised over all samples of the whole frame when the Render was made.
+            for b in [Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
+                let Some(v) = f.get(b) else {
+                    bail!("internal: a per-sample frame lacks the {} buffer", b.name())
+                };
+                feat.extend_from_slice(v);
             }
         }
     }
@@ -137,4 +147,53 @@ pub fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: boo
         radiance: Tensor::from_data(TensorData::new(rad, [b, s, 3, h, w]), device),
         features: Tensor::from_data(TensorData::new(feat, [b, s, 7, h, w]), device),
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{MethodKind, ModelConfig, UserDecomposition};
+
+    fn frame(without: Option<Buffer>) -> Frame {
+        let mut f = Frame::new(4, 4);
+        for b in Buffer::ALL {
+            if Some(b) != without {
+                f.buffers.insert(b, vec![0.5; b.channels() * 16]);
+            }
+        }
+        f
+    }
+
+    fn model(method: MethodKind, components: usize, user: UserDecomposition) -> Denoiser {
+        let cfg = ModelConfig {
+            method,
+            components,
+            user_decomposition: user,
+            width: 2,
+            ..Default::default()
+        };
+        Denoiser::new(&cfg, &crate::backend::cpu()).unwrap()
+    }
+
+    #[test]
+    fn a_missing_buffer_is_an_error_naming_it() {
+        let dev = crate::backend::cpu();
+        let kpal_ds = model(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular);
+        let e = kpal_ds
+            .inputs(&[&Render::new(frame(Some(Buffer::Specular)), None)], &dev)
+            .unwrap_err();
+        assert!(e.to_string().contains(Buffer::Specular.name()), "{e}");
+        assert!(kpal_ds.inputs(&[&Render::new(frame(None), None)], &dev).is_ok());
+        let sld = model(MethodKind::Sld, 2, UserDecomposition::None);
+        let e = sld.inputs(&[&Render::new(frame(None), None)], &dev).unwrap_err();
+        assert!(e.to_string().contains("per-sample"), "{e}");
+        let samples = vec![frame(None), frame(Some(Buffer::Normal))];
+        let e = sld.inputs(&[&Render::new(frame(None), Some(samples))], &dev).unwrap_err();
+        assert!(e.to_string().contains(Buffer::Normal.name()), "{e}");
+        let samples = vec![frame(None), frame(None)];
+        assert!(matches!(
+            sld.inputs(&[&Render::new(frame(None), Some(samples))], &dev),
+            Ok(Inputs::Sample(_))
+        ));
+    }
 }

@@ -290,6 +290,12 @@ impl Model {
 /// Serialises weight initialisation (see [`Denoiser::new_seeded`]).
 static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+/// Hold while building modules outside [`Denoiser::new`] (their weights are drawn from the
+/// device's shared generator, which a seeded build on another thread must not see move).
+pub(crate) fn init_lock() -> std::sync::MutexGuard<'static, ()> {
+    INIT.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Any method: a pixel model or the sample-based S-LD.
 #[derive(Module, Debug)]
 pub enum Denoiser {

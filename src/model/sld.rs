@@ -298,7 +298,10 @@ impl ImprovedSld {
             .iter()
             .map(|e| self.layer_features[0].forward_fast_relu(Tensor::cat(vec![e.clone(), context.clone()], 1)))
             .collect();
-        let out = self.denoiser.forward(Tensor::cat(l.radiance.clone(), 0), Tensor::cat(feats, 0)).output; // [L*B, 3, H, W]
+        let out = self
+            .denoiser
+            .forward(Tensor::cat(l.radiance.clone(), 0), Tensor::cat(feats, 0))
+            .output; // [L*B, 3, H, W]
         let mut leaves = Vec::new();
         let mut image: Option<Tensor<4>> = None;
         for (j, r) in l.radiance.iter().enumerate() {

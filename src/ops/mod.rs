@@ -8,7 +8,8 @@
 //! on `Autodiff<Flex>` with its own backward passes), [`ConvForward::forward_fast`] for
 //! `burn::nn::conv::Conv2d` and [`try_apply_kernels`]. They take the fast path on a flex device
 //! and leave every other backend (wgpu, cuda, tch, ndarray) to Burn's own ops. Parameters and records
-//! are those of `Conv2d`, so checkpoints are unchanged.
+//! are those of `Conv2d`, so checkpoints are unchanged. Every convolution through
+//! [`ConvForward`] can be tallied ([`count_conv_flops`]; `model::flops` counts the networks so).
 
 pub mod conv;
 pub mod kpa;

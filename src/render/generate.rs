@@ -178,7 +178,6 @@ pub(super) fn camera(target: Vec3, dist: f32, rng: &mut Rng) -> Camera {
     Camera::look_at(origin, target, rng.range(35.0, 50.0), aperture)
 }
 
-/// Generate the scene of one family from a seed.
 /// The scene of `family` for `seed`: the classic families here, the large preset's in
 /// `families.rs`. Every family draws the sky first, so each seed's random stream is the same
 /// whichever family uses it.

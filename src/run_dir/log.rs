@@ -63,6 +63,7 @@ pub fn write_log(path: &Path, rows: &[LogRow]) -> Result<()> {
     }
     write_atomic(path, &s)
 }
+
 /// Moving average of the last `window` finite values, one point per logged row.
 pub fn smooth(rows: &[LogRow], window: usize) -> Vec<(f64, f64)> {
     let window = window.max(1);
@@ -74,4 +75,3 @@ pub fn smooth(rows: &[LogRow], window: usize) -> Vec<(f64, f64)> {
         })
         .collect()
 }
-
