@@ -15,9 +15,9 @@
 # waits for a core (a build beside it) is not charged for the wait.
 #
 # Resumable across machines: each finished run's small outputs (config, log, checkpoint
-# pointers, best weights, its eval records as JSON) are copied into $RESULTS/RUN/ (committed
-# to git; COMMIT=1 commits each as it lands), and a run whose $RESULTS/RUN/eval.json exists is
-# skipped. Run folders live in $WORK (not committed): an interrupted run resumes from its last
+# pointers, best weights without the optimizer state, its eval records as JSON) are copied
+# into $RESULTS/RUN/ (committed to git; COMMIT=1 commits each as it lands), and a run whose
+# $RESULTS/RUN/eval.json exists is skipped. Run folders live in $WORK (not committed): an interrupted run resumes from its last
 # checkpoint on the same machine, and starts over on a fresh one.
 set -euo pipefail
 cd "${ROOT:-$(dirname "$0")/..}"
@@ -93,7 +93,8 @@ one_run() {
   mkdir -p "$out.part"
   cp "$run/config.toml" "$run/log.csv" "$run/last.json" "$run/best.json" "$out.part/"
   [ -f "$run/health.csv" ] && cp "$run/health.csv" "$out.part/"
-  cp -r "$run/best" "$out.part/best"
+  mkdir -p "$out.part/best"
+  cp "$run/best/model.bpk" "$run/best/state.json" "$out.part/best/"   # not optim.bpk: evaluation needs the weights only
   cp "$WORK/eval/$name.md" "$out.part/eval.md"
   cp "$WORK/eval/$name/results.json" "$out.part/eval.json"
   tail -n 5 "$txt" > "$out.part/train.txt"
