@@ -76,7 +76,7 @@ impl PathMasks {
 
 /// Every pixel method: an optional decomposition in front of one shared KPAL denoiser.
 #[derive(Module, Debug)]
-pub struct Model {
+pub struct PixelModel {
     encoder: FeatureEncoder,
     /// Decomposition modules in heap order (node i at index i-1); empty for KPAL.
     decomposers: Vec<DecompositionModule>,
@@ -89,15 +89,15 @@ pub struct Model {
     k: usize,
 }
 
-impl Model {
-    pub fn new(cfg: &ModelConfig, device: &Device) -> Result<Model> {
+impl PixelModel {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Result<PixelModel> {
         let w = cfg.width;
         let modules = match cfg.method {
             MethodKind::Kpal => 0,
             MethodKind::Ours => cfg.components - 1,
             MethodKind::Sld => bail!("S-LD is not a pixel model: build it with Denoiser::new"),
         };
-        Ok(Model {
+        Ok(PixelModel {
             encoder: FeatureEncoder::new(w, device),
             decomposers: (0..modules)
                 .map(|_| DecompositionModule::new(w, cfg.feature_skip, device))
@@ -208,7 +208,7 @@ impl Model {
     /// Fraction of dead units per module on a batch: channels of the feature encoder's output
     /// and of each decomposition module's U-Net output that are zero at every pixel of the
     /// batch (after their ReLU). A module whose every unit is dead no longer passes on the
-    /// auxiliary buffers. Names as in [`Model::parts`], shortened.
+    /// auxiliary buffers. Names as in [`PixelModel::parts`], shortened.
     pub fn dead_units(&self, b: &PixelBatch) -> Vec<(String, f64)> {
         fn dead(x: Tensor<4>) -> f64 {
             let c = x.dims()[1];
@@ -299,7 +299,7 @@ pub(crate) fn init_lock() -> std::sync::MutexGuard<'static, ()> {
 /// Any method: a pixel model or the sample-based S-LD.
 #[derive(Module, Debug)]
 pub enum Denoiser {
-    Pixel(Model),
+    Pixel(PixelModel),
     Sample(sld::SldModel),
 }
 
@@ -321,7 +321,7 @@ impl Denoiser {
     fn build(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
         let model = match cfg.method {
             MethodKind::Sld => Denoiser::Sample(sld::SldModel::new(cfg, device)),
-            _ => Denoiser::Pixel(Model::new(cfg, device)?),
+            _ => Denoiser::Pixel(PixelModel::new(cfg, device)?),
         };
         // Burn initialises parameters lazily, on first use: draw them all now, under the lock.
         struct Touch;

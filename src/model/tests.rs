@@ -97,7 +97,7 @@ fn shapes_for_every_k() {
         } else {
             cfg(MethodKind::Ours, k, UserDecomposition::None)
         };
-        let m = Model::new(&c, &dev).unwrap();
+        let m = PixelModel::new(&c, &dev).unwrap();
         let out = m.forward(&batch(2, 12, 8, &dev, false));
         assert_eq!(out.image.dims(), [2, 3, 12, 8], "K={k}");
         assert_eq!(out.leaves.len(), k);
@@ -105,7 +105,7 @@ fn shapes_for_every_k() {
             assert_eq!(l.denoised.dims(), [2, 3, 12, 8]);
         }
     }
-    let m = Model::new(&cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular), &dev).unwrap();
+    let m = PixelModel::new(&cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular), &dev).unwrap();
     assert_eq!(m.forward(&batch(1, 8, 8, &dev, true)).leaves.len(), 2);
 }
 
@@ -128,7 +128,7 @@ fn odd_sizes_are_padded_and_cropped() {
 fn components_sum_to_input() {
     let dev = cpu();
     for k in [2, 3, 4, 6] {
-        let m = Model::new(&cfg(MethodKind::Ours, k, UserDecomposition::None), &dev).unwrap();
+        let m = PixelModel::new(&cfg(MethodKind::Ours, k, UserDecomposition::None), &dev).unwrap();
         let b = batch(1, 8, 8, &dev, false);
         let out = m.forward(&b);
         let sum = out.leaves.iter().map(|l| l.noisy.clone()).reduce(|a, b| a + b).unwrap();
@@ -174,7 +174,7 @@ fn variance_penalty_by_hand() {
 fn gradients_reach_every_module() {
     let dev = cpu().autodiff();
     dev.seed(7);
-    let m = Model::new(
+    let m = PixelModel::new(
         &ModelConfig {
             width: 8,
             ..cfg(MethodKind::Ours, 4, UserDecomposition::None)
@@ -222,7 +222,7 @@ fn ours_on_user_components_splits_each_component() {
     // Ours-DS-C3: the tree runs on diffuse and on specular; 6 leaves, 3 per user component,
     // whose noisy components sum to that user component and together to the colour.
     let dev = cpu();
-    let m = Model::new(&cfg(MethodKind::Ours, 3, UserDecomposition::DiffuseSpecular), &dev).unwrap();
+    let m = PixelModel::new(&cfg(MethodKind::Ours, 3, UserDecomposition::DiffuseSpecular), &dev).unwrap();
     let b = batch(1, 8, 8, &dev, true);
     let out = m.forward(&b);
     assert_eq!(out.leaves.len(), 6);
@@ -267,7 +267,7 @@ fn wgpu_matches_cpu_forward_and_backward() {
     let cpu_dev = cpu().autodiff();
     cpu_dev.seed(3);
     let gpu_dev = crate::backend::device(crate::backend::BackendChoice::Wgpu).unwrap().autodiff();
-    let m = Model::new(
+    let m = PixelModel::new(
         &ModelConfig {
             width: 4,
             ..cfg(MethodKind::Ours, 2, UserDecomposition::None)
@@ -275,7 +275,7 @@ fn wgpu_matches_cpu_forward_and_backward() {
         &cpu_dev,
     )
     .unwrap();
-    let run = |m: &Model, dev: &Device| -> (Vec<f32>, Vec<f32>) {
+    let run = |m: &PixelModel, dev: &Device| -> (Vec<f32>, Vec<f32>) {
         let b = batch(2, 16, 16, dev, false);
         let out = m.forward(&b);
         let loss = smape_loss(out.image.clone(), b.color.clone().mul_scalar(0.5)) + m.penalty(&out).unwrap();

@@ -37,8 +37,18 @@ impl ModuleVisitor for FiniteGrads<'_> {
     }
 }
 
-/// One optimizer step over a batch given as parts, each `(inputs, target, weight, device)`,
-/// with the weights (each part's share of the batch) summing to 1. The first part's device holds
+/// One device's share of a step's batch.
+pub struct Part {
+    pub inputs: Inputs,
+    /// The reference colour `[b, 3, P, P]`.
+    pub target: Tensor<4>,
+    /// This part's share of the batch (the parts' weights sum to 1).
+    pub weight: f64,
+    pub device: Device,
+}
+
+/// One optimizer step over a batch given as parts, whose weights (each part's share of the
+/// batch) sum to 1. The first part's device holds
 /// the model; with several parts every other part runs on a replica (`fork`) and its gradients
 /// come back to the model's device, where they are summed (Burn's `GradientsAccumulator`).
 /// Since the loss is a mean over pixels and the parts are equal-sized image crops, the weighted
@@ -48,17 +58,23 @@ impl ModuleVisitor for FiniteGrads<'_> {
 pub fn train_step(
     model: Denoiser,
     optim: &mut burn::optim::ModuleOptimizer,
-    parts: Vec<(crate::model::Inputs, Tensor<4>, f64, Device)>,
+    parts: Vec<Part>,
     cfg: &Config,
     lr: f64,
     penalty_weight: f64,
 ) -> (Denoiser, Option<f32>) {
     let single = parts.len() == 1;
-    let main = parts[0].3.clone();
+    let main = parts[0].device.clone();
     let mut acc = burn::optim::GradientsAccumulator::<Denoiser>::new();
     let mut total = 0f32;
-    for (inputs, target, weight, dev) in parts {
-        let replica = if single { model.clone() } else { model.clone().fork(&dev) };
+    for Part {
+        inputs,
+        target,
+        weight,
+        device,
+    } in parts
+    {
+        let replica = if single { model.clone() } else { model.clone().fork(&device) };
         let out = replica.forward(&inputs);
         let image_loss = loss_fn(cfg.train.loss, out.image.clone(), target).mul_scalar(weight);
         // The logged value is the configured loss alone, comparable across methods and steps;
@@ -91,14 +107,19 @@ pub fn train_step(
     (optim.step(lr, model, grads), Some(total))
 }
 
-/// Examples as (the model's inputs, target colour) tensors on `device`.
-pub fn batch_tensors(model: &Denoiser, inputs: &[Render], targets: &[Frame], device: &Device) -> Result<(Inputs, Tensor<4>)> {
+/// Examples as a part of `weight` on `device`: the model's inputs and the target colour.
+pub fn batch_part(model: &Denoiser, inputs: &[Render], targets: &[Frame], weight: f64, device: &Device) -> Result<Part> {
     let p = targets[0].width;
     let refs: Vec<&Render> = inputs.iter().collect();
     let batch = model.inputs(&refs, device)?;
     let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
     let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
-    Ok((batch, target))
+    Ok(Part {
+        inputs: batch,
+        target,
+        weight,
+        device: device.clone(),
+    })
 }
 
 /// Split `n` examples into `k` contiguous, nearly equal ranges (the first ones one larger).
@@ -207,7 +228,19 @@ mod tests {
         let mut before = Collect(Vec::new());
         model.visit(&mut before);
         let nan: Tensor<4> = Tensor::ones([1, 3, 8, 8], &dev).mul_scalar(f32::NAN);
-        let (model, loss) = train_step(model, &mut optim, vec![(x.clone(), nan, 1.0, dev.clone())], &cfg, 1e-2, 0.0);
+        let (model, loss) = train_step(
+            model,
+            &mut optim,
+            vec![Part {
+                inputs: x.clone(),
+                target: nan,
+                weight: 1.0,
+                device: dev.clone(),
+            }],
+            &cfg,
+            1e-2,
+            0.0,
+        );
         assert!(loss.is_none(), "NaN target: the step is skipped");
         let mut after = Collect(Vec::new());
         model.visit(&mut after);
@@ -215,7 +248,12 @@ mod tests {
         let (model, loss) = train_step(
             model,
             &mut optim,
-            vec![(x, Tensor::ones([1, 3, 8, 8], &dev), 1.0, dev.clone())],
+            vec![Part {
+                inputs: x,
+                target: Tensor::ones([1, 3, 8, 8], &dev),
+                weight: 1.0,
+                device: dev.clone(),
+            }],
             &cfg,
             1e-2,
             0.0,

@@ -3,7 +3,7 @@
 
 use super::budget::{self, planned, Clocks};
 use super::schedule::{learning_rate, penalty_weight};
-use super::step::{batch_tensors, split_even, train_step};
+use super::step::{batch_part, split_even, train_step};
 use super::validate::validate;
 use super::{health, log::plot_log, Data, TrainArgs, TrainReport};
 use crate::config::Config;
@@ -137,8 +137,8 @@ impl<'a> Trainer<'a> {
                 continue;
             }
             let weight = range.len() as f64 / inputs.len() as f64;
-            match batch_tensors(&model, &inputs[range.clone()], &targets[range], dev) {
-                Ok((batch, target)) => parts.push((batch, target, weight, dev.clone())),
+            match batch_part(&model, &inputs[range.clone()], &targets[range], weight, dev) {
+                Ok(part) => parts.push(part),
                 Err(e) => {
                     self.model = Some(model);
                     return Err(e);
