@@ -15,6 +15,11 @@ res = json.load(open(eval_json))
 methods, spp = res["methods"], res["spp"]
 summary = {(s["method"], s["spp"]): s for s in res["summary"]}
 method = {"kpal-c": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}.get(name, name)
+# Whether the learned masks have left the uniform split is measured in the README, not here.
+masks_note = (
+    "\nHow far its learned masks are from a uniform split: README, \"What the masks learn at these budgets\".\n"
+    if name.startswith("ours") else ""
+)
 m, t = cfg["model"], cfg["train"]
 
 
@@ -99,4 +104,4 @@ Time per megapixel (s/MP, this machine, same run):
 {timing}
 
 {method} {'beats' if beats else 'does NOT beat'} both the noisy input and the cross-bilateral filter at every spp level here.
-""")
+{masks_note}""")
