@@ -69,6 +69,20 @@ pub struct ModelConfig {
     /// every leaf has an identity route that dead U-Net units cannot cut.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub feature_skip: bool,
+    /// Gain on the decomposition modules' mask logits: mask = sigmoid(gain * head(u)). 1 (the
+    /// default) is the supplemental's mask; a larger gain lets Adam move the masks faster (its
+    /// steps in the head's weights are about lr whatever the gradient's size), for runs too
+    /// short for 1 to leave the uniform split (README, "What the masks learn").
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub mask_gain: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(v: &f64) -> bool {
+    *v == 1.0
 }
 
 impl Default for ModelConfig {
@@ -82,6 +96,7 @@ impl Default for ModelConfig {
             kernel_size: 5,
             kernel_scales: 3,
             feature_skip: false,
+            mask_gain: 1.0,
         }
     }
 }
@@ -336,6 +351,9 @@ fn validate_model(m: &ModelConfig) -> Result<()> {
     }
     if m.kernel_size % 2 == 0 || m.kernel_size == 0 || m.kernel_size > 21 {
         bail!("model.kernel_size = {} must be odd, in 1..=21 (paper: 5)", m.kernel_size);
+    }
+    if !(m.mask_gain > 0.0 && m.mask_gain.is_finite()) {
+        bail!("model.mask_gain = {} must be a positive number (1: the supplemental's mask)", m.mask_gain);
     }
     if !(1..=3).contains(&m.kernel_scales) {
         bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);

@@ -25,6 +25,9 @@ pub struct DecompositionModule {
     /// Children's residual blocks add onto the parent's features (`ModelConfig::feature_skip`).
     #[module(skip)]
     feature_skip: bool,
+    /// Gain on the mask logits (`ModelConfig::mask_gain`).
+    #[module(skip)]
+    mask_gain: f32,
 }
 
 /// A component: its noisy colour and its feature map.
@@ -47,13 +50,14 @@ pub struct Split {
 
 impl DecompositionModule {
     /// `width`: U-Net base width = feature channels.
-    pub fn new(width: usize, feature_skip: bool, device: &Device) -> Self {
+    pub fn new(width: usize, feature_skip: bool, mask_gain: f32, device: &Device) -> Self {
         DecompositionModule {
             unet: UNet::new(3 + width, width, device),
             mask_head: zero_conv1(width, 3, 0.0, device),
             left: ResBlock::new(width, device),
             right: ResBlock::new(width, device),
             feature_skip,
+            mask_gain,
         }
     }
 
@@ -64,8 +68,16 @@ impl DecompositionModule {
             .unet
             .forward(Tensor::cat(vec![crate::data::transform::log_color(color.clone()), features], 1))
             .full; // [B, w, H, W]
-        let mask = sigmoid(self.mask_head.forward_fast(u.clone()));
-        let penalty_mask = sigmoid(self.mask_head.forward_fast(u.clone().detach()));
+        let logits = |u: Tensor<4>| {
+            let l = self.mask_head.forward_fast(u);
+            if self.mask_gain == 1.0 {
+                l
+            } else {
+                l.mul_scalar(self.mask_gain)
+            }
+        };
+        let mask = sigmoid(logits(u.clone()));
+        let penalty_mask = sigmoid(logits(u.clone().detach()));
         let left_c = mask.clone() * color.clone();
         let right_c = color - left_c.clone();
         Split {

@@ -122,3 +122,22 @@ fn smape_loss_equals_the_smape_metric() {
     let metric = crate::metrics::smape(&d, &r);
     assert!((loss as f64 - metric).abs() < 1e-6, "loss {loss} vs metric {metric}");
 }
+
+/// `model.mask_gain` multiplies the mask logits: a head fixed at logit 0.5 gives
+/// sigmoid(gain * 0.5), in the mask and in the penalty's mask alike. Tolerance 1e-6.
+#[test]
+fn mask_gain_scales_the_logits() {
+    let dev = cpu();
+    for gain in [1.0f64, 3.0] {
+        let mut c = cfg(MethodKind::Ours, 2, UserDecomposition::None);
+        c.mask_gain = gain;
+        let mut m = PixelModel::new(&c, &dev).unwrap();
+        m.decomposers[0].force_mask_logit(0.5);
+        let out = m.forward(&batch(1, 8, 8, &dev, false));
+        let want = 1.0 / (1.0 + (-(gain as f32) * 0.5).exp());
+        let l = &out.leaves[0];
+        for mask in [l.mask.clone().unwrap(), l.penalty_mask.clone().unwrap()] {
+            assert!(v(mask).iter().all(|x| (*x - want).abs() < 1e-6), "gain {gain}");
+        }
+    }
+}

@@ -100,7 +100,7 @@ impl PixelModel {
         Ok(PixelModel {
             encoder: FeatureEncoder::new(w, device),
             decomposers: (0..modules)
-                .map(|_| DecompositionModule::new(w, cfg.feature_skip, device))
+                .map(|_| DecompositionModule::new(w, cfg.feature_skip, cfg.mask_gain as f32, device))
                 .collect(),
             denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
             method: cfg.method,
