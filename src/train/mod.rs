@@ -115,3 +115,15 @@ fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
     }
     Ok(Data { train, val })
 }
+
+/// A tiny Ours-C2 config (100 steps, width 4) with `--set` overrides, for the unit tests.
+#[cfg(test)]
+pub(crate) fn test_config(sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Config::from_str_with(
+        "[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n",
+        "t",
+        &sets,
+    )
+    .unwrap()
+}

@@ -29,15 +29,7 @@ pub fn penalty_weight(cfg: &Config, step: usize) -> f64 {
 mod tests {
     use super::*;
 
-    fn config(sets: &[&str]) -> Config {
-        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        Config::from_str_with(
-            "[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n",
-            "t",
-            &sets,
-        )
-        .unwrap()
-    }
+    use crate::train::test_config as config;
 
     #[test]
     fn schedules() {

@@ -191,15 +191,7 @@ mod tests {
     use crate::config::{MethodKind, ModelConfig};
     use burn::optim::AdamConfig;
 
-    fn config(sets: &[&str]) -> Config {
-        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-        Config::from_str_with(
-            "[model]\nmethod = \"ours\"\ncomponents = 2\nwidth = 4\n[train]\nsteps = 100\npatch_size = 16\n",
-            "t",
-            &sets,
-        )
-        .unwrap()
-    }
+    use crate::train::test_config as config;
 
     #[test]
     fn batch_splits_evenly() {
