@@ -353,7 +353,10 @@ fn validate_model(m: &ModelConfig) -> Result<()> {
         bail!("model.kernel_size = {} must be odd, in 1..=21 (paper: 5)", m.kernel_size);
     }
     if !(m.mask_gain > 0.0 && m.mask_gain.is_finite()) {
-        bail!("model.mask_gain = {} must be a positive number (1: the supplemental's mask)", m.mask_gain);
+        bail!(
+            "model.mask_gain = {} must be a positive number (1: the supplemental's mask)",
+            m.mask_gain
+        );
     }
     if !(1..=3).contains(&m.kernel_scales) {
         bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);

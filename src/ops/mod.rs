@@ -11,6 +11,8 @@
 //! are those of `Conv2d`, so checkpoints are unchanged. Every convolution through
 //! [`ConvForward`] can be tallied ([`count_conv_flops`]; `model::flops` counts the networks so).
 
+#[cfg(target_arch = "x86_64")]
+pub mod amx;
 pub mod conv;
 pub mod kpa;
 pub mod resample;
