@@ -14,7 +14,8 @@
 //! `B[k][n], B[k+1][n]`). M and N are padded to multiples of 32 and K to a multiple of 32 with
 //! zeros; each 32 x 32 block of `C` is four accumulator tiles (tmm0-3) fed by two `A` tiles
 //! (tmm4-5) and two `B` tiles (tmm6-7) per step of 32 along K. Measured on this machine's AMX
-//! (a register-only loop of `TDPBF16PS`): about 3.1 TFLOP/s on one core, 23x its FP32 FMA peak.
+//! (a register-only loop of `TDPBF16PS`): about 3.1 TFLOP/s on one core, about 21-23x its
+//! AVX-512 FP32 peak (docs/benchmarks.md).
 
 use rayon::prelude::*;
 
