@@ -295,7 +295,7 @@ def main():
             return
         w("| spp | " + f"{seeds_of(winner)[0].method} | {seeds_of(loser)[0].method} | margin | beyond the spread |")
         w("|---:|---:|---:|---:|---|")
-        held_all, beyond_all = True, True
+        held, beyond_n, n_levels, unknown = [], 0, 0, 0
         for s in levels:
             if key == "variance":
                 a_mu, a_sd = stats([r.variance(s) for r in seeds_of(winner)])
@@ -311,13 +311,24 @@ def main():
             else:
                 spread = (a_sd if a_sd is not None else pooled[s]) + (b_sd if b_sd is not None else pooled[s])
             beyond = (abs(margin) > spread) if not math.isnan(spread) else None
-            held_all &= margin > 0
-            beyond_all &= bool(beyond) and margin > 0
+            n_levels += 1
+            if margin > 0:
+                held.append(s)
+                beyond_n += bool(beyond)
             w(f"| {s} | {a_mu:.5g} | {b_mu:.5g} | {margin:+.5g} | "
-              + ("n/a (one seed each)" if beyond is None else ("yes" if beyond else "no")) + f" (spread {spread:.2g}) |")
-        verdict = "**held** at every level" if held_all else "**did not hold** at every level"
-        if held_all:
-            verdict += ", beyond the seed spread everywhere" if beyond_all else ", but not beyond the seed spread everywhere"
+              + ("n/a (one seed each)" if beyond is None else f"{'yes' if beyond else 'no'} (spread {spread:.2g})") + " |")
+            unknown += beyond is None
+        if len(held) == n_levels:
+            verdict = "**held** at every level"
+        elif not held:
+            verdict = "**did not hold** at any level"
+        else:
+            verdict = f"**held at {', '.join(f'{s} spp' for s in held)} only**"
+        if unknown:
+            verdict += "; the seed spread is not measured yet (one seed each)"
+        elif held:
+            verdict += (f"; beyond the seed spread at {beyond_n} of those {len(held)}" if beyond_n < len(held)
+                        else "; beyond the seed spread at each")
         w(f"\nVerdict: {verdict}.\n")
 
     claim("Ours-C4 beats KPAL-C", "ours-c4", "kpal-c", spp_all)
