@@ -11,7 +11,7 @@
 //!
 //! Layout: `A` is packed into rows of 32 bf16 per tile row (16 rows a tile), `B` into the
 //! "VNNI" pairs the instruction wants (row k/2 holds, for every column n, the bf16 pair
-//! `B[k][n], B[k+1][n]`). M and N are padded to multiples of 32 and K to a multiple of 32 with
+//! `B[k][n], B[k+1][n]`), one contiguous panel per 32 columns. M and N are padded to multiples of 32 and K to a multiple of 32 with
 //! zeros; each 32 x 32 block of `C` is four accumulator tiles (tmm0-3) fed by two `A` tiles
 //! (tmm4-5) and two `B` tiles (tmm6-7) per step of 32 along K. Measured on this machine's AMX
 //! (a register-only loop of `TDPBF16PS`): about 3.1 TFLOP/s on one core, about 21-23x its
@@ -78,31 +78,37 @@ fn pack_a(a: &[f32], m: usize, k: usize, lda: usize, mp: usize, kp: usize) -> Ve
     out
 }
 
-/// `B` (row-major `k x n`, leading dimension `ldb`) in VNNI pairs: row `k/2` of `2 * np`
-/// bf16 holds `(B[k][j], B[k+1][j])` for every column j; k padded to `kp`, n to `np`. Rows of
-/// pairs are packed in parallel.
+/// `B` (row-major `k x n`, leading dimension `ldb`) in VNNI pairs, panel by panel: for each
+/// panel of 32 columns, `kp / 2` rows of 64 bf16, row `k/2` holding `(B[k][j], B[k+1][j])` for
+/// the panel's 32 columns j (zeros past k and n). A tile of `B` is then 16 rows 128 bytes apart
+/// inside one contiguous panel, not 16 rows a whole matrix row apart. Rows are packed in
+/// parallel.
 fn pack_b(b: &[f32], k: usize, n: usize, ldb: usize, kp: usize, np: usize) -> Vec<u16> {
-    let mut out = vec![0u16; kp / 2 * np * 2];
-    out.par_chunks_mut(np * 2).enumerate().for_each(|(r, row)| {
-        let (k0, k1) = (2 * r, 2 * r + 1);
-        if k0 >= k {
-            return;
-        }
-        let first = &b[k0 * ldb..k0 * ldb + n];
-        if k1 < k {
-            let second = &b[k1 * ldb..k1 * ldb + n];
-            for ((pair, &x), &y) in row.chunks_exact_mut(2).zip(first).zip(second) {
-                pair[0] = to_bf16(x);
-                pair[1] = to_bf16(y);
+    let panel = kp / 2 * 64;
+    let mut out = vec![0u16; np / 32 * panel];
+    let dst = SharedU16(out.as_mut_ptr());
+    // One task per pair of rows of B (contiguous reads); it writes row r of every panel.
+    (0..k.div_ceil(2)).into_par_iter().for_each(|r| {
+        let dst = dst;
+        for (half, kk) in [2 * r, 2 * r + 1].into_iter().enumerate() {
+            if kk >= k {
+                break;
             }
-        } else {
-            for (pair, &x) in row.chunks_exact_mut(2).zip(first) {
-                pair[0] = to_bf16(x);
+            for (j, &x) in b[kk * ldb..kk * ldb + n].iter().enumerate() {
+                // SAFETY: (panel j / 32, row r, pair j % 32, half) is this task's alone, inside `out`.
+                unsafe { *dst.0.add((j / 32) * panel + r * 64 + 2 * (j % 32) + half) = to_bf16(x) };
             }
         }
     });
     out
 }
+
+/// A raw pointer into the packed `B` that the packing tasks share; each writes its own rows.
+#[derive(Clone, Copy)]
+struct SharedU16(*mut u16);
+// SAFETY: only a pointer; the tasks that share it write disjoint elements.
+unsafe impl Send for SharedU16 {}
+unsafe impl Sync for SharedU16 {}
 
 /// The tile configuration: palette 1; tiles 0-7 all 16 rows of 64 bytes.
 fn tile_config() -> [u8; 64] {
@@ -116,21 +122,22 @@ fn tile_config() -> [u8; 64] {
 }
 
 /// One 32 x 32 block of `C` (row-major, leading dimension `ldc` floats) at `c`, from the packed
-/// `A` rows at `a` (leading dimension `kp` bf16) and the packed `B` at `b` (leading dimension
-/// `2 * np` bf16), over `kp` (a multiple of 32).
+/// `A` rows at `a` (leading dimension `kp` bf16) and the packed `B` panel at `b` (rows of 64
+/// bf16), over `kp` (a multiple of 32).
 ///
 /// # Safety
 /// The tiles must be configured by `tile_config` on this thread ([`matmul`] does it), and the
-/// pointers must cover 32 rows of `A`, `kp / 2` rows of `B` and 32 rows of 32 floats of `C`.
-unsafe fn block(a: *const u16, b: *const u16, c: *mut f32, kp: usize, np: usize, ldc: usize) {
+/// pointers must cover 32 rows of `A`, the `kp / 2` rows of the `B` panel and 32 rows of 32
+/// floats of `C`.
+unsafe fn block(a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize) {
     use std::arch::asm;
-    let (sa, sb, sc) = (kp * 2, np * 4, ldc * 4); // strides in bytes
+    let (sa, sb, sc) = (kp * 2, 128usize, ldc * 4); // strides in bytes
     asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3");
     let mut k = 0;
     while k < kp {
         let a0 = a.add(k);
         let a1 = a.add(16 * kp + k);
-        let b0 = b.add((k / 2) * np * 2);
+        let b0 = b.add((k / 2) * 64);
         let b1 = b0.add(32); // 16 columns further: 16 pairs
         asm!(
             "tileloadd tmm4, [{a0} + {sa}*1]",
@@ -215,10 +222,9 @@ pub fn matmul_packed(p: &Packed) -> Vec<f32> {
             for ib in 0..mp / 32 {
                 block(
                     p.a.as_ptr().add(ib * 32 * kp),
-                    p.b.as_ptr().add(jb * 32 * 2),
+                    p.b.as_ptr().add(jb * (kp / 2) * 64),
                     cptr.0.add(ib * 32 * np + jb * 32),
                     kp,
-                    np,
                     np,
                 );
             }
