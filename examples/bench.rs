@@ -4,7 +4,8 @@
 //!
 //! `cargo run --release --example bench -- CONFIG [--set k=v ...] [--infer-size PX]`
 //! `cargo run --release --example bench -- --unet WIDTH [--batch B --size PX --cin C]`: the U-Net alone.
-//! Any of them with `--backend cpu|ndarray|wgpu|tch|cuda` (default cpu = burn-flex; the others need their feature).
+//! Any of them with `--backend cpu|ndarray|wgpu|tch|cuda` (default cpu = burn-flex; the others need their feature)
+//! and `--precision fp32|bf16` (default fp32; bf16 needs AMX-BF16, else fp32 with a notice).
 //!
 //! GFLOP/s count the convolutions only (decompdn::model::flops), a training step as 3x the
 //! forward. The FP32 peak assumes 2 AVX-512 FMA units per core: cores x 2 x 16 lanes x 2 FLOP
@@ -176,9 +177,29 @@ fn split_kpal(args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `--precision fp32|bf16` anywhere on the command line (default fp32): selected for the process.
+fn bench_precision(args: &[String]) -> anyhow::Result<()> {
+    use decompdn::config::Precision;
+    let requested = match args.iter().position(|a| a == "--precision") {
+        None => Precision::Fp32,
+        Some(i) => match args.get(i + 1).map(String::as_str) {
+            Some("fp32") => Precision::Fp32,
+            Some("bf16") => Precision::Bf16,
+            other => anyhow::bail!("--precision {}: expected fp32 or bf16", other.unwrap_or("(missing)")),
+        },
+    };
+    let (used, notice) = decompdn::ops::precision::select(requested);
+    if let Some(n) = notice {
+        eprintln!("{n}");
+    }
+    eprintln!("precision: {}", used.name());
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     decompdn::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
+    bench_precision(&args)?;
     if args.iter().any(|a| a == "--unet") {
         return bench_unet(&args);
     }
@@ -193,7 +214,7 @@ fn main() -> anyhow::Result<()> {
         match args[i].as_str() {
             "--set" => sets.push(args[i + 1].clone()),
             "--infer-size" => infer = args[i + 1].parse()?,
-            "--backend" => {}
+            "--backend" | "--precision" => {}
             other => anyhow::bail!("unknown argument {other}"),
         }
         i += 2;

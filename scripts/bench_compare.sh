@@ -3,6 +3,9 @@
 # batch, patch and thread count, one process per case, run side by side on this machine.
 #   PYTHON=/path/to/venv/bin/python [ROUNDS=3] scripts/bench_compare.sh [cases...]
 #   BACKEND=tch TCH_VENV=/path/to/venv-with-torch-2.9.0 PYTHON=... scripts/bench_compare.sh
+#   DN_FLAGS="--precision bf16" TWIN_FLAGS="--bf16 --channels-last" PYTHON=... scripts/bench_compare.sh
+# DN_FLAGS go to decompdn's bench, TWIN_FLAGS to the twin (both sides at their best: bf16 on the
+# AMX tile units against PyTorch's autocast with channels_last).
 # Needs a Python with torch (pip install torch, in a venv outside the repository). BACKEND=tch
 # runs decompdn on burn-tch (LibTorch from TCH_VENV's torch 2.9.0 wheel) instead of burn-flex.
 set -euo pipefail
@@ -21,9 +24,11 @@ else
 fi
 BENCH="target/release/examples/bench"
 ROUNDS=${ROUNDS:-3}
+read -r -a dn_flags <<<"${DN_FLAGS:-}"
+read -r -a twin_flags <<<"${TWIN_FLAGS:-}"
 min() { awk -v a="$1" -v b="$2" 'BEGIN { print (a + 0 < b + 0) ? a : b }'; }
 cases=${*:-"kpal-c-cpu ours-c2-cpu ours-c4-cpu sld-c4-cpu kpal-c-paper-b1 ours-c4-paper-b1 sld-c4-paper-b1"}
-echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores; $("$PY" -c 'import torch; print("torch", torch.__version__)'); $label"
+echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores; $("$PY" -c 'import torch; print("torch", torch.__version__)'); $label; decompdn flags: ${DN_FLAGS:-none}; twin flags: ${TWIN_FLAGS:-none}"
 printf '%-18s %12s %12s %8s | %12s %12s %8s | %8s %8s\n' case "dn step s" "torch step s" ratio "dn s/MP" "torch s/MP" ratio "dn MiB" "torch MiB"
 for c in $cases; do
   case $c in
@@ -42,18 +47,18 @@ for c in $cases; do
   # drifts by up to ~30% over minutes, and interference only ever slows a run down).
   dstep=1e9; dinf=1e9; dmem=0; tstep=1e9; tinf=1e9; tmem=0
   for _ in $(seq "$ROUNDS"); do
-    dn=$($BENCH "$cfg" "${sets[@]}" --infer-size 256 --backend "$BACKEND" 2>/dev/null)
+    dn=$($BENCH "$cfg" "${sets[@]}" --infer-size 256 --backend "$BACKEND" "${dn_flags[@]}" 2>/dev/null)
     dstep=$(min "$dstep" "$(sed -E 's/.*train step ([0-9.]+) s.*/\1/' <<<"$dn")")
     dinf=$(min "$dinf" "$(sed -E 's/.*inference ([0-9.]+) s\/MP.*/\1/' <<<"$dn")")
     dmem=$(sed -E 's/.*peak RSS ([0-9]+) MiB.*/\1/' <<<"$dn")
-    read -r _ ts ti tmem < <("$PY" scripts/torch_twin.py "$c" --threads "$(nproc)")
+    read -r _ ts ti tmem < <("$PY" scripts/torch_twin.py "$c" --threads "$(nproc)" "${twin_flags[@]}")
     tstep=$(min "$tstep" "$ts"); tinf=$(min "$tinf" "$ti")
   done
   printf '%-18s %12.4f %12.4f %8.2f | %12.3f %12.3f %8.2f | %8s %8s\n' "$c" "$dstep" "$tstep" "$(echo "$dstep / $tstep" | bc -l)" "$dinf" "$tinf" "$(echo "$dinf / $tinf" | bc -l)" "$dmem" "$tmem"
 done
 for _ in $(seq "$ROUNDS"); do
-  dn=$($BENCH --unet 64 --batch 4 --size 128 --backend "$BACKEND" 2>/dev/null)
-  read -r _ tf tfb _ < <("$PY" scripts/torch_twin.py unet --threads "$(nproc)")
+  dn=$($BENCH --unet 64 --batch 4 --size 128 --backend "$BACKEND" "${dn_flags[@]}" 2>/dev/null)
+  read -r _ tf tfb _ < <("$PY" scripts/torch_twin.py unet --threads "$(nproc)" "${twin_flags[@]}")
   echo "U-Net alone (4x64x128x128, widths 64/128/256): decompdn: ${dn#*: }"
   echo "U-Net alone: torch forward ${tf} s, forward+backward ${tfb} s"
 done

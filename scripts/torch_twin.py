@@ -6,12 +6,16 @@ concatenated skips; feature encoder; decomposition modules in a heap-ordered tre
 denoiser with softmax kernels at 3 scales, applied with edge-replicated shifts; alpha blending
 coarse to fine). Written from decompdn's own description, not from any other codebase.
 
-    python3 scripts/torch_twin.py CASE [--threads 2]
+    python3 scripts/torch_twin.py CASE [--threads 2] [--channels-last] [--bf16]
+
+--channels-last: the models and 4-D inputs in NHWC memory format (oneDNN's preferred layout).
+--bf16: the forward passes under torch.autocast("cpu", dtype=torch.bfloat16) (losses in fp32);
+on a CPU with AMX-BF16 oneDNN then runs the convolutions on the tile units.
 
 CASE: unet | conv-passes | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | sld-c4-cpu | kpal-c-paper | sld-c4-paper-b1 | ...
 Prints one line: `CASE train_step_s infer_s_per_mp peak_rss_mib`.
 """
-import argparse, resource, sys, time
+import argparse, contextlib, resource, sys, time
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -183,56 +187,69 @@ def conv_passes():
 def main():
     ap = argparse.ArgumentParser(); ap.add_argument("case"); ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--infer-size", type=int, default=256); ap.add_argument("--iters", type=int, default=5)
+    ap.add_argument("--channels-last", action="store_true"); ap.add_argument("--bf16", action="store_true")
     a = ap.parse_args(); torch.set_num_threads(a.threads); torch.manual_seed(0)
+    amp = (lambda: torch.autocast("cpu", dtype=torch.bfloat16)) if a.bf16 else contextlib.nullcontext
+    fmt = (lambda t: t.contiguous(memory_format=torch.channels_last) if t.dim() == 4 else t) if a.channels_last else (lambda t: t)
+    fmt_model = (lambda m: m.to(memory_format=torch.channels_last)) if a.channels_last else (lambda m: m)
     if a.case == "conv-passes":
         conv_passes()
         return
     if a.case == "unet":
-        net = UNet(64, 64); x = torch.ones(4, 64, 128, 128)
-        with torch.no_grad():
-            fwd = timed(lambda: net(x)[0].sum().item(), 2, a.iters, 40)
-        fb = timed(lambda: net(x)[0].sum().backward(), 2, a.iters, 40)
+        net = fmt_model(UNet(64, 64)); x = fmt(torch.ones(4, 64, 128, 128))
+        with torch.no_grad(), amp():
+            fwd = timed(lambda: net(x)[0].float().sum().item(), 2, a.iters, 40)
+
+        def fwd_bwd():
+            with amp():
+                y = net(x)[0]
+            y.float().sum().backward()
+        fb = timed(fwd_bwd, 2, a.iters, 40)
         print(f"unet {fwd:.4f} {fb:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
         return
     if a.case in SLD_CASES:
-        layers, w, b, p, spp = SLD_CASES[a.case]; model = Sld(layers, w)
+        layers, w, b, p, spp = SLD_CASES[a.case]; model = fmt_model(Sld(layers, w))
         opt = torch.optim.Adam(model.parameters(), lr=1e-4, eps=1e-5)
         rad = torch.rand(b, spp, 3, p, p); aux = torch.rand(b, spp, 7, p, p); target = torch.ones(b, 3, p, p)
 
         def sld_step():
-            d = model(rad, aux); loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
+            with amp():
+                d = model(rad, aux).float()
+            loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
             opt.zero_grad(); loss.backward(); opt.step()
         step = timed(sld_step, 2, a.iters, 40)
         n = a.infer_size; ri = torch.rand(1, spp, 3, n, n); ai = torch.rand(1, spp, 7, n, n)
-        with torch.no_grad():
-            inf = timed(lambda: model(ri, ai).sum().item(), 1, 3, 20) / (n * n / 1e6)
+        with torch.no_grad(), amp():
+            inf = timed(lambda: model(ri, ai).float().sum().item(), 1, 3, 20) / (n * n / 1e6)
         print(f"{a.case} {step:.4f} {inf:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
         return
     k, w, b, p = CASES[a.case]
-    model = Model(k, w) if k > 1 else None
+    model = fmt_model(Model(k, w)) if k > 1 else None
     if k == 1:
-        enc, den = Encoder(w), Kpal(w, w)
+        enc, den = fmt_model(Encoder(w)), fmt_model(Kpal(w, w))
         fwd = lambda c, x: den(c, enc(torch.cat([torch.log1p(c), x], 1)))
         params = list(enc.parameters()) + list(den.parameters())
     else:
         fwd = model; params = list(model.parameters())
     opt = torch.optim.Adam(params, lr=1e-4, eps=1e-5)
-    c = torch.rand(b, 3, p, p); aux = torch.rand(b, 7, p, p); target = torch.ones(b, 3, p, p)
+    c = fmt(torch.rand(b, 3, p, p)); aux = fmt(torch.rand(b, 7, p, p)); target = torch.ones(b, 3, p, p)
 
     phases = [[], [], []]
 
     def step_once():
         t0 = time.perf_counter()
-        d = fwd(c, aux); loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
+        with amp():
+            d = fwd(c, aux).float()
+        loss = ((d - target).abs() / (d.abs() + target.abs() + 0.01)).mean()
         t1 = time.perf_counter(); opt.zero_grad(); loss.backward()
         t2 = time.perf_counter(); opt.step()
         for v, x in zip(phases, [t1 - t0, t2 - t1, time.perf_counter() - t2]): v.append(x)
     step = timed(step_once, 2, a.iters, 40)
     print("train step phases (medians): forward+loss %.4f s, backward %.4f s, Adam %.4f s"
           % tuple(median(v[2:]) for v in phases), file=sys.stderr)
-    n = a.infer_size; ci = torch.rand(1, 3, n, n); ai = torch.rand(1, 7, n, n)
-    with torch.no_grad():
-        inf = timed(lambda: fwd(ci, ai).sum().item(), 1, 3, 20) / (n * n / 1e6)
+    n = a.infer_size; ci = fmt(torch.rand(1, 3, n, n)); ai = fmt(torch.rand(1, 7, n, n))
+    with torch.no_grad(), amp():
+        inf = timed(lambda: fwd(ci, ai).float().sum().item(), 1, 3, 20) / (n * n / 1e6)
     print(f"{a.case} {step:.4f} {inf:.4f} {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f}")
 
 

@@ -163,6 +163,32 @@ pub struct TrainConfig {
     /// charged for the wait.
     #[serde(default, skip_serializing_if = "BudgetClock::is_wall")]
     pub budget_clock: BudgetClock,
+    /// The convolutions' arithmetic: "fp32" (the default) or "bf16" (bf16 products summed in
+    /// f32 on the AMX tile units; weights, Adam, losses and the penalty stay f32; fp32 with a
+    /// notice on a CPU without AMX-BF16). `--precision` on train, eval and denoise overrides it.
+    #[serde(default, skip_serializing_if = "Precision::is_fp32")]
+    pub precision: Precision,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    Fp32,
+    Bf16,
+}
+
+impl Precision {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Precision::Fp32 => "fp32",
+            Precision::Bf16 => "bf16",
+        }
+    }
+
+    fn is_fp32(&self) -> bool {
+        *self == Precision::Fp32
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -209,6 +235,7 @@ impl Default for TrainConfig {
             grad_clip_value: None,
             max_minutes: None,
             budget_clock: BudgetClock::Wall,
+            precision: Precision::Fp32,
         }
     }
 }

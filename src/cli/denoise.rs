@@ -56,6 +56,10 @@ pub struct DenoiseCmd {
     checkpoint: crate::run_dir::Checkpoint,
     #[arg(long, value_enum, default_value = "cpu")]
     backend: crate::backend::BackendChoice,
+    /// The convolutions' arithmetic: fp32, or bf16 on the AMX tile units (fp32 with a notice
+    /// where the CPU has none).
+    #[arg(long, value_enum, default_value = "fp32")]
+    precision: crate::config::Precision,
 }
 
 pub fn run(a: DenoiseCmd) -> Result<()> {
@@ -76,7 +80,9 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
         overlap,
         checkpoint,
         backend,
+        precision,
     } = a;
+    super::use_precision(precision);
     let t = std::time::Instant::now();
     let run = match (&run, &method) {
         (Some(r), _) => r.clone(),

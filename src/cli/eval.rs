@@ -36,6 +36,10 @@ pub struct EvalCmd {
     oidn_lib: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "cpu")]
     backend: crate::backend::BackendChoice,
+    /// The convolutions' arithmetic: fp32, or bf16 on the AMX tile units (fp32 with a notice
+    /// where the CPU has none).
+    #[arg(long, value_enum, default_value = "fp32")]
+    precision: crate::config::Precision,
 }
 
 pub fn run(a: EvalCmd) -> Result<()> {
@@ -51,7 +55,9 @@ pub fn run(a: EvalCmd) -> Result<()> {
         checkpoint,
         exclude_degenerate,
         backend,
+        precision,
     } = a;
+    super::use_precision(precision);
     let args = crate::eval::EvalArgs {
         data,
         runs,

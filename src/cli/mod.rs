@@ -149,6 +149,14 @@ impl RenderArgs {
     }
 }
 
+/// Sets this process's convolution precision for inference (`--precision`), with the notice
+/// when the CPU cannot run the one asked for.
+fn use_precision(p: crate::config::Precision) {
+    if let (_, Some(notice)) = crate::ops::precision::select(p) {
+        eprintln!("{notice}");
+    }
+}
+
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Render(args) => {

@@ -26,6 +26,10 @@ pub struct TrainCmd {
     /// Wall-clock budget in minutes (sets train.max_minutes).
     #[arg(long)]
     max_minutes: Option<f64>,
+    /// The convolutions' arithmetic (sets train.precision): fp32, or bf16 on the AMX tile
+    /// units (fp32 with a notice where the CPU has none).
+    #[arg(long, value_enum)]
+    precision: Option<crate::config::Precision>,
     #[arg(long, value_enum, default_value = "cpu")]
     backend: crate::backend::BackendChoice,
     /// Data-parallel training over this many devices of --backend (wgpu: the first N
@@ -43,11 +47,15 @@ pub fn run(a: TrainCmd) -> Result<()> {
         resume,
         until,
         max_minutes,
+        precision,
         backend,
         devices,
     } = a;
     if let Some(m) = max_minutes {
         sets.push(format!("train.max_minutes={m}"));
+    }
+    if let Some(p) = precision {
+        sets.push(format!("train.precision=\"{}\"", p.name()));
     }
     let out = match (&out, &config) {
         (Some(o), _) => o.clone(),

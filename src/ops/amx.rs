@@ -21,11 +21,7 @@ use rayon::prelude::*;
 
 /// f32 to bf16, round to nearest even (NaN stays NaN).
 pub fn to_bf16(x: f32) -> u16 {
-    let b = x.to_bits();
-    if x.is_nan() {
-        return ((b >> 16) | 0x40) as u16;
-    }
-    ((b + 0x7FFF + ((b >> 16) & 1)) >> 16) as u16
+    (bf16_high(x) >> 16) as u16
 }
 
 /// bf16 to f32 (exact).
@@ -33,7 +29,8 @@ pub fn from_bf16(h: u16) -> f32 {
     f32::from_bits((h as u32) << 16)
 }
 
-/// Whether this CPU has AMX-BF16 and the OS lets this process use the tiles (asked once).
+/// Whether this CPU has AMX-BF16 and the OS lets this process use the tiles (asked once);
+/// false where the environment sets `DECOMPDN_NO_AMX` (to run the fallback on such a CPU).
 pub fn available() -> bool {
     static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
     *OK.get_or_init(detect)
@@ -42,6 +39,10 @@ pub fn available() -> bool {
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 fn detect() -> bool {
     use std::arch::x86_64::{__cpuid, __cpuid_count};
+    // For trying the fallback on a machine that has the units.
+    if std::env::var_os("DECOMPDN_NO_AMX").is_some() {
+        return false;
+    }
     let max_leaf = __cpuid(0).eax;
     if max_leaf < 7 {
         return false;
@@ -62,7 +63,7 @@ fn detect() -> bool {
     false
 }
 
-fn round_up(x: usize, m: usize) -> usize {
+pub(super) fn round_up(x: usize, m: usize) -> usize {
     x.div_ceil(m) * m
 }
 
@@ -121,24 +122,79 @@ fn tile_config() -> [u8; 64] {
     cfg
 }
 
+/// The tile units configured on this thread for [`block`] and [`block16`] while the value
+/// lives; released (`TILERELEASE`) when it is dropped.
+pub struct Tiles(());
+
+impl Tiles {
+    /// # Safety
+    /// AMX must be [`available`]; no other `Tiles` may be alive on this thread.
+    pub(super) unsafe fn configure() -> Tiles {
+        let cfg = tile_config();
+        std::arch::asm!("ldtilecfg [{0}]", in(reg) cfg.as_ptr(), options(nostack, readonly));
+        Tiles(())
+    }
+}
+
+impl Drop for Tiles {
+    fn drop(&mut self) {
+        // SAFETY: the tiles were configured by `configure` on this thread.
+        unsafe { std::arch::asm!("tilerelease", options(nostack)) }
+    }
+}
+
 /// One 32 x 32 block of `C` (row-major, leading dimension `ldc` floats) at `c`, from the packed
 /// `A` rows at `a` (leading dimension `kp` bf16) and the packed `B` panel at `b` (rows of 64
-/// bf16), over `kp` (a multiple of 32).
+/// bf16), over `kp` (a multiple of 32): `C = A B`, or `C += A B` with `accumulate`.
 ///
 /// # Safety
-/// The tiles must be configured by `tile_config` on this thread ([`matmul`] does it), and the
-/// pointers must cover 32 rows of `A`, the `kp / 2` rows of the `B` panel and 32 rows of 32
-/// floats of `C`.
-unsafe fn block(a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize) {
+/// A [`Tiles`] must be alive on this thread, and the pointers must cover 32 rows of `A`, the
+/// `kp / 2` rows of the `B` panel and 32 rows of 32 floats of `C`.
+pub(super) unsafe fn block(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize, accumulate: bool) {
+    let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
+    let init = accumulate.then_some((c as *const f32, ldc));
+    block_sum(t, kp / 32, step, (kp * 2, 16 * kp), 128, (c, ldc), init);
+}
+
+/// One 32 x 32 block of `C` (at `c`, row-major, leading dimension `ldc` floats): `C = C0 + sum
+/// over s < steps of A_s B_s`, where `step(s) = (a_s, b_s)` and `C0` is zero, or the 32 x 32
+/// floats at `init = Some((c0, ld0))` (`C` itself to accumulate, a broadcast bias...). `A_s` is
+/// 32 rows of 32 bf16, rows `sa` bytes apart, its rows 16-31 at `a_s + a_half` (elements);
+/// `B_s` is 16 rows of VNNI pairs (32 columns), rows `sb` bytes apart, its columns 16-31 at
+/// `b_s + 32`. The sum runs in four accumulator tiles (tmm0-3) fed by two `A` tiles (tmm4-5)
+/// and two `B` tiles (tmm6-7).
+///
+/// # Safety
+/// A [`Tiles`] must be alive on this thread, and every `A_s`, `B_s`, `C0` and `C` so described
+/// must lie inside its buffer.
+#[inline(always)]
+pub(super) unsafe fn block_sum(
+    _: &Tiles,
+    steps: usize,
+    step: impl Fn(usize) -> (*const u16, *const u16),
+    (sa, a_half): (usize, usize),
+    sb: usize,
+    (c, ldc): (*mut f32, usize),
+    init: Option<(*const f32, usize)>,
+) {
     use std::arch::asm;
-    let (sa, sb, sc) = (kp * 2, 128usize, ldc * 4); // strides in bytes
-    asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3");
-    let mut k = 0;
-    while k < kp {
-        let a0 = a.add(k);
-        let a1 = a.add(16 * kp + k);
-        let b0 = b.add((k / 2) * 64);
-        let b1 = b0.add(32); // 16 columns further: 16 pairs
+    let sc = ldc * 4; // bytes
+    let (c00, c01, c10, c11) = (c, c.add(16), c.add(16 * ldc), c.add(16 * ldc + 16));
+    if let Some((c0, ld0)) = init {
+        asm!(
+            "tileloadd tmm0, [{c00} + {sc}*1]",
+            "tileloadd tmm1, [{c01} + {sc}*1]",
+            "tileloadd tmm2, [{c10} + {sc}*1]",
+            "tileloadd tmm3, [{c11} + {sc}*1]",
+            c00 = in(reg) c0, c01 = in(reg) c0.add(16), c10 = in(reg) c0.add(16 * ld0), c11 = in(reg) c0.add(16 * ld0 + 16),
+            sc = in(reg) ld0 * 4,
+            options(nostack, readonly),
+        );
+    } else {
+        asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3");
+    }
+    for s in 0..steps {
+        let (a0, b0) = step(s);
         asm!(
             "tileloadd tmm4, [{a0} + {sa}*1]",
             "tileloadd tmm5, [{a1} + {sa}*1]",
@@ -149,7 +205,49 @@ unsafe fn block(a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize
             "tdpbf16ps tmm2, tmm5, tmm6",
             "tdpbf16ps tmm3, tmm5, tmm7",
             a0 = in(reg) a0,
-            a1 = in(reg) a1,
+            a1 = in(reg) a0.add(a_half),
+            b0 = in(reg) b0,
+            b1 = in(reg) b0.add(32), // 16 columns further: 16 pairs
+            sa = in(reg) sa,
+            sb = in(reg) sb,
+            options(nostack, readonly),
+        );
+    }
+    asm!(
+        "tilestored [{c00} + {sc}*1], tmm0",
+        "tilestored [{c01} + {sc}*1], tmm1",
+        "tilestored [{c10} + {sc}*1], tmm2",
+        "tilestored [{c11} + {sc}*1], tmm3",
+        c00 = in(reg) c00,
+        c01 = in(reg) c01,
+        c10 = in(reg) c10,
+        c11 = in(reg) c11,
+        sc = in(reg) sc,
+        options(nostack),
+    );
+}
+
+/// [`block`] for a block of 16 rows (`C = A B` over 16 x 32): the last rows of an `A` whose
+/// row count is a multiple of 16 but not of 32 (12 output channels pad to 16, not 32).
+///
+/// # Safety
+/// As [`block`], with 16 rows of `A` and of `C`.
+pub(super) unsafe fn block16(_: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize) {
+    use std::arch::asm;
+    let (sa, sb, sc) = (kp * 2, 128usize, ldc * 4);
+    asm!("tilezero tmm0", "tilezero tmm1");
+    let mut k = 0;
+    while k < kp {
+        let a0 = a.add(k);
+        let b0 = b.add((k / 2) * 64);
+        let b1 = b0.add(32);
+        asm!(
+            "tileloadd tmm4, [{a0} + {sa}*1]",
+            "tileloadd tmm6, [{b0} + {sb}*1]",
+            "tileloadd tmm7, [{b1} + {sb}*1]",
+            "tdpbf16ps tmm0, tmm4, tmm6",
+            "tdpbf16ps tmm1, tmm4, tmm7",
+            a0 = in(reg) a0,
             b0 = in(reg) b0,
             b1 = in(reg) b1,
             sa = in(reg) sa,
@@ -161,15 +259,32 @@ unsafe fn block(a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize
     asm!(
         "tilestored [{c00} + {sc}*1], tmm0",
         "tilestored [{c01} + {sc}*1], tmm1",
-        "tilestored [{c10} + {sc}*1], tmm2",
-        "tilestored [{c11} + {sc}*1], tmm3",
         c00 = in(reg) c,
         c01 = in(reg) c.add(16),
-        c10 = in(reg) c.add(16 * ldc),
-        c11 = in(reg) c.add(16 * ldc + 16),
         sc = in(reg) sc,
         options(nostack),
     );
+}
+
+/// The bits of `x` rounded to bf16 (nearest even), in the upper half of a `u32` (lower half
+/// zero); NaN stays a quiet NaN. Written without branches so that loops over it vectorise.
+#[inline(always)]
+pub(super) fn bf16_high(x: f32) -> u32 {
+    let b = x.to_bits();
+    let rounded = b.wrapping_add(0x7FFF + ((b >> 16) & 1)) & 0xFFFF_0000;
+    let nan = (b & 0x7FFF_FFFF) > 0x7F80_0000;
+    if nan {
+        (b | 0x0040_0000) & 0xFFFF_0000
+    } else {
+        rounded
+    }
+}
+
+/// A VNNI pair: `lo` and `hi` rounded to bf16, `lo` in the lower half (the element of the even
+/// row of `K`).
+#[inline(always)]
+pub(super) fn pair(lo: f32, hi: f32) -> u32 {
+    bf16_high(hi) | (bf16_high(lo) >> 16)
 }
 
 /// `A` and `B` packed for [`matmul_packed`].
@@ -212,23 +327,22 @@ pub fn matmul_packed(p: &Packed) -> Vec<f32> {
     let mut cp = vec![0f32; mp * np];
     let cptr = super::SharedMut(cp.as_mut_ptr());
     (0..np / 32).into_par_iter().for_each(|jb| {
-        let cfg = tile_config();
         let cptr = cptr;
-        // SAFETY: the tiles are configured on this thread before use and released after; every
-        // block reads inside the packed buffers and writes only its own 32 x 32 block of `cp`
-        // (column panel jb is this task's alone).
+        // SAFETY: AMX is available (asserted); every block reads inside the packed buffers and
+        // writes only its own 32 x 32 block of `cp` (column panel jb is this task's alone).
         unsafe {
-            std::arch::asm!("ldtilecfg [{0}]", in(reg) cfg.as_ptr(), options(nostack, readonly));
+            let tiles = Tiles::configure();
             for ib in 0..mp / 32 {
                 block(
+                    &tiles,
                     p.a.as_ptr().add(ib * 32 * kp),
                     p.b.as_ptr().add(jb * (kp / 2) * 64),
                     cptr.0.add(ib * 32 * np + jb * 32),
                     kp,
                     np,
+                    false,
                 );
             }
-            std::arch::asm!("tilerelease", options(nostack));
         }
     });
     let (m, n) = (p.m, p.n);

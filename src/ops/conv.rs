@@ -63,17 +63,17 @@ impl ConvShape {
             && self.batch * self.cin * self.cout > 0
     }
     /// A 1x1, stride-1, unpadded convolution is a plain gemm on the input: no im2col.
-    fn is_pointwise(&self) -> bool {
+    pub(super) fn is_pointwise(&self) -> bool {
         self.kernel == 1 && self.stride == 1 && self.pad == 0
     }
 
     /// `(batch, first output row, rows)` for every tile.
-    fn tiles(&self) -> Vec<(usize, usize, usize)> {
+    pub(super) fn tiles(&self) -> Vec<(usize, usize, usize)> {
         self.tiles_for_rows(self.patch_len())
     }
 
     /// [`tiles`](Self::tiles) for patch matrices of `rows` rows (a chunk of the input channels).
-    fn tiles_for_rows(&self, rows: usize) -> Vec<(usize, usize, usize)> {
+    pub(super) fn tiles_for_rows(&self, rows: usize) -> Vec<(usize, usize, usize)> {
         let (oh, ow) = (self.out_h(), self.out_w());
         let pixels = (TILE_FLOATS / rows).max(MIN_TILE_PIXELS);
         let per_batch = MIN_TILES.div_ceil(self.batch);
@@ -104,7 +104,7 @@ thread_local! {
 
 /// Runs `f` on this thread's scratch buffer (a new one if it is already in use further up the
 /// stack, which none of these kernels does, but a borrow error must never be the outcome).
-fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
+pub(super) fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
     SCRATCH.with(|cell| match cell.try_borrow_mut() {
         Ok(mut col) => f(&mut col),
         Err(_) => f(&mut Vec::new()),
@@ -117,7 +117,7 @@ fn with_scratch<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
 ///
 /// # Safety
 /// `fill` writes all `len` elements (within `[ptr, ptr + len)`) before returning.
-unsafe fn written_vec(len: usize, fill: impl FnOnce(SharedMut)) -> Vec<f32> {
+pub(super) unsafe fn written_vec(len: usize, fill: impl FnOnce(SharedMut)) -> Vec<f32> {
     let mut v: Vec<f32> = Vec::with_capacity(len);
     fill(SharedMut(v.as_mut_ptr()));
     // SAFETY: the caller guarantees that all `len` elements are now initialised.
@@ -272,15 +272,12 @@ fn read_tiles_in_place() {
 /// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
 /// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
 /// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
-/// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
-/// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
-/// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
-fn patches(x: &[f32], s: &ConvShape, tile: (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
+pub(super) fn patches(x: &[f32], s: &ConvShape, tile: (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
     patches_of(x, s, tile, (0, s.cin), col)
 }
 
 /// [`patches`] of input channels `[c0, c1)` only: rows `c0 * k * k..c1 * k * k` of the matrix.
-fn patches_of(
+pub(super) fn patches_of(
     x: &[f32],
     s: &ConvShape,
     (b, oy0, rows): (usize, usize, usize),
@@ -398,6 +395,32 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
     }
 }
 
+/// For a stride-1 convolution `s`: the kernel flipped in space with input and output channels
+/// swapped, and the shape of the convolution of `dy` with it (complementary padding) that gives
+/// the input gradient.
+pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, ConvShape) {
+    let k = s.kernel;
+    let mut flipped = vec![0.0f32; weight.len()];
+    for co in 0..s.cout {
+        for ci in 0..s.cin {
+            for ky in 0..k {
+                for kx in 0..k {
+                    flipped[((ci * s.cout + co) * k + ky) * k + kx] = weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
+                }
+            }
+        }
+    }
+    let t = ConvShape {
+        cin: s.cout,
+        cout: s.cin,
+        h: s.out_h(),
+        w: s.out_w(),
+        pad: k - 1 - s.pad,
+        ..*s
+    };
+    (flipped, t)
+}
+
 /// The gradient of the input: `dy` is `batch x cout x out_h x out_w`; returns `batch x cin x h x w`.
 pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
@@ -406,28 +429,10 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
         (s.output_len(), s.weight_len()),
         "conv buffers do not match {s:?}"
     );
-    let k = s.kernel;
     if s.stride == 1 {
         // A stride-1 convolution's input gradient is the convolution of dy with the flipped,
         // transposed kernel and the complementary padding: the forward kernel, tiled in parallel.
-        let mut flipped = vec![0.0f32; weight.len()];
-        for co in 0..s.cout {
-            for ci in 0..s.cin {
-                for ky in 0..k {
-                    for kx in 0..k {
-                        flipped[((ci * s.cout + co) * k + ky) * k + kx] = weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
-                    }
-                }
-            }
-        }
-        let t = ConvShape {
-            cin: s.cout,
-            cout: s.cin,
-            h: s.out_h(),
-            w: s.out_w(),
-            pad: k - 1 - s.pad,
-            ..*s
-        };
+        let (flipped, t) = flipped_transposed(weight, s);
         let dx = forward(dy, &flipped, None, false, &t);
         debug_assert_eq!(dx.len(), s.input_len());
         return dx;
@@ -512,55 +517,92 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         (s.input_len(), s.output_len()),
         "conv buffers do not match {s:?}"
     );
-    let (ohw, kl, cout, kk) = (s.out_h() * s.out_w(), s.patch_len(), s.cout, s.kernel * s.kernel);
+    let (ohw, cout, kk) = (s.out_h() * s.out_w(), s.cout, s.kernel * s.kernel);
     let by_output_rows = cout <= DW_BY_OUTPUT_ROWS;
-    let step = if s.is_pointwise() {
-        s.cin
-    } else {
-        (DW_CHUNK_ROWS / kk).clamp(1, s.cin)
-    };
-    let chunks: Vec<(usize, usize)> = (0..s.cin).step_by(step).map(|c0| (c0, (c0 + step).min(s.cin))).collect();
-    let tiles = s.tiles_for_rows(step * kk);
+    let plan = WeightGradPlan::new(s);
     // acc += the gradient block of channels [c0, c1) from one tile.
-    let add_tile = |acc: &mut [f32], col: &mut Vec<f32>, (c0, c1): (usize, usize), (b, oy0, tile_rows)| {
-        let (n, rows) = (tile_rows * s.out_w(), (c1 - c0) * kk);
-        let (patches, patch_stride) = patches_of(x, s, (b, oy0, tile_rows), (c0, c1), col);
-        // SAFETY: acc (cout x rows, column-major) += dy_tile (cout x n) * patches^T (n x rows),
-        // or acc (rows x cout, column-major) += patches * dy_tile^T; all pointers stay in their
-        // buffers. Either way the accumulator has unit row stride: gemm-common's microkernel
-        // writes other layouts element by element.
-        unsafe {
-            let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * s.out_w());
-            if by_output_rows {
-                let ps = (1, patch_stride);
-                gemm(cout, rows, n, acc.as_mut_ptr(), (1, cout), true, dy_tile, (ohw, 1), patches, ps);
-            } else {
-                let ps = (patch_stride, 1);
-                gemm(rows, cout, n, acc.as_mut_ptr(), (1, rows), true, patches, ps, dy_tile, (1, ohw));
+    let add_tile = |acc: &mut Vec<f32>, (c0, c1): (usize, usize), (b, oy0, tile_rows)| {
+        with_scratch(|col| {
+            let (n, rows) = (tile_rows * s.out_w(), (c1 - c0) * kk);
+            let (patches, patch_stride) = patches_of(x, s, (b, oy0, tile_rows), (c0, c1), col);
+            // SAFETY: acc (cout x rows, column-major) += dy_tile (cout x n) * patches^T (n x rows),
+            // or acc (rows x cout, column-major) += patches * dy_tile^T; all pointers stay in their
+            // buffers. Either way the accumulator has unit row stride: gemm-common's microkernel
+            // writes other layouts element by element.
+            unsafe {
+                let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * s.out_w());
+                if by_output_rows {
+                    let ps = (1, patch_stride);
+                    gemm(cout, rows, n, acc.as_mut_ptr(), (1, cout), true, dy_tile, (ohw, 1), patches, ps);
+                } else {
+                    let ps = (patch_stride, 1);
+                    gemm(rows, cout, n, acc.as_mut_ptr(), (1, rows), true, patches, ps, dy_tile, (1, ohw));
+                }
             }
+        })
+    };
+    let blocks = plan.accumulate(|(c0, c1)| (c1 - c0) * kk * cout, add_tile);
+    plan.gather(s, &blocks, |sum, rows, j, co| {
+        if by_output_rows {
+            sum[j * cout + co]
+        } else {
+            sum[co * rows + j]
         }
-    };
-    let zeros = |c: usize| vec![0.0f32; (chunks[c].1 - chunks[c].0) * kk * cout];
-    let add = |mut a: Vec<f32>, b: Vec<f32>| {
-        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-        a
-    };
-    // One block per chunk. A single chunk (up to 64 channels) folds over the tiles with rayon's
-    // work stealing; several run as (chunk, group of tiles) tasks, each accumulator staying in
-    // cache, summed per chunk afterwards.
-    let blocks: Vec<Vec<f32>> = if chunks.len() == 1 {
-        let block = tiles
-            .par_iter()
-            .fold(
-                || zeros(0),
-                |mut acc, &tile| {
-                    with_scratch(|col| add_tile(&mut acc, col, chunks[0], tile));
-                    acc
-                },
-            )
-            .reduce(|| zeros(0), add);
-        vec![block]
-    } else {
+    })
+}
+
+/// How the weight gradient is split: blocks of rows (chunks of input channels, at most
+/// `DW_CHUNK_ROWS` patch rows, all of them for a pointwise conv), each summed over the tiles.
+pub(super) struct WeightGradPlan {
+    /// Input channels `[c0, c1)` of each block.
+    pub(super) chunks: Vec<(usize, usize)>,
+    /// The tiles every block is summed over (sized for one chunk's patch rows).
+    pub(super) tiles: Vec<(usize, usize, usize)>,
+}
+
+impl WeightGradPlan {
+    pub(super) fn new(s: &ConvShape) -> Self {
+        let kk = s.kernel * s.kernel;
+        let step = if s.is_pointwise() {
+            s.cin
+        } else {
+            (DW_CHUNK_ROWS / kk).clamp(1, s.cin)
+        };
+        let chunks = (0..s.cin).step_by(step).map(|c0| (c0, (c0 + step).min(s.cin))).collect();
+        WeightGradPlan {
+            chunks,
+            tiles: s.tiles_for_rows(step * kk),
+        }
+    }
+
+    /// One accumulator per chunk (`len(chunk)` floats, zeroed), `add_tile(acc, chunk, tile)`
+    /// summed into it over every tile. A single chunk folds over the tiles with rayon's work
+    /// stealing; several run as (chunk, group of tiles) tasks, each accumulator staying in
+    /// cache, summed per chunk afterwards.
+    pub(super) fn accumulate(
+        &self,
+        len: impl Fn((usize, usize)) -> usize + Sync,
+        add_tile: impl Fn(&mut Vec<f32>, (usize, usize), (usize, usize, usize)) + Sync,
+    ) -> Vec<Vec<f32>> {
+        let (chunks, tiles) = (&self.chunks, &self.tiles);
+        let zeros = |c: usize| vec![0.0f32; len(chunks[c])];
+        let add = |mut a: Vec<f32>, b: Vec<f32>| {
+            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+            a
+        };
+        if chunks.len() == 1 {
+            let block = tiles
+                .par_iter()
+                .fold(
+                    || zeros(0),
+                    |mut acc, &tile| {
+                        add_tile(&mut acc, chunks[0], tile);
+                        acc
+                    },
+                )
+                .reduce(|| zeros(0), add);
+            return vec![block];
+        }
         let groups = DW_MIN_TASKS.div_ceil(chunks.len()).min(tiles.len());
         let per_group = tiles.len().div_ceil(groups);
         let tasks: Vec<(usize, usize)> = (0..chunks.len()).flat_map(|c| (0..groups).map(move |g| (c, g))).collect();
@@ -568,11 +610,9 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
             .par_iter()
             .map(|&(c, g)| {
                 let mut acc = zeros(c);
-                with_scratch(|col| {
-                    for &tile in tiles.iter().skip(g * per_group).take(per_group) {
-                        add_tile(&mut acc, col, chunks[c], tile);
-                    }
-                });
+                for &tile in tiles.iter().skip(g * per_group).take(per_group) {
+                    add_tile(&mut acc, chunks[c], tile);
+                }
                 acc
             })
             .collect();
@@ -580,23 +620,23 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         (0..chunks.len())
             .map(|_| partial.by_ref().take(groups).reduce(add).expect("groups >= 1"))
             .collect()
-    };
-    let mut dw = vec![0.0f32; s.weight_len()];
-    for (c, sum) in blocks.iter().enumerate() {
-        let (c0, c1) = chunks[c];
-        let rows = (c1 - c0) * kk;
-        for co in 0..cout {
-            let dst = &mut dw[co * kl + c0 * kk..][..rows];
-            if by_output_rows {
-                for (j, d) in dst.iter_mut().enumerate() {
-                    *d = sum[j * cout + co];
+    }
+
+    /// The weight gradient (`cout x cin x k x k`) from the chunks' sums: `at(sum, rows, j, co)`
+    /// reads patch row `j` (of the chunk's `rows`) of output channel `co` from a chunk's sum.
+    pub(super) fn gather(&self, s: &ConvShape, blocks: &[Vec<f32>], at: impl Fn(&[f32], usize, usize, usize) -> f32) -> Vec<f32> {
+        let (kl, kk) = (s.patch_len(), s.kernel * s.kernel);
+        let mut dw = vec![0.0f32; s.weight_len()];
+        for (&(c0, c1), sum) in self.chunks.iter().zip(blocks) {
+            let rows = (c1 - c0) * kk;
+            for co in 0..s.cout {
+                for (j, d) in dw[co * kl + c0 * kk..][..rows].iter_mut().enumerate() {
+                    *d = at(sum, rows, j, co);
                 }
-            } else {
-                dst.copy_from_slice(&sum[co * rows..][..rows]);
             }
         }
+        dw
     }
-    dw
 }
 
 /// The sum of `v` in 16 f32 lanes (which the compiler vectorises), the lanes added in f64.

@@ -14,7 +14,10 @@
 #[cfg(target_arch = "x86_64")]
 pub mod amx;
 pub mod conv;
+#[cfg(target_arch = "x86_64")]
+pub mod bf16;
 pub mod kpa;
+pub mod precision;
 pub mod resample;
 
 use burn::nn::conv::Conv2d;
@@ -31,6 +34,7 @@ unsafe impl Sync for SharedMut {}
 #[cfg(feature = "flex")]
 mod flex {
     use super::conv::{self, ConvShape};
+    use super::precision;
     use super::kpa::{self, KpaShape};
     use super::resample::{self, UpCatShape};
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -110,7 +114,7 @@ mod flex {
     fn conv_forward(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, relu: bool) -> FlexTensor {
         let (x, weight, bias) = (contiguous(x), contiguous(weight), contiguous(bias));
         let s = conv_shape(&x, &weight, stride, pad);
-        let y = conv::forward(values(&x), values(&weight), Some(values(&bias)), relu, &s);
+        let y = precision::conv_forward(values(&x), values(&weight), Some(values(&bias)), relu, &s);
         from_vec(y, [s.batch, s.cout, s.out_h(), s.out_w()])
     }
 
@@ -221,11 +225,11 @@ mod flex {
                 db = Some(bias);
             }
             if let Some(node) = node_x {
-                let dx = conv::backward_input(values(&dy), values(&weight), &s);
+                let dx = precision::conv_backward_input(values(&dy), values(&weight), &s);
                 grads.register::<Flex>(node.id, from_vec(dx, [s.batch, s.cin, s.h, s.w]));
             }
             if let Some(node) = node_weight {
-                let dw = conv::backward_weight(values(&x), values(&dy), &s);
+                let dw = precision::conv_backward_weight(values(&x), values(&dy), &s);
                 grads.register::<Flex>(node.id, from_vec(dw, [s.cout, s.cin, s.kernel, s.kernel]));
             }
             if let Some(node) = node_bias {

@@ -45,6 +45,12 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let session = session::open(run, &args.config, args.data.as_deref(), args.resume)?;
     let cfg = &session.config;
     budget::check_clock(cfg.train.budget_clock)?;
+    let (precision, notice) = crate::ops::precision::select(cfg.train.precision);
+    if let Some(notice) = notice {
+        eprintln!("{notice}");
+    } else if precision == crate::config::Precision::Bf16 && !args.quiet {
+        eprintln!("precision: bf16 convolutions on the AMX tile units (f32 sums, weights and optimizer)");
+    }
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     // The resolved config first: the run folder is self-contained from its first moment.
     crate::run_dir::write_atomic(&run.join("config.toml"), cfg.to_toml().as_bytes())?;

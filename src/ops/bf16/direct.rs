@@ -1,0 +1,409 @@
+//! The bf16 passes without im2col, for stride 1 and input channels a multiple of 32 (every
+//! 3x3 and 1x1 convolution of the paper-width U-Net but its first): the input is packed once per
+//! call onto a zero-bordered grid, and every tap of the kernel reads its tiles from that grid at
+//! a fixed offset, so that the tile loads themselves do the im2col.
+//!
+//! The grid: each image's input with its zero border (`pad`), rows of `wp = w + 2 pad`. Output
+//! pixel (oy, ox) sits at `g = oy * wp + ox` and its tap (ky, kx) reads the bordered input at `g
+//! + ky * wp + kx`; the `wp - out_w` positions of each row past `out_w` are computed and dropped
+//! (2 of 130 at 128 px, 2 of 34 at 32 px).
+//!
+//! - forward: `C (cout x g) = sum over taps of W_tap (cout x cin) * X (cin x g + offset)`, the
+//!   input packed as VNNI pairs of channels (`B` tiles read 16 channel pairs by 16 grid
+//!   positions straight from it), the weights as one `A` matrix per tap;
+//! - weight gradient: `dW_tap^T (cin x cout) = X (cin x g + offset) * dy^T (g x cout)`, the input
+//!   as plain bf16 rows (`A` tiles read 16 channels by 32 positions at any offset), `dy` as VNNI
+//!   pairs of neighbouring grid positions (zero at the dropped ones). Each task owns one 32 x 32
+//!   block of channels and keeps its nine taps' accumulators over a chunk of positions at a time,
+//!   so that the chunk of both operands stays in L2 across the taps.
+
+use crate::ops::amx::{bf16_high, block_sum, pair, round_up, Tiles};
+use crate::ops::conv::{written_vec, ConvShape};
+use crate::ops::SharedMut;
+use rayon::prelude::*;
+use std::mem::MaybeUninit;
+
+/// Whether these passes compute `s`.
+pub(super) fn applies(s: &ConvShape) -> bool {
+    s.stride == 1 && s.cin % 32 == 0
+}
+
+/// The bordered grid of one image (see the module's documentation).
+#[derive(Clone, Copy, Debug)]
+struct Grid {
+    /// Row length of the bordered input (and of the output grid).
+    wp: usize,
+    out_h: usize,
+    out_w: usize,
+    /// Output grid positions computed per image: `out_h * wp`, rounded up to 32.
+    g: usize,
+    /// Elements of one packed input plane: every position a tap of a computed output reads.
+    len: usize,
+    /// Offsets of the taps, `ky * wp + kx`, in (ky, kx) order.
+    taps: [usize; 49],
+    kk: usize,
+}
+
+impl Grid {
+    fn new(s: &ConvShape) -> Grid {
+        let (wp, k) = (s.w + 2 * s.pad, s.kernel);
+        assert!(k <= 7, "internal: direct bf16 convolution for kernels up to 7x7");
+        let g = round_up(s.out_h() * wp, 32);
+        let mut taps = [0; 49];
+        for ky in 0..k {
+            for kx in 0..k {
+                taps[ky * k + kx] = ky * wp + kx;
+            }
+        }
+        Grid {
+            wp,
+            out_h: s.out_h(),
+            out_w: s.out_w(),
+            g,
+            len: round_up(g + (k - 1) * wp + k, 2),
+            taps,
+            kk: k * k,
+        }
+    }
+}
+
+/// `dst[i] = pair(lo[i], hi[i])`.
+///
+/// # Safety
+/// AVX-512F is present (every AMX CPU has it).
+#[target_feature(enable = "avx512f")]
+unsafe fn pair_row(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) {
+    for ((d, &l), &h) in dst.iter_mut().zip(lo).zip(hi) {
+        d.write(pair(l, h));
+    }
+}
+
+/// `dst[i] = bf16(src[i])`.
+///
+/// # Safety
+/// As [`pair_row`].
+#[target_feature(enable = "avx512f")]
+unsafe fn bf16_row(dst: &mut [MaybeUninit<u16>], src: &[f32]) {
+    for (d, &v) in dst.iter_mut().zip(src) {
+        d.write((bf16_high(v) >> 16) as u16);
+    }
+}
+
+/// Where the rows of one image's data sit in a plane of the grid: `rows` rows of `row_len`
+/// elements, the first at `first`, rows `wp` apart, in planes of `len` elements.
+#[derive(Clone, Copy)]
+struct Placement {
+    rows: usize,
+    row_len: usize,
+    first: usize,
+    wp: usize,
+    len: usize,
+}
+
+impl Placement {
+    /// The input on the bordered grid.
+    fn input(s: &ConvShape, grid: &Grid) -> Self {
+        Placement {
+            rows: s.h,
+            row_len: s.w,
+            first: s.pad * grid.wp + s.pad,
+            wp: grid.wp,
+            len: grid.len,
+        }
+    }
+
+    /// The output (or its gradient) on the output grid.
+    fn output(grid: &Grid) -> Self {
+        Placement {
+            rows: grid.out_h,
+            row_len: grid.out_w,
+            first: 0,
+            wp: grid.wp,
+            len: grid.g,
+        }
+    }
+}
+
+/// `planes` planes placed by `at`: plane `p`'s row `iy` written by `row(p, iy, dst)` at its
+/// place, every other element (the border, the dropped columns, the tail) zero. Only those are
+/// zeroed: a zero-fill of the whole buffer first was a pass as long as the packing.
+fn placed_planes<T: Copy + Default + Send>(planes: usize, at: Placement, row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync) -> Vec<T> {
+    let mut out: Vec<T> = Vec::with_capacity(planes * at.len);
+    let zero = |d: &mut [MaybeUninit<T>]| {
+        d.iter_mut().for_each(|v| {
+            v.write(T::default());
+        })
+    };
+    out.spare_capacity_mut()[..planes * at.len].par_chunks_mut(at.len).enumerate().for_each(|(p, dst)| {
+        let mut end = 0;
+        for iy in 0..at.rows {
+            let start = at.first + iy * at.wp;
+            zero(&mut dst[end..start]);
+            row(p, iy, &mut dst[start..start + at.row_len]);
+            end = start + at.row_len;
+        }
+        zero(&mut dst[end..]);
+    });
+    // SAFETY: every element of every plane was written above.
+    unsafe { out.set_len(planes * at.len) };
+    out
+}
+
+/// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels: `[batch][cin / 2][len]`.
+fn pack_channel_pairs(x: &[f32], s: &ConvShape, grid: &Grid) -> Vec<u32> {
+    let (hw, w, pairs) = (s.h * s.w, s.w, s.cin / 2);
+    placed_planes(s.batch * pairs, Placement::input(s, grid), |plane, iy, dst| {
+        let (b, cp) = (plane / pairs, plane % pairs);
+        let x0 = &x[(b * s.cin + 2 * cp) * hw + iy * w..][..w];
+        let x1 = &x[(b * s.cin + 2 * cp + 1) * hw + iy * w..][..w];
+        // SAFETY: the direct passes run only where AMX (and so AVX-512F) is present.
+        unsafe { pair_row(dst, x0, x1) };
+    })
+}
+
+/// `planes` planes of `rows x row_len` floats (`src`) as bf16 planes placed by `at`.
+fn pack_planes(src: &[f32], planes: usize, at: Placement) -> Vec<u16> {
+    let (n, w) = (at.rows * at.row_len, at.row_len);
+    placed_planes(planes, at, |plane, iy, dst| {
+        // SAFETY: as in `pack_channel_pairs`.
+        unsafe { bf16_row(dst, &src[plane * n + iy * w..][..w]) };
+    })
+}
+
+/// Pairs of `dy` transposed per block: `PAIR_BLOCK` pairs by every channel (16 KiB at 64).
+const PAIR_BLOCK: usize = 64;
+
+/// `dy` (`batch x cout x out_h x out_w`) on the output grid as VNNI pairs of neighbouring
+/// positions by `coutp` channels: `[batch][g / 2][coutp]`, zero at dropped positions and past
+/// `cout`. Two passes: every channel converted to bf16 on the grid (where its neighbouring
+/// positions are already pairs, one `u32` each), then a blocked transpose of those `u32`s
+/// (channels x pairs to pairs x channels), in L1.
+fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> Vec<u32> {
+    let (cout, half) = (s.cout, grid.g / 2);
+    let planes = pack_planes(dy, s.batch * cout, Placement::output(grid));
+    let pair = |i: usize| planes[2 * i] as u32 | (planes[2 * i + 1] as u32) << 16;
+    let mut out: Vec<u32> = Vec::with_capacity(s.batch * half * coutp);
+    out.spare_capacity_mut()[..s.batch * half * coutp]
+        .par_chunks_mut(PAIR_BLOCK * coutp)
+        .enumerate()
+        .for_each(|(blk, dst)| {
+            // Pair rows of the block (image-major), as offsets of their pair in channel 0.
+            let rows = dst.len() / coutp;
+            let mut base = [0usize; PAIR_BLOCK];
+            for (k, o) in base[..rows].iter_mut().enumerate() {
+                let (b, pr) = ((blk * PAIR_BLOCK + k) / half, (blk * PAIR_BLOCK + k) % half);
+                *o = b * cout * half + pr;
+            }
+            for co in 0..coutp {
+                for (k, &o) in base[..rows].iter().enumerate() {
+                    dst[k * coutp + co].write(if co < cout { pair(o + co * half) } else { 0 });
+                }
+            }
+        });
+    // SAFETY: every element was written above.
+    unsafe { out.set_len(s.batch * half * coutp) };
+    out
+}
+
+/// The weights as one `coutp x cin` bf16 matrix per tap: `[kk][coutp][cin]`, zero rows past `cout`.
+fn pack_taps(weight: &[f32], s: &ConvShape, coutp: usize) -> Vec<u16> {
+    let (kk, cin) = (s.kernel * s.kernel, s.cin);
+    let mut out = vec![0u16; kk * coutp * cin];
+    for co in 0..s.cout {
+        for ci in 0..cin {
+            for t in 0..kk {
+                out[(t * coutp + co) * cin + ci] = (bf16_high(weight[(co * cin + ci) * kk + t]) >> 16) as u16;
+            }
+        }
+    }
+    out
+}
+
+/// Output positions a forward task computes (4 blocks of 32).
+const FORWARD_CHUNK: usize = 128;
+
+/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
+pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+    let grid = Grid::new(s);
+    let (cin, cout, len) = (s.cin, s.cout, grid.len);
+    let coutp = round_up(cout, 32);
+    let xp = pack_channel_pairs(x, s, &grid);
+    let wt = pack_taps(weight, s, coutp);
+    // The steps of one block's sum: (tap, block of 32 input channels) as (A, B) offsets.
+    let steps: Vec<(usize, usize)> = (0..grid.kk)
+        .flat_map(|t| (0..cin / 32).map(move |c| (t * coutp * cin + c * 32, c * 16 * len + grid.taps[t])))
+        .collect();
+    let ohw = grid.out_h * grid.out_w;
+    let x_of = |b: usize| xp[b * cin / 2 * len..].as_ptr();
+    if grid.out_w % 32 == 0 && cout % 32 == 0 {
+        return forward_rows(s, &grid, (&wt, &steps, x_of), bias, relu);
+    }
+    let tasks: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0))).collect();
+    let task = |dst: SharedMut, (b, g0): (usize, usize)| {
+        let mut c = [0f32; 32 * 32];
+        let x_b = x_of(b);
+        // SAFETY: every step reads 32 rows of a tap's weights and 16 channel pairs of 32
+        // positions of image b's planes at g + offset < len (Grid::len); the block is stored
+        // in `c`; the task writes only the output pixels of its positions [g0, g0 + chunk).
+        unsafe {
+            let tiles = Tiles::configure();
+            for gb in (g0..(g0 + FORWARD_CHUNK).min(grid.g)).step_by(32) {
+                for i in (0..coutp).step_by(32) {
+                    let step = |k: usize| {
+                        let (a, bo) = steps[k];
+                        (wt.as_ptr().add(a + i * cin), x_b.add(bo + gb) as *const u16)
+                    };
+                    block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (c.as_mut_ptr(), 32), None);
+                    write_block(&c, (dst, b * cout * ohw), (i, cout), gb, &grid, bias, relu);
+                }
+            }
+        }
+    };
+    // SAFETY: the tasks cover positions [0, grid.g) of every image, which hold every output pixel.
+    unsafe { written_vec(s.output_len(), |dst| tasks.into_par_iter().for_each(|t| task(dst, t))) }
+}
+
+/// [`forward`] where output rows are whole blocks of 32 pixels and the channels whole blocks of
+/// 32 (every layer of the paper-width U-Net at 32 px and up): each block's tiles start from the
+/// bias and are stored straight into the output planes, the ReLU applied to them in L1.
+fn forward_rows(
+    s: &ConvShape,
+    grid: &Grid,
+    (wt, steps, x_of): (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
+    bias: Option<&[f32]>,
+    relu: bool,
+) -> Vec<f32> {
+    let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len, grid.out_h * grid.out_w, grid.out_w);
+    // Each channel's bias repeated over a row of 32: the tiles' starting value.
+    let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
+    let task = |dst: SharedMut, (b, oy): (usize, usize)| {
+        let x_b = x_of(b);
+        // SAFETY: as in `forward`; the block of channels [i, i + 32) x pixels [ox0, ox0 + 32)
+        // of row oy lies inside image b's output (cout and out_w are multiples of 32), and only
+        // this task writes row oy of image b.
+        unsafe {
+            let tiles = Tiles::configure();
+            // Channel blocks outside: one block's weights (9 taps x 32 x cin) stay in L1 over
+            // the row's blocks of pixels.
+            for i in (0..cout).step_by(32) {
+                for ox0 in (0..ow).step_by(32) {
+                    let gb = oy * grid.wp + ox0;
+                    let step = |k: usize| {
+                        let (a, bo) = steps[k];
+                        (wt.as_ptr().add(a + i * cin), x_b.add(bo + gb) as *const u16)
+                    };
+                    let out = dst.0.add((b * cout + i) * ohw + oy * ow + ox0);
+                    let init = bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32));
+                    block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (out, ohw), init);
+                    if relu {
+                        for r in 0..32 {
+                            for v in std::slice::from_raw_parts_mut(out.add(r * ohw), 32) {
+                                *v = v.max(0.0);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    };
+    let rows: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..grid.out_h).map(move |oy| (b, oy))).collect();
+    // SAFETY: the rows cover every output pixel of every channel once.
+    unsafe { written_vec(s.output_len(), |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
+}
+
+/// Writes block `c` (channels `i..i + 32`, positions `gb..gb + 32`) into image `(out, base)`'s
+/// output pixels, adding the bias and applying the ReLU; dropped positions and channels past
+/// `cout` are skipped.
+///
+/// # Safety
+/// `out + base` is the image's `cout x out_h x out_w` output, and no other thread writes these pixels.
+unsafe fn write_block(c: &[f32; 1024], (out, base): (SharedMut, usize), (i, cout): (usize, usize), gb: usize, grid: &Grid, bias: Option<&[f32]>, relu: bool) {
+    let ohw = grid.out_h * grid.out_w;
+    // Runs of valid positions: (first column in the block, count, output pixel).
+    let mut runs = [(0usize, 0usize, 0usize); 33];
+    let mut n = 0;
+    let mut j = 0;
+    while j < 32 {
+        let pos = gb + j;
+        let (oy, ox) = (pos / grid.wp, pos % grid.wp);
+        if oy >= grid.out_h {
+            break;
+        }
+        if ox >= grid.out_w {
+            j += grid.wp - ox;
+            continue;
+        }
+        let count = (grid.out_w - ox).min(32 - j);
+        runs[n] = (j, count, oy * grid.out_w + ox);
+        n += 1;
+        j += count;
+    }
+    for r in 0..32.min(cout - i) {
+        let co = i + r;
+        let add = bias.map_or(0.0, |b| b[co]);
+        let plane = out.0.add(base + co * ohw);
+        for &(j, count, px) in &runs[..n] {
+            let dst = std::slice::from_raw_parts_mut(plane.add(px), count);
+            let src = &c[r * 32 + j..][..count];
+            if relu {
+                dst.iter_mut().zip(src).for_each(|(d, &v)| *d = (v + add).max(0.0));
+            } else {
+                dst.iter_mut().zip(src).for_each(|(d, &v)| *d = v + add);
+            }
+        }
+    }
+}
+
+/// Grid positions a weight-gradient task sums per pass over its taps (both operands' chunk,
+/// 32 channels of each, stays in L2 for the nine taps).
+const WEIGHT_CHUNK: usize = 512;
+
+/// The gradient of the weight: `cout x cin x k x k`.
+pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
+    let grid = Grid::new(s);
+    let (cin, cout, len, kk) = (s.cin, s.cout, grid.len, grid.kk);
+    let coutp = round_up(cout, 32);
+    let x1 = pack_planes(x, s.batch * s.cin, Placement::input(s, &grid));
+    let dy2 = pack_position_pairs(dy, s, &grid, coutp);
+    let blocks: Vec<(usize, usize)> = (0..cin / 32).flat_map(|i| (0..coutp / 32).map(move |q| (i, q))).collect();
+    // Each task: taps x (32 input x 32 output channels), accumulated in f32.
+    let sums: Vec<Vec<f32>> = blocks
+        .par_iter()
+        .map(|&(i, q)| {
+            let mut acc = vec![0f32; kk * 32 * 32];
+            // SAFETY: A steps read 32 channel rows of image b at positions below
+            // g + offset < len; B steps 16 position pairs of 32 channels of dy2; `acc` holds the
+            // kk blocks.
+            unsafe {
+                let tiles = Tiles::configure();
+                for b in 0..s.batch {
+                    let xa = x1.as_ptr().add((b * cin + i * 32) * len);
+                    let db = dy2.as_ptr().add(b * grid.g / 2 * coutp + q * 32) as *const u16;
+                    for g0 in (0..grid.g).step_by(WEIGHT_CHUNK) {
+                        let steps = (WEIGHT_CHUNK.min(grid.g - g0)) / 32;
+                        for t in 0..kk {
+                            let off = g0 + grid.taps[t];
+                            let step = |k: usize| (xa.add(off + 32 * k), db.add((g0 / 2 + 16 * k) * coutp * 2));
+                            let c = acc.as_mut_ptr().add(t * 1024);
+                            block_sum(&tiles, steps, step, (len * 2, 16 * len), coutp * 4, (c, 32), Some((c, 32)));
+                        }
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut dw = vec![0f32; s.weight_len()];
+    for (&(i, q), acc) in blocks.iter().zip(&sums) {
+        for t in 0..kk {
+            for r in 0..32 {
+                let ci = i * 32 + r;
+                for col in 0..32.min(cout.saturating_sub(q * 32)) {
+                    let co = q * 32 + col;
+                    dw[(co * cin + ci) * kk + t] = acc[t * 1024 + r * 32 + col];
+                }
+            }
+        }
+    }
+    dw
+}

@@ -1,0 +1,88 @@
+//! The arithmetic of the convolutions (`train.precision`, `--precision`; issue 19): f32, or
+//! bf16 mixed precision, in which the convolutions' products (forward, input and weight
+//! gradients) take bf16 inputs and sum in f32 on the AMX tile units ([`super::bf16`]; the
+//! passes too narrow to gain stay f32, [`super::bf16::pays`]), while weights, gradients, Adam's
+//! state, the losses, the variance penalty and the per-pixel kernel application stay f32.
+//!
+//! The choice is one per process ([`select`], made by the commands before any model runs): a
+//! run trains, evaluates or denoises in one precision. Without AMX-BF16 (an AMD EPYC, an older
+//! Xeon, or a kernel that refuses the tile state) bf16 falls back to f32 with a one-line notice.
+
+pub use crate::config::Precision;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::conv::{self, ConvShape};
+
+static BF16: AtomicBool = AtomicBool::new(false);
+
+/// Whether bf16 can run here: the AMX-BF16 tile units, with the OS's permission.
+pub fn bf16_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        super::amx::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Makes `requested` this process's precision where the CPU has it, else f32; returns the one
+/// in use, and `Some(notice)` when it differs from the request.
+pub fn select(requested: Precision) -> (Precision, Option<String>) {
+    let bf16 = requested == Precision::Bf16 && bf16_available();
+    BF16.store(bf16, Ordering::Relaxed);
+    match (requested, bf16) {
+        (Precision::Bf16, false) => (
+            Precision::Fp32,
+            Some("note: precision bf16 needs AMX-BF16 tile units (Intel Sapphire Rapids or later), which this CPU or OS does not offer: running fp32".into()),
+        ),
+        (Precision::Bf16, true) => (Precision::Bf16, None),
+        _ => (Precision::Fp32, None),
+    }
+}
+
+/// The precision the convolutions use now.
+pub fn current() -> Precision {
+    if BF16.load(Ordering::Relaxed) {
+        Precision::Bf16
+    } else {
+        Precision::Fp32
+    }
+}
+
+/// Whether `pass` of `s` runs in bf16 now: the bf16 mode is on and the pass pays there.
+#[cfg(target_arch = "x86_64")]
+fn bf16(pass: low::Pass, s: &ConvShape) -> bool {
+    BF16.load(Ordering::Relaxed) && low::pays(pass, s)
+}
+
+#[cfg(target_arch = "x86_64")]
+use super::bf16 as low;
+
+/// [`conv::forward`] in the current precision.
+pub fn conv_forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if bf16(low::Pass::Forward, s) {
+        return low::forward(x, weight, bias, relu, s);
+    }
+    conv::forward(x, weight, bias, relu, s)
+}
+
+/// [`conv::backward_input`] in the current precision.
+pub fn conv_backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if bf16(low::Pass::InputGradient, s) {
+        return low::backward_input(dy, weight, s);
+    }
+    conv::backward_input(dy, weight, s)
+}
+
+/// [`conv::backward_weight`] in the current precision.
+pub fn conv_backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if bf16(low::Pass::WeightGradient, s) {
+        return low::backward_weight(x, dy, s);
+    }
+    conv::backward_weight(x, dy, s)
+}
