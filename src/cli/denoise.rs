@@ -82,7 +82,8 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
         backend,
         precision,
     } = a;
-    super::use_precision(precision);
+    let device = crate::backend::device(backend)?;
+    super::use_precision(precision, &device);
     let t = std::time::Instant::now();
     let run = match (&run, &method) {
         (Some(r), _) => r.clone(),
@@ -103,7 +104,7 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
         tile,
         overlap,
         oidn: method.map(|m| (m == DenoiseMethod::OidnPrefiltered, oidn_lib.clone())),
-        device: crate::backend::device(backend)?,
+        device,
     };
     let (w, h) = crate::infer::denoise::denoise(&args)?;
     println!(

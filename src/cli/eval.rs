@@ -57,7 +57,8 @@ pub fn run(a: EvalCmd) -> Result<()> {
         backend,
         precision,
     } = a;
-    super::use_precision(precision);
+    let device = crate::backend::device(backend)?;
+    super::use_precision(precision, &device);
     let args = crate::eval::EvalArgs {
         data,
         runs,
@@ -67,7 +68,7 @@ pub fn run(a: EvalCmd) -> Result<()> {
         exclude_degenerate,
         out: out.clone(),
         tiling: None,
-        device: crate::backend::device(backend)?,
+        device,
         oidn,
         oidn_lib,
     };

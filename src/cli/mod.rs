@@ -151,8 +151,8 @@ impl RenderArgs {
 
 /// Sets this process's convolution precision for inference (`--precision`), with the notice
 /// when the CPU cannot run the one asked for.
-fn use_precision(p: crate::config::Precision) {
-    if let (_, Some(notice)) = crate::ops::precision::select(p) {
+fn use_precision(p: crate::config::Precision, device: &burn::tensor::Device) {
+    if let (_, Some(notice)) = crate::ops::precision::select_for(p, device) {
         eprintln!("{notice}");
     }
 }

@@ -42,6 +42,29 @@ pub fn select(requested: Precision) -> (Precision, Option<String>) {
     }
 }
 
+/// [`select`] for work on `device`: bf16 applies to the default cpu backend's own kernels
+/// (burn-flex); on any other backend the request runs fp32, with a notice.
+pub fn select_for(requested: Precision, device: &burn::tensor::Device) -> (Precision, Option<String>) {
+    if requested == Precision::Bf16 && !on_flex(device) {
+        BF16.store(false, Ordering::Relaxed);
+        let notice = "note: precision bf16 applies to the cpu backend's own kernels (burn-flex); this backend runs fp32";
+        return (Precision::Fp32, Some(notice.into()));
+    }
+    select(requested)
+}
+
+fn on_flex(device: &burn::tensor::Device) -> bool {
+    #[cfg(feature = "flex")]
+    {
+        device.clone().without_autodiff() == burn::tensor::Device::flex()
+    }
+    #[cfg(not(feature = "flex"))]
+    {
+        let _ = device;
+        false
+    }
+}
+
 /// The precision the convolutions use now.
 pub fn current() -> Precision {
     if BF16.load(Ordering::Relaxed) {

@@ -45,7 +45,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let session = session::open(run, &args.config, args.data.as_deref(), args.resume)?;
     let cfg = &session.config;
     budget::check_clock(cfg.train.budget_clock)?;
-    let (precision, notice) = crate::ops::precision::select(cfg.train.precision);
+    let (precision, notice) = crate::ops::precision::select_for(cfg.train.precision, &args.device);
     if let Some(notice) = notice {
         eprintln!("{notice}");
     } else if precision == crate::config::Precision::Bf16 && !args.quiet {
