@@ -7,6 +7,8 @@
 //! The choice is one per process ([`select`], made by the commands before any model runs): a
 //! run trains, evaluates or denoises in one precision. Without AMX-BF16 (an AMD EPYC, an older
 //! Xeon, or a kernel that refuses the tile state) bf16 falls back to f32 with a one-line notice.
+//! There is no AVX512-BF16 path between the two: on this project's Xeon `VDPBF16PS` peaks at
+//! half the f32 FMA rate (`examples/bf16_peak`, docs/benchmarks.md), so it cannot beat f32.
 
 pub use crate::config::Precision;
 use std::sync::atomic::{AtomicBool, Ordering};
