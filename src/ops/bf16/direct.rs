@@ -37,8 +37,12 @@ struct Grid {
     out_w: usize,
     /// Output grid positions computed per image: `out_h * wp`, rounded up to 32.
     g: usize,
-    /// Elements of one packed input plane: every position a tap of a computed output reads.
-    len: usize,
+    /// Elements of one packed input plane of `u32` pairs, and of one of `u16`s: at least every
+    /// position a tap of a computed output reads, rounded so that a plane spans an odd number of
+    /// cache lines: a tile's 16 rows are 16 planes apart, and with an odd stride in lines they
+    /// map to 16 different sets of L1 (with an even one, to as few as 2).
+    len32: usize,
+    len16: usize,
     /// Offsets of the taps, `ky * wp + kx`, in (ky, kx) order.
     taps: [usize; 49],
     kk: usize,
@@ -60,11 +64,18 @@ impl Grid {
             out_h: s.out_h(),
             out_w: s.out_w(),
             g,
-            len: round_up(g + (k - 1) * wp + k, 2),
+            len32: odd_lines(g + (k - 1) * wp + k, 16),
+            len16: odd_lines(g + (k - 1) * wp + k, 32),
             taps,
             kk: k * k,
         }
     }
+}
+
+/// The smallest length of at least `min` elements that is an odd number of cache lines of
+/// `per_line` elements.
+fn odd_lines(min: usize, per_line: usize) -> usize {
+    (min.div_ceil(per_line) | 1) * per_line
 }
 
 /// `dst[i] = pair(lo[i], hi[i])`.
@@ -101,14 +112,14 @@ struct Placement {
 }
 
 impl Placement {
-    /// The input on the bordered grid.
-    fn input(s: &ConvShape, grid: &Grid) -> Self {
+    /// The input on the bordered grid, in planes of `len`.
+    fn input(s: &ConvShape, grid: &Grid, len: usize) -> Self {
         Placement {
             rows: s.h,
             row_len: s.w,
             first: s.pad * grid.wp + s.pad,
             wp: grid.wp,
-            len: grid.len,
+            len,
         }
     }
 
@@ -152,7 +163,7 @@ fn placed_planes<T: Copy + Default + Send>(planes: usize, at: Placement, row: im
 /// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels: `[batch][cin / 2][len]`.
 fn pack_channel_pairs(x: &[f32], s: &ConvShape, grid: &Grid) -> Vec<u32> {
     let (hw, w, pairs) = (s.h * s.w, s.w, s.cin / 2);
-    placed_planes(s.batch * pairs, Placement::input(s, grid), |plane, iy, dst| {
+    placed_planes(s.batch * pairs, Placement::input(s, grid, grid.len32), |plane, iy, dst| {
         let (b, cp) = (plane / pairs, plane % pairs);
         let x0 = &x[(b * s.cin + 2 * cp) * hw + iy * w..][..w];
         let x1 = &x[(b * s.cin + 2 * cp + 1) * hw + iy * w..][..w];
@@ -225,7 +236,7 @@ const FORWARD_CHUNK: usize = 128;
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
-    let (cin, cout, len) = (s.cin, s.cout, grid.len);
+    let (cin, cout, len) = (s.cin, s.cout, grid.len32);
     let coutp = round_up(cout, 32);
     let xp = pack_channel_pairs(x, s, &grid);
     let wt = pack_taps(weight, s, coutp);
@@ -243,7 +254,7 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
         let mut c = [0f32; 32 * 32];
         let x_b = x_of(b);
         // SAFETY: every step reads 32 rows of a tap's weights and 16 channel pairs of 32
-        // positions of image b's planes at g + offset < len (Grid::len); the block is stored
+        // positions of image b's planes at g + offset < len (Grid::len32); the block is stored
         // in `c`; the task writes only the output pixels of its positions [g0, g0 + chunk).
         unsafe {
             let tiles = Tiles::configure();
@@ -273,7 +284,7 @@ fn forward_rows(
     bias: Option<&[f32]>,
     relu: bool,
 ) -> Vec<f32> {
-    let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len, grid.out_h * grid.out_w, grid.out_w);
+    let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
     // Each channel's bias repeated over a row of 32: the tiles' starting value.
     let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
     let task = |dst: SharedMut, (b, oy): (usize, usize)| {
@@ -361,9 +372,9 @@ const WEIGHT_CHUNK: usize = 512;
 /// The gradient of the weight: `cout x cin x k x k`.
 pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
-    let (cin, cout, len, kk) = (s.cin, s.cout, grid.len, grid.kk);
+    let (cin, cout, len, kk) = (s.cin, s.cout, grid.len16, grid.kk);
     let coutp = round_up(cout, 32);
-    let x1 = pack_planes(x, s.batch * s.cin, Placement::input(s, &grid));
+    let x1 = pack_planes(x, s.batch * s.cin, Placement::input(s, &grid, grid.len16));
     let dy2 = pack_position_pairs(dy, s, &grid, coutp);
     let blocks: Vec<(usize, usize)> = (0..cin / 32).flat_map(|i| (0..coutp / 32).map(move |q| (i, q))).collect();
     // Each task: taps x (32 input x 32 output channels), accumulated in f32.
