@@ -295,7 +295,8 @@ fn forward_rows(
         unsafe {
             let tiles = Tiles::configure();
             // Channel blocks outside: one block's weights (9 taps x 32 x cin) stay in L1 over
-            // the row's blocks of pixels.
+            // the row's blocks of pixels. (Pixels outside measured slower: `bf16_conv`, three
+            // alternating rounds, paper level 0 forward 674-753 GFLOP/s against 772-983.)
             for i in (0..cout).step_by(32) {
                 for ox0 in (0..ow).step_by(32) {
                     let gb = oy * grid.wp + ox0;
