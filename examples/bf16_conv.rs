@@ -30,7 +30,10 @@ fn main() {
             println!("no AMX-BF16 on this CPU (or the OS refused the tile state): nothing to measure");
             return;
         }
-        println!("{:<44} {:>22} {:>22} {:>22}", "shape (B x Cin -> Cout, px, k)", "forward f32 / bf16", "input grad f32 / bf16", "weight grad f32 / bf16");
+        println!(
+            "{:<44} {:>22} {:>22} {:>22}",
+            "shape (B x Cin -> Cout, px, k)", "forward f32 / bf16", "input grad f32 / bf16", "weight grad f32 / bf16"
+        );
         for (label, batch, cin, cout, px, kernel) in [
             ("paper level 0", 4, 64, 64, 128, 3),
             ("paper level 1", 4, 128, 128, 64, 3),
@@ -46,7 +49,16 @@ fn main() {
             ("cpu inference decoder 72 -> 24", 1, 72, 24, 128, 3),
         ] {
             let pad = kernel / 2;
-            let s = ConvShape { batch, cin, cout, h: px, w: px, kernel, stride: 1, pad };
+            let s = ConvShape {
+                batch,
+                cin,
+                cout,
+                h: px,
+                w: px,
+                kernel,
+                stride: 1,
+                pad,
+            };
             let mut rng = decompdn::rng::Rng::new(1);
             let mut v = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.range(-1.0, 1.0)).collect() };
             let (x, w, b, dy) = (v(s.input_len()), v(s.weight_len()), v(cout), v(s.output_len()));

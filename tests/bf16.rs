@@ -51,7 +51,12 @@ fn denoised_frame_in_bf16_is_close_to_fp32() {
 #[test]
 fn precision_is_a_train_key_and_flag_with_a_fallback_notice() {
     let d = scratch("bf16-train");
-    let sets = ["train.steps=2", "train.patch_size=8", "train.validate_every=2", "train.checkpoint_every=2"];
+    let sets = [
+        "train.steps=2",
+        "train.patch_size=8",
+        "train.validate_every=2",
+        "train.checkpoint_every=2",
+    ];
     let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("amx"), &sets, &["--precision", "bf16"]);
     assert!(ok, "{err}");
     let written = std::fs::read_to_string(d.join("amx/config.toml")).unwrap();
@@ -63,8 +68,15 @@ fn precision_is_a_train_key_and_flag_with_a_fallback_notice() {
     let data = tiny_dataset().to_str().unwrap().to_string();
     let out = d.join("no-amx");
     let mut cmd = bin();
-    cmd.env("DECOMPDN_NO_AMX", "1")
-        .args(["train", "--config", "configs/cpu/kpal-c.toml", "--data", &data, "--out", out.to_str().unwrap()]);
+    cmd.env("DECOMPDN_NO_AMX", "1").args([
+        "train",
+        "--config",
+        "configs/cpu/kpal-c.toml",
+        "--data",
+        &data,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     for s in sets {
         cmd.args(["--set", s]);
     }
@@ -81,5 +93,8 @@ fn bad_precision_is_named() {
         &["config", "--config", "configs/cpu/kpal-c.toml", "--set", "train.precision=\"fp16\""],
         &["precision", "fp32", "bf16"],
     );
-    assert_fails(&["denoise", "--precision", "fp16", "--input", "x.exr", "--output", "y.exr"], &["fp16", "fp32"]);
+    assert_fails(
+        &["denoise", "--precision", "fp16", "--input", "x.exr", "--output", "y.exr"],
+        &["fp16", "fp32"],
+    );
 }

@@ -542,13 +542,17 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         })
     };
     let blocks = plan.accumulate(|(c0, c1)| (c1 - c0) * kk * cout, add_tile);
-    plan.gather(s, &blocks, |sum, rows, j, co| {
-        if by_output_rows {
-            sum[j * cout + co]
-        } else {
-            sum[co * rows + j]
-        }
-    })
+    plan.gather(
+        s,
+        &blocks,
+        |sum, rows, j, co| {
+            if by_output_rows {
+                sum[j * cout + co]
+            } else {
+                sum[co * rows + j]
+            }
+        },
+    )
 }
 
 /// How the weight gradient is split: blocks of rows (chunks of input channels, at most

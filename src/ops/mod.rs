@@ -13,9 +13,9 @@
 
 #[cfg(target_arch = "x86_64")]
 pub mod amx;
-pub mod conv;
 #[cfg(target_arch = "x86_64")]
 pub mod bf16;
+pub mod conv;
 pub mod kpa;
 pub mod precision;
 pub mod resample;
@@ -34,8 +34,8 @@ unsafe impl Sync for SharedMut {}
 #[cfg(feature = "flex")]
 mod flex {
     use super::conv::{self, ConvShape};
-    use super::precision;
     use super::kpa::{self, KpaShape};
+    use super::precision;
     use super::resample::{self, UpCatShape};
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;

@@ -138,23 +138,30 @@ impl Placement {
 /// `planes` planes placed by `at`: plane `p`'s row `iy` written by `row(p, iy, dst)` at its
 /// place, every other element (the border, the dropped columns, the tail) zero. Only those are
 /// zeroed: a zero-fill of the whole buffer first was a pass as long as the packing.
-fn placed_planes<T: Copy + Default + Send>(planes: usize, at: Placement, row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync) -> Vec<T> {
+fn placed_planes<T: Copy + Default + Send>(
+    planes: usize,
+    at: Placement,
+    row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync,
+) -> Vec<T> {
     let mut out: Vec<T> = Vec::with_capacity(planes * at.len);
     let zero = |d: &mut [MaybeUninit<T>]| {
         d.iter_mut().for_each(|v| {
             v.write(T::default());
         })
     };
-    out.spare_capacity_mut()[..planes * at.len].par_chunks_mut(at.len).enumerate().for_each(|(p, dst)| {
-        let mut end = 0;
-        for iy in 0..at.rows {
-            let start = at.first + iy * at.wp;
-            zero(&mut dst[end..start]);
-            row(p, iy, &mut dst[start..start + at.row_len]);
-            end = start + at.row_len;
-        }
-        zero(&mut dst[end..]);
-    });
+    out.spare_capacity_mut()[..planes * at.len]
+        .par_chunks_mut(at.len)
+        .enumerate()
+        .for_each(|(p, dst)| {
+            let mut end = 0;
+            for iy in 0..at.rows {
+                let start = at.first + iy * at.wp;
+                zero(&mut dst[end..start]);
+                row(p, iy, &mut dst[start..start + at.row_len]);
+                end = start + at.row_len;
+            }
+            zero(&mut dst[end..]);
+        });
     // SAFETY: every element of every plane was written above.
     unsafe { out.set_len(planes * at.len) };
     out
@@ -249,7 +256,9 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
         return forward_rows(s, &grid, (&wt, &steps, x_of), bias, relu);
     }
-    let tasks: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0))).collect();
+    let tasks: Vec<(usize, usize)> = (0..s.batch)
+        .flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0)))
+        .collect();
     let task = |dst: SharedMut, (b, g0): (usize, usize)| {
         let mut c = [0f32; 32 * 32];
         let x_b = x_of(b);
@@ -329,7 +338,15 @@ fn forward_rows(
 ///
 /// # Safety
 /// `out + base` is the image's `cout x out_h x out_w` output, and no other thread writes these pixels.
-unsafe fn write_block(c: &[f32; 1024], (out, base): (SharedMut, usize), (i, cout): (usize, usize), gb: usize, grid: &Grid, bias: Option<&[f32]>, relu: bool) {
+unsafe fn write_block(
+    c: &[f32; 1024],
+    (out, base): (SharedMut, usize),
+    (i, cout): (usize, usize),
+    gb: usize,
+    grid: &Grid,
+    bias: Option<&[f32]>,
+    relu: bool,
+) {
     let ohw = grid.out_h * grid.out_w;
     // Runs of valid positions: (first column in the block, count, output pixel).
     let mut runs = [(0usize, 0usize, 0usize); 33];

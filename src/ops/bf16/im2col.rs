@@ -139,11 +139,26 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
                         let panel = buf.b.as_ptr().add(q * kp / 2 * 32) as *const u16;
                         let mut i = 0;
                         while i + 32 <= mp {
-                            block(&tiles, wa.as_ptr().add(i * kp), panel, buf.c.as_mut_ptr().add(i * np + q * 32), kp, np, false);
+                            block(
+                                &tiles,
+                                wa.as_ptr().add(i * kp),
+                                panel,
+                                buf.c.as_mut_ptr().add(i * np + q * 32),
+                                kp,
+                                np,
+                                false,
+                            );
                             i += 32;
                         }
                         if i < mp {
-                            block16(&tiles, wa.as_ptr().add(i * kp), panel, buf.c.as_mut_ptr().add(i * np + q * 32), kp, np);
+                            block16(
+                                &tiles,
+                                wa.as_ptr().add(i * kp),
+                                panel,
+                                buf.c.as_mut_ptr().add(i * np + q * 32),
+                                kp,
+                                np,
+                            );
                         }
                     }
                     drop(tiles);
@@ -194,7 +209,15 @@ pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> 
                     for i in (0..rp).step_by(32) {
                         for q in 0..cp / 32 {
                             let panel = buf.b.as_ptr().add(q * np / 2 * 32) as *const u16;
-                            block(&tiles, buf.a.as_ptr().add(i * np), panel, acc.as_mut_ptr().add(i * cp + q * 32), np, cp, true);
+                            block(
+                                &tiles,
+                                buf.a.as_ptr().add(i * np),
+                                panel,
+                                acc.as_mut_ptr().add(i * cp + q * 32),
+                                np,
+                                cp,
+                                true,
+                            );
                         }
                     }
                 }

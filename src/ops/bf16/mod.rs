@@ -116,7 +116,16 @@ mod tests {
             (1, 6, 20, 11, 9, 3, 2, 1),
         ];
         for (batch, cin, cout, h, w, kernel, stride, pad) in shapes {
-            let s = ConvShape { batch, cin, cout, h, w, kernel, stride, pad };
+            let s = ConvShape {
+                batch,
+                cin,
+                cout,
+                h,
+                w,
+                kernel,
+                stride,
+                pad,
+            };
             let x = pseudo(s.input_len(), 1);
             let wt = pseudo(s.weight_len(), 2);
             let bias = pseudo(cout, 3);
