@@ -2,10 +2,8 @@
 //! im2col shapes of a 3x3 convolution (M = output channels, K = input channels x 9, N = pixels).
 //! `cargo run --release --example amx_gemm`; a benchmark, not a test (timings vary with load).
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
+#[path = "shared/timing.rs"]
+mod timing;
 
 fn main() {
     #[cfg(target_arch = "x86_64")]
@@ -25,18 +23,7 @@ fn main() {
             let a: Vec<f32> = (0..m * k).map(|_| rng.range(-1.0, 1.0)).collect();
             let b: Vec<f32> = (0..k * n).map(|_| rng.range(-1.0, 1.0)).collect();
             let flops = 2.0 * (m * k * n) as f64;
-            let time = |f: &mut dyn FnMut()| {
-                f();
-                median(
-                    (0..7)
-                        .map(|_| {
-                            let t = std::time::Instant::now();
-                            f();
-                            t.elapsed().as_secs_f64()
-                        })
-                        .collect(),
-                )
-            };
+            let time = timing::median_of_7;
             let t_amx = time(&mut || {
                 std::hint::black_box(amx::matmul(&a, &b, m, k, n));
             });

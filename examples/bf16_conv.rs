@@ -3,23 +3,9 @@
 //! GFLOP/s (2 x Cout x Cin x k x k per output pixel each). Medians of 7 after a warm-up.
 //! `cargo run --release --example bf16_conv`; a benchmark, not a test (timings vary with load).
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-fn time(f: &mut dyn FnMut()) -> f64 {
-    f();
-    median(
-        (0..7)
-            .map(|_| {
-                let t = std::time::Instant::now();
-                f();
-                t.elapsed().as_secs_f64()
-            })
-            .collect(),
-    )
-}
+#[path = "shared/timing.rs"]
+mod timing;
+use timing::median_of_7 as time;
 
 fn main() {
     decompdn::keep_freed_memory();

@@ -67,15 +67,6 @@ fn on_flex(device: &burn::tensor::Device) -> bool {
     }
 }
 
-/// The precision the convolutions use now.
-pub fn current() -> Precision {
-    if BF16.load(Ordering::Relaxed) {
-        Precision::Bf16
-    } else {
-        Precision::Fp32
-    }
-}
-
 /// Whether `pass` of `s` runs in bf16 now: the bf16 mode is on and the pass pays there.
 #[cfg(target_arch = "x86_64")]
 fn bf16(pass: low::Pass, s: &ConvShape) -> bool {
