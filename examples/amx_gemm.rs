@@ -1,4 +1,4 @@
-//! The AMX bf16 matmul (src/ops/amx.rs) against the f32 gemm the convolution uses, on the
+//! The AMX bf16 matmul (src/ops/amx/matmul.rs) against the f32 gemm the convolution uses, on the
 //! im2col shapes of a 3x3 convolution (M = output channels, K = input channels x 9, N = pixels).
 //! `cargo run --release --example amx_gemm`; a benchmark, not a test (timings vary with load).
 
@@ -9,8 +9,8 @@ fn main() {
     #[cfg(target_arch = "x86_64")]
     {
         use decompdn::ops::amx;
-        if !amx::available() {
-            println!("no AMX-BF16 on this CPU (or the OS refused the tile state): nothing to measure");
+        if amx::unit() != Some(amx::Unit::Hardware) {
+            println!("no AMX-BF16 on this CPU (or the OS refused the tile state, or the emulation is asked for): nothing to measure");
             return;
         }
         let threads = rayon::current_num_threads();

@@ -12,8 +12,8 @@ fn main() {
     #[cfg(target_arch = "x86_64")]
     {
         use decompdn::ops::{bf16, conv, conv::ConvShape};
-        if !decompdn::ops::precision::bf16_available() {
-            println!("no AMX-BF16 on this CPU (or the OS refused the tile state): nothing to measure");
+        if decompdn::ops::amx::unit() != Some(decompdn::ops::amx::Unit::Hardware) {
+            println!("no AMX-BF16 on this CPU (or the OS refused the tile state, or the emulation is asked for): nothing to measure");
             return;
         }
         println!(

@@ -1,8 +1,10 @@
 //! The bf16 mode end to end (issue 19): a whole model's denoised frame against fp32, the
-//! configuration key and flag, and the fallback to fp32 where the CPU has no AMX-BF16 (forced
-//! with `DECOMPDN_NO_AMX` on a CPU that has it). The kernels themselves are tested against the
-//! f32 passes in `src/ops/bf16`. This file's tests share one process-wide precision: each one
-//! that selects bf16 works only with the result it computes itself.
+//! configuration key and flag, the emulated tile units (`DECOMPDN_EMULATE_AMX`), and the
+//! fallback to fp32 where the CPU has no AMX-BF16 (forced with `DECOMPDN_NO_AMX` on a CPU that
+//! has it). Where the CPU has no units, the bf16 paths run on the emulation, so these tests
+//! check them on every machine. The kernels themselves are tested against the f32 passes in
+//! `src/ops/bf16`. This file's tests share one process-wide precision: each one that selects
+//! bf16 works only with the result it computes itself.
 
 mod common;
 use common::*;
@@ -24,20 +26,41 @@ fn synthetic(w: usize, h: usize, seed: u64) -> Render {
 
 /// Ours-C2 at width 32 (so that every U-Net level and the KPAL heads take the bf16 paths, the
 /// direct and the im2col ones): the denoised image in bf16 within 1e-2 of fp32's largest value.
+/// On the tile units where the CPU has them; elsewhere this test runs itself again in a child
+/// process on the emulated units (the process-wide choice is made once, from the environment).
 #[test]
 fn denoised_frame_in_bf16_is_close_to_fp32() {
-    if !precision::bf16_available() {
-        eprintln!("no AMX-BF16 here: nothing to compare (bf16 runs as fp32)");
+    if precision::bf16_available() {
+        return compare_denoised_frames();
+    }
+    if std::env::var_os("DECOMPDN_EMULATE_AMX").is_some() || std::env::var_os("DECOMPDN_NO_AMX").is_some() {
+        eprintln!("bf16 is turned off here (DECOMPDN_NO_AMX): nothing to compare");
         return;
     }
+    let name = "denoised_frame_in_bf16_is_close_to_fp32";
+    let o = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", name, "--nocapture", "--test-threads=1"])
+        .env("DECOMPDN_EMULATE_AMX", "1")
+        .output()
+        .unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "on the emulated units:\n{out}\n{err}");
+    assert!(out.contains("1 passed"), "the child ran no test:\n{out}");
+    assert!(
+        err.contains("compared on Emulated"),
+        "the child did not compare on the emulation:\n{err}"
+    );
+}
+
+fn compare_denoised_frames() {
     let cfg = Config::load(std::path::Path::new("configs/cpu/ours-c2.toml"), &["model.width=32".into()]).unwrap();
     let dev = decompdn::backend::cpu();
     let model = Denoiser::new_seeded(&cfg.model, &dev, 3).unwrap();
     let render = synthetic(64, 48, 1);
     precision::select(Precision::Fp32);
     let fp32 = decompdn::infer::denoise_frame(&model, &render, &dev, None).unwrap().image;
-    let (used, notice) = precision::select(Precision::Bf16);
-    assert_eq!((used, notice), (Precision::Bf16, None));
+    let (used, _) = precision::select(Precision::Bf16);
+    assert_eq!(used, Precision::Bf16);
     let bf16 = decompdn::infer::denoise_frame(&model, &render, &dev, None).unwrap().image;
     precision::select(Precision::Fp32);
     let scale = fp32.iter().fold(0f32, |m, v| m.max(v.abs()));
@@ -46,6 +69,8 @@ fn denoised_frame_in_bf16_is_close_to_fp32() {
     assert!(worst <= 1e-2 * scale, "bf16 differs from fp32 by {worst} (largest value {scale})");
     // bf16 is not fp32: some difference must show, or the bf16 kernels did not run.
     assert!(worst > 0.0, "bf16 output identical to fp32: the bf16 passes were not used");
+    let unit = if precision::bf16_emulated() { "Emulated" } else { "Hardware" };
+    eprintln!("compared on {unit} tile units: max difference {worst:.3e} of {scale:.3e}");
 }
 
 #[test]
@@ -61,30 +86,35 @@ fn precision_is_a_train_key_and_flag_with_a_fallback_notice() {
     assert!(ok, "{err}");
     let written = std::fs::read_to_string(d.join("amx/config.toml")).unwrap();
     assert!(written.contains("precision = \"bf16\""), "{written}");
-    if precision::bf16_available() {
+    if precision::bf16_available() && !precision::bf16_emulated() {
         assert!(err.contains("precision: bf16"), "{err}");
     }
+    // `train --precision bf16` in a child process with `env` set and the other variable unset.
+    let train_with = |name: &str, env: &str, unset: &str| {
+        let out = d.join(name);
+        let mut cmd = bin();
+        cmd.env(env, "1")
+            .env_remove(unset)
+            .args(["train", "--config", "configs/cpu/kpal-c.toml", "--data"]);
+        cmd.arg(tiny_dataset()).arg("--out").arg(&out);
+        for s in sets {
+            cmd.args(["--set", s]);
+        }
+        let o = cmd.args(["--precision", "bf16"]).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(o.status.success(), "{name}: {err}");
+        assert!(out.join("last.json").exists(), "{name}: no last.json");
+        err
+    };
     // Without the units (forced here): fp32, with a one-line notice, and the run still trains.
-    let data = tiny_dataset().to_str().unwrap().to_string();
-    let out = d.join("no-amx");
-    let mut cmd = bin();
-    cmd.env("DECOMPDN_NO_AMX", "1").args([
-        "train",
-        "--config",
-        "configs/cpu/kpal-c.toml",
-        "--data",
-        &data,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    for s in sets {
-        cmd.args(["--set", s]);
-    }
-    let o = cmd.args(["--precision", "bf16"]).output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
+    let err = train_with("no-amx", "DECOMPDN_NO_AMX", "DECOMPDN_EMULATE_AMX");
     assert!(err.contains("needs AMX-BF16") && err.contains("running fp32"), "{err}");
-    assert!(out.join("last.json").exists());
+    // On the emulated units (any CPU): bf16 with its notice, and the run trains.
+    let err = train_with("emulated", "DECOMPDN_EMULATE_AMX", "DECOMPDN_NO_AMX");
+    assert!(err.contains("bf16 on emulated tile units"), "{err}");
+    let log = std::fs::read_to_string(d.join("emulated/log.csv")).unwrap();
+    let last = log.lines().last().unwrap();
+    assert!(last.starts_with("2,") && !last.contains("NaN"), "emulated bf16 training: {log}");
 }
 
 #[test]

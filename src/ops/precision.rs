@@ -17,7 +17,8 @@ use super::conv::{self, ConvShape};
 
 static BF16: AtomicBool = AtomicBool::new(false);
 
-/// Whether bf16 can run here: the AMX-BF16 tile units, with the OS's permission.
+/// Whether bf16 can run here: the AMX-BF16 tile units, with the OS's permission, or their
+/// emulation where `DECOMPDN_EMULATE_AMX` asks for it ([`super::amx::unit`]).
 pub fn bf16_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
@@ -30,7 +31,7 @@ pub fn bf16_available() -> bool {
 }
 
 /// Makes `requested` this process's precision where the CPU has it, else f32; returns the one
-/// in use, and `Some(notice)` when it differs from the request.
+/// in use, and `Some(notice)` when it differs from the request or runs on the emulated units.
 pub fn select(requested: Precision) -> (Precision, Option<String>) {
     let bf16 = requested == Precision::Bf16 && bf16_available();
     BF16.store(bf16, Ordering::Relaxed);
@@ -39,8 +40,25 @@ pub fn select(requested: Precision) -> (Precision, Option<String>) {
             Precision::Fp32,
             Some("note: precision bf16 needs AMX-BF16 tile units (Intel Sapphire Rapids or later), which this CPU or OS does not offer: running fp32".into()),
         ),
+        (Precision::Bf16, true) if bf16_emulated() => (
+            Precision::Bf16,
+            Some("note: precision bf16 on emulated tile units (DECOMPDN_EMULATE_AMX): the bf16 arithmetic in scalar code, for checking numerics; far slower than fp32".into()),
+        ),
         (Precision::Bf16, true) => (Precision::Bf16, None),
         _ => (Precision::Fp32, None),
+    }
+}
+
+/// Whether bf16 runs on the emulated tile units here (`DECOMPDN_EMULATE_AMX`, or a unit test
+/// on a CPU without them).
+pub fn bf16_emulated() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        super::amx::unit() == Some(super::amx::Unit::Emulated)
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 

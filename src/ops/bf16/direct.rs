@@ -78,23 +78,25 @@ fn odd_lines(min: usize, per_line: usize) -> usize {
     (min.div_ceil(per_line) | 1) * per_line
 }
 
-/// `dst[i] = pair(lo[i], hi[i])`.
-///
-/// # Safety
-/// AVX-512F is present (every AMX CPU has it).
-#[target_feature(enable = "avx512f")]
-unsafe fn pair_row(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) {
+avx512_where_present! {
+    /// `dst[i] = pair(lo[i], hi[i])`.
+    fn pair_row(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) => pair_row_body
+}
+
+#[inline(always)]
+fn pair_row_body(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) {
     for ((d, &l), &h) in dst.iter_mut().zip(lo).zip(hi) {
         d.write(pair(l, h));
     }
 }
 
-/// `dst[i] = bf16(src[i])`.
-///
-/// # Safety
-/// As [`pair_row`].
-#[target_feature(enable = "avx512f")]
-unsafe fn bf16_row(dst: &mut [MaybeUninit<u16>], src: &[f32]) {
+avx512_where_present! {
+    /// `dst[i] = bf16(src[i])`.
+    fn bf16_row(dst: &mut [MaybeUninit<u16>], src: &[f32]) => bf16_row_body
+}
+
+#[inline(always)]
+fn bf16_row_body(dst: &mut [MaybeUninit<u16>], src: &[f32]) {
     for (d, &v) in dst.iter_mut().zip(src) {
         d.write((bf16_high(v) >> 16) as u16);
     }
@@ -174,8 +176,7 @@ fn pack_channel_pairs(x: &[f32], s: &ConvShape, grid: &Grid) -> Vec<u32> {
         let (b, cp) = (plane / pairs, plane % pairs);
         let x0 = &x[(b * s.cin + 2 * cp) * hw + iy * w..][..w];
         let x1 = &x[(b * s.cin + 2 * cp + 1) * hw + iy * w..][..w];
-        // SAFETY: the direct passes run only where AMX (and so AVX-512F) is present.
-        unsafe { pair_row(dst, x0, x1) };
+        pair_row(dst, x0, x1);
     })
 }
 
@@ -183,8 +184,7 @@ fn pack_channel_pairs(x: &[f32], s: &ConvShape, grid: &Grid) -> Vec<u32> {
 fn pack_planes(src: &[f32], planes: usize, at: Placement) -> Vec<u16> {
     let (n, w) = (at.rows * at.row_len, at.row_len);
     placed_planes(planes, at, |plane, iy, dst| {
-        // SAFETY: as in `pack_channel_pairs`.
-        unsafe { bf16_row(dst, &src[plane * n + iy * w..][..w]) };
+        bf16_row(dst, &src[plane * n + iy * w..][..w]);
     })
 }
 

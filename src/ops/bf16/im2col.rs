@@ -36,12 +36,17 @@ fn with_buffers<R>(f: impl FnOnce(&mut Buffers) -> R) -> R {
     })
 }
 
-/// `rows` rows of `n` floats at `src` (row stride `ld`) as `rp x np` bf16 rows, zeros past them.
-///
-/// # Safety
-/// `src` covers the rows; AVX-512F is present (every AMX CPU has it).
-#[target_feature(enable = "avx512f")]
-unsafe fn pack_rows(src: *const f32, (rows, n, ld): (usize, usize, usize), (rp, np): (usize, usize), dst: &mut Vec<u16>) {
+avx512_where_present! {
+    /// `rows` rows of `n` floats at `src` (row stride `ld`) as `rp x np` bf16 rows, zeros past
+    /// them.
+    ///
+    /// # Safety
+    /// `src` covers the rows.
+    unsafe fn pack_rows(src: *const f32, rows: (usize, usize, usize), padded: (usize, usize), dst: &mut Vec<u16>) => pack_rows_body
+}
+
+#[inline(always)]
+unsafe fn pack_rows_body(src: *const f32, (rows, n, ld): (usize, usize, usize), (rp, np): (usize, usize), dst: &mut Vec<u16>) {
     dst.resize(rp * np, 0);
     for r in 0..rp {
         let out = &mut dst[r * np..][..np];
@@ -57,13 +62,18 @@ unsafe fn pack_rows(src: *const f32, (rows, n, ld): (usize, usize, usize), (rp, 
     }
 }
 
-/// `rows` rows of `n` floats at `src` (row stride `ld`) as `B` in VNNI panels: for each panel of
-/// 32 columns, `kp / 2` rows of 32 pairs (rows `2p`, `2p + 1`), zeros past `rows` and `n`.
-///
-/// # Safety
-/// As [`pack_rows`].
-#[target_feature(enable = "avx512f")]
-unsafe fn pack_pairs(src: *const f32, (rows, n, ld): (usize, usize, usize), (kp, np): (usize, usize), dst: &mut Vec<u32>) {
+avx512_where_present! {
+    /// `rows` rows of `n` floats at `src` (row stride `ld`) as `B` in VNNI panels: for each
+    /// panel of 32 columns, `kp / 2` rows of 32 pairs (rows `2p`, `2p + 1`), zeros past `rows`
+    /// and `n`.
+    ///
+    /// # Safety
+    /// As [`pack_rows`].
+    unsafe fn pack_pairs(src: *const f32, rows: (usize, usize, usize), padded: (usize, usize), dst: &mut Vec<u32>) => pack_pairs_body
+}
+
+#[inline(always)]
+unsafe fn pack_pairs_body(src: *const f32, (rows, n, ld): (usize, usize, usize), (kp, np): (usize, usize), dst: &mut Vec<u32>) {
     let panel = kp / 2 * 32;
     dst.resize(np / 32 * panel, 0);
     for p in 0..kp / 2 {
@@ -119,7 +129,7 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
     let (ohw, kl, ow, cout) = (s.out_h() * s.out_w(), s.patch_len(), s.out_w(), s.cout);
     let (kp, mp) = (round_up(kl, 32), round_up(cout, 16));
     let mut wa = Vec::new();
-    // SAFETY: AMX implies AVX-512F; the weight holds cout rows of kl.
+    // SAFETY: the weight holds cout rows of kl.
     unsafe { pack_rows(weight.as_ptr(), (cout, kl, kl), (mp, kp), &mut wa) };
     let tile_pass = |dst: SharedMut, (b, oy0, rows): (usize, usize, usize)| {
         with_scratch(|col| {

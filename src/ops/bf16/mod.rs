@@ -13,7 +13,43 @@
 //! heads with under 32 outputs) the packing costs more than the tiles save, and those passes
 //! stay f32 in the bf16 mode ([`pays`]; measured with `examples/bf16_conv`, docs/benchmarks.md).
 //!
-//! Callers check [`super::amx::available`] first.
+//! Callers check [`super::amx::available`] first (the units, or their emulation).
+
+/// Defines `fn NAME(args)` (or `unsafe fn`) running `BODY`, an `#[inline(always)]` function of
+/// the same arguments, compiled for AVX-512F where the CPU has it, so that the packing loops
+/// vectorise 16 wide as before (every AMX CPU has AVX-512F), and as plain code elsewhere (the
+/// emulated tile units, `super::amx::emulated`, run on any CPU).
+macro_rules! avx512_where_present {
+    ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+        $(#[$m])*
+        fn $name($($arg: $ty),*) {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn wide($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (just checked).
+                unsafe { wide($($arg),*) }
+            } else {
+                $body($($arg),*)
+            }
+        }
+    };
+    ($(#[$m:meta])* unsafe fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+        $(#[$m])*
+        unsafe fn $name($($arg: $ty),*) {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn wide($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                wide($($arg),*)
+            } else {
+                $body($($arg),*)
+            }
+        }
+    };
+}
 
 mod direct;
 mod im2col;
@@ -95,10 +131,13 @@ mod tests {
     /// blocks, padded columns), strides, 1x1, 2x2, 5x5 and padding.
     #[test]
     fn matches_f32_passes() {
+        // The hardware where the CPU has it, else the emulated units (`amx::emulated`), so
+        // that the packed layouts are checked on every CPU.
         if !amx::available() {
-            eprintln!("no AMX-BF16 on this CPU: the bf16 convolution is not run (f32 is used)");
+            eprintln!("DECOMPDN_NO_AMX is set: the bf16 convolution is not run");
             return;
         }
+        eprintln!("bf16 kernels on {:?} tile units", amx::unit().unwrap());
         let round = |v: &[f32]| -> Vec<f32> { v.iter().map(|&x| from_bf16(to_bf16(x))).collect() };
         let shapes = [
             (2, 5, 12, 9, 11, 3, 1, 1),

@@ -1,0 +1,236 @@
+//! bf16 matrix products on the CPU's AMX tile units (Intel Sapphire Rapids and later): the
+//! building block of the bf16 mixed-precision mode of issue 19. Operands are rounded to bf16
+//! (round to nearest even) when packed, products summed in f32 by `TDPBF16PS`, results in f32.
+//!
+//! The tile instructions are written with `asm!` ([`asm`]; stable, where
+//! `is_x86_feature_detected!("amx-bf16")` and the AMX intrinsics are not): CPUID says whether
+//! the units exist, and on Linux the process must ask the kernel for the tile data state once
+//! (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`) before any thread uses it. [`unit`]
+//! does both and caches the answer; without the units the callers keep their f32 path.
+//!
+//! [`emulated`] is the same arithmetic in scalar Rust, one tile operation at a time: every
+//! kernel built on [`block_sum`] runs on it unchanged (about 100x slower), so that the layouts
+//! the kernels pack (pair order, tap offsets, padding) are tested on every CPU, CI's included,
+//! not only where the units exist. The unit tests use it where the CPU has no units;
+//! `DECOMPDN_EMULATE_AMX=1` selects it for a whole process (to check bf16 numerics on any
+//! machine); `DECOMPDN_NO_AMX=1` turns both off (to run the fp32 fallback on a CPU that has the
+//! units).
+//!
+//! Layout (one 32 x 32 block of `C`): four accumulator tiles (tmm0-3) fed by two `A` tiles
+//! (tmm4-5, 16 rows of 32 bf16 each) and two `B` tiles (tmm6-7, 16 rows of the "VNNI" pairs
+//! the instruction wants: row k/2 holds, for every column n, the bf16 pair `B[k][n], B[k+1][n]`)
+//! per step of 32 along K. Measured on the project's Xeon (a register-only loop of
+//! `TDPBF16PS`): about 3.1 TFLOP/s on one core, about 21-23x its AVX-512 FP32 peak
+//! (docs/benchmarks.md).
+
+#[cfg(target_arch = "x86_64")]
+mod asm;
+mod emulated;
+mod matmul;
+
+pub use matmul::{matmul, matmul_packed, pack, Packed};
+
+/// What runs the tile operations.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Unit {
+    /// The CPU's AMX-BF16 tile units.
+    Hardware,
+    /// [`emulated`]: the same arithmetic in scalar code, for tests and numerics checks.
+    Emulated,
+}
+
+/// f32 to bf16, round to nearest even (NaN stays NaN).
+pub fn to_bf16(x: f32) -> u16 {
+    (bf16_high(x) >> 16) as u16
+}
+
+/// bf16 to f32 (exact).
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
+/// What runs the tile operations in this process, decided once: none where the environment
+/// sets `DECOMPDN_NO_AMX`; the emulation where it sets `DECOMPDN_EMULATE_AMX`; the hardware
+/// where the CPU has AMX-BF16 and the OS lets this process use the tiles; else none (the unit
+/// tests: the emulation).
+pub fn unit() -> Option<Unit> {
+    static UNIT: std::sync::OnceLock<Option<Unit>> = std::sync::OnceLock::new();
+    *UNIT.get_or_init(|| {
+        let set = |name| std::env::var_os(name).is_some_and(|v| !v.is_empty() && v != "0");
+        if set("DECOMPDN_NO_AMX") {
+            None
+        } else if set("DECOMPDN_EMULATE_AMX") {
+            Some(Unit::Emulated)
+        } else if hardware() {
+            Some(Unit::Hardware)
+        } else if cfg!(test) {
+            Some(Unit::Emulated)
+        } else {
+            None
+        }
+    })
+}
+
+/// Whether the bf16 tile operations can run in this process ([`unit`] is some).
+pub fn available() -> bool {
+    unit().is_some()
+}
+
+/// Whether the CPU has AMX-BF16 and the OS grants this process the tile data state.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+fn hardware() -> bool {
+    use std::arch::x86_64::{__cpuid, __cpuid_count};
+    let max_leaf = __cpuid(0).eax;
+    if max_leaf < 7 {
+        return false;
+    }
+    let edx = __cpuid_count(7, 0).edx;
+    let (amx_bf16, amx_tile) = (edx & (1 << 22) != 0, edx & (1 << 24) != 0);
+    if !(amx_bf16 && amx_tile) {
+        return false;
+    }
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: a syscall with plain integer arguments; it fails cleanly where unsupported.
+    unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) == 0 }
+}
+
+#[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+fn hardware() -> bool {
+    false
+}
+
+pub(super) fn round_up(x: usize, m: usize) -> usize {
+    x.div_ceil(m) * m
+}
+
+/// The tile units configured on this thread for [`block_sum`], [`block`] and [`block16`]
+/// while the value lives (released when it is dropped), or the emulation standing in for them.
+pub struct Tiles {
+    unit: Unit,
+}
+
+impl Tiles {
+    /// # Safety
+    /// [`unit`] must be some; no other `Tiles` may be alive on this thread.
+    pub(super) unsafe fn configure() -> Tiles {
+        let unit = unit().expect("internal: tiles configured without AMX or its emulation");
+        #[cfg(target_arch = "x86_64")]
+        if unit == Unit::Hardware {
+            asm::configure();
+        }
+        Tiles { unit }
+    }
+}
+
+impl Drop for Tiles {
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        if self.unit == Unit::Hardware {
+            // SAFETY: the tiles were configured by `configure` on this thread.
+            unsafe { asm::release() }
+        }
+    }
+}
+
+/// One 32 x 32 block of `C` (row-major, leading dimension `ldc` floats) at `c`, from the packed
+/// `A` rows at `a` (leading dimension `kp` bf16) and the packed `B` panel at `b` (rows of 64
+/// bf16), over `kp` (a multiple of 32): `C = A B`, or `C += A B` with `accumulate`.
+///
+/// # Safety
+/// A [`Tiles`] must be alive on this thread, and the pointers must cover 32 rows of `A`, the
+/// `kp / 2` rows of the `B` panel and 32 rows of 32 floats of `C`.
+pub(super) unsafe fn block(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize, accumulate: bool) {
+    let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
+    let init = accumulate.then_some((c as *const f32, ldc));
+    block_sum(t, kp / 32, step, (kp * 2, 16 * kp), 128, (c, ldc), init);
+}
+
+/// One 32 x 32 block of `C` (at `c`, row-major, leading dimension `ldc` floats): `C = C0 + sum
+/// over s < steps of A_s B_s`, where `step(s) = (a_s, b_s)` and `C0` is zero, or the 32 x 32
+/// floats at `init = Some((c0, ld0))` (`C` itself to accumulate, a broadcast bias...). `A_s` is
+/// 32 rows of 32 bf16, rows `sa` bytes apart, its rows 16-31 at `a_s + a_half` (elements);
+/// `B_s` is 16 rows of VNNI pairs (32 columns), rows `sb` bytes apart, its columns 16-31 at
+/// `b_s + 32`.
+///
+/// # Safety
+/// A [`Tiles`] must be alive on this thread, and every `A_s`, `B_s`, `C0` and `C` so described
+/// must lie inside its buffer.
+#[inline(always)]
+pub(super) unsafe fn block_sum(
+    t: &Tiles,
+    steps: usize,
+    step: impl Fn(usize) -> (*const u16, *const u16),
+    a_layout: (usize, usize),
+    sb: usize,
+    out: (*mut f32, usize),
+    init: Option<(*const f32, usize)>,
+) {
+    match t.unit {
+        #[cfg(target_arch = "x86_64")]
+        Unit::Hardware => asm::block_sum(steps, step, a_layout, sb, out, init),
+        _ => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
+    }
+}
+
+/// [`block`] for a block of 16 rows (`C = A B` over 16 x 32): the last rows of an `A` whose
+/// row count is a multiple of 16 but not of 32 (12 output channels pad to 16, not 32).
+///
+/// # Safety
+/// As [`block`], with 16 rows of `A` and of `C`.
+pub(super) unsafe fn block16(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize) {
+    match t.unit {
+        #[cfg(target_arch = "x86_64")]
+        Unit::Hardware => asm::block16(a, b, c, kp, ldc),
+        _ => {
+            let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
+            emulated::block_sum(16, kp / 32, &step, (kp * 2, 0), 128, (c, ldc), None)
+        }
+    }
+}
+
+/// The bits of `x` rounded to bf16 (nearest even), in the upper half of a `u32` (lower half
+/// zero); NaN stays a quiet NaN. Written without branches so that loops over it vectorise.
+#[inline(always)]
+pub(super) fn bf16_high(x: f32) -> u32 {
+    let b = x.to_bits();
+    let rounded = b.wrapping_add(0x7FFF + ((b >> 16) & 1)) & 0xFFFF_0000;
+    let nan = (b & 0x7FFF_FFFF) > 0x7F80_0000;
+    if nan {
+        (b | 0x0040_0000) & 0xFFFF_0000
+    } else {
+        rounded
+    }
+}
+
+/// A VNNI pair: `lo` and `hi` rounded to bf16, `lo` in the lower half (the element of the even
+/// row of `K`).
+#[inline(always)]
+pub(super) fn pair(lo: f32, hi: f32) -> u32 {
+    bf16_high(hi) | (bf16_high(lo) >> 16)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bf16_rounding_is_to_nearest_even() {
+        assert_eq!(to_bf16(1.0), 0x3F80);
+        assert_eq!(from_bf16(to_bf16(-2.5)), -2.5);
+        // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: ties to even (1.0).
+        assert_eq!(to_bf16(1.0 + 2f32.powi(-8)), 0x3F80);
+        // 1 + 3 * 2^-8 is halfway between 1 + 2^-7 and 1 + 2^-6: ties to even (1 + 2^-6).
+        assert_eq!(from_bf16(to_bf16(1.0 + 3.0 * 2f32.powi(-8))), 1.0 + 2f32.powi(-6));
+        assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
+        assert_eq!(from_bf16(to_bf16(f32::INFINITY)), f32::INFINITY);
+    }
+
+    /// A VNNI pair holds the even row's element in its low half.
+    #[test]
+    fn pairs_put_the_even_row_low() {
+        let p = pair(1.0, -2.0);
+        assert_eq!((p & 0xFFFF) as u16, to_bf16(1.0));
+        assert_eq!((p >> 16) as u16, to_bf16(-2.0));
+    }
+}
