@@ -1,13 +1,18 @@
 #!/usr/bin/env python3
 """Write the model card (MODEL.md) of a shipped model from its run folder and the joint eval.
 
-usage: model_card.py NAME RUN_DIR EVAL_JSON CPU_NAME   (called by scripts/build_models.sh)
+usage: model_card.py NAME RUN_DIR EVAL_JSON CPU_NAME [HOW_SHARED [RECIPE]]   (called by scripts/build_models.sh)
+RECIPE is the config file it was trained with (default configs/cpu-long/NAME.toml).
+HOW_SHARED says how the run shared the machine ("one thread, side by side with ..."); without it
+the card says what scripts/build_models.sh did before it passed one.
 """
 import json
 import sys
 import tomllib
 
 name, run, eval_json, cpu = sys.argv[1:5]
+shared = sys.argv[5] if len(sys.argv) > 5 else None
+recipe = sys.argv[6] if len(sys.argv) > 6 else f"configs/cpu-long/{name}.toml"
 cfg = tomllib.load(open(f"{run}/config.toml", "rb"))
 last = json.load(open(f"{run}/last.json"))
 best = json.load(open(f"{run}/best.json"))
@@ -23,9 +28,16 @@ masks_note = (
 m, t = cfg["model"], cfg["train"]
 
 
+# The card's tables hold this model and the reference rows (noisy input, bilateral, OIDN), not
+# the other shipped models: rebuilding one model leaves the others' cards true; the joint table is
+# models/EVAL.md.
+SHIPPED = {"KPAL-C", "Ours-C2", "Ours-C4"}
+shown = [me for me in methods if me == method or me not in SHIPPED]
+
+
 def table(metric, fmt):
     out = ["| method | " + " | ".join(f"{p} spp" for p in spp) + " |", "|---|" + "---:|" * len(spp)]
-    for me in methods:
+    for me in shown:
         vals = [summary[(me, p)][metric] for p in spp]
         cell = [fmt.format(v) if v is not None else "n/a" for v in vals]
         bold = "**" if me == method else ""
@@ -42,7 +54,7 @@ n_rec = sum(1 for r in res["records"] if r["method"] == method)
 # SMAPE by family group: the held-out motion-grid scenes against the rest, every spp.
 def family_split():
     rows = ["| method | scenes | " + " | ".join(f"{p} spp" for p in spp) + " |", "|---|---|" + "---:|" * len(spp)]
-    for me in methods:
+    for me in shown:
         for label, held in [("held-out motion-grid", True), ("the other families", False)]:
             vals = []
             for p in spp:
@@ -53,16 +65,19 @@ def family_split():
 
 
 # scripts/build_models.sh trains its models side by side with one thread each (RAYON_NUM_THREADS=1).
-side = ", one thread, side by side with the other models of scripts/build_models.sh" if t.get("max_minutes", 0) >= 60 else ", alone (2 threads)"
+if shared:
+    side = ", " + shared
+else:
+    side = ", one thread, side by side with the other models of scripts/build_models.sh" if t.get("max_minutes", 0) >= 60 else ", alone (2 threads)"
 default = " (the default when neither --run nor --model is given)" if name == "kpal-c" else ""
 skip = ", `model.feature_skip = true`: each child's residual block adds onto the parent's features" if m.get("feature_skip") else ""
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
-timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []))
+timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []) if t["method"] in shown)
 print(f"""# {method} (shipped model `{name}`)
 
 {method} as described in the README (method `{m['method']}`, K = {m['components']}, width {m['width']},
 {m['kernel_size']}x{m['kernel_size']} kernels at {m['kernel_scales']} scales{skip}),
-trained with `configs/cpu-long/{name}.toml` (`scripts/build_models.sh`); its exact config is `config.toml` here.
+trained with `{recipe}` (`scripts/build_models.sh`); its exact config is `config.toml` here.
 
 - **Data**: the built-in renderer only: `render --preset large` (256 train scenes of 96x96 from
   the seven training families, 2 noisy seeds per spp level 2-32, 1024 spp references; the
@@ -82,6 +97,7 @@ trained with `configs/cpu-long/{name}.toml` (`scripts/build_models.sh`); its exa
 --seeds 3 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
 `motion-grid` family; 2048 spp references, whose own noise is about 0.009 SMAPE; 3 seeds).
 Degenerate outputs of this model: {len(deg)} of {n_rec}. {oidn_note}
+This model's rows beside the reference rows; every shipped model side by side: `models/EVAL.md`.
 
 SMAPE (lower is better):
 
