@@ -69,7 +69,7 @@ mod tests {
 
     /// Operands for two steps of a 32 x 32 block in the layouts [`block_sum`] reads, with
     /// padded strides (A rows 40 elements apart, its second half 1000 elements on; B rows 48
-    /// elements apart), from random `a: 32 x 64` and `b: 64 x 32` (bf16 values).
+    /// pairs, 96 elements, apart), from random `a: 32 x 64` and `b: 64 x 32` (bf16 values).
     fn operands() -> (Vec<f32>, Vec<f32>, Vec<u16>, Vec<u16>) {
         let mut rng = crate::rng::Rng::new(5);
         let mut value = || from_bf16(to_bf16(rng.range(-1.0, 1.0)));

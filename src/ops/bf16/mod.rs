@@ -20,34 +20,29 @@
 /// vectorise 16 wide as before (every AMX CPU has AVX-512F), and as plain code elsewhere (the
 /// emulated tile units, `super::amx::emulated`, run on any CPU).
 macro_rules! avx512_where_present {
-    ($(#[$m:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+    (@emit [$($unsafe:tt)?] $(#[$m:meta])* $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
         $(#[$m])*
-        fn $name($($arg: $ty),*) {
+        // For a safe `BODY` the second `unsafe` block below has nothing unsafe in it.
+        #[allow(unused_unsafe)]
+        $($unsafe)? fn $name($($arg: $ty),*) {
             #[target_feature(enable = "avx512f")]
             unsafe fn wide($($arg: $ty),*) {
                 $body($($arg),*)
             }
             if std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the CPU has AVX-512F (just checked).
+                // SAFETY: the CPU has AVX-512F (just checked); the caller keeps `BODY`'s contract.
                 unsafe { wide($($arg),*) }
             } else {
-                $body($($arg),*)
+                // SAFETY: as above, `BODY`'s contract is the caller's.
+                unsafe { $body($($arg),*) }
             }
         }
     };
-    ($(#[$m:meta])* unsafe fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
-        $(#[$m])*
-        unsafe fn $name($($arg: $ty),*) {
-            #[target_feature(enable = "avx512f")]
-            unsafe fn wide($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                wide($($arg),*)
-            } else {
-                $body($($arg),*)
-            }
-        }
+    ($(#[$m:meta])* fn $($rest:tt)*) => {
+        avx512_where_present!(@emit [] $(#[$m])* $($rest)*);
+    };
+    ($(#[$m:meta])* unsafe fn $($rest:tt)*) => {
+        avx512_where_present!(@emit [unsafe] $(#[$m])* $($rest)*);
     };
 }
 
