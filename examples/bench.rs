@@ -30,7 +30,7 @@ fn synthetic(w: usize, h: usize, spp: Option<usize>, seed: u64) -> Render {
     };
     let pixels = frame(w);
     let samples = spp.map(|s| (0..s).map(|_| frame(w)).collect());
-    Render { frame: pixels, samples }
+    Render::new(pixels, samples)
 }
 
 /// `--backend cpu|ndarray|wgpu|tch|cuda` anywhere on the command line (default cpu = burn-flex).

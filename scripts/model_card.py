@@ -71,6 +71,10 @@ else:
     side = ", one thread, side by side with the other models of scripts/build_models.sh" if t.get("max_minutes", 0) >= 60 else ", alone (2 threads)"
 default = " (the default when neither --run nor --model is given)" if name == "kpal-c" else ""
 skip = ", `model.feature_skip = true`: each child's residual block adds onto the parent's features" if m.get("feature_skip") else ""
+if m.get("normalize_exposure"):
+    skip += ", `model.normalize_exposure = true`: each frame is denoised at a normalised exposure, so the model is scale-equivariant"
+if m.get("firefly_clamp"):
+    skip += f", `model.firefly_clamp = {m['firefly_clamp']}`"
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
 timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []) if t["method"] in shown)
 print(f"""# {method} (shipped model `{name}`)

@@ -75,6 +75,16 @@ pub struct ModelConfig {
     /// short for 1 to leave the uniform split (README, "What the masks learn").
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub mask_gain: f64,
+    /// Pixel methods: denoise each frame at a normalised exposure (its log-average luminance
+    /// scaled to 0.18, as OIDN's auto-exposure does) and scale the result back, which makes the
+    /// model exactly scale-equivariant (`data::transform`). Off by default (the models trained
+    /// before it saw absolute radiance).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub normalize_exposure: bool,
+    /// Pixel methods: clamp fireflies before denoising, each pixel to `tau` times the mean
+    /// luminance of its 7x7 neighbourhood (`data::transform::clamp_fireflies`). Absent: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub firefly_clamp: Option<f64>,
 }
 
 fn one() -> f64 {
@@ -97,6 +107,8 @@ impl Default for ModelConfig {
             kernel_scales: 3,
             feature_skip: false,
             mask_gain: 1.0,
+            normalize_exposure: false,
+            firefly_clamp: None,
         }
     }
 }
@@ -388,6 +400,14 @@ fn validate_model(m: &ModelConfig) -> Result<()> {
     if !(1..=3).contains(&m.kernel_scales) {
         bail!("model.kernel_scales = {} must be 1, 2 or 3 (paper: 3)", m.kernel_scales);
     }
+    if m.method == MethodKind::Sld && (m.normalize_exposure || m.firefly_clamp.is_some()) {
+        bail!("model.normalize_exposure and model.firefly_clamp are for the pixel methods (kpal, ours); remove them for method = \"sld\"");
+    }
+    if let Some(tau) = m.firefly_clamp {
+        if !(tau > 1.0 && tau.is_finite()) {
+            bail!("model.firefly_clamp = {tau} must be a number > 1 (a pixel is clamped above tau times its neighbourhood's mean luminance; 16 is a gentle clamp), or absent for none");
+        }
+    }
     Ok(())
 }
 
@@ -512,5 +532,25 @@ mod tests {
         assert!(s.contains("kpal") && s.contains("ours"), "allowed values listed: {s}");
         let e = Config::from_str_with(BASE, "my.toml", &["train.patch_size=18".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("patch_size"));
+    }
+
+    #[test]
+    fn input_transform_keys() {
+        let c = Config::from_str_with(BASE, "t.toml", &[]).unwrap();
+        assert!(!c.model.normalize_exposure && c.model.firefly_clamp.is_none(), "off unless set");
+        let c = Config::from_str_with(
+            BASE,
+            "t.toml",
+            &["model.normalize_exposure=true".into(), "model.firefly_clamp=16".into()],
+        )
+        .unwrap();
+        assert!(c.model.normalize_exposure && c.model.firefly_clamp == Some(16.0));
+        for bad in ["0.5", "1", "inf"] {
+            let e = Config::from_str_with(BASE, "t.toml", &[format!("model.firefly_clamp={bad}")]).unwrap_err();
+            assert!(format!("{e:#}").contains("model.firefly_clamp"), "{bad}: {e:#}");
+        }
+        let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
+        let e = Config::from_str_with(&sld, "t.toml", &["model.normalize_exposure=true".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
     }
 }

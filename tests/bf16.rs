@@ -21,7 +21,7 @@ fn synthetic(w: usize, h: usize, seed: u64) -> Render {
     for b in Buffer::ALL {
         f.buffers.insert(b, (0..b.channels() * w * h).map(|_| rng.f32()).collect());
     }
-    Render { frame: f, samples: None }
+    Render::new(f, None)
 }
 
 /// Ours-C2 at width 32 (so that every U-Net level and the KPAL heads take the bf16 paths, the

@@ -5,7 +5,8 @@ use common::*;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-/// Two tiny runs (KPAL-C and Ours-C2, 3 steps, width 4), trained once per test binary.
+/// Two tiny runs (KPAL-C and Ours-C2, 3 steps, width 4), trained once per test binary. The
+/// KPAL-C run normalises exposure (`eval_exposure_scales_inputs_and_references`).
 fn runs() -> &'static (PathBuf, PathBuf) {
     static RUNS: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
     RUNS.get_or_init(|| {
@@ -14,19 +15,18 @@ fn runs() -> &'static (PathBuf, PathBuf) {
         for c in ["kpal-c", "ours-c2"] {
             let run_dir = d.join(c);
             let cfg = format!("configs/cpu/{c}.toml");
-            let (ok, _, err) = train_tiny(
-                &cfg,
-                &run_dir,
-                &[
-                    "train.steps=3",
-                    "train.patch_size=16",
-                    "model.width=4",
-                    "data.spp=[2, 4, 8]",
-                    "data.val_spp=4",
-                    "train.validate_every=3",
-                ],
-                &[],
-            );
+            let mut sets = vec![
+                "train.steps=3",
+                "train.patch_size=16",
+                "model.width=4",
+                "data.spp=[2, 4, 8]",
+                "data.val_spp=4",
+                "train.validate_every=3",
+            ];
+            if c == "kpal-c" {
+                sets.push("model.normalize_exposure=true");
+            }
+            let (ok, _, err) = train_tiny(&cfg, &run_dir, &sets, &[]);
             assert!(ok, "{err}");
             out.push(run_dir);
         }
@@ -466,4 +466,63 @@ fn eval_without_runs_gives_the_reference_rows() {
     assert!(smape("Noisy input").iter().all(|s| s.is_finite() && *s > 0.0));
     assert!(smape("Cross-bilateral").iter().all(|s| s.is_finite() && *s > 0.0));
     assert!(v["degenerate"].as_array().unwrap().is_empty());
+}
+
+/// `--exposure K` scales every noisy render and reference (the noisy row's SMAPE moves through
+/// the metric's epsilon), is recorded in results.json and the table, and rejects bad values.
+#[test]
+fn eval_exposure_scales_inputs_and_references() {
+    let (a, _) = runs();
+    let cfg = std::fs::read_to_string(a.join("config.toml")).unwrap();
+    assert!(cfg.contains("normalize_exposure = true"), "{cfg}");
+    let test = tiny_dataset().join("test");
+    let out = scratch("eval-exposure");
+    let json_at = |k: &str| {
+        let dir = out.join(k);
+        let (ok, json, err) = run(&[
+            "eval",
+            "--data",
+            test.to_str().unwrap(),
+            "--run",
+            a.to_str().unwrap(),
+            "--format",
+            "json",
+            "--exposure",
+            k,
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+        serde_json::from_str::<serde_json::Value>(&json).unwrap()
+    };
+    let (one, fifty) = (json_at("1"), json_at("50"));
+    // The run is scale-equivariant, so its output at 50 is 50 times its output at 1: the noisy
+    // colour was scaled and its albedo, normal and depth were not.
+    let image = |k: &str| {
+        let p = out.join(k).join("images/001_objects/KPAL-C_spp0008_seed00.exr");
+        decompdn::io::frame::Frame::load(&p).unwrap().0.color().to_vec()
+    };
+    let (a1, a50) = (image("1"), image("50"));
+    let worst = a1
+        .iter()
+        .zip(&a50)
+        .map(|(x, y)| (50.0 * x - y).abs() / (1.0 + y.abs()))
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-4, "output at 50 against 50 x output at 1: {worst}");
+    assert!(one.get("exposure").is_none(), "exposure 1 is not written");
+    assert_eq!(fifty["exposure"], 50.0);
+    let first = |v: &serde_json::Value, m: &str| {
+        v["summary"].as_array().unwrap().iter().find(|s| s["method"] == m).unwrap()["smape"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(first(&one, "Noisy input") != first(&fifty, "Noisy input"));
+    assert!(first(&fifty, "KPAL-C").is_finite());
+    let (ok, table, err) = run(&["eval", "--data", test.to_str().unwrap(), "--exposure", "0.1"]);
+    assert!(ok, "{err}");
+    assert!(table.contains("multiplied by 0.1 (--exposure)"), "{table}");
+    assert_fails(
+        &["eval", "--data", test.to_str().unwrap(), "--exposure", "0"],
+        &["--exposure", "positive"],
+    );
 }

@@ -34,6 +34,11 @@ pub struct EvalCmd {
     /// libOpenImageDenoise.so.2 to load (default: $OIDN_LIBRARY, else pyoidn's in the active Python).
     #[arg(long)]
     oidn_lib: Option<PathBuf>,
+    /// Multiply the radiance of every noisy render and its reference by this factor before
+    /// denoising and scoring (0.01 or 100: frames far darker or brighter than the training
+    /// data); the table's footer says so.
+    #[arg(long, default_value_t = 1.0)]
+    exposure: f32,
     #[arg(long, value_enum, default_value = "cpu")]
     backend: crate::backend::BackendChoice,
     /// The convolutions' arithmetic: fp32, or bf16 on the AMX tile units (fp32 with a notice
@@ -54,6 +59,7 @@ pub fn run(a: EvalCmd) -> Result<()> {
         out,
         checkpoint,
         exclude_degenerate,
+        exposure,
         backend,
         precision,
     } = a;
@@ -71,6 +77,7 @@ pub fn run(a: EvalCmd) -> Result<()> {
         device,
         oidn,
         oidn_lib,
+        exposure,
     };
     let res = crate::eval::evaluate(&args)?;
     print!("{}", crate::eval::format(&res, format)?);

@@ -65,6 +65,9 @@ pub fn pad_frame(f: &Frame, m: usize) -> Frame {
 pub struct Render {
     pub frame: Frame,
     pub samples: Option<Vec<Frame>>,
+    /// The exposure scale of the whole frame (crate::data::transform::exposure), kept by its
+    /// crops, tiles and augmentations; models with `model.normalize_exposure` use it.
+    pub exposure: f32,
 }
 
 impl Render {
@@ -72,7 +75,21 @@ impl Render {
     /// normalisation (crate::data::transform): crops and tiles of it keep the whole frame's values.
     pub fn new(mut frame: Frame, mut samples: Option<Vec<Frame>>) -> Render {
         crate::data::transform::normalize_depth(&mut frame, samples.as_mut());
-        Render { frame, samples }
+        let exposure = crate::data::transform::exposure(&frame);
+        Render { frame, samples, exposure }
+    }
+
+    /// The same render with every radiance buffer (colour and the components, of the pixels
+    /// and of the samples) multiplied by `k`, and its exposure recomputed: what the renderer
+    /// would have written for a light `k` times as bright (`eval --exposure`).
+    pub fn scaled_radiance(&self, k: f32) -> Render {
+        let frame = self.frame.scaled_radiance(k);
+        let exposure = crate::data::transform::exposure(&frame);
+        Render {
+            frame,
+            samples: self.samples.as_ref().map(|s| s.iter().map(|f| f.scaled_radiance(k)).collect()),
+            exposure,
+        }
     }
 
     pub fn pixels_only(frame: Frame) -> Render {
@@ -110,6 +127,7 @@ impl Render {
         Render {
             frame: self.frame.crop(x0, y0, w, h),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| f.crop(x0, y0, w, h)).collect()),
+            exposure: self.exposure,
         }
     }
 
@@ -117,6 +135,7 @@ impl Render {
         Render {
             frame: pad_frame(&self.frame, m),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| pad_frame(f, m)).collect()),
+            exposure: self.exposure,
         }
     }
 
@@ -125,6 +144,7 @@ impl Render {
         Render {
             frame: augment(&self.frame, t),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| augment(f, t)).collect()),
+            exposure: self.exposure,
         }
     }
 }
@@ -151,4 +171,36 @@ pub fn split_samples(wide: &Frame, s: usize) -> Vec<Frame> {
             f
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `scaled_radiance` scales the colour and the components of the pixels and the samples,
+    /// leaves albedo, normal and depth alone, and divides the exposure by the factor.
+    #[test]
+    fn scaled_radiance_scales_radiance_only() {
+        let frame = |seed: u64| {
+            let mut r = crate::rng::Rng::new(seed);
+            let mut f = Frame::new(8, 8);
+            for b in Buffer::ALL {
+                f.buffers.insert(b, (0..b.channels() * 64).map(|_| 0.1 + r.f32()).collect());
+            }
+            f
+        };
+        let r = Render::new(frame(1), Some(vec![frame(2), frame(3)]));
+        let s = r.scaled_radiance(4.0);
+        let pairs = std::iter::once((&r.frame, &s.frame)).chain(r.samples.as_ref().unwrap().iter().zip(s.samples.as_ref().unwrap()));
+        for (a, b) in pairs {
+            for buf in Buffer::ALL {
+                let k = if Buffer::RADIANCE.contains(&buf) { 4.0 } else { 1.0 };
+                for (x, y) in a.get(buf).unwrap().iter().zip(b.get(buf).unwrap()) {
+                    assert!((x * k - y).abs() <= 1e-6 * y.abs(), "{buf:?}: {x} x {k} against {y}");
+                }
+            }
+        }
+        assert!((r.exposure / s.exposure - 4.0).abs() < 1e-5, "{} {}", r.exposure, s.exposure);
+        assert_eq!(r.crop(2, 2, 4, 4).exposure, r.exposure, "a crop keeps the whole frame's exposure");
+    }
 }

@@ -48,6 +48,9 @@ pub struct EvalArgs {
     /// found as `crate::infer::oidn::locate` says.
     pub oidn: bool,
     pub oidn_lib: Option<PathBuf>,
+    /// Multiply the radiance of every noisy render and reference by this (1: as on disk): a
+    /// test of how a method copes with frames brighter or darker than its training data.
+    pub exposure: f32,
 }
 
 /// Table names of the runs: the method name, and where several runs share one, each of them
@@ -70,6 +73,12 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     if args.seeds == 0 {
         bail!("--seeds must be >= 1");
     }
+    if !(args.exposure > 0.0 && args.exposure.is_finite()) {
+        bail!(
+            "--exposure {} must be a positive number (1: the radiance as on disk)",
+            args.exposure
+        );
+    }
     let split = Split::open(&args.data)?;
     let rows = rows::Rows::open(args)?;
     let spp = match &args.spp {
@@ -82,13 +91,13 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     let mut records = Vec::new();
     let mut variance = variance::VarianceSums::default();
     for scene in &split.scenes {
-        let (reference, _) = Frame::load(&scene.reference)?;
+        let reference = Frame::load(&scene.reference)?.0.scaled_radiance(args.exposure);
         let r = reference.color();
         for &level in &spp {
             // Every row's output for each seed.
             let mut outputs: Vec<Vec<Vec<f32>>> = vec![Vec::new(); rows.names.len()];
             for seed in 0..args.seeds {
-                let (input, source) = load_input(scene, level, seed, &reference, rows.need_samples(), &pb)?;
+                let (input, source) = load_input(scene, level, seed, &reference, rows.need_samples(), args.exposure, &pb)?;
                 let noisy = &input.frame;
                 megapixels += noisy.pixels() as f64 / 1e6;
                 let image = score::Image {
@@ -170,17 +179,20 @@ fn assemble(
             .oidn
             .as_ref()
             .map(|o| format!("Open Image Denoise {} ({})", o.version, o.path.display())),
+        exposure: args.exposure,
     }
 }
 
 /// The noisy render of (`level`, `seed`) in `scene`, checked against its reference (and for
-/// sample-based runs, its per-sample file); returns it and its path.
+/// sample-based runs, its per-sample file), its radiance times `exposure`; returns it and its
+/// path.
 fn load_input(
     scene: &Scene,
     level: u32,
     seed: u32,
     reference: &Frame,
     need_samples: bool,
+    exposure: f32,
     pb: &indicatif::ProgressBar,
 ) -> Result<(Render, PathBuf)> {
     let Some(render) = scene.find(level, seed) else {
@@ -219,6 +231,7 @@ fn load_input(
             reference.height
         );
     }
+    let input = if exposure == 1.0 { input } else { input.scaled_radiance(exposure) };
     Ok((input, render.path.clone()))
 }
 

@@ -225,6 +225,14 @@ impl Tables<'_> {
                 "included in the means; --exclude-degenerate drops them"
             }
         )?;
+        if res.exposure != 1.0 {
+            writeln!(
+                s,
+                "{}radiance of every noisy render and reference multiplied by {} (--exposure)",
+                if md { "- " } else { "" },
+                res.exposure
+            )?;
+        }
         for d in &res.degenerate {
             writeln!(
                 s,

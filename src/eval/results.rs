@@ -66,6 +66,14 @@ pub struct EvalResults {
     /// The Open Image Denoise library of the OIDN rows and its version, when there are any.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub oidn: Option<String>,
+    /// The factor every noisy render's and reference's radiance was multiplied by
+    /// (`--exposure`; 1: as on disk).
+    #[serde(skip_serializing_if = "is_one")]
+    pub exposure: f32,
+}
+
+fn is_one(v: &f32) -> bool {
+    *v == 1.0
 }
 
 pub fn definitions() -> BTreeMap<String, String> {

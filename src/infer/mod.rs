@@ -186,6 +186,17 @@ mod tests {
                 sld_variant: SldVariant::Improved,
                 ..Default::default()
             },
+            // The input transform: the exposure of the whole frame in every tile, and a clamp
+            // (on a frame with a firefly every 23 pixels) whose window the overlap must cover.
+            ModelConfig {
+                method: MethodKind::Kpal,
+                components: 1,
+                width: 4,
+                kernel_size: 3,
+                normalize_exposure: true,
+                firefly_clamp: Some(3.0),
+                ..Default::default()
+            },
         ];
         for cfg in cases {
             dev.seed(4);
@@ -194,7 +205,12 @@ mod tests {
             let tile = 2 * overlap + 24;
             let (w, h) = (tile + 40, tile / 2 + 30);
             let samples = model.is_sample_based().then(|| (0..2).map(|s| frame(w, h, 10 + s)).collect());
-            let render = Render::new(frame(w, h, 1), samples);
+            let mut pixels = frame(w, h, 1);
+            if cfg.firefly_clamp.is_some() {
+                let c = pixels.buffers.get_mut(&crate::io::channels::Buffer::Color).unwrap();
+                c.iter_mut().step_by(23).for_each(|v| *v = *v * 50.0 + 10.0);
+            }
+            let render = Render::new(pixels, samples);
             let whole = denoise_frame(&model, &render, &dev, None).unwrap();
             let tiled = denoise_frame(&model, &render, &dev, Some(Tiling { tile, overlap })).unwrap();
             let max = whole

@@ -25,6 +25,9 @@ impl Buffer {
         Buffer::Indirect,
     ];
 
+    /// The buffers that hold radiance (scale with the light): the colour and its components.
+    pub const RADIANCE: [Buffer; 5] = [Buffer::Color, Buffer::Diffuse, Buffer::Specular, Buffer::Direct, Buffer::Indirect];
+
     /// The EXR channel names of this buffer, in order.
     pub fn channel_names(self) -> &'static [&'static str] {
         match self {

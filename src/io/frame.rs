@@ -96,6 +96,20 @@ impl Frame {
         self.buffers.get(&b).map(|v| v.as_slice())
     }
 
+    /// The same frame with every radiance buffer (colour and the components) multiplied by
+    /// `k`: what the renderer would have written for a light `k` times as bright.
+    pub fn scaled_radiance(&self, k: f32) -> Frame {
+        let mut f = self.clone();
+        if k != 1.0 {
+            for b in Buffer::RADIANCE {
+                if let Some(v) = f.buffers.get_mut(&b) {
+                    v.iter_mut().for_each(|x| *x *= k);
+                }
+            }
+        }
+        f
+    }
+
     pub fn color(&self) -> &[f32] {
         self.buffers.get(&Buffer::Color).expect("a Frame always has color")
     }

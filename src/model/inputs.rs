@@ -25,6 +25,53 @@ pub struct PixelBatch {
     pub depth: Tensor<4>,
     /// The user-defined components (KPAL-DS/DI): two `[B, 3, H, W]` that sum to `color`.
     pub components: Option<[Tensor<4>; 2]>,
+    /// Each frame's exposure scale (`Render::exposure`) `[B, 1, 1, 1]`.
+    pub exposure: Tensor<4>,
+}
+
+/// What a pixel model does to its batch before denoising it (`model.normalize_exposure`,
+/// `model.firefly_clamp`; crate::data::transform explains both).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct InputTransform {
+    pub normalize_exposure: bool,
+    pub firefly_clamp: Option<f32>,
+}
+
+impl InputTransform {
+    pub fn of(cfg: &crate::config::ModelConfig) -> InputTransform {
+        InputTransform {
+            normalize_exposure: cfg.normalize_exposure,
+            firefly_clamp: cfg.firefly_clamp.map(|t| t as f32),
+        }
+    }
+}
+
+impl PixelBatch {
+    /// The batch as the model denoises it under `t`: its radiance (colour and components)
+    /// times the exposure scale, when normalised, then firefly-clamped. Returns the scale the
+    /// model's output must be divided by (None: 1).
+    pub fn transformed(&self, t: &InputTransform) -> (PixelBatch, Option<Tensor<4>>) {
+        if *t == InputTransform::default() {
+            return (self.clone(), None);
+        }
+        let scale = t.normalize_exposure.then(|| self.exposure.clone());
+        let radiance = |c: &Tensor<4>| {
+            let c = match &scale {
+                Some(s) => c.clone() * s.clone(),
+                None => c.clone(),
+            };
+            match t.firefly_clamp {
+                Some(tau) => crate::data::transform::clamp_fireflies(c, tau),
+                None => c,
+            }
+        };
+        let b = PixelBatch {
+            color: radiance(&self.color),
+            components: self.components.as_ref().map(|[a, b]| [radiance(a), radiance(b)]),
+            ..self.clone()
+        };
+        (b, scale)
+    }
 }
 
 /// The inputs of a [`Denoiser`].
@@ -71,7 +118,7 @@ impl Denoiser {
 
 /// Stack equally sized frames into a batch. Frames must have the buffers of `user` (checked by
 /// [`Denoiser::inputs`]).
-fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
+fn frames_to_batch(frames: &[&Frame], exposures: &[f32], user: UserDecomposition, device: &Device) -> Result<PixelBatch> {
     let Some(first) = frames.first() else {
         bail!("internal: empty batch")
     };
@@ -105,6 +152,7 @@ fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) 
         // Already normalised over the whole frame when its Render was made (crate::data::transform).
         depth: stack(Buffer::Depth, &plain(Buffer::Depth))?,
         components,
+        exposure: Tensor::from_data(TensorData::new(exposures.to_vec(), [frames.len(), 1, 1, 1]), device),
     })
 }
 
@@ -113,7 +161,8 @@ fn frames_to_batch(frames: &[&Frame], user: UserDecomposition, device: &Device) 
 fn to_inputs(renders: &[&Render], user: UserDecomposition, sample_based: bool, device: &Device) -> Result<Inputs> {
     if !sample_based {
         let frames: Vec<&Frame> = renders.iter().map(|r| &r.frame).collect();
-        return Ok(Inputs::Pixel(frames_to_batch(&frames, user, device)?));
+        let exposures: Vec<f32> = renders.iter().map(|r| r.exposure).collect();
+        return Ok(Inputs::Pixel(frames_to_batch(&frames, &exposures, user, device)?));
     }
     let Some(first) = renders.first() else {
         bail!("internal: empty batch")

@@ -22,7 +22,7 @@ use decomposition::{Component, DecompositionModule};
 use kpal::KpalDenoiser;
 use tree::Topology;
 
-pub use inputs::{Inputs, PixelBatch};
+pub use inputs::{InputTransform, Inputs, PixelBatch};
 pub use loss::{l1_loss, relmse_loss, smape_loss};
 
 /// One leaf of a forward pass, kept for inspection (eval and denoise write them out).
@@ -87,6 +87,28 @@ pub struct PixelModel {
     user: UserDecomposition,
     #[module(skip)]
     k: usize,
+    #[module(skip)]
+    transform: InputTransform,
+}
+
+impl Output {
+    /// This output divided by `s` `[B, 1, 1, 1]`: the image and the leaves' radiance (every
+    /// one `[B, 3, H, W]`; the masks are ratios and stay).
+    fn unscaled(self, s: &Tensor<4>) -> Output {
+        let div = |t: Tensor<4>| t / s.clone();
+        Output {
+            image: div(self.image),
+            leaves: self
+                .leaves
+                .into_iter()
+                .map(|l| Leaf {
+                    noisy: div(l.noisy),
+                    denoised: div(l.denoised),
+                    ..l
+                })
+                .collect(),
+        }
+    }
 }
 
 impl PixelModel {
@@ -106,6 +128,7 @@ impl PixelModel {
             method: cfg.method,
             user: cfg.user_decomposition,
             k: cfg.components,
+            transform: InputTransform::of(cfg),
         })
     }
 
@@ -210,6 +233,8 @@ impl PixelModel {
     /// batch (after their ReLU). A module whose every unit is dead no longer passes on the
     /// auxiliary buffers. Names as in [`PixelModel::parts`], shortened.
     pub fn dead_units(&self, b: &PixelBatch) -> Vec<(String, f64)> {
+        let (b, _) = b.transformed(&self.transform);
+        let b = &b;
         fn dead(x: Tensor<4>) -> f64 {
             let c = x.dims()[1];
             let per_channel = x.swap_dims(0, 1).reshape([c as i32, -1]).max_dim(1); // [C, 1]
@@ -237,7 +262,17 @@ impl PixelModel {
     }
 
     /// Denoise a batch. H and W must be multiples of 4 (see [`crate::infer`] for padding).
+    /// The model's input transform is applied here, so every caller gets it.
     pub fn forward(&self, b: &PixelBatch) -> Output {
+        let (b, scale) = b.transformed(&self.transform);
+        let out = self.forward_transformed(&b);
+        match scale {
+            Some(s) => out.unscaled(&s),
+            None => out,
+        }
+    }
+
+    fn forward_transformed(&self, b: &PixelBatch) -> Output {
         let parts = self.decompose(b);
         let n = parts.len();
         let batch = b.color.dims()[0];

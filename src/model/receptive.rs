@@ -40,14 +40,22 @@ pub fn kpal(k: usize, scales: usize) -> usize {
     UNET + (k / 2) * coarse + 2 * coarse + 2
 }
 
-/// The radius of a model of this config.
+/// The radius of a model of this config. A firefly clamp (`model.firefly_clamp`) adds the
+/// half-width of its neighbourhood in front of everything. (The exposure scale of
+/// `model.normalize_exposure` comes from the whole frame and is handed to every tile, so it
+/// adds nothing here.)
 pub fn radius(cfg: &ModelConfig) -> usize {
     let denoiser = kpal(cfg.kernel_size, cfg.kernel_scales);
+    let clamp = if cfg.firefly_clamp.is_some() {
+        crate::data::transform::FIREFLY_WINDOW / 2
+    } else {
+        0
+    };
     match cfg.method {
-        MethodKind::Kpal => ENCODER + denoiser,
+        MethodKind::Kpal => clamp + ENCODER + denoiser,
         MethodKind::Ours => {
             let depth = crate::model::tree::Topology::new(cfg.components).levels() - 1;
-            ENCODER + depth * (UNET + RES_BLOCK) + denoiser
+            clamp + ENCODER + depth * (UNET + RES_BLOCK) + denoiser
         }
         // Per-sample 1x1 layers add nothing; the context U-Net does.
         MethodKind::Sld => match cfg.sld_variant {
@@ -98,6 +106,16 @@ mod tests {
                 components: 2,
                 width: 4,
                 kernel_size: 3,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Kpal,
+                components: 1,
+                width: 4,
+                kernel_size: 3,
+                // Low enough that the brighter tenth of the background is clamped, so that
+                // the impulse moves its neighbours' limits 3 px away.
+                firefly_clamp: Some(1.5),
                 ..Default::default()
             },
             ModelConfig {
@@ -170,6 +188,16 @@ mod tests {
                 reach <= r,
                 "{cfg:?}: the output moved {reach} px away, beyond the counted radius {r}"
             );
+        }
+    }
+
+    /// The default overlaps of the shipped models, as the README quotes them.
+    #[test]
+    fn shipped_models_default_overlaps() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+        for (name, want) in [("kpal-c", 56), ("ours-c2", 84), ("ours-c4", 116)] {
+            let cfg = crate::config::Config::load(&root.join(name).join("config.toml"), &[]).unwrap();
+            assert_eq!(default_overlap(&cfg.model), want, "{name}");
         }
     }
 }

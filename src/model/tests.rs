@@ -299,3 +299,60 @@ fn wgpu_matches_cpu_forward_and_backward() {
     assert!(dy < 1e-4, "outputs differ: {dy}");
     assert!(dg < 1e-3, "gradients differ: {dg}");
 }
+
+/// A frame of pseudo-random buffers, its colour spread over two decades of brightness.
+fn hdr_frame(w: usize, h: usize) -> crate::io::frame::Frame {
+    use crate::io::channels::Buffer;
+    let mut f = crate::io::frame::Frame::new(w, h);
+    for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
+        let v = pseudo(b.channels() * w * h, 5);
+        let v = if b == Buffer::Color {
+            v.iter().map(|x| 10f32.powf(4.0 * x - 2.0)).collect()
+        } else {
+            v
+        };
+        f.buffers.insert(b, v);
+    }
+    f
+}
+
+/// With `normalize_exposure`, a frame k times brighter gives an output exactly k times
+/// brighter (for every pixel method, with and without the firefly clamp); without it, the
+/// log-colour input makes the output depend on the brightness.
+#[test]
+fn normalised_exposure_makes_the_models_scale_equivariant() {
+    let dev = cpu();
+    let render = crate::data::inputs::Render::pixels_only(hdr_frame(16, 12));
+    let rel = |a: &[f32], b: &[f32]| {
+        let num: f32 = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        num / b.iter().map(|y| y.abs()).fold(0.0, f32::max)
+    };
+    for (method, k, clamp) in [
+        (MethodKind::Kpal, 1, None),
+        (MethodKind::Ours, 3, None),
+        (MethodKind::Kpal, 1, Some(4.0)),
+    ] {
+        let mut c = cfg(method, k, UserDecomposition::None);
+        c.firefly_clamp = clamp;
+        for (normalize, equivariant) in [(true, true), (false, false)] {
+            c.normalize_exposure = normalize;
+            let m = Denoiser::new_seeded(&c, &dev, 7).unwrap();
+            let base = crate::infer::denoise_frame(&m, &render, &dev, None).unwrap().image;
+            for scale in [0.01f32, 100.0] {
+                let out = crate::infer::denoise_frame(&m, &render.scaled_radiance(scale), &dev, None)
+                    .unwrap()
+                    .image;
+                let want: Vec<f32> = base.iter().map(|x| x * scale).collect();
+                let e = rel(&out, &want);
+                if equivariant {
+                    assert!(e < 1e-5, "{method:?} clamp {clamp:?} x{scale}: relative difference {e}");
+                } else {
+                    assert!(
+                        e > 1e-3,
+                        "{method:?} without normalisation x{scale}: unexpectedly equivariant ({e})"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -38,6 +38,7 @@ pub fn batch(b: usize, h: usize, w: usize, dev: &Device, with_components: bool) 
         albedo: t4(pseudo(b * 3 * h * w, 2), [b, 3, h, w], dev),
         normal: t4(pseudo(b * 3 * h * w, 3).iter().map(|x| x * 2.0 - 1.0).collect(), [b, 3, h, w], dev),
         depth: t4(pseudo(b * h * w, 4), [b, 1, h, w], dev),
+        exposure: Tensor::ones([b, 1, 1, 1], dev),
     }
 }
 
