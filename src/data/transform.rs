@@ -11,7 +11,8 @@
 //!   ([`exposure`]) that maps the log-average luminance of its whole noisy frame to
 //!   [`EXPOSURE_KEY`], the way Open Image Denoise's auto-exposure does. Such a model denoises
 //!   `s * c` and divides its output by `s`; its kernels filter linear radiance, so it is then
-//!   exactly scale-equivariant: a frame 100 times brighter gives an output 100 times brighter.
+//!   scale-equivariant (to float precision, but see "Exactness" below): a frame 100 times
+//!   brighter gives an output 100 times brighter.
 //! - **Fireflies** (models with `model.firefly_clamp = tau`): after the exposure scale, a pixel
 //!   whose luminance exceeds `tau` times the mean luminance of its 7x7 neighbourhood (itself
 //!   left out) plus [`FIREFLY_FLOOR`] is scaled down to that limit ([`clamp_fireflies`]),
@@ -88,9 +89,12 @@ pub fn exposure(frame: &Frame) -> f32 {
     s.clamp(1e-8, 1e8) as f32
 }
 
+/// The Rec. 709 luminance weights of R, G and B.
+pub const LUMINANCE: [f32; 3] = [0.2126, 0.7152, 0.0722];
+
 /// Rec. 709 luminance.
 pub fn luminance(r: f32, g: f32, b: f32) -> f32 {
-    0.2126 * r + 0.7152 * g + 0.0722 * b
+    LUMINANCE[0] * r + LUMINANCE[1] * g + LUMINANCE[2] * b
 }
 
 /// The absolute part of the firefly limit, in the units [`clamp_fireflies`] sees (after the
@@ -106,10 +110,11 @@ pub const FIREFLY_WINDOW: usize = 7;
 /// neighbourhood (edges replicated), to exactly that limit, keeping their chromaticity.
 pub fn clamp_fireflies(c: Tensor<4>, tau: f32) -> Tensor<4> {
     let [b, _, h, w] = c.dims();
-    let lum = (c.clone().narrow(1, 0, 1).mul_scalar(0.2126)
-        + c.clone().narrow(1, 1, 1).mul_scalar(0.7152)
-        + c.clone().narrow(1, 2, 1).mul_scalar(0.0722))
-    .clamp_min(0.0); // [B, 1, H, W]
+    let lum = (0..3)
+        .map(|ch| c.clone().narrow(1, ch, 1).mul_scalar(LUMINANCE[ch]))
+        .reduce(|a, b| a + b)
+        .expect("three channels")
+        .clamp_min(0.0); // [B, 1, H, W]
     let r = FIREFLY_WINDOW / 2;
     let cells = FIREFLY_WINDOW * FIREFLY_WINDOW;
     let padded = lum.clone().pad((r, r, r, r), burn::tensor::ops::PadMode::Edge);
