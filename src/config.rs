@@ -180,6 +180,27 @@ pub struct TrainConfig {
     /// notice on a CPU without AMX-BF16). `--precision` on train, eval and denoise overrides it.
     #[serde(default, skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
+    /// Feature dropout (pixel methods): each training example's albedo, normal and depth are
+    /// each replaced by zeros with this probability, independently. A model trained with it
+    /// denoises inputs that lack some of them (colour only, or OIDN's colour + albedo +
+    /// normal without depth): `eval` and `denoise` give it zeros for an absent buffer, with a
+    /// notice. 0 (the default): every buffer is required.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub feature_dropout: f64,
+    /// Turn each training example's normals by a uniformly random rotation
+    /// (crate::data::feature_augment), so that the model does not depend on the frame normals
+    /// are written in (world space y-up or z-up, camera space). Off by default.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub rotate_normals: bool,
+    /// Start from the weights of another run's best checkpoint (a run folder with the same
+    /// `[model]` section) instead of a random init: fine-tuning. Optimizer state and step
+    /// count start afresh; a resumed run continues from its own checkpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<std::path::PathBuf>,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -248,6 +269,9 @@ impl Default for TrainConfig {
             max_minutes: None,
             budget_clock: BudgetClock::Wall,
             precision: Precision::Fp32,
+            feature_dropout: 0.0,
+            rotate_normals: false,
+            init_from: None,
         }
     }
 }
@@ -316,6 +340,9 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         validate_model(&self.model)?;
         validate_train(&self.train)?;
+        if self.model.method == MethodKind::Sld && self.train.feature_dropout > 0.0 {
+            bail!("train.feature_dropout is for the pixel methods (kpal, ours); S-LD reads every sample's features: remove it for method = \"sld\"");
+        }
         self.validate_data()
     }
 
@@ -448,6 +475,12 @@ fn validate_train(t: &TrainConfig) -> Result<()> {
             bail!("train.max_minutes = {m} must be a positive number of minutes");
         }
     }
+    if !(0.0..1.0).contains(&t.feature_dropout) {
+        bail!(
+            "train.feature_dropout = {} must be in [0, 1): the probability that an example's albedo, normal or depth is zeroed (0.2 is a usual value; 0 for none)",
+            t.feature_dropout
+        );
+    }
     if t.validate_every == 0 || t.checkpoint_every == 0 {
         bail!("train.validate_every and train.checkpoint_every must be >= 1");
     }
@@ -551,6 +584,33 @@ mod tests {
         }
         let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
         let e = Config::from_str_with(&sld, "t.toml", &["model.normalize_exposure=true".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
+    }
+
+    #[test]
+    fn feature_augmentation_keys() {
+        let c = Config::from_str_with(BASE, "t.toml", &[]).unwrap();
+        assert!(c.train.feature_dropout == 0.0 && !c.train.rotate_normals && c.train.init_from.is_none());
+        assert!(!c.to_toml().contains("feature_dropout"), "defaults stay out of a written config");
+        let c = Config::from_str_with(
+            BASE,
+            "t.toml",
+            &[
+                "train.feature_dropout=0.2".into(),
+                "train.rotate_normals=true".into(),
+                "train.init_from=\"runs/a\"".into(),
+            ],
+        )
+        .unwrap();
+        assert!(c.train.feature_dropout == 0.2 && c.train.rotate_normals);
+        assert_eq!(c.train.init_from.as_deref(), Some(std::path::Path::new("runs/a")));
+        assert_eq!(Config::from_str_with(&c.to_toml(), "round", &[]).unwrap(), c);
+        for bad in ["1", "-0.1", "nan", "1.5"] {
+            let e = Config::from_str_with(BASE, "t.toml", &[format!("train.feature_dropout={bad}")]).unwrap_err();
+            assert!(format!("{e:#}").contains("train.feature_dropout"), "{bad}: {e:#}");
+        }
+        let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
+        let e = Config::from_str_with(&sld, "t.toml", &["train.feature_dropout=0.1".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
     }
 }

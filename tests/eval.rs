@@ -526,3 +526,101 @@ fn eval_exposure_scales_inputs_and_references() {
         &["--exposure", "positive"],
     );
 }
+
+/// A copy of the tiny test split whose noisy renders lack `absent` (ref.exr kept).
+fn split_without(name: &str, absent: &[decompdn::io::channels::Buffer]) -> PathBuf {
+    let out = scratch(name);
+    let split = decompdn::io::dataset::Split::open(&tiny_dataset().join("test")).unwrap();
+    for scene in &split.scenes {
+        let dir = out.join(&scene.name);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::copy(&scene.reference, dir.join("ref.exr")).unwrap();
+        for n in &scene.noisy {
+            let (mut f, _) = decompdn::io::frame::Frame::load(&n.path).unwrap();
+            for b in absent {
+                f.buffers.remove(b);
+            }
+            f.save(&dir.join(n.path.file_name().unwrap())).unwrap();
+        }
+    }
+    out
+}
+
+#[test]
+fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
+    use decompdn::io::channels::Buffer;
+    let (a, _) = runs();
+    let d = scratch("dropout");
+    // Fine-tune the tiny KPAL-C with dropout and rotated normals at a learning rate too small
+    // to move its weights: its output must equal the source run's.
+    let tuned = d.join("tuned");
+    let from = format!("train.init_from=\"{}\"", a.display());
+    let sets = [
+        "train.steps=2",
+        "train.patch_size=16",
+        "model.width=4",
+        "data.spp=[2, 4, 8]",
+        "data.val_spp=4",
+        "train.validate_every=2",
+        "model.normalize_exposure=true",
+        "train.feature_dropout=0.3",
+        "train.rotate_normals=true",
+        "train.learning_rate=1e-30",
+        &from,
+    ];
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &tuned, &sets, &[]);
+    assert!(ok, "{err}");
+    assert!(err.contains("starting from the weights of"), "{err}");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let denoise = |model: &std::path::Path, input: &std::path::Path, out: &str| {
+        let out = d.join(out);
+        let r = run(&[
+            "denoise",
+            "--run",
+            model.to_str().unwrap(),
+            "--input",
+            input.to_str().unwrap(),
+            "--output",
+            out.to_str().unwrap(),
+        ]);
+        (r, out)
+    };
+    let ((ok, _, err), src_out) = denoise(a, &input, "src.exr");
+    assert!(ok, "{err}");
+    let ((ok, _, err), tuned_out) = denoise(&tuned, &input, "tuned.exr");
+    assert!(ok, "{err}");
+    let load = |p: &std::path::Path| decompdn::io::frame::Frame::load(p).unwrap().0.color().to_vec();
+    let (x, y) = (load(&src_out), load(&tuned_out));
+    let worst = x.iter().zip(&y).map(|(p, q)| (p - q).abs() / (1.0 + p.abs())).fold(0f32, f32::max);
+    assert!(worst < 1e-5, "init_from did not load the source weights: {worst}");
+    // A different [model] is refused, naming the key.
+    let mut wide: Vec<&str> = sets
+        .iter()
+        .map(|s| if *s == "model.width=4" { "model.width=8" } else { s })
+        .collect();
+    wide.retain(|s| !s.starts_with("train.learning_rate"));
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("wide"), &wide, &[]);
+    assert!(!ok && err.contains("train.init_from") && err.contains("model.width"), "{err}");
+
+    // Without depth and normals: the dropout run gets zeros and says so; the source run stops
+    // with an error that names the buffer and the way out.
+    let (mut f, _) = decompdn::io::frame::Frame::load(&input).unwrap();
+    f.buffers.remove(&Buffer::Depth);
+    f.buffers.remove(&Buffer::Normal);
+    let partial = d.join("no_depth.exr");
+    f.save(&partial).unwrap();
+    let ((ok, _, err), out) = denoise(&tuned, &partial, "partial.exr");
+    assert!(ok, "{err}");
+    assert!(err.contains("notice") && err.contains("normal, depth"), "{err}");
+    assert!(load(&out).iter().all(|v| v.is_finite()));
+    let ((ok, _, err), _) = denoise(a, &partial, "refused.exr");
+    assert!(!ok && err.contains("normal") && err.contains("feature_dropout"), "{err}");
+
+    // eval on a split without albedo: the dropout run is scored, the other run is refused.
+    let split = split_without("split-no-albedo", &[Buffer::Albedo]);
+    let (ok, table, err) = run(&["eval", "--data", split.to_str().unwrap(), "--run", tuned.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(table.contains("KPAL-C") && err.contains("no albedo buffer"), "{table}\n{err}");
+    let (ok, _, err) = run(&["eval", "--data", split.to_str().unwrap(), "--run", a.to_str().unwrap()]);
+    assert!(!ok && err.contains("albedo") && err.contains("feature_dropout"), "{err}");
+}

@@ -34,8 +34,16 @@ fn oidn_denoises_a_gradient_or_says_how_to_get_it() {
     let (clean, noisy) = gradient(w, h, 0.8);
     let albedo = vec![0.5f32; 3 * w * h];
     let normal: Vec<f32> = (0..3 * w * h).map(|i| if i / (w * h) == 2 { 1.0 } else { 0.0 }).collect();
-    for prefilter in [false, true] {
-        let out = oidn.denoise(&noisy, &albedo, &normal, w, h, prefilter).unwrap();
+    // Every input combination OIDN's filter takes: colour + albedo + normal, colour + albedo,
+    // colour only (a normal without an albedo is left out).
+    let aux: [(Option<&[f32]>, Option<&[f32]>); 4] = [
+        (Some(&albedo), Some(&normal)),
+        (Some(&albedo), None),
+        (None, None),
+        (None, Some(&normal)),
+    ];
+    for (prefilter, (alb, nrm)) in [false, true].into_iter().flat_map(|p| aux.map(|a| (p, a))) {
+        let out = oidn.denoise(&noisy, alb, nrm, w, h, prefilter).unwrap();
         assert!(out.iter().all(|v| v.is_finite()));
         // Column means rise from left to right, as in the input (not flipped or transposed).
         let col = |x: usize| (0..h).map(|y| out[y * w + x]).sum::<f32>() / h as f32;

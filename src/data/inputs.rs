@@ -8,6 +8,20 @@ use crate::io::frame::Frame;
 use anyhow::{bail, Result};
 use std::path::Path;
 
+/// The auxiliary feature buffers every method reads besides the radiance.
+pub const FEATURES: [Buffer; 3] = [Buffer::Albedo, Buffer::Normal, Buffer::Depth];
+
+/// Give a frame zeros for each feature buffer it lacks (what a model trained with
+/// `train.feature_dropout` saw for a dropped buffer); returns the buffers filled.
+pub fn fill_absent_features(frame: &mut Frame) -> Vec<Buffer> {
+    let hw = frame.pixels();
+    let absent: Vec<Buffer> = FEATURES.into_iter().filter(|b| frame.get(*b).is_none()).collect();
+    for b in &absent {
+        frame.buffers.insert(*b, vec![0.0; b.channels() * hw]);
+    }
+    absent
+}
+
 /// Which buffers a model reads, for clear errors before any work.
 pub fn required_buffers(user: UserDecomposition) -> Vec<Buffer> {
     let mut v = vec![Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth];

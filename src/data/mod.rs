@@ -1,6 +1,8 @@
 //! From frames to what the networks see: the input transform (`transform`), each method's
-//! buffers and the network inputs (`inputs`), and training batches (`sampler`).
+//! buffers and the network inputs (`inputs`), the training augmentations of the features
+//! (`feature_augment`), and training batches (`sampler`).
 
+pub mod feature_augment;
 pub mod inputs;
 pub mod sampler;
 pub mod transform;

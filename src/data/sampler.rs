@@ -3,6 +3,7 @@
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
 use crate::config::{Config, UserDecomposition};
+use crate::data::feature_augment::augment_features;
 use crate::data::inputs::{check_buffers, Render};
 use crate::io::dataset::{Dataset, Scene};
 use crate::io::frame::{augment, Frame};
@@ -120,7 +121,7 @@ impl TrainData {
         let p = cfg.train.patch_size;
         let mut inputs = Vec::new();
         let mut targets = Vec::new();
-        for _ in 0..cfg.train.batch_size {
+        for i in 0..cfg.train.batch_size {
             let scene = &self.scenes[rng.below(self.scenes.len())];
             let spp = levels[rng.below(levels.len())];
             let candidates: Vec<&Render> = scene.noisy.iter().filter(|(s, _)| *s == spp).map(|(_, f)| f).collect();
@@ -133,7 +134,9 @@ impl TrainData {
             let x0 = rng.below(w - p + 1);
             let y0 = rng.below(h - p + 1);
             let t = rng.below(8);
-            inputs.push(noisy.crop(x0, y0, p, p).augment(t));
+            let mut input = noisy.crop(x0, y0, p, p).augment(t);
+            augment_features(&mut input, &cfg.train, step, i);
+            inputs.push(input);
             targets.push(augment(&scene.reference.crop(x0, y0, p, p), t));
         }
         (inputs, targets)

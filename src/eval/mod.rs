@@ -23,7 +23,7 @@ use crate::metrics;
 use crate::run_dir::Checkpoint;
 use anyhow::{bail, Context, Result};
 use burn::prelude::*;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 pub use artefacts::color_for;
 pub use report::{format, Format};
@@ -90,6 +90,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     let pb = crate::progress::bar((split.scenes.len() * spp.len() * args.seeds as usize) as u64, "eval");
     let mut records = Vec::new();
     let mut variance = variance::VarianceSums::default();
+    let mut noted_absent = false;
     for scene in &split.scenes {
         let reference = Frame::load(&scene.reference)?.0.scaled_radiance(args.exposure);
         let r = reference.color();
@@ -99,6 +100,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
             for seed in 0..args.seeds {
                 let (input, source) = load_input(scene, level, seed, &reference, rows.need_samples(), args.exposure, &pb)?;
                 let noisy = &input.frame;
+                note_absent_features(noisy, &source, &mut noted_absent, &pb);
                 megapixels += noisy.pixels() as f64 / 1e6;
                 let image = score::Image {
                     scene: &scene.name,
@@ -183,6 +185,28 @@ fn assemble(
     }
 }
 
+/// Say once what the rows do with an input that lacks feature buffers.
+fn note_absent_features(noisy: &Frame, source: &Path, noted: &mut bool, pb: &indicatif::ProgressBar) {
+    let absent: Vec<&str> = crate::data::inputs::FEATURES
+        .iter()
+        .filter(|b| noisy.get(**b).is_none())
+        .map(|b| b.name())
+        .collect();
+    if absent.is_empty() || *noted {
+        return;
+    }
+    *noted = true;
+    crate::progress::say(
+        pb,
+        format!(
+        "notice: {} (and maybe others) has no {} buffer: OIDN denoises it from {}, the cross-bilateral filter is guided without it, runs trained with train.feature_dropout are given zeros for it, other runs stop with an error",
+        source.display(),
+        absent.join(", "),
+        crate::infer::oidn::Oidn::inputs_used(noisy)
+    ),
+    );
+}
+
 /// The noisy render of (`level`, `seed`) in `scene`, checked against its reference (and for
 /// sample-based runs, its per-sample file), its radiance times `exposure`; returns it and its
 /// path.
@@ -217,7 +241,7 @@ fn load_input(
         &mut warnings,
     )?;
     for w in warnings {
-        pb.println(format!("warning: {w}"));
+        crate::progress::say(pb, format!("warning: {w}"));
     }
     let noisy = &input.frame;
     if (noisy.width, noisy.height) != (reference.width, reference.height) {

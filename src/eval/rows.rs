@@ -3,12 +3,12 @@
 //! degenerate rule applies to.
 
 use super::{EvalArgs, CLASSICAL, NOISY, OIDN, OIDN_PREFILTERED};
-use crate::data::inputs::{check_buffers, Render};
+use crate::data::inputs::{check_buffers, fill_absent_features, Render, FEATURES};
 use crate::infer::classical::CrossBilateral;
 use crate::infer::denoise_frame;
 use crate::infer::oidn::Oidn;
 use crate::run_dir::TrainedRun;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
 /// What makes one row's outputs.
@@ -96,7 +96,22 @@ impl Rows {
                 .denoise_frame(noisy, prefilter),
             Row::Run(i) => {
                 let run = &self.runs[i];
-                check_buffers(noisy, run.config.model.user_decomposition, source)?;
+                let filled;
+                let input = if run.accepts_absent_features() && FEATURES.iter().any(|b| noisy.get(*b).is_none()) {
+                    let mut r = input.clone();
+                    fill_absent_features(&mut r.frame);
+                    filled = r;
+                    &filled
+                } else {
+                    input
+                };
+                check_buffers(&input.frame, run.config.model.user_decomposition, source).with_context(|| {
+                    format!(
+                        "{} ({}) was trained with every feature buffer (no train.feature_dropout) and needs them all",
+                        run.dir.display(),
+                        run.name
+                    )
+                })?;
                 Ok(denoise_frame(&run.model, input, &args.device, args.tiling)?.image)
             }
         }

@@ -153,20 +153,14 @@ fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
     }
-    for b in [Buffer::Albedo, Buffer::Normal] {
-        if frame.get(b).is_none() {
-            bail!(
-                "{}: Open Image Denoise needs the {} buffer ({}); give it as channels of the input EXR, or with --{} FILE",
-                a.input.display(),
-                b.name(),
-                b.channel_names().join(","),
-                b.name()
-            );
-        }
-    }
     let mut image = oidn.denoise_frame(&frame, prefilter)?;
     write_output(a, &frame, &mut image)?;
-    eprintln!("denoised with Open Image Denoise {} ({})", oidn.version, oidn.path.display());
+    eprintln!(
+        "denoised with Open Image Denoise {} ({}) from {}",
+        oidn.version,
+        oidn.path.display(),
+        crate::infer::oidn::Oidn::inputs_used(&frame)
+    );
     Ok((frame.width, frame.height))
 }
 
@@ -185,15 +179,28 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
         return denoise_oidn(a, *prefilter, lib.as_deref());
     }
     let run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
-    let (frame, report) = load_input(a)?;
+    let (mut frame, report) = load_input(a)?;
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
+    }
+    if run.accepts_absent_features() {
+        let filled = crate::data::inputs::fill_absent_features(&mut frame);
+        if !filled.is_empty() {
+            let names: Vec<&str> = filled.iter().map(|b| b.name()).collect();
+            eprintln!(
+                "notice: {}: no {} buffer; {} was trained with feature dropout (train.feature_dropout = {}) and denoises without it",
+                a.input.display(),
+                names.join(", "),
+                run.name,
+                run.config.train.feature_dropout
+            );
+        }
     }
     let user = run.config.model.user_decomposition;
     for b in crate::data::inputs::required_buffers(user) {
         if frame.get(b).is_none() {
             bail!(
-                "{}: the model of {} ({}) needs the {} buffer ({}); it is not in the input. Give it as channels of the input EXR, or with --{} FILE",
+                "{}: the model of {} ({}) needs the {} buffer ({}); it is not in the input. Give it as channels of the input EXR, or with --{} FILE (or denoise with a model trained with train.feature_dropout, which can do without albedo, normal and depth)",
                 a.input.display(),
                 a.run.display(),
                 run.name,

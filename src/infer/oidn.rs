@@ -212,22 +212,35 @@ impl Oidn {
         Ok(output)
     }
 
-    /// Denoise planar `[3, H, W]` HDR colour with albedo and normal (planar, same size).
+    /// Denoise planar `[3, H, W]` HDR colour with albedo and normal (planar, same size), with
+    /// whichever of them are given: OIDN's filter takes colour alone, colour + albedo, or
+    /// colour + albedo + normal, so a normal without an albedo is not used.
     /// `prefilter`: denoise albedo and normal with their own filters first, then the colour
     /// with `cleanAux`.
-    pub fn denoise(&self, color: &[f32], albedo: &[f32], normal: &[f32], w: usize, h: usize, prefilter: bool) -> Result<Vec<f32>> {
+    pub fn denoise(
+        &self,
+        color: &[f32],
+        albedo: Option<&[f32]>,
+        normal: Option<&[f32]>,
+        w: usize,
+        h: usize,
+        prefilter: bool,
+    ) -> Result<Vec<f32>> {
         let inter = |p: &[f32]| -> Vec<f32> { (0..w * h).flat_map(|i| (0..3).map(move |c| p[c * w * h + i])).collect() };
-        let (mut alb, mut nrm) = (inter(albedo), inter(normal));
-        if prefilter {
-            alb = self.run(&mut [("albedo", alb)], w, h, &[])?;
-            nrm = self.run(&mut [("normal", nrm)], w, h, &[])?;
+        let mut images = vec![("color", inter(color))];
+        let aux = albedo
+            .map(|a| ("albedo", a))
+            .into_iter()
+            .chain(normal.filter(|_| albedo.is_some()).map(|n| ("normal", n)));
+        for (name, plane) in aux {
+            let mut image = inter(plane);
+            if prefilter {
+                image = self.run(&mut [(name, image)], w, h, &[])?;
+            }
+            images.push((name, image));
         }
-        let out = self.run(
-            &mut [("color", inter(color)), ("albedo", alb), ("normal", nrm)],
-            w,
-            h,
-            &[("hdr", true), ("cleanAux", prefilter)],
-        )?;
+        let clean_aux = prefilter && images.len() > 1;
+        let out = self.run(&mut images, w, h, &[("hdr", true), ("cleanAux", clean_aux)])?;
         let mut planar = vec![0f32; 3 * w * h];
         for i in 0..w * h {
             for c in 0..3 {
@@ -246,12 +259,27 @@ impl Drop for Oidn {
 }
 
 impl Oidn {
-    /// Denoise a frame: its colour, albedo (black where absent) and normal.
+    /// Denoise a frame: its colour, with its albedo and normal where it has them.
     pub fn denoise_frame(&self, f: &crate::io::frame::Frame, prefilter: bool) -> anyhow::Result<Vec<f32>> {
         use crate::io::channels::Buffer;
-        let zeros = vec![0.0; 3 * f.pixels()];
-        let albedo = f.get(Buffer::Albedo).unwrap_or(&zeros);
-        let normal = f.get(Buffer::Normal).unwrap_or(&zeros);
-        self.denoise(f.color(), albedo, normal, f.width, f.height, prefilter)
+        self.denoise(
+            f.color(),
+            f.get(Buffer::Albedo),
+            f.get(Buffer::Normal),
+            f.width,
+            f.height,
+            prefilter,
+        )
+    }
+
+    /// Which inputs [`Oidn::denoise_frame`] gives the filter for this frame, in words.
+    pub fn inputs_used(f: &crate::io::frame::Frame) -> &'static str {
+        use crate::io::channels::Buffer;
+        match (f.get(Buffer::Albedo).is_some(), f.get(Buffer::Normal).is_some()) {
+            (true, true) => "colour + albedo + normal",
+            (true, false) => "colour + albedo (no normal buffer)",
+            (false, true) => "colour only (a normal is used only with an albedo, and there is no albedo buffer)",
+            (false, false) => "colour only (no albedo or normal buffer)",
+        }
     }
 }

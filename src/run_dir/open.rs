@@ -25,6 +25,12 @@ pub struct TrainedRun {
 }
 
 impl TrainedRun {
+    /// Whether the model learned to denoise without some feature buffers (it was trained
+    /// with `train.feature_dropout`): an absent albedo, normal or depth is then given as zeros.
+    pub fn accepts_absent_features(&self) -> bool {
+        self.config.train.feature_dropout > 0.0
+    }
+
     pub fn open(dir: &Path, which: Checkpoint, device: &Device) -> Result<TrainedRun> {
         let cfg_path = dir.join("config.toml");
         if !cfg_path.exists() {

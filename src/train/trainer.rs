@@ -11,7 +11,7 @@ use crate::data::inputs::Render;
 use crate::io::frame::Frame;
 use crate::model::Denoiser;
 use crate::run_dir::{self, LogRow, TrainState};
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::*;
 use std::path::PathBuf;
@@ -63,6 +63,10 @@ impl<'a> Trainer<'a> {
         // code), not by Burn's per-parameter clipping.
         let mut optim = AdamConfig::new().init();
         let mut state = TrainState::default();
+        if let (Some(from), None) = (&cfg.train.init_from, &resumed) {
+            model = model.load_weights(&init_weights(from, cfg)?)?;
+            eprintln!("starting from the weights of {}", from.display());
+        }
         if let Some(s) = resumed {
             let dir = run.join(&s.dir);
             model = model.load_weights(&dir.join("model.bpk"))?;
@@ -305,4 +309,46 @@ impl<'a> Trainer<'a> {
             stopped: self.state.stopped.clone(),
         })
     }
+}
+
+/// The best checkpoint of the run `train.init_from` names, after checking that its model is
+/// this config's (the weights would not fit another).
+fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::path::PathBuf> {
+    let their = from.join("config.toml");
+    if !their.exists() {
+        bail!(
+            "train.init_from = {}: not a run folder (no config.toml); name a folder made by `decompdn train`",
+            from.display()
+        );
+    }
+    let theirs = Config::load(&their, &[]).with_context(|| format!("train.init_from = {}", from.display()))?;
+    if theirs.model != cfg.model {
+        let (a, b) = (toml_table(&theirs.model)?, toml_table(&cfg.model)?);
+        let keys: Vec<String> = a
+            .keys()
+            .chain(b.keys())
+            .filter(|k| a.get(*k) != b.get(*k))
+            .map(|k| format!("model.{k}"))
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect();
+        bail!(
+            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section",
+            from.display(),
+            keys.join(", ")
+        );
+    }
+    let weights = crate::run_dir::state::best_dir(from).join("model.bpk");
+    if !weights.exists() {
+        bail!(
+            "train.init_from = {}: no best checkpoint ({} missing); train that run until its first validation",
+            from.display(),
+            weights.display()
+        );
+    }
+    Ok(weights)
+}
+
+fn toml_table<T: serde::Serialize>(v: &T) -> Result<toml::Table> {
+    Ok(toml::Table::try_from(v)?)
 }

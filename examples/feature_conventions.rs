@@ -1,0 +1,141 @@
+//! A copy of a dataset split whose noisy renders follow another renderer's feature conventions,
+//! for measuring how a trained model holds up when the auxiliary buffers differ from the
+//! built-in renderer's (docs/generalisation.md, "Feature conventions").
+//!
+//! `cargo run --release --example feature_conventions -- SRC_SPLIT DST_SPLIT VARIANT`
+//!
+//! Variants (only the noisy pixel files change; `ref.exr` is linked, per-sample files are left out):
+//! - `normals-rotated`: normals turned by a fixed rotation (90 degrees about x, then 30 about
+//!   y), as camera-space normals differ from world-space ones;
+//! - `normals-absent`, `depth-absent`, `albedo-absent`, `features-absent`: those buffers
+//!   removed from the files (`features-absent` removes all three: colour only);
+//! - `normals-zero`, `depth-zero`, `albedo-zero`, `features-zero`: the same buffers kept but
+//!   zero, which is what a model trained with `train.feature_dropout` is given for an absent
+//!   one (so a model trained without it can be measured on the same input);
+//! - `albedo-specular-zero`: albedo set to 0 where the reference's radiance is at least 95%
+//!   specular (mirrors, glass, metals), as renderers that report no albedo for delta and
+//!   conductor lobes write it;
+//! - `depth-planar`: depth scaled by the cosine of each pixel's angle to the image centre's
+//!   ray (camera-plane z instead of ray distance, for a 40 degree field of view).
+use anyhow::{bail, Context, Result};
+use decompdn::io::channels::Buffer;
+use decompdn::io::dataset::Split;
+use decompdn::io::frame::Frame;
+use std::path::Path;
+
+const VARIANTS: [&str; 11] = [
+    "normals-rotated",
+    "normals-absent",
+    "depth-absent",
+    "albedo-absent",
+    "features-absent",
+    "normals-zero",
+    "depth-zero",
+    "albedo-zero",
+    "features-zero",
+    "albedo-specular-zero",
+    "depth-planar",
+];
+
+fn main() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let [src, dst, variant] = args.as_slice() else {
+        bail!(
+            "usage: feature_conventions SRC_SPLIT DST_SPLIT VARIANT (one of {})",
+            VARIANTS.join(", ")
+        );
+    };
+    if !VARIANTS.contains(&variant.as_str()) {
+        bail!("unknown variant {variant:?}; use one of {}", VARIANTS.join(", "));
+    }
+    let split = Split::open(Path::new(src))?;
+    let mut files = 0;
+    for scene in &split.scenes {
+        let dir = Path::new(dst).join(&scene.name);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        let reference = std::fs::canonicalize(&scene.reference)?;
+        let link = dir.join("ref.exr");
+        if !link.exists() {
+            std::os::unix::fs::symlink(&reference, &link).with_context(|| format!("linking {}", link.display()))?;
+        }
+        let (refer, _) = Frame::load(&scene.reference)?;
+        for noisy in &scene.noisy {
+            let (mut frame, _) = Frame::load(&noisy.path)?;
+            perturb(&mut frame, &refer, variant)?;
+            frame.save(&dir.join(noisy.path.file_name().expect("a noisy render is a file")))?;
+            files += 1;
+        }
+    }
+    println!(
+        "{files} noisy renders of {} scenes written to {dst} ({variant})",
+        split.scenes.len()
+    );
+    Ok(())
+}
+
+fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
+    let hw = frame.pixels();
+    match variant {
+        "normals-rotated" => {
+            let n = frame.buffers.get_mut(&Buffer::Normal).context("no normal buffer to rotate")?;
+            let (a, b) = (90f32.to_radians(), 30f32.to_radians());
+            for p in 0..hw {
+                let (x, y, z) = (n[p], n[hw + p], n[2 * hw + p]);
+                // About x by a, then about y by b.
+                let (y1, z1) = (y * a.cos() - z * a.sin(), y * a.sin() + z * a.cos());
+                let (x2, z2) = (x * b.cos() + z1 * b.sin(), -x * b.sin() + z1 * b.cos());
+                n[p] = x2;
+                n[hw + p] = y1;
+                n[2 * hw + p] = z2;
+            }
+        }
+        "normals-absent" => drop_buffers(frame, &[Buffer::Normal]),
+        "depth-absent" => drop_buffers(frame, &[Buffer::Depth]),
+        "albedo-absent" => drop_buffers(frame, &[Buffer::Albedo]),
+        "features-absent" => drop_buffers(frame, &[Buffer::Albedo, Buffer::Normal, Buffer::Depth]),
+        "normals-zero" => zero_buffers(frame, &[Buffer::Normal]),
+        "depth-zero" => zero_buffers(frame, &[Buffer::Depth]),
+        "albedo-zero" => zero_buffers(frame, &[Buffer::Albedo]),
+        "features-zero" => zero_buffers(frame, &[Buffer::Albedo, Buffer::Normal, Buffer::Depth]),
+        "albedo-specular-zero" => {
+            let spec = reference.get(Buffer::Specular).context("the reference has no specular buffer")?;
+            let color = reference.color();
+            let lum = |v: &[f32], p: usize| v[p] + v[hw + p] + v[2 * hw + p];
+            let albedo = frame.buffers.get_mut(&Buffer::Albedo).context("no albedo buffer")?;
+            for p in 0..hw {
+                if lum(spec, p) >= 0.95 * lum(color, p) && lum(color, p) > 0.0 {
+                    for c in 0..3 {
+                        albedo[c * hw + p] = 0.0;
+                    }
+                }
+            }
+        }
+        "depth-planar" => {
+            let (w, h) = (frame.width, frame.height);
+            let focal = 0.5 * w.max(h) as f32 / 20f32.to_radians().tan();
+            let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
+            for y in 0..h {
+                for x in 0..w {
+                    let (dx, dy) = (x as f32 + 0.5 - 0.5 * w as f32, y as f32 + 0.5 - 0.5 * h as f32);
+                    d[y * w + x] *= focal / (focal * focal + dx * dx + dy * dy).sqrt();
+                }
+            }
+        }
+        _ => unreachable!("checked against VARIANTS"),
+    }
+    Ok(())
+}
+
+fn drop_buffers(frame: &mut Frame, buffers: &[Buffer]) {
+    for b in buffers {
+        frame.buffers.remove(b);
+    }
+}
+
+fn zero_buffers(frame: &mut Frame, buffers: &[Buffer]) {
+    for b in buffers {
+        if let Some(v) = frame.buffers.get_mut(b) {
+            v.iter_mut().for_each(|x| *x = 0.0);
+        }
+    }
+}
