@@ -53,7 +53,7 @@ fn main() -> Result<()> {
     for scene in &split.scenes {
         let dir = Path::new(dst).join(&scene.name);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        let reference = std::fs::canonicalize(&scene.reference)?;
+        let reference = std::fs::canonicalize(&scene.reference).with_context(|| format!("resolving {}", scene.reference.display()))?;
         let link = dir.join("ref.exr");
         if !link.exists() {
             std::os::unix::fs::symlink(&reference, &link).with_context(|| format!("linking {}", link.display()))?;
@@ -61,7 +61,8 @@ fn main() -> Result<()> {
         let (refer, _) = Frame::load(&scene.reference)?;
         for noisy in &scene.noisy {
             let (mut frame, _) = Frame::load(&noisy.path)?;
-            perturb(&mut frame, &refer, variant)?;
+            perturb(&mut frame, &refer, variant)
+                .with_context(|| format!("{} (reference {})", noisy.path.display(), scene.reference.display()))?;
             frame.save(&dir.join(noisy.path.file_name().expect("a noisy render is a file")))?;
             files += 1;
         }

@@ -601,6 +601,9 @@ fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
     wide.retain(|s| !s.starts_with("train.learning_rate"));
     let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("wide"), &wide, &[]);
     assert!(!ok && err.contains("train.init_from") && err.contains("model.width"), "{err}");
+    let nowhere = format!("train.init_from=\"{}\"", d.join("nowhere").display());
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("nowhere-run"), &["train.steps=2", &nowhere], &[]);
+    assert!(!ok && err.contains("nowhere") && err.contains("not a run folder"), "{err}");
 
     // Without depth and normals: the dropout run gets zeros and says so; the source run stops
     // with an error that names the buffer and the way out.

@@ -96,21 +96,31 @@ impl Rows {
                 .denoise_frame(noisy, prefilter),
             Row::Run(i) => {
                 let run = &self.runs[i];
+                let absent = FEATURES.iter().any(|b| noisy.get(*b).is_none());
                 let filled;
-                let input = if run.accepts_absent_features() && FEATURES.iter().any(|b| noisy.get(*b).is_none()) {
-                    let mut r = input.clone();
-                    fill_absent_features(&mut r.frame);
-                    filled = r;
+                let input = if run.accepts_absent_features() && absent {
+                    // Pixel methods only (S-LD has no feature dropout): the samples are not read.
+                    let mut frame = noisy.clone();
+                    fill_absent_features(&mut frame);
+                    filled = Render {
+                        frame,
+                        samples: None,
+                        exposure: input.exposure,
+                    };
                     &filled
                 } else {
                     input
                 };
                 check_buffers(&input.frame, run.config.model.user_decomposition, source).with_context(|| {
-                    format!(
-                        "{} ({}) was trained with every feature buffer (no train.feature_dropout) and needs them all",
-                        run.dir.display(),
-                        run.name
-                    )
+                    if absent {
+                        format!(
+                            "{} ({}) was trained with every feature buffer (no train.feature_dropout) and needs them all",
+                            run.dir.display(),
+                            run.name
+                        )
+                    } else {
+                        format!("{} ({}) reads that buffer", run.dir.display(), run.name)
+                    }
                 })?;
                 Ok(denoise_frame(&run.model, input, &args.device, args.tiling)?.image)
             }

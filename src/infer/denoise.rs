@@ -199,8 +199,13 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     let user = run.config.model.user_decomposition;
     for b in crate::data::inputs::required_buffers(user) {
         if frame.get(b).is_none() {
+            let hint = if crate::data::inputs::FEATURES.contains(&b) {
+                " (or denoise with a model trained with train.feature_dropout, which can do without albedo, normal and depth)"
+            } else {
+                ""
+            };
             bail!(
-                "{}: the model of {} ({}) needs the {} buffer ({}); it is not in the input. Give it as channels of the input EXR, or with --{} FILE (or denoise with a model trained with train.feature_dropout, which can do without albedo, normal and depth)",
+                "{}: the model of {} ({}) needs the {} buffer ({}); it is not in the input. Give it as channels of the input EXR, or with --{} FILE{hint}",
                 a.input.display(),
                 a.run.display(),
                 run.name,

@@ -313,7 +313,7 @@ impl<'a> Trainer<'a> {
 
 /// The best checkpoint of the run `train.init_from` names, after checking that its model is
 /// this config's (the weights would not fit another).
-fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::path::PathBuf> {
+pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::path::PathBuf> {
     let their = from.join("config.toml");
     if !their.exists() {
         bail!(
