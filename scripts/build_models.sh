@@ -4,14 +4,14 @@
 # each gets an equal share of the 2 cores and an equal wall-clock budget), evaluate them
 # together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
 # folder and card (models/NAME/MODEL.md) and models/EVAL.md.
-#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 75 minutes here, plus the render if not cached
+#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 160 minutes here (KPAL-C's two stages), plus the render if not cached
 #   (VIRTUAL_ENV: a venv with `pip install pyoidn`, for the OIDN rows of the table; optional)
-#   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget: the other
+#   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget (both stages): the other
 #   models already in models/ are kept, and evaluated again beside the new ones for models/EVAL.md
 # Resumable: rerun after an interruption; finished runs are kept, interrupted ones resume.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-MODELS=${MODELS:-"ours-c4 ours-c2 kpal-c"}
+MODELS=${MODELS:-"ours-c4 ours-c2 kpal-c kpal-c-dropout"}
 RUNS=${RUNS:-runs/models}
 BIN=target/release/decompdn
 cargo build --release --quiet
@@ -21,16 +21,43 @@ if [ ! -f "$LARGE/dataset.toml" ]; then
   echo "rendering the large preset into $LARGE (resumable)"
   "$BIN" render --preset large --out "$LARGE"
 fi
-# The recipe of each shipped model: configs/cpu-long/NAME.toml, except KPAL-C, which ships at
-# width 16 (configs/cpu-long/kpal-c-w16.toml; docs/scaling.md says why).
-config_of() {
+# The recipe of each shipped model, in two stages (docs/generalisation.md, "Feature
+# conventions", says why):
+# 1. STAGE1 trains configs/cpu-long/NAME.toml; KPAL-C's stage kpal-c-stage1 trains
+#    kpal-c-w16.toml (width 16, 7x7 kernels; docs/scaling.md says why) and is the first stage
+#    of both kpal-c and kpal-c-dropout;
+# 2. NAME fine-tunes it (train.init_from) with the same config and TUNE_SETS: each example's
+#    normals turned by a random rotation, lr 5e-4, a CPU-time budget (85 minutes for the KPAL-C
+#    models, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal and depth
+#    in 20% of the examples each, and the variance penalty is not applied again to the Ours
+#    models' trained masks.
+stage1_of() {
   case $1 in
-    kpal-c) echo configs/cpu-long/kpal-c-w16.toml ;;
-    *) echo "configs/cpu-long/$1.toml" ;;
+    kpal-c | kpal-c-dropout) echo kpal-c-stage1 ;;
+    *) echo "$1-stage1" ;;
   esac
 }
+config_of() {
+  case ${1%-stage1} in
+    kpal-c | kpal-c-dropout) echo configs/cpu-long/kpal-c-w16.toml ;;
+    *) echo "configs/cpu-long/${1%-stage1}.toml" ;;
+  esac
+}
+TUNE_SETS=(--set train.rotate_normals=true --set train.learning_rate=5e-4 --set 'train.budget_clock="cpu"')
+# The stage-2 settings of one model, into the array TUNE.
+tune_sets_of() {
+  case $1 in
+    kpal-c) TUNE=(--set train.max_minutes=85) ;;
+    kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2) ;;
+    *) TUNE=(--set train.max_minutes=30 --set train.feature_dropout=0.2 --set 'train.variance_penalty={ weight = 10.0, until_step = 0 }') ;;
+  esac
+}
+finished() { [ -f "$RUNS/$1/last.json" ] && ! grep -q '"stopped": "interrupted"' "$RUNS/$1/last.json"; }
+# train_one RUN CONFIG [ARGS...]: train (or resume, or keep when finished) one run folder.
 train_one() {
-  local name=$1 extra=()
+  local name=$1 config=$2 extra=()
+  shift 2
+  extra+=("$@")
   [ -n "${MINUTES:-}" ] && extra+=(--max-minutes "$MINUTES")
   if [ -f "$RUNS/$name/last.json" ]; then
     if grep -q '"stopped": "interrupted"' "$RUNS/$name/last.json"; then
@@ -40,21 +67,31 @@ train_one() {
     fi
     return
   fi
-  RAYON_NUM_THREADS=1 "$BIN" train --config "$(config_of "$name")" --out "$RUNS/$name" "${extra[@]}" > "$RUNS/$name.log" 2>&1
+  RAYON_NUM_THREADS=1 "$BIN" train --config "$config" --out "$RUNS/$name" "${extra[@]}" > "$RUNS/$name.log" 2>&1
 }
-for m in $MODELS; do train_one "$m" & done
+tune_one() {
+  local TUNE
+  tune_sets_of "$1"
+  train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" --set "train.init_from=\"$RUNS/$(stage1_of "$1")\""
+}
+# First stages (each once, all at once), then second stages. A finished second stage is the
+# model: its first stage need not be on this machine.
+stage1s=$(for m in $MODELS; do finished "$m" || stage1_of "$m"; done | sort -u)
+for s1 in $stage1s; do train_one "$s1" "$(config_of "$s1")" & done
+wait
+for m in $MODELS; do tune_one "$m" & done
 wait
 # The table's order: ours-c4, ours-c2, kpal-c, then any other model built now. The shipped
 # models not rebuilt now stay in the table, evaluated again beside the new ones.
 evargs=()
-for m in ours-c4 ours-c2 kpal-c; do
+for m in ours-c4 ours-c2 kpal-c kpal-c-dropout; do
   case " $MODELS " in
     *" $m "*) evargs+=(--run "$RUNS/$m") ;;
     *) if [ -f "models/$m/best/model.bpk" ]; then evargs+=(--run "models/$m"); fi ;;
   esac
 done
 for m in $MODELS; do
-  case " ours-c4 ours-c2 kpal-c " in *" $m "*) ;; *) evargs+=(--run "$RUNS/$m") ;; esac
+  case " ours-c4 ours-c2 kpal-c kpal-c-dropout " in *" $m "*) ;; *) evargs+=(--run "$RUNS/$m") ;; esac
 done
 # The OIDN rows when the library is there (pyoidn in $VIRTUAL_ENV, or OIDN_LIBRARY).
 oidn=()

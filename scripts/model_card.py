@@ -19,7 +19,11 @@ best = json.load(open(f"{run}/best.json"))
 res = json.load(open(eval_json))
 methods, spp = res["methods"], res["spp"]
 summary = {(s["method"], s["spp"]): s for s in res["summary"]}
-method = {"kpal-c": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}.get(name, name)
+BASE = {"kpal-c": "KPAL-C", "kpal-c-dropout": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}
+# eval names two runs of one method by their folders: "KPAL-C (kpal-c)", "KPAL-C (kpal-c-dropout)".
+method = BASE.get(name, name)
+if f"{method} ({name})" in methods:
+    method = f"{method} ({name})"
 # Whether the learned masks have left the uniform split is measured in the README, not here.
 masks_note = (
     "\nHow far its learned masks are from a uniform split: README, \"What the masks learn at these budgets\".\n"
@@ -32,7 +36,7 @@ m, t = cfg["model"], cfg["train"]
 # the other shipped models: rebuilding one model leaves the others' cards true; the joint table is
 # models/EVAL.md.
 SHIPPED = {"KPAL-C", "Ours-C2", "Ours-C4"}
-shown = [me for me in methods if me == method or me not in SHIPPED]
+shown = [me for me in methods if me == method or me.split(" (")[0] not in SHIPPED]
 
 
 def table(metric, fmt):
@@ -69,12 +73,26 @@ if shared:
     side = ", " + shared
 else:
     side = ", one thread, side by side with the other models of scripts/build_models.sh" if t.get("max_minutes", 0) >= 60 else ", alone (2 threads)"
-default = " (the default when neither --run nor --model is given)" if name == "kpal-c" else ""
+default = {
+    "kpal-c": " (the default when neither --run nor --model is given)",
+    "kpal-c-dropout": " (the default instead of kpal-c when neither --run nor --model is given and the input lacks albedo, normal or depth)",
+}.get(name, "")
 skip = ", `model.feature_skip = true`: each child's residual block adds onto the parent's features" if m.get("feature_skip") else ""
 if m.get("normalize_exposure"):
     skip += ", `model.normalize_exposure = true`: each frame is denoised at a normalised exposure, so the model is scale-equivariant"
 if m.get("firefly_clamp"):
     skip += f", `model.firefly_clamp = {m['firefly_clamp']}`"
+# The training-side keys that change what the model can take (README, "train").
+augment = []
+if t.get("rotate_normals"):
+    augment.append("`train.rotate_normals = true` (each example's normals turned by a random rotation: the model does not depend on the frame normals are written in)")
+if t.get("feature_dropout"):
+    augment.append(f"`train.feature_dropout = {t['feature_dropout']}` (albedo, normal and depth each zeroed in that share of the examples: it denoises inputs that lack them, given zeros with a notice)")
+augment_line = ("\n- **Feature augmentations**: " + "; ".join(augment) + ".") if augment else ""
+tuned = (
+    f"\n- **Fine-tuned** (the second stage of `scripts/build_models.sh`) from the best weights of `{t['init_from']}` (`train.init_from`); the steps and time above are this stage's only."
+    if t.get("init_from") else ""
+)
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
 timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []) if t["method"] in shown)
 print(f"""# {method} (shipped model `{name}`)
@@ -87,9 +105,9 @@ trained with `{recipe}` (`scripts/build_models.sh`); its exact config is `config
   the seven training families, 2 noisy seeds per spp level 2-32, 1024 spp references; the
   held-out `motion-grid` family is never trained on).
 - **Training**: {last['step']} steps of batch {t['batch_size']} ({t['patch_size']} px crops) in
-  {last['elapsed_s'] / 60:.1f} min of wall-clock time (budget {t.get('max_minutes', 'none')} min,
+  {last['elapsed_s'] / 60:.1f} min of wall-clock time (budget {t.get('max_minutes', 'none')} min{' of CPU time' if t.get('budget_clock') == 'cpu' else ''},
   planned {last.get('planned_steps', t['steps'])} steps) on a 2-core {cpu}{side}. Adam, lr {t['learning_rate']} with x0.1 at 80% and 90%,
-  variance penalty {t['variance_penalty']['weight']} until step {t['variance_penalty']['until_step']}.
+  variance penalty {t['variance_penalty']['weight']} until step {t['variance_penalty']['until_step']}.{tuned}{augment_line}
 - **Weights**: `best/model.bpk`, the best validation checkpoint: step {best['best_step']},
   validation SMAPE {best['best_val']:.4f} (large val split, 8 spp).
 - **Use**: `decompdn denoise --model {name} --input F.exr --output G.exr`{default};

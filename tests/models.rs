@@ -1,10 +1,11 @@
 //! The shipped models of models/: each loads and denoises a tiny frame to finite values, and
-//! `denoise` without --run uses the default shipped model (KPAL-C, the best of models/EVAL.md).
+//! `denoise` without --run uses the default shipped model (KPAL-C, the best of models/EVAL.md),
+//! or for an input without some feature buffers the feature-dropout KPAL-C.
 
 mod common;
 use common::*;
 
-const SHIPPED: [&str; 3] = ["ours-c4", "ours-c2", "kpal-c"];
+const SHIPPED: [&str; 4] = ["ours-c4", "ours-c2", "kpal-c", "kpal-c-dropout"];
 
 #[test]
 fn every_shipped_model_denoises_a_tiny_frame() {
@@ -62,5 +63,46 @@ fn denoise_without_a_run_uses_the_default_shipped_model() {
             a.to_str().unwrap(),
         ],
         &["no shipped model \"nope\"", "kpal-c", "ours-c2", "ours-c4"],
+    );
+}
+
+#[test]
+fn denoise_without_a_run_gives_an_input_without_depth_to_the_dropout_model() {
+    use decompdn::io::channels::Buffer;
+    let d = scratch("default-partial");
+    let (mut f, _) = decompdn::io::frame::Frame::load(&tiny_dataset().join("test/001_objects/spp0004_seed00.exr")).unwrap();
+    f.buffers.remove(&Buffer::Depth);
+    let input = d.join("no_depth.exr");
+    f.save(&input).unwrap();
+    let (a, b) = (d.join("default.exr"), d.join("named.exr"));
+    let (ok, _, err) = run(&["denoise", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains(decompdn::run_dir::shipped::WITHOUT_FEATURES) && err.contains("instead"),
+        "{err}"
+    );
+    let (ok, _, err) = run(&[
+        "denoise",
+        "--model",
+        decompdn::run_dir::shipped::WITHOUT_FEATURES,
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        b.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    // Named explicitly, the default model does not give way: it needs the depth.
+    assert_fails(
+        &[
+            "denoise",
+            "--model",
+            decompdn::run_dir::shipped::DEFAULT,
+            "--input",
+            input.to_str().unwrap(),
+            "--output",
+            a.to_str().unwrap(),
+        ],
+        &["depth", "feature_dropout"],
     );
 }

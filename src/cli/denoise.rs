@@ -16,7 +16,8 @@ pub struct DenoiseCmd {
     /// A run folder (from `decompdn train`); default: the shipped model --model.
     #[arg(long, conflicts_with = "model")]
     run: Option<PathBuf>,
-    /// A shipped model of models/ (kpal-c, the default when no --run; ours-c2; ours-c4).
+    /// A shipped model of models/ (kpal-c, the default when no --run, or kpal-c-dropout for an
+    /// input without albedo, normal or depth; ours-c2; ours-c4).
     #[arg(long)]
     model: Option<String>,
     /// `oidn` or `oidn-prefiltered`: denoise with Intel Open Image Denoise instead of a
@@ -85,13 +86,20 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
     let device = crate::backend::device(backend)?;
     super::use_precision(precision, &device);
     let t = std::time::Instant::now();
+    let run_given = run.is_some();
     let run = match (&run, &method) {
         (Some(r), _) => r.clone(),
         (None, Some(_)) => PathBuf::new(),
         (None, None) => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
     };
+    // The default model gives way to the feature-dropout model for inputs without features.
+    let fallback = match (&run_given, &model, &method) {
+        (false, None, None) => crate::run_dir::shipped::find(crate::run_dir::shipped::WITHOUT_FEATURES).ok(),
+        _ => None,
+    };
     let args = crate::infer::denoise::DenoiseArgs {
         run,
+        fallback,
         checkpoint,
         input,
         output: output.clone(),

@@ -11,6 +11,9 @@ use std::path::{Path, PathBuf};
 
 pub struct DenoiseArgs {
     pub run: PathBuf,
+    /// The run to use instead when the input lacks a feature buffer and `run` was not trained
+    /// without them (the shipped default's stand-in, crate::run_dir::shipped::WITHOUT_FEATURES).
+    pub fallback: Option<PathBuf>,
     pub checkpoint: Checkpoint,
     pub input: PathBuf,
     pub output: PathBuf,
@@ -178,10 +181,23 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     if let Some((prefilter, lib)) = &a.oidn {
         return denoise_oidn(a, *prefilter, lib.as_deref());
     }
-    let run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
+    let mut run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
     let (mut frame, report) = load_input(a)?;
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
+    }
+    let lacks_features = crate::data::inputs::FEATURES.iter().any(|b| frame.get(*b).is_none());
+    if let (Some(fallback), true, false) = (&a.fallback, lacks_features, run.accepts_absent_features()) {
+        let stand_in = TrainedRun::open(fallback, a.checkpoint, &a.device)?;
+        eprintln!(
+            "notice: {} lacks a feature buffer that {} ({}) reads: denoising with {} ({}, trained with feature dropout) instead",
+            a.input.display(),
+            a.run.display(),
+            run.name,
+            fallback.display(),
+            stand_in.name
+        );
+        run = stand_in;
     }
     if run.accepts_absent_features() {
         let filled = crate::data::inputs::fill_absent_features(&mut frame);

@@ -10,6 +10,11 @@ use std::path::PathBuf;
 /// fails on the held-out family, see models/ours-c4/MODEL.md).
 pub const DEFAULT: &str = "kpal-c";
 
+/// The model `denoise` uses instead of [`DEFAULT`] when given neither --run nor --model and the
+/// input lacks an albedo, normal or depth buffer: KPAL-C fine-tuned with feature dropout
+/// (models/kpal-c-dropout/MODEL.md), which denoises without them.
+pub const WITHOUT_FEATURES: &str = "kpal-c-dropout";
+
 /// The folders searched for shipped models, in order: `$DECOMPDN_MODELS`, `./models`, and the
 /// `models/` of the source tree this binary was built from.
 pub fn search_path() -> Vec<PathBuf> {
