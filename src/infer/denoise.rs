@@ -176,11 +176,10 @@ fn load_input(a: &DenoiseArgs) -> Result<(Frame, crate::io::frame::LoadReport)> 
     }
 }
 
-pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
-    check_outputs(a)?;
-    if let Some((prefilter, lib)) = &a.oidn {
-        return denoise_oidn(a, *prefilter, lib.as_deref());
-    }
+/// The run to denoise with and its input frame: the default model gives way to its
+/// feature-dropout stand-in (`a.fallback`) for an input without some feature buffers, and a
+/// run trained with feature dropout is given zeros for the absent ones, with a notice each.
+fn run_and_input(a: &DenoiseArgs) -> Result<(TrainedRun, Frame)> {
     let mut run = TrainedRun::open(&a.run, a.checkpoint, &a.device)?;
     let (mut frame, report) = load_input(a)?;
     for w in report.warnings(&a.input) {
@@ -212,6 +211,15 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
             );
         }
     }
+    Ok((run, frame))
+}
+
+pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
+    check_outputs(a)?;
+    if let Some((prefilter, lib)) = &a.oidn {
+        return denoise_oidn(a, *prefilter, lib.as_deref());
+    }
+    let (run, frame) = run_and_input(a)?;
     let user = run.config.model.user_decomposition;
     for b in crate::data::inputs::required_buffers(user) {
         if frame.get(b).is_none() {
