@@ -95,11 +95,16 @@ tuned = (
 )
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
 timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []) if t["method"] in shown)
-print(f"""# {method} (shipped model `{name}`)
+base = BASE.get(name, name)
+trained = (
+    f"first stage trained with `{recipe}`, then fine-tuned (below; `scripts/build_models.sh`)"
+    if t.get("init_from") else f"trained with `{recipe}` (`scripts/build_models.sh`)"
+)
+print(f"""# {base} (shipped model `{name}`)
 
-{method} as described in the README (method `{m['method']}`, K = {m['components']}, width {m['width']},
+{base} as described in the README (method `{m['method']}`, K = {m['components']}, width {m['width']},
 {m['kernel_size']}x{m['kernel_size']} kernels at {m['kernel_scales']} scales{skip}),
-trained with `{recipe}` (`scripts/build_models.sh`); its exact config is `config.toml` here.
+{trained}; its exact config is `config.toml` here.
 
 - **Data**: the built-in renderer only: `render --preset large` (256 train scenes of 96x96 from
   the seven training families, 2 noisy seeds per spp level 2-32, 1024 spp references; the
@@ -116,7 +121,7 @@ trained with `{recipe}` (`scripts/build_models.sh`); its exact config is `config
 ## Evaluation
 
 `decompdn eval --data <large>/test --run models/ours-c4 --run models/ours-c2 --run models/kpal-c
---seeds 3 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
+--run models/kpal-c-dropout --seeds 3 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
 `motion-grid` family; 2048 spp references, whose own noise is about 0.009 SMAPE; 3 seeds).
 Degenerate outputs of this model: {len(deg)} of {n_rec}. {oidn_note}
 This model's rows beside the reference rows; every shipped model side by side: `models/EVAL.md`.
