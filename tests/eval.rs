@@ -5,6 +5,18 @@ use common::*;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
+/// The settings of the tiny runs: 3 steps, width 4, 16 px crops, validated at the end.
+const TINY: [&str; 6] = [
+    "train.steps=3",
+    "train.patch_size=16",
+    "model.width=4",
+    "data.spp=[2, 4, 8]",
+    "data.val_spp=4",
+    "train.validate_every=3",
+];
+/// What the tiny KPAL-C run adds to [`TINY`].
+const NORMALISED: &str = "model.normalize_exposure=true";
+
 /// Two tiny runs (KPAL-C and Ours-C2, 3 steps, width 4), trained once per test binary. The
 /// KPAL-C run normalises exposure (`eval_exposure_scales_inputs_and_references`).
 fn runs() -> &'static (PathBuf, PathBuf) {
@@ -15,16 +27,9 @@ fn runs() -> &'static (PathBuf, PathBuf) {
         for c in ["kpal-c", "ours-c2"] {
             let run_dir = d.join(c);
             let cfg = format!("configs/cpu/{c}.toml");
-            let mut sets = vec![
-                "train.steps=3",
-                "train.patch_size=16",
-                "model.width=4",
-                "data.spp=[2, 4, 8]",
-                "data.val_spp=4",
-                "train.validate_every=3",
-            ];
+            let mut sets = TINY.to_vec();
             if c == "kpal-c" {
-                sets.push("model.normalize_exposure=true");
+                sets.push(NORMALISED);
             }
             let (ok, _, err) = train_tiny(&cfg, &run_dir, &sets, &[]);
             assert!(ok, "{err}");
@@ -555,19 +560,15 @@ fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
     // to move its weights: its output must equal the source run's.
     let tuned = d.join("tuned");
     let from = format!("train.init_from=\"{}\"", a.display());
-    let sets = [
-        "train.steps=2",
-        "train.patch_size=16",
-        "model.width=4",
-        "data.spp=[2, 4, 8]",
-        "data.val_spp=4",
-        "train.validate_every=2",
-        "model.normalize_exposure=true",
+    // The source run's settings (init_from needs its [model] section) plus the fine-tune's.
+    let mut sets = TINY.to_vec();
+    sets.extend([
+        NORMALISED,
         "train.feature_dropout=0.3",
         "train.rotate_normals=true",
         "train.learning_rate=1e-30",
         &from,
-    ];
+    ]);
     let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &tuned, &sets, &[]);
     assert!(ok, "{err}");
     assert!(err.contains("starting from the weights of"), "{err}");

@@ -34,75 +34,48 @@ fn every_shipped_model_denoises_a_tiny_frame() {
     }
 }
 
+/// `decompdn denoise` of `input` into `output`, with `--model NAME` when given.
+fn denoise(model: Option<&str>, input: &std::path::Path, output: &std::path::Path) -> (bool, String, String) {
+    let mut args = vec!["denoise", "--input", input.to_str().unwrap(), "--output", output.to_str().unwrap()];
+    if let Some(m) = model {
+        args.extend(["--model", m]);
+    }
+    run(&args)
+}
+
 #[test]
 fn denoise_without_a_run_uses_the_default_shipped_model() {
     let d = scratch("default-model");
     let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
     let (a, b) = (d.join("default.exr"), d.join("named.exr"));
-    let (ok, _, err) = run(&["denoise", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()]);
+    let (ok, _, err) = denoise(None, &input, &a);
     assert!(ok, "{err}");
-    let (ok, _, err) = run(&[
-        "denoise",
-        "--model",
-        decompdn::run_dir::shipped::DEFAULT,
-        "--input",
-        input.to_str().unwrap(),
-        "--output",
-        b.to_str().unwrap(),
-    ]);
+    let (ok, _, err) = denoise(Some(decompdn::run_dir::shipped::DEFAULT), &input, &b);
     assert!(ok, "{err}");
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
-    assert_fails(
-        &[
-            "denoise",
-            "--model",
-            "nope",
-            "--input",
-            input.to_str().unwrap(),
-            "--output",
-            a.to_str().unwrap(),
-        ],
-        &["no shipped model \"nope\"", "kpal-c", "ours-c2", "ours-c4"],
-    );
+    let (ok, _, err) = denoise(Some("nope"), &input, &a);
+    for needle in ["no shipped model \"nope\"", "kpal-c", "ours-c2", "ours-c4"] {
+        assert!(!ok && err.contains(needle), "{needle}: {err}");
+    }
 }
 
 #[test]
 fn denoise_without_a_run_gives_an_input_without_depth_to_the_dropout_model() {
     use decompdn::io::channels::Buffer;
+    use decompdn::run_dir::shipped::{DEFAULT, WITHOUT_FEATURES};
     let d = scratch("default-partial");
     let (mut f, _) = decompdn::io::frame::Frame::load(&tiny_dataset().join("test/001_objects/spp0004_seed00.exr")).unwrap();
     f.buffers.remove(&Buffer::Depth);
     let input = d.join("no_depth.exr");
     f.save(&input).unwrap();
     let (a, b) = (d.join("default.exr"), d.join("named.exr"));
-    let (ok, _, err) = run(&["denoise", "--input", input.to_str().unwrap(), "--output", a.to_str().unwrap()]);
+    let (ok, _, err) = denoise(None, &input, &a);
     assert!(ok, "{err}");
-    assert!(
-        err.contains(decompdn::run_dir::shipped::WITHOUT_FEATURES) && err.contains("instead"),
-        "{err}"
-    );
-    let (ok, _, err) = run(&[
-        "denoise",
-        "--model",
-        decompdn::run_dir::shipped::WITHOUT_FEATURES,
-        "--input",
-        input.to_str().unwrap(),
-        "--output",
-        b.to_str().unwrap(),
-    ]);
+    assert!(err.contains(WITHOUT_FEATURES) && err.contains("instead"), "{err}");
+    let (ok, _, err) = denoise(Some(WITHOUT_FEATURES), &input, &b);
     assert!(ok, "{err}");
     assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     // Named explicitly, the default model does not give way: it needs the depth.
-    assert_fails(
-        &[
-            "denoise",
-            "--model",
-            decompdn::run_dir::shipped::DEFAULT,
-            "--input",
-            input.to_str().unwrap(),
-            "--output",
-            a.to_str().unwrap(),
-        ],
-        &["depth", "feature_dropout"],
-    );
+    let (ok, _, err) = denoise(Some(DEFAULT), &input, &a);
+    assert!(!ok && err.contains("depth") && err.contains("feature_dropout"), "{err}");
 }

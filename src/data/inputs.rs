@@ -11,11 +11,16 @@ use std::path::Path;
 /// The auxiliary feature buffers every method reads besides the radiance.
 pub const FEATURES: [Buffer; 3] = [Buffer::Albedo, Buffer::Normal, Buffer::Depth];
 
+/// The feature buffers a frame lacks.
+pub fn absent_features(frame: &Frame) -> Vec<Buffer> {
+    FEATURES.into_iter().filter(|b| frame.get(*b).is_none()).collect()
+}
+
 /// Give a frame zeros for each feature buffer it lacks (what a model trained with
 /// `train.feature_dropout` saw for a dropped buffer); returns the buffers filled.
 pub fn fill_absent_features(frame: &mut Frame) -> Vec<Buffer> {
     let hw = frame.pixels();
-    let absent: Vec<Buffer> = FEATURES.into_iter().filter(|b| frame.get(*b).is_none()).collect();
+    let absent = absent_features(frame);
     for b in &absent {
         frame.buffers.insert(*b, vec![0.0; b.channels() * hw]);
     }

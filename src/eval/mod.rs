@@ -187,11 +187,7 @@ fn assemble(
 
 /// Say once what the rows do with an input that lacks feature buffers.
 fn note_absent_features(noisy: &Frame, source: &Path, noted: &mut bool, pb: &indicatif::ProgressBar) {
-    let absent: Vec<&str> = crate::data::inputs::FEATURES
-        .iter()
-        .filter(|b| noisy.get(**b).is_none())
-        .map(|b| b.name())
-        .collect();
+    let absent: Vec<&str> = crate::data::inputs::absent_features(noisy).iter().map(|b| b.name()).collect();
     if absent.is_empty() || *noted {
         return;
     }

@@ -3,7 +3,7 @@
 //! degenerate rule applies to.
 
 use super::{EvalArgs, CLASSICAL, NOISY, OIDN, OIDN_PREFILTERED};
-use crate::data::inputs::{check_buffers, fill_absent_features, Render, FEATURES};
+use crate::data::inputs::{absent_features, check_buffers, fill_absent_features, Render};
 use crate::infer::classical::CrossBilateral;
 use crate::infer::denoise_frame;
 use crate::infer::oidn::Oidn;
@@ -96,7 +96,7 @@ impl Rows {
                 .denoise_frame(noisy, prefilter),
             Row::Run(i) => {
                 let run = &self.runs[i];
-                let absent = FEATURES.iter().any(|b| noisy.get(*b).is_none());
+                let absent = !absent_features(noisy).is_empty();
                 let filled;
                 let input = if run.accepts_absent_features() && absent {
                     // Pixel methods only (S-LD has no feature dropout): the samples are not read.

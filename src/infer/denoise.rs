@@ -185,7 +185,7 @@ fn run_and_input(a: &DenoiseArgs) -> Result<(TrainedRun, Frame)> {
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
     }
-    let lacks_features = crate::data::inputs::FEATURES.iter().any(|b| frame.get(*b).is_none());
+    let lacks_features = !crate::data::inputs::absent_features(&frame).is_empty();
     if let (Some(fallback), true, false) = (&a.fallback, lacks_features, run.accepts_absent_features()) {
         let stand_in = TrainedRun::open(fallback, a.checkpoint, &a.device)?;
         eprintln!(

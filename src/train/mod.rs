@@ -54,12 +54,13 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     // The resolved config first: the run folder is self-contained from its first moment.
     crate::run_dir::write_atomic(&run.join("config.toml"), cfg.to_toml().as_bytes())?;
-    if let (Some(from), None) = (&cfg.train.init_from, &session.resumed) {
-        // Checked before the data is loaded (or rendered): a wrong folder fails at once.
-        trainer::init_weights(from, cfg)?;
-    }
+    // Resolved before the data is loaded (or rendered): a wrong folder fails at once.
+    let init = match (&cfg.train.init_from, &session.resumed) {
+        (Some(from), None) => Some(trainer::init_weights(from, cfg)?),
+        _ => None,
+    };
     let data = load_data(cfg, session.data.as_deref())?;
-    let mut t = trainer::Trainer::start(&args, cfg, &data, session.resumed)?;
+    let mut t = trainer::Trainer::start(&args, cfg, &data, session.resumed, init.as_deref())?;
     while !t.done() {
         t.step()?;
         let validated = if t.validation_due() { Some(t.validate()?) } else { None };

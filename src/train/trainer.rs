@@ -52,7 +52,14 @@ pub struct Trainer<'a> {
 
 impl<'a> Trainer<'a> {
     /// A new model, or the resumed run's weights, optimizer state and counters.
-    pub fn start(args: &TrainArgs, cfg: &'a Config, data: &'a Data, resumed: Option<TrainState>) -> Result<Trainer<'a>> {
+    /// `init`: weights to start a new run from (`train.init_from`, resolved by [`init_weights`]).
+    pub fn start(
+        args: &TrainArgs,
+        cfg: &'a Config,
+        data: &'a Data,
+        resumed: Option<TrainState>,
+        init: Option<&std::path::Path>,
+    ) -> Result<Trainer<'a>> {
         let run = args.out.clone();
         let device = args.device.clone().autodiff();
         let devices: Vec<Device> = std::iter::once(device.clone())
@@ -63,9 +70,9 @@ impl<'a> Trainer<'a> {
         // code), not by Burn's per-parameter clipping.
         let mut optim = AdamConfig::new().init();
         let mut state = TrainState::default();
-        if let (Some(from), None) = (&cfg.train.init_from, &resumed) {
-            model = model.load_weights(&init_weights(from, cfg)?)?;
-            eprintln!("starting from the weights of {}", from.display());
+        if let Some(weights) = init {
+            model = model.load_weights(weights)?;
+            eprintln!("starting from the weights of {}", weights.display());
         }
         if let Some(s) = resumed {
             let dir = run.join(&s.dir);
