@@ -30,7 +30,8 @@ fi
 #    normals turned by a random rotation, lr 5e-4, a CPU-time budget (85 minutes for the KPAL-C
 #    models, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal and depth
 #    in 20% of the examples each, and the variance penalty is not applied again to the Ours
-#    models' trained masks.
+#    models' trained masks. The KPAL-C models' configs ask eval and denoise for an ensemble of
+#    the 8 symmetries of the frame (inference.ensemble; training does not read it).
 stage1_of() {
   case $1 in
     kpal-c | kpal-c-dropout) echo kpal-c-stage1 ;;
@@ -47,8 +48,8 @@ TUNE_SETS=(--set train.rotate_normals=true --set train.learning_rate=5e-4 --set 
 # The stage-2 settings of one model, into the array TUNE.
 tune_sets_of() {
   case $1 in
-    kpal-c) TUNE=(--set train.max_minutes=85) ;;
-    kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2) ;;
+    kpal-c) TUNE=(--set train.max_minutes=85 --set inference.ensemble=8) ;;
+    kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2 --set inference.ensemble=8) ;;
     *) TUNE=(--set train.max_minutes=30 --set train.feature_dropout=0.2 --set 'train.variance_penalty={ weight = 10.0, until_step = 0 }') ;;
   esac
 }
@@ -96,7 +97,8 @@ done
 # The OIDN rows when the library is there (pyoidn in $VIRTUAL_ENV, or OIDN_LIBRARY).
 oidn=()
 if [ -n "${VIRTUAL_ENV:-}${OIDN_LIBRARY:-}" ]; then oidn=(--oidn); fi
-"$BIN" eval --data "$LARGE/test" "${evargs[@]}" "${oidn[@]}" --seeds 3 --checkpoint best --format md --out "$RUNS/eval" > "$RUNS/eval.md"
+# Every model plain and as an ensemble of 8 symmetries (the KPAL-C models ship with the latter).
+"$BIN" eval --data "$LARGE/test" "${evargs[@]}" "${oidn[@]}" --seeds 3 --ensemble 1,8 --checkpoint best --format md --out "$RUNS/eval" > "$RUNS/eval.md"
 cp "$RUNS/eval/results.json" "$RUNS/eval.json"
 cp "$RUNS/eval.md" models/EVAL.md
 cp "$RUNS/eval/smape_vs_spp.png" "$RUNS/eval/variance_vs_spp.png" models/

@@ -22,8 +22,15 @@ summary = {(s["method"], s["spp"]): s for s in res["summary"]}
 BASE = {"kpal-c": "KPAL-C", "kpal-c-dropout": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}
 # eval names two runs of one method by their folders: "KPAL-C (kpal-c)", "KPAL-C (kpal-c-dropout)".
 method = BASE.get(name, name)
-if f"{method} ({name})" in methods:
+if any(me == f"{method} ({name})" or me.startswith(f"{method} ({name}),") for me in methods):
     method = f"{method} ({name})"
+# eval's row of the model as shipped: with its config's inference.ensemble ("..., ensemble of 8").
+plain = method
+ensemble = cfg.get("inference", {}).get("ensemble", 1)
+if ensemble > 1:
+    method = f"{plain}, ensemble of {ensemble}"
+if method not in methods:
+    sys.exit(f"model_card.py: {eval_json} has no row {method!r} (rows: {methods})")
 # Whether the learned masks have left the uniform split is measured in the README, not here.
 masks_note = (
     "\nHow far its learned masks are from a uniform split: README, \"What the masks learn at these budgets\".\n"
@@ -36,7 +43,14 @@ m, t = cfg["model"], cfg["train"]
 # the other shipped models: rebuilding one model leaves the others' cards true; the joint table is
 # models/EVAL.md.
 SHIPPED = {"KPAL-C", "Ours-C2", "Ours-C4"}
-shown = [me for me in methods if me == method or me.split(" (")[0] not in SHIPPED]
+
+
+def base_of(me):
+    return me.split(" (")[0].split(", ensemble of ")[0]
+
+
+# This model's rows (plain and any ensembles) and the reference rows.
+shown = [me for me in methods if me == plain or me.startswith(plain + ", ensemble of ") or base_of(me) not in SHIPPED]
 
 
 def table(metric, fmt):
@@ -94,6 +108,11 @@ tuned = (
     if t.get("init_from") else ""
 )
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
+ensemble_line = (
+    f"\n- **Inference**: `[inference] ensemble = {ensemble}` in its config: `denoise` and `eval` average its output over"
+    f" {ensemble} symmetries of the frame (flips and transposes), {ensemble} inferences per frame; `--ensemble 1` turns it off."
+    if ensemble > 1 else ""
+)
 timing = "\n".join(f"- {t['method']}: {t['seconds_per_megapixel']:.3f}" for t in res.get("timing", []) if t["method"] in shown)
 base = BASE.get(name, name)
 trained = (
@@ -114,14 +133,14 @@ print(f"""# {base} (shipped model `{name}`)
   planned {last.get('planned_steps', t['steps'])} steps) on a 2-core {cpu}{side}. Adam, lr {t['learning_rate']} with x0.1 at 80% and 90%,
   variance penalty {t['variance_penalty']['weight']} until step {t['variance_penalty']['until_step']}.{tuned}{augment_line}
 - **Weights**: `best/model.bpk`, the best validation checkpoint: step {best['best_step']},
-  validation SMAPE {best['best_val']:.4f} (large val split, 8 spp).
+  validation SMAPE {best['best_val']:.4f} (large val split, 8 spp).{ensemble_line}
 - **Use**: `decompdn denoise --model {name} --input F.exr --output G.exr`{default};
   `decompdn eval --data DIR/test --run models/{name}`.
 
 ## Evaluation
 
 `decompdn eval --data <large>/test --run models/ours-c4 --run models/ours-c2 --run models/kpal-c
---run models/kpal-c-dropout --seeds 3 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
+--run models/kpal-c-dropout --seeds 3 --ensemble 1,8 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
 `motion-grid` family; 2048 spp references, whose own noise is about 0.009 SMAPE; 3 seeds).
 Degenerate outputs of this model: {len(deg)} of {n_rec}. {oidn_note}
 This model's rows beside the reference rows; every shipped model side by side: `models/EVAL.md`.

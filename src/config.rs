@@ -1,4 +1,5 @@
-//! The TOML run configuration (DESIGN §4): `[model]`, `[train]`, `[data]`.
+//! The TOML run configuration (DESIGN §4): `[model]`, `[train]`, `[data]`, and `[inference]`
+//! (how `eval` and `denoise` run the trained model unless told otherwise).
 //!
 //! Layers, lowest first: built-in defaults, the file, then `--set section.key=value`
 //! overrides. Unknown keys are errors (`deny_unknown_fields`) and every value is validated with
@@ -17,6 +18,34 @@ pub struct Config {
     pub train: TrainConfig,
     #[serde(default)]
     pub data: DataConfig,
+    #[serde(default, skip_serializing_if = "InferenceConfig::is_default")]
+    pub inference: InferenceConfig,
+}
+
+/// How `eval` and `denoise` run the trained model when their flags do not say; training and
+/// its validation do not read it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InferenceConfig {
+    /// The output is the mean over this many symmetries of the frame (crate::infer::ensemble:
+    /// 1 off, 2, 4 or 8); `--ensemble` overrides it.
+    pub ensemble: usize,
+}
+
+/// The ensemble sizes (crate::infer::ensemble): the identity; with flip x; the four flips; the
+/// eight symmetries of the square (flips and transposes).
+pub const ENSEMBLE_SIZES: [usize; 4] = [1, 2, 4, 8];
+
+impl Default for InferenceConfig {
+    fn default() -> Self {
+        InferenceConfig { ensemble: 1 }
+    }
+}
+
+impl InferenceConfig {
+    fn is_default(&self) -> bool {
+        *self == InferenceConfig::default()
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -340,6 +369,12 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         validate_model(&self.model)?;
         validate_train(&self.train)?;
+        if !ENSEMBLE_SIZES.contains(&self.inference.ensemble) {
+            bail!(
+                "inference.ensemble = {}: the number of symmetries to average must be 1 (off), 2, 4 or 8",
+                self.inference.ensemble
+            );
+        }
         if self.model.method == MethodKind::Sld && self.train.feature_dropout > 0.0 {
             bail!("train.feature_dropout is for the pixel methods (kpal, ours); S-LD reads every sample's features: remove it for method = \"sld\"");
         }
@@ -506,7 +541,7 @@ fn apply_set(table: &mut toml::Table, set: &str) -> Result<()> {
     let key = key.trim();
     let parts: Vec<&str> = key.split('.').collect();
     if parts.len() < 2 || parts.iter().any(|p| p.is_empty()) {
-        bail!("--set {set}: the key must be section.key (sections: model, train, data)");
+        bail!("--set {set}: the key must be section.key (sections: model, train, data, inference)");
     }
     let parsed: toml::Value = toml::from_str::<toml::Table>(&format!("v = {}", value.trim()))
         .ok()

@@ -628,3 +628,75 @@ fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
     let (ok, _, err) = run(&["eval", "--data", split.to_str().unwrap(), "--run", a.to_str().unwrap()]);
     assert!(!ok && err.contains("albedo") && err.contains("feature_dropout"), "{err}");
 }
+
+/// `--ensemble`: a row per size in eval, the run's own inference.ensemble as the default of
+/// eval and denoise, and the bad values refused.
+#[test]
+fn ensembles_give_rows_and_the_runs_setting_is_the_default() {
+    let (a, _) = runs();
+    let test = tiny_dataset().join("test");
+    let d = scratch("ensemble");
+    // The same weights, with the config asking for an ensemble of 2.
+    let a2 = d.join("kpal-c-ens2");
+    copy_dir(a, &a2);
+    let cfg = std::fs::read_to_string(a2.join("config.toml")).unwrap();
+    std::fs::write(a2.join("config.toml"), format!("{cfg}\n[inference]\nensemble = 2\n")).unwrap();
+    let eval_json = |args: &[&str]| {
+        let mut all = vec!["eval", "--data", test.to_str().unwrap(), "--format", "json"];
+        all.extend_from_slice(args);
+        let (ok, json, err) = run(&all);
+        assert!(ok, "{err}");
+        serde_json::from_str::<serde_json::Value>(&json).unwrap()
+    };
+    let smape = |v: &serde_json::Value, m: &str| -> f64 {
+        let s = v["summary"].as_array().unwrap().iter().find(|s| s["method"] == m);
+        s.unwrap_or_else(|| panic!("no row {m}: {v}"))["smape"].as_f64().unwrap()
+    };
+    let both = eval_json(&["--run", a.to_str().unwrap(), "--ensemble", "1,2"]);
+    assert_eq!(both["ensembles"], serde_json::json!([1, 1, 1, 2]));
+    let (plain, two) = (smape(&both, "KPAL-C"), smape(&both, "KPAL-C, ensemble of 2"));
+    assert!(plain != two, "the ensemble of 2 scores exactly like plain inference ({plain})");
+    let own = eval_json(&["--run", a2.to_str().unwrap()]);
+    assert_eq!(smape(&own, "KPAL-C, ensemble of 2"), two);
+    let plain_json = eval_json(&["--run", a.to_str().unwrap()]);
+    assert!(plain_json.get("ensembles").is_none(), "plain inference writes no ensembles");
+    let (ok, table, err) = run(&["eval", "--data", test.to_str().unwrap(), "--run", a2.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(table.contains("\"ensemble of N\""), "the footer explains the row name: {table}");
+    // denoise: the run's setting is the default, --ensemble overrides it.
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let denoised = |run_dir: &std::path::Path, name: &str, extra: &[&str]| {
+        let out = d.join(name);
+        let mut args = vec!["denoise", "--run", run_dir.to_str().unwrap(), "--input", input.to_str().unwrap()];
+        args.extend(["--output", out.to_str().unwrap()]);
+        args.extend_from_slice(extra);
+        let (ok, _, err) = run(&args);
+        assert!(ok, "{err}");
+        decompdn::io::frame::Frame::load(&out).unwrap().0.color().to_vec()
+    };
+    let by_config = denoised(&a2, "by-config.exr", &[]);
+    assert_eq!(by_config, denoised(a, "by-flag.exr", &["--ensemble", "2"]));
+    assert_ne!(by_config, denoised(a, "plain.exr", &[]));
+    assert_eq!(denoised(&a2, "off.exr", &["--ensemble", "1"]), denoised(a, "plain2.exr", &[]));
+    // Bad values.
+    let data = test.to_str().unwrap();
+    assert_fails(
+        &["eval", "--data", data, "--run", a.to_str().unwrap(), "--ensemble", "3"],
+        &["--ensemble 3", "1 (off)"],
+    );
+    assert_fails(
+        &["eval", "--data", data, "--run", a.to_str().unwrap(), "--ensemble", "2,2"],
+        &["given twice"],
+    );
+    let o = d.join("x.exr");
+    let (i, o) = (input.to_str().unwrap(), o.to_str().unwrap());
+    assert_fails(
+        &["denoise", "--method", "oidn", "--input", i, "--output", o, "--ensemble", "2"],
+        &["--ensemble", "--method"],
+    );
+    std::fs::write(a2.join("config.toml"), format!("{cfg}\n[inference]\nensemble = 3\n")).unwrap();
+    assert_fails(
+        &["eval", "--data", data, "--run", a2.to_str().unwrap()],
+        &["inference.ensemble = 3"],
+    );
+}

@@ -110,6 +110,15 @@ fn resume_takes_the_runs_own_config_and_refuses_changes() {
     assert!(std::fs::read_to_string(out.join("changes.log"))
         .unwrap()
         .contains("train.validate_every: 2 -> 3"));
+    // So is the inference default, which training does not read.
+    let (ok, _, err) = run(&["train", "--out", o, "--resume", "--set", "inference.ensemble=8"]);
+    assert!(ok, "{err}");
+    assert!(std::fs::read_to_string(out.join("changes.log"))
+        .unwrap()
+        .contains("inference.ensemble:"));
+    assert!(std::fs::read_to_string(out.join("config.toml"))
+        .unwrap()
+        .contains("[inference]\nensemble = 8"));
 }
 
 #[test]

@@ -233,6 +233,13 @@ impl Tables<'_> {
                 res.exposure
             )?;
         }
+        if res.ensembles.iter().any(|&n| n != 1) {
+            writeln!(
+                s,
+                "{}\"ensemble of N\": the run's output is the mean over N symmetries of each frame (flips, transposes; --ensemble, or the run's inference.ensemble)",
+                if md { "- " } else { "" },
+            )?;
+        }
         for d in &res.degenerate {
             writeln!(
                 s,

@@ -70,6 +70,14 @@ pub struct EvalResults {
     /// (`--exposure`; 1: as on disk).
     #[serde(skip_serializing_if = "is_one")]
     pub exposure: f32,
+    /// For each of `methods`, the number of symmetries of the frame its outputs are the mean
+    /// over (`--ensemble` or the run's inference.ensemble; 1: plain inference).
+    #[serde(skip_serializing_if = "is_plain")]
+    pub ensembles: Vec<usize>,
+}
+
+fn is_plain(v: &[usize]) -> bool {
+    v.iter().all(|&n| n == 1)
 }
 
 fn is_one(v: &f32) -> bool {

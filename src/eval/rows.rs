@@ -5,7 +5,7 @@
 use super::{EvalArgs, CLASSICAL, NOISY, OIDN, OIDN_PREFILTERED};
 use crate::data::inputs::{absent_features, check_buffers, fill_absent_features, Render};
 use crate::infer::classical::CrossBilateral;
-use crate::infer::denoise_frame;
+use crate::infer::ensemble::{denoise_ensemble, Ensemble};
 use crate::infer::oidn::Oidn;
 use crate::run_dir::TrainedRun;
 use anyhow::{bail, Context, Result};
@@ -18,8 +18,8 @@ enum Row {
     Oidn {
         prefilter: bool,
     },
-    /// Index into `Rows::runs`.
-    Run(usize),
+    /// Index into `Rows::runs`, and the symmetries its output is averaged over.
+    Run(usize, Ensemble),
 }
 
 pub struct Rows {
@@ -55,10 +55,19 @@ impl Rows {
             names.extend([OIDN.to_string(), OIDN_PREFILTERED.to_string()]);
             rows.extend([Row::Oidn { prefilter: false }, Row::Oidn { prefilter: true }]);
         }
-        names.extend(super::unique_names(
-            &runs.iter().map(|r| (r.name.clone(), r.dir.clone())).collect::<Vec<_>>(),
-        ));
-        rows.extend((0..runs.len()).map(Row::Run));
+        // Each run once per ensemble size (`--ensemble`, else its config's inference.ensemble),
+        // the sizes of one run side by side.
+        let run_names = super::unique_names(&runs.iter().map(|r| (r.name.clone(), r.dir.clone())).collect::<Vec<_>>());
+        for (i, name) in run_names.into_iter().enumerate() {
+            let own = [Ensemble::configured(&runs[i].config.inference)];
+            for &e in args.ensembles.as_deref().unwrap_or(&own) {
+                names.push(match e.size() {
+                    1 => name.clone(),
+                    n => format!("{name}, ensemble of {n}"),
+                });
+                rows.push(Row::Run(i, e));
+            }
+        }
         Ok(Rows {
             names,
             rows,
@@ -70,12 +79,23 @@ impl Rows {
 
     /// Index of the first trained run (the rows before it are references).
     pub fn first_run(&self) -> usize {
-        self.rows.iter().position(|r| matches!(r, Row::Run(_))).unwrap_or(self.rows.len())
+        self.rows.iter().position(|r| matches!(r, Row::Run(..))).unwrap_or(self.rows.len())
+    }
+
+    /// The symmetries each row's outputs are averaged over (1 for the reference rows).
+    pub fn ensembles(&self) -> Vec<usize> {
+        self.rows
+            .iter()
+            .map(|r| match r {
+                Row::Run(_, e) => e.size(),
+                _ => 1,
+            })
+            .collect()
     }
 
     /// Whether the row is a trained run (the degenerate rule applies to it).
     pub fn is_learned(&self, m: usize) -> bool {
-        matches!(self.rows[m], Row::Run(_))
+        matches!(self.rows[m], Row::Run(..))
     }
 
     /// Whether any run is sample-based (the inputs must carry their per-sample files).
@@ -94,7 +114,7 @@ impl Rows {
                 .as_ref()
                 .expect("OIDN rows exist only with the library")
                 .denoise_frame(noisy, prefilter),
-            Row::Run(i) => {
+            Row::Run(i, ensemble) => {
                 let run = &self.runs[i];
                 let absent = !absent_features(noisy).is_empty();
                 let filled;
@@ -122,7 +142,7 @@ impl Rows {
                         format!("{} ({}) reads that buffer", run.dir.display(), run.name)
                     }
                 })?;
-                Ok(denoise_frame(&run.model, input, &args.device, args.tiling)?.image)
+                Ok(denoise_ensemble(&run.model, input, &args.device, args.tiling, ensemble)?.image)
             }
         }
     }

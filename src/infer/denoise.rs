@@ -1,6 +1,7 @@
 //! `decompdn denoise`: clean one frame with a trained run.
 
-use crate::infer::{denoise_frame, Tiling};
+use crate::infer::ensemble::Ensemble;
+use crate::infer::Tiling;
 use crate::io::channels::Buffer;
 use crate::io::frame::Frame;
 use crate::io::png::Rgb8;
@@ -29,6 +30,9 @@ pub struct DenoiseArgs {
     pub overlap: Option<usize>,
     /// Denoise with Open Image Denoise instead of a run: (prefilter the auxiliaries, library).
     pub oidn: Option<(bool, Option<PathBuf>)>,
+    /// Symmetries the model's output is averaged over (crate::infer::ensemble); None: the
+    /// run's inference.ensemble.
+    pub ensemble: Option<Ensemble>,
     pub device: Device,
 }
 
@@ -263,13 +267,33 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
             .overlap
             .unwrap_or_else(|| crate::model::receptive::default_overlap(&run.config.model)),
     };
-    let mut out = denoise_frame(&run.model, &render, &a.device, Some(tiling))?;
+    let ensemble = ensemble_of(a, &run);
+    let mut out = crate::infer::ensemble::denoise_ensemble(&run.model, &render, &a.device, Some(tiling), ensemble)?;
     let frame = render.frame;
     write_output(a, &frame, &mut out.image)?;
     if let Some(dir) = &a.components {
         write_components(dir, &out)?;
     }
     Ok((out.width, out.height))
+}
+
+/// `--ensemble`, else the run's inference.ensemble; an ensemble is said on stderr.
+fn ensemble_of(a: &DenoiseArgs, run: &TrainedRun) -> Ensemble {
+    let e = a.ensemble.unwrap_or_else(|| Ensemble::configured(&run.config.inference));
+    if e.size() > 1 {
+        eprintln!(
+            "{}: the mean of the model's outputs over {} symmetries of the frame ({}; --ensemble 1 is {}x faster)",
+            a.output.display(),
+            e.size(),
+            if a.ensemble.is_some() {
+                "--ensemble"
+            } else {
+                "the run's inference.ensemble"
+            },
+            e.size()
+        );
+    }
+    e
 }
 
 /// Every leaf's noisy component, mask (decomposition methods) and denoised component.

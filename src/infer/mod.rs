@@ -3,6 +3,7 @@
 
 pub mod classical;
 pub mod denoise;
+pub mod ensemble;
 pub mod oidn;
 
 use crate::backend::to_vec;

@@ -8,14 +8,16 @@ use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// Keys that a resume may change: how often to validate and checkpoint, the time budget, and
-/// the convolutions' arithmetic (`train.precision`: a run moved to a CPU without AMX-BF16 runs
-/// bf16 as fp32 in any case; the change is logged like the others).
-pub const SAFE_ON_RESUME: [&str; 4] = [
+/// Keys that a resume may change: how often to validate and checkpoint, the time budget, the
+/// convolutions' arithmetic (`train.precision`: a run moved to a CPU without AMX-BF16 runs
+/// bf16 as fp32 in any case), and how eval and denoise run the result (`inference.ensemble`:
+/// training does not read it); the change is logged like the others.
+pub const SAFE_ON_RESUME: [&str; 5] = [
     "train.validate_every",
     "train.checkpoint_every",
     "train.max_minutes",
     "train.precision",
+    "inference.ensemble",
 ];
 
 fn flatten(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
