@@ -119,7 +119,7 @@ fn add(acc: &mut [f32], x: &[f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{MethodKind, ModelConfig};
+    use crate::config::{MethodKind, UserDecomposition};
     use crate::io::channels::Buffer;
     use crate::io::frame::{augment, Frame};
 
@@ -153,13 +153,7 @@ mod tests {
     fn ensemble_is_the_mean_of_the_unaugmented_outputs() {
         let dev = crate::backend::cpu();
         dev.seed(3);
-        let cfg = ModelConfig {
-            method: MethodKind::Kpal,
-            components: 1,
-            width: 4,
-            kernel_size: 3,
-            ..Default::default()
-        };
+        let cfg = crate::model::tests_support::cfg(MethodKind::Kpal, 1, UserDecomposition::None);
         let model = Denoiser::new(&cfg, &dev).unwrap();
         let render = Render::pixels_only(frame(12, 8, 2));
         let one = denoise_ensemble(&model, &render, &dev, None, Ensemble::NONE).unwrap();

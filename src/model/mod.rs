@@ -435,7 +435,7 @@ impl Denoiser {
 }
 
 #[cfg(test)]
-mod tests_support;
+pub(crate) mod tests_support;
 
 #[cfg(test)]
 mod tests;
