@@ -16,14 +16,17 @@
 //!   specular (mirrors, glass, metals), as renderers that report no albedo for delta and
 //!   conductor lobes write it;
 //! - `depth-planar`: depth scaled by the cosine of each pixel's angle to the image centre's
-//!   ray (camera-plane z instead of ray distance, for a 40 degree field of view).
+//!   ray (camera-plane z instead of ray distance, for a 40 degree field of view);
+//! - `features-reference`: albedo, normal and depth taken from `ref.exr` (the converged
+//!   features, as a prefilter that removed all their noise would give): what the features'
+//!   own noise (motion blur, depth of field, glass, anti-aliasing) costs a model.
 use anyhow::{bail, Context, Result};
 use decompdn::io::channels::Buffer;
 use decompdn::io::dataset::Split;
 use decompdn::io::frame::Frame;
 use std::path::Path;
 
-const VARIANTS: [&str; 11] = [
+const VARIANTS: [&str; 12] = [
     "normals-rotated",
     "normals-absent",
     "depth-absent",
@@ -35,6 +38,7 @@ const VARIANTS: [&str; 11] = [
     "features-zero",
     "albedo-specular-zero",
     "depth-planar",
+    "features-reference",
 ];
 
 fn main() -> Result<()> {
@@ -88,6 +92,12 @@ fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
                 n[p] = x2;
                 n[hw + p] = y1;
                 n[2 * hw + p] = z2;
+            }
+        }
+        "features-reference" => {
+            for b in [Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
+                let clean = reference.get(b).with_context(|| format!("the reference has no {} buffer", b.name()))?;
+                frame.buffers.insert(b, clean.to_vec());
             }
         }
         "normals-absent" => drop_buffers(frame, &[Buffer::Normal]),
