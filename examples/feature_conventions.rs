@@ -96,7 +96,9 @@ fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
         }
         "features-reference" => {
             for b in [Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
-                let clean = reference.get(b).with_context(|| format!("the reference has no {} buffer", b.name()))?;
+                let clean = reference
+                    .get(b)
+                    .with_context(|| format!("the reference has no {} buffer", b.name()))?;
                 frame.buffers.insert(b, clean.to_vec());
             }
         }

@@ -46,12 +46,8 @@ pub fn color_for(method: &str, run_index: usize) -> [u8; 3] {
         CLASSICAL => crate::io::plot::COLORS[5],
         OIDN => crate::io::plot::COLORS[6],
         OIDN_PREFILTERED => crate::io::plot::COLORS[4],
-        _ => [
-            crate::io::plot::COLORS[0],
-            crate::io::plot::COLORS[1],
-            crate::io::plot::COLORS[2],
-            crate::io::plot::COLORS[3],
-        ][run_index % 4],
+        // The runs' rows: eight colours none of the reference rows has, then again.
+        _ => crate::io::plot::COLORS[[0, 1, 2, 3, 8, 9, 10, 11][run_index % 8]],
     }
 }
 

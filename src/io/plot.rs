@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use std::path::Path;
 
 /// The palette (matplotlib's tab10); see [`color_for`] for which row gets which.
-pub const COLORS: [[u8; 3]; 8] = [
+pub const COLORS: [[u8; 3]; 12] = [
     [31, 119, 180],
     [255, 127, 14],
     [44, 160, 44],
@@ -18,6 +18,10 @@ pub const COLORS: [[u8; 3]; 8] = [
     [140, 86, 75],
     [227, 119, 194],
     [127, 127, 127],
+    [188, 189, 34],
+    [23, 190, 207],
+    [0, 60, 110],
+    [150, 75, 0],
 ];
 
 pub struct Series<'a> {
@@ -104,7 +108,7 @@ type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 /// non-finite points are left out.
 pub fn plot(path: &Path, series: &[Series], log_x: bool, labels: &Labels) -> Result<()> {
     register_font();
-    let (w, h) = (900u32, 480u32);
+    let (w, h) = (1000u32, 480u32);
     let mut buf = vec![255u8; (w * h * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
@@ -204,8 +208,8 @@ fn draw_legend(area: &Area, series: &[Series], err: DrawError) -> Result<()> {
         let c = RGBColor(s.color[0], s.color[1], s.color[2]);
         area.draw(&PathElement::new(vec![(8, y), (36, y)], c.stroke_width(3)))
             .map_err(|e| err(&e))?;
-        let label: String = s.label.chars().take(30).collect();
-        area.draw(&Text::new(label, (42, y - 8), ("sans-serif", 13))).map_err(|e| err(&e))?;
+        let label: String = s.label.chars().take(44).collect();
+        area.draw(&Text::new(label, (42, y - 8), ("sans-serif", 12))).map_err(|e| err(&e))?;
     }
     Ok(())
 }
