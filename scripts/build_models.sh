@@ -4,9 +4,9 @@
 # each gets an equal share of the 2 cores and an equal wall-clock budget), evaluate them
 # together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
 # folder and card (models/NAME/MODEL.md) and models/EVAL.md.
-#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 160 minutes here (KPAL-C's two stages), plus the render if not cached
+#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 235 minutes here (KPAL-C's three stages), plus the render if not cached
 #   (VIRTUAL_ENV: a venv with `pip install pyoidn`, for the OIDN rows of the table; optional)
-#   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget (both stages): the other
+#   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget (every stage): the other
 #   models already in models/ are kept, and evaluated again beside the new ones for models/EVAL.md
 # Resumable: rerun after an interruption; finished runs are kept, interrupted ones resume.
 set -euo pipefail
@@ -21,17 +21,21 @@ if [ ! -f "$LARGE/dataset.toml" ]; then
   echo "rendering the large preset into $LARGE (resumable)"
   "$BIN" render --preset large --out "$LARGE"
 fi
-# The recipe of each shipped model, in two stages (docs/generalisation.md, "Feature
-# conventions", says why):
+# The recipe of each shipped model (docs/generalisation.md, "Feature conventions", says why
+# the second stage; README, "Shipped models", what each stage gained):
 # 1. STAGE1 trains configs/cpu-long/NAME.toml; KPAL-C's stage kpal-c-stage1 trains
 #    kpal-c-w16.toml (width 16, 7x7 kernels; docs/scaling.md says why) and is the first stage
 #    of both kpal-c and kpal-c-dropout;
-# 2. NAME fine-tunes it (train.init_from) with the same config and TUNE_SETS: each example's
+# 2. a fine-tune of it (train.init_from) with the same config and TUNE_SETS: each example's
 #    normals turned by a random rotation, lr 5e-4, a CPU-time budget (85 minutes for the KPAL-C
 #    models, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal and depth
 #    in 20% of the examples each, and the variance penalty is not applied again to the Ours
-#    models' trained masks. The KPAL-C models' configs ask eval and denoise for an ensemble of
-#    the 8 symmetries of the frame (inference.ensemble; training does not read it).
+#    models' trained masks. For Ours this is the model; for the KPAL-C models it is
+#    NAME-stage2, and
+# 3. NAME fine-tunes that once more on 64 px crops in batches of 2 (the same pixels per step as
+#    8 crops of 32), lr 3e-4, 75 minutes of CPU time.
+# The KPAL-C models' configs ask eval and denoise for an ensemble of the 8 symmetries of the
+# frame (inference.ensemble; training does not read it).
 stage1_of() {
   case $1 in
     kpal-c | kpal-c-dropout) echo kpal-c-stage1 ;;
@@ -48,11 +52,14 @@ TUNE_SETS=(--set train.rotate_normals=true --set train.learning_rate=5e-4 --set 
 # The stage-2 settings of one model, into the array TUNE.
 tune_sets_of() {
   case $1 in
-    kpal-c) TUNE=(--set train.max_minutes=85 --set inference.ensemble=8) ;;
-    kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2 --set inference.ensemble=8) ;;
+    kpal-c) TUNE=(--set train.max_minutes=85) ;;
+    kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2) ;;
     *) TUNE=(--set train.max_minutes=30 --set train.feature_dropout=0.2 --set 'train.variance_penalty={ weight = 10.0, until_step = 0 }') ;;
   esac
 }
+# The models with a third stage, and its settings (on top of the second stage's).
+has_stage3() { case $1 in kpal-c | kpal-c-dropout) return 0 ;; *) return 1 ;; esac; }
+STAGE3_SETS=(--set train.patch_size=64 --set train.batch_size=2 --set train.learning_rate=3e-4 --set train.max_minutes=75 --set inference.ensemble=8)
 finished() { [ -f "$RUNS/$1/last.json" ] && ! grep -q '"stopped": "interrupted"' "$RUNS/$1/last.json"; }
 # train_one RUN CONFIG [ARGS...]: train (or resume, or keep when finished) one run folder.
 train_one() {
@@ -70,17 +77,26 @@ train_one() {
   fi
   RAYON_NUM_THREADS=1 "$BIN" train --config "$config" --out "$RUNS/$name" "${extra[@]}" > "$RUNS/$name.log" 2>&1
 }
+# The second stage's run folder: the model itself, or NAME-stage2 where a third stage follows.
+stage2_of() { if has_stage3 "$1"; then echo "$1-stage2"; else echo "$1"; fi; }
 tune_one() {
   local TUNE
   tune_sets_of "$1"
-  train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" --set "train.init_from=\"$RUNS/$(stage1_of "$1")\""
+  train_one "$(stage2_of "$1")" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" --set "train.init_from=\"$RUNS/$(stage1_of "$1")\""
 }
-# First stages (each once, all at once), then second stages. A finished second stage is the
-# model: its first stage need not be on this machine.
-stage1s=$(for m in $MODELS; do finished "$m" || stage1_of "$m"; done | sort -u)
+stage3_one() {
+  local TUNE
+  tune_sets_of "$1"
+  train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" "${STAGE3_SETS[@]}" --set "train.init_from=\"$RUNS/$1-stage2\""
+}
+# First stages (each once, all at once), then second stages, then third stages. A finished
+# model needs none of its earlier stages on this machine.
+stage1s=$(for m in $MODELS; do finished "$m" || finished "$(stage2_of "$m")" || stage1_of "$m"; done | sort -u)
 for s1 in $stage1s; do train_one "$s1" "$(config_of "$s1")" & done
 wait
-for m in $MODELS; do tune_one "$m" & done
+for m in $MODELS; do finished "$m" || tune_one "$m" & done
+wait
+for m in $MODELS; do if has_stage3 "$m"; then stage3_one "$m" & fi; done
 wait
 # The table's order: ours-c4, ours-c2, kpal-c, then any other model built now. The shipped
 # models not rebuilt now stay in the table, evaluated again beside the new ones.

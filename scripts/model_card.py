@@ -103,13 +103,34 @@ if t.get("rotate_normals"):
 if t.get("feature_dropout"):
     augment.append(f"`train.feature_dropout = {t['feature_dropout']}` (albedo, normal and depth each zeroed in that share of the examples: it denoises inputs that lack them, given zeros with a notice)")
 augment_line = ("\n- **Feature augmentations**: " + "; ".join(augment) + ".") if augment else ""
+# The earlier stages: follow train.init_from through the run folders that are on this machine.
+def stages_before(cfg_train):
+    out, src = [], cfg_train.get("init_from")
+    while src:
+        try:
+            c = tomllib.load(open(f"{src}/config.toml", "rb"))
+            l = json.load(open(f"{src}/last.json"))
+        except OSError:
+            out.append(f"`{src}` (not on this machine)")
+            break
+        ct = c["train"]
+        out.append(
+            f"`{src.rstrip('/').split('/')[-1]}`: {l['step']} steps of batch {ct['batch_size']} ({ct['patch_size']} px crops), lr {ct['learning_rate']},"
+            f" {l['elapsed_s'] / 60:.0f} min" + (f", from `{ct['init_from']}`" if ct.get("init_from") else "")
+        )
+        src = ct.get("init_from")
+    return out[::-1]
+
+
+earlier = stages_before(t)
 tuned = (
-    f"\n- **Fine-tuned** (the second stage of `scripts/build_models.sh`) from the best weights of `{t['init_from']}` (`train.init_from`); the steps and time above are this stage's only."
+    f"\n- **Fine-tuned** (stage {len(earlier) + 1} of `scripts/build_models.sh`) from the best weights of `{t['init_from']}` (`train.init_from`); the steps and time above are this stage's only."
+    " Earlier stages, first to last: " + "; ".join(earlier) + "."
     if t.get("init_from") else ""
 )
 oidn_note = ("OIDN rows: " + res["oidn"] + ".") if res.get("oidn") else ""
 ensemble_line = (
-    f"\n- **Inference**: `[inference] ensemble = {ensemble}` in its config: `denoise` and `eval` average its output over"
+    f"\n- **Inference**: `[inference] ensemble = {ensemble}` in its config: `denoise` and `eval` give the per-pixel median of its outputs on"
     f" {ensemble} symmetries of the frame (flips and transposes), {ensemble} inferences per frame; `--ensemble 1` turns it off."
     if ensemble > 1 else ""
 )

@@ -61,7 +61,7 @@ pub struct DenoiseCmd {
     /// where the CPU has none).
     #[arg(long, value_enum, default_value = "fp32")]
     precision: crate::config::Precision,
-    /// Average the model's output over this many symmetries of the frame: 1 (off), 2 (flip
+    /// Combine the model's outputs (per-pixel median) on this many symmetries of the frame: 1 (off), 2 (flip
     /// x), 4 (the flips) or 8 (flips and transposes); each costs one more inference.
     /// Default: the run's inference.ensemble (the shipped KPAL-C models: 8).
     #[arg(long)]
@@ -91,7 +91,7 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
     } = a;
     let ensemble = ensemble.map(crate::infer::ensemble::Ensemble::new).transpose()?;
     if method.is_some() && ensemble.is_some_and(|e| e.size() > 1) {
-        anyhow::bail!("--ensemble averages a model's outputs; it does not apply to --method (Open Image Denoise)");
+        anyhow::bail!("--ensemble combines a model's outputs; it does not apply to --method (Open Image Denoise)");
     }
     let device = crate::backend::device(backend)?;
     super::use_precision(precision, &device);

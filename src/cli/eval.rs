@@ -45,7 +45,7 @@ pub struct EvalCmd {
     /// where the CPU has none).
     #[arg(long, value_enum, default_value = "fp32")]
     precision: crate::config::Precision,
-    /// Average each trained run's output over this many symmetries of the frame: 1 (off), 2
+    /// Combine each trained run's outputs (per-pixel median) on this many symmetries of the frame: 1 (off), 2
     /// (flip x), 4 (the flips) or 8 (flips and transposes); each costs one more inference.
     /// A list (1,8) gives each run a row per size. Default: each run's inference.ensemble.
     #[arg(long, value_delimiter = ',')]
@@ -71,7 +71,7 @@ pub fn run(a: EvalCmd) -> Result<()> {
     } = a;
     let ensembles = ensemble.map(|e| crate::infer::ensemble::Ensemble::list(&e)).transpose()?;
     if ensembles.is_some() && runs.is_empty() {
-        anyhow::bail!("--ensemble averages trained runs' outputs; give the runs with --run");
+        anyhow::bail!("--ensemble combines trained runs' outputs; give the runs with --run");
     }
     let device = crate::backend::device(backend)?;
     super::use_precision(precision, &device);

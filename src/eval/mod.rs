@@ -51,7 +51,7 @@ pub struct EvalArgs {
     /// Multiply the radiance of every noisy render and reference by this (1: as on disk): a
     /// test of how a method copes with frames brighter or darker than its training data.
     pub exposure: f32,
-    /// Each trained run is a row per entry: its outputs averaged over that many symmetries of
+    /// Each trained run is a row per entry: its outputs combined over that many symmetries of
     /// the frame (`--ensemble`; crate::infer::ensemble; distinct, at least one). None: one row
     /// per run, with its config's `inference.ensemble`.
     pub ensembles: Option<Vec<crate::infer::ensemble::Ensemble>>,

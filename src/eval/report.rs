@@ -236,7 +236,7 @@ impl Tables<'_> {
         if res.ensembles.iter().any(|&n| n != 1) {
             writeln!(
                 s,
-                "{}\"ensemble of N\": the run's output is the mean over N symmetries of each frame (flips, transposes; --ensemble, or the run's inference.ensemble)",
+                "{}\"ensemble of N\": the run's output is the per-pixel median of its outputs on N symmetries of each frame (flips, transposes; --ensemble, or the run's inference.ensemble)",
                 if md { "- " } else { "" },
             )?;
         }

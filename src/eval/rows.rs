@@ -18,7 +18,7 @@ enum Row {
     Oidn {
         prefilter: bool,
     },
-    /// Index into `Rows::runs`, and the symmetries its output is averaged over.
+    /// Index into `Rows::runs`, and the symmetries its outputs are combined over.
     Run(usize, Ensemble),
 }
 

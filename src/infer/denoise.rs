@@ -30,7 +30,7 @@ pub struct DenoiseArgs {
     pub overlap: Option<usize>,
     /// Denoise with Open Image Denoise instead of a run: (prefilter the auxiliaries, library).
     pub oidn: Option<(bool, Option<PathBuf>)>,
-    /// Symmetries the model's output is averaged over (crate::infer::ensemble); None: the
+    /// Symmetries the model's outputs are combined over (crate::infer::ensemble); None: the
     /// run's inference.ensemble.
     pub ensemble: Option<Ensemble>,
     pub device: Device,
@@ -282,7 +282,7 @@ fn ensemble_of(a: &DenoiseArgs, run: &TrainedRun) -> Ensemble {
     let e = a.ensemble.unwrap_or_else(|| Ensemble::configured(&run.config.inference));
     if e.size() > 1 {
         eprintln!(
-            "{}: the mean of the model's outputs over {} symmetries of the frame ({}; --ensemble 1 is {}x faster)",
+            "{}: the per-pixel median of the model's outputs on {} symmetries of the frame ({}; --ensemble 1 is {}x faster)",
             a.output.display(),
             e.size(),
             if a.ensemble.is_some() {

@@ -1,8 +1,15 @@
 //! Self-ensembling over the symmetries of the square: denoise the frame flipped and transposed
-//! as in training (crate::io::frame::augment), undo each symmetry on its output and average.
-//! The networks are not equivariant to these symmetries, so their outputs differ by a little
-//! prediction noise, which the mean reduces; the kernels still filter the input's radiance,
-//! so the mean stays a per-pixel weighted mean of noisy pixels (weights summing to one).
+//! as in training (crate::io::frame::augment), undo each symmetry on its output, and combine
+//! the outputs pixel by pixel. The networks are not equivariant to these symmetries, so their
+//! outputs differ by a little prediction noise, which the combination reduces.
+//!
+//! The image is the **median** of the outputs, channel by channel (for an even count, the mean
+//! of the two middle values), not their mean: next to a directly seen HDR emitter each
+//! symmetry's kernels leak a little of it in their own directions, and a mean adds up those
+//! leaks while a median keeps only what most outputs agree on. Measured on the large test
+//! split (README, "Self-ensembles"): the same SMAPE as the mean to 4 decimals, and relMSE at
+//! 16 spp 0.0133 where the mean had 0.0344. The leaves of `denoise --components` are the
+//! means of the outputs' leaves (they then need not sum exactly to the median image).
 
 use super::{denoise_frame, Denoised, LeafImages, Tiling};
 use crate::data::inputs::Render;
@@ -68,7 +75,8 @@ pub fn inverse(t: usize) -> usize {
     }
 }
 
-/// `denoise_frame` averaged over the ensemble's symmetries. Leaves are averaged like the image.
+/// `denoise_frame` on the ensemble's symmetries: the image their per-pixel median, the leaves
+/// their means.
 pub fn denoise_ensemble(
     model: &Denoiser,
     render: &Render,
@@ -77,10 +85,14 @@ pub fn denoise_ensemble(
     ensemble: Ensemble,
 ) -> Result<Denoised> {
     let mut mean = denoise_frame(model, render, device, tiling)?;
+    if ensemble.size == 1 {
+        return Ok(mean);
+    }
+    let mut images = vec![mean.image.clone()];
     for t in 1..ensemble.size {
         let out = denoise_frame(model, &render.augment(t), device, tiling)?;
         let undo = |plane: &[f32]| unaugment(plane, out.width, out.height, inverse(t));
-        add(&mut mean.image, &undo(&out.image));
+        images.push(undo(&out.image));
         for (m, l) in mean.leaves.iter_mut().zip(&out.leaves) {
             add(&mut m.noisy, &undo(&l.noisy));
             add(&mut m.denoised, &undo(&l.denoised));
@@ -89,9 +101,9 @@ pub fn denoise_ensemble(
             }
         }
     }
+    mean.image = median(&images);
     let k = 1.0 / ensemble.size as f32;
     let scale = |p: &mut Vec<f32>| p.iter_mut().for_each(|v| *v *= k);
-    scale(&mut mean.image);
     for LeafImages { noisy, mask, denoised } in &mut mean.leaves {
         scale(noisy);
         scale(denoised);
@@ -100,6 +112,24 @@ pub fn denoise_ensemble(
         }
     }
     Ok(mean)
+}
+
+/// The element-wise median of equally long planes (for an even count, the mean of the two
+/// middle values).
+fn median(planes: &[Vec<f32>]) -> Vec<f32> {
+    let n = planes.len();
+    let mut v = vec![0f32; n];
+    (0..planes[0].len())
+        .map(|i| {
+            v.iter_mut().zip(planes).for_each(|(x, p)| *x = p[i]);
+            v.sort_unstable_by(f32::total_cmp);
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            }
+        })
+        .collect()
 }
 
 /// A `[3, H, W]` plane of size `w` x `h` put through symmetry `t`.
@@ -147,32 +177,61 @@ mod tests {
         assert_eq!(inverse(7), 7);
     }
 
-    /// The ensemble of 8 is the mean of the eight outputs, each brought back by hand; an
-    /// ensemble of 1 is plain inference.
+    /// The ensemble of 8 is the median of the eight outputs, each brought back by hand, and its
+    /// leaves their mean; an ensemble of 1 is plain inference.
     #[test]
-    fn ensemble_is_the_mean_of_the_unaugmented_outputs() {
+    fn ensemble_is_the_median_of_the_unaugmented_outputs() {
         let dev = crate::backend::cpu();
         dev.seed(3);
-        let cfg = crate::model::tests_support::cfg(MethodKind::Kpal, 1, UserDecomposition::None);
+        let cfg = crate::model::tests_support::cfg(MethodKind::Ours, 2, UserDecomposition::None);
         let model = Denoiser::new(&cfg, &dev).unwrap();
         let render = Render::pixels_only(frame(12, 8, 2));
         let one = denoise_ensemble(&model, &render, &dev, None, Ensemble::NONE).unwrap();
         assert_eq!(one.image, denoise_frame(&model, &render, &dev, None).unwrap().image);
         let eight = denoise_ensemble(&model, &render, &dev, None, Ensemble::new(8).unwrap()).unwrap();
-        let mut naive = vec![0f32; 3 * 12 * 8];
+        let back = |plane: Vec<f32>, w: usize, h: usize, t: usize| {
+            let mut f = Frame::new(w, h);
+            f.buffers.insert(Buffer::Color, plane);
+            augment(&f, inverse(t)).buffers.remove(&Buffer::Color).unwrap()
+        };
+        let mut members = Vec::new();
+        let mut leaf_mean = vec![0f32; 3 * 12 * 8];
         let mut spread = 0f32;
         for t in 0..8 {
             let out = denoise_frame(&model, &render.augment(t), &dev, None).unwrap();
-            let mut f = Frame::new(out.width, out.height);
-            f.buffers.insert(Buffer::Color, out.image);
-            let back = augment(&f, inverse(t)).buffers.remove(&Buffer::Color).unwrap();
-            spread = spread.max(back.iter().zip(&one.image).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max));
-            naive.iter_mut().zip(&back).for_each(|(a, b)| *a += b / 8.0);
+            let (w, h) = (out.width, out.height);
+            let leaf = back(out.leaves[1].denoised.clone(), w, h, t);
+            leaf_mean.iter_mut().zip(&leaf).for_each(|(a, b)| *a += b / 8.0);
+            let image = back(out.image, w, h, t);
+            spread = spread.max(image.iter().zip(&one.image).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max));
+            members.push(image);
         }
-        let err = naive.iter().zip(&eight.image).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
-        assert!(err < 1e-5, "ensemble differs from the naive mean by {err}");
+        // The median by hand: the mean of the 4th and 5th smallest of each value's 8.
+        for (i, got) in eight.image.iter().enumerate() {
+            let mut v: Vec<f32> = members.iter().map(|m| m[i]).collect();
+            v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            let want = 0.5 * (v[3] + v[4]);
+            assert!((got - want).abs() < 1e-6, "value {i}: {got}, the median of {v:?} is {want}");
+        }
+        let err = leaf_mean
+            .iter()
+            .zip(&eight.leaves[1].denoised)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(err < 1e-5, "the ensemble's leaf differs from the naive mean by {err}");
         // The outputs under the symmetries do differ (the test would pass trivially otherwise).
         assert!(spread > 1e-4, "the symmetric outputs are identical ({spread})");
+    }
+
+    #[test]
+    fn median_by_hand() {
+        let planes = vec![vec![1.0, 5.0], vec![3.0, -1.0], vec![2.0, 100.0]];
+        assert_eq!(median(&planes), vec![2.0, 5.0]);
+        assert_eq!(median(&planes[..2]), vec![2.0, 2.0]);
+        // One outlier of eight moves a median by at most the gap between its middle values.
+        let mut eight: Vec<Vec<f32>> = (0..8).map(|k| vec![k as f32]).collect();
+        eight[7][0] = 1e6;
+        assert_eq!(median(&eight), vec![3.5]);
     }
 
     #[test]
