@@ -84,16 +84,17 @@ pub fn denoise_ensemble(
     tiling: Option<Tiling>,
     ensemble: Ensemble,
 ) -> Result<Denoised> {
-    let mut mean = denoise_frame(model, render, device, tiling)?;
+    let mut combined = denoise_frame(model, render, device, tiling)?;
     if ensemble.size == 1 {
-        return Ok(mean);
+        return Ok(combined);
     }
-    let mut images = vec![mean.image.clone()];
+    // The identity's output holds the leaves' running sums; its image moves into the list.
+    let mut images = vec![std::mem::take(&mut combined.image)];
     for t in 1..ensemble.size {
         let out = denoise_frame(model, &render.augment(t), device, tiling)?;
         let undo = |plane: &[f32]| unaugment(plane, out.width, out.height, inverse(t));
         images.push(undo(&out.image));
-        for (m, l) in mean.leaves.iter_mut().zip(&out.leaves) {
+        for (m, l) in combined.leaves.iter_mut().zip(&out.leaves) {
             add(&mut m.noisy, &undo(&l.noisy));
             add(&mut m.denoised, &undo(&l.denoised));
             if let (Some(mm), Some(lm)) = (m.mask.as_mut(), l.mask.as_ref()) {
@@ -101,17 +102,17 @@ pub fn denoise_ensemble(
             }
         }
     }
-    mean.image = median(&images);
+    combined.image = median(&images);
     let k = 1.0 / ensemble.size as f32;
     let scale = |p: &mut Vec<f32>| p.iter_mut().for_each(|v| *v *= k);
-    for LeafImages { noisy, mask, denoised } in &mut mean.leaves {
+    for LeafImages { noisy, mask, denoised } in &mut combined.leaves {
         scale(noisy);
         scale(denoised);
         if let Some(m) = mask {
             scale(m);
         }
     }
-    Ok(mean)
+    Ok(combined)
 }
 
 /// The element-wise median of equally long planes (for an even count, the mean of the two
