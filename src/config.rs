@@ -114,6 +114,24 @@ pub struct ModelConfig {
     /// luminance of its 7x7 neighbourhood (`data::transform::clamp_fireflies`). Absent: off.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub firefly_clamp: Option<f64>,
+    /// Pixel methods: a learned prefilter of the albedo and normal in front of the model
+    /// (`model::prefilter`), trained towards the reference's converged features. Absent: the
+    /// model reads the features as rendered.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feature_prefilter: Option<PrefilterConfig>,
+}
+
+/// `[model.feature_prefilter]`: the kernel-predicting network that filters the albedo and
+/// normal before the model reads them (its own U-Net, kernels and scales).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrefilterConfig {
+    /// Base channels of its U-Net.
+    pub width: usize,
+    /// Side of its per-pixel kernels (odd).
+    pub kernel_size: usize,
+    /// Scales of its kernel reconstruction, 1..=3.
+    pub kernel_scales: usize,
 }
 
 fn one() -> f64 {
@@ -138,6 +156,7 @@ impl Default for ModelConfig {
             mask_gain: 1.0,
             normalize_exposure: false,
             firefly_clamp: None,
+            feature_prefilter: None,
         }
     }
 }
@@ -226,6 +245,10 @@ pub struct TrainConfig {
     /// count start afresh; a resumed run continues from its own checkpoint.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<std::path::PathBuf>,
+    /// Weight of the feature prefilter's own loss (L1 between its albedo and normal and the
+    /// reference's, added to the image loss for the gradient; `model.feature_prefilter` only).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub prefilter_loss_weight: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -301,6 +324,7 @@ impl Default for TrainConfig {
             feature_dropout: 0.0,
             rotate_normals: false,
             init_from: None,
+            prefilter_loss_weight: 1.0,
         }
     }
 }
@@ -465,10 +489,29 @@ fn validate_model(m: &ModelConfig) -> Result<()> {
     if m.method == MethodKind::Sld && (m.normalize_exposure || m.firefly_clamp.is_some()) {
         bail!("model.normalize_exposure and model.firefly_clamp are for the pixel methods (kpal, ours); remove them for method = \"sld\"");
     }
+    if let Some(p) = m.feature_prefilter {
+        validate_prefilter(m.method, &p)?;
+    }
     if let Some(tau) = m.firefly_clamp {
         if !(tau > 1.0 && tau.is_finite()) {
             bail!("model.firefly_clamp = {tau} must be a number > 1 (a pixel is clamped above tau times its neighbourhood's mean luminance; 16 is a gentle clamp), or absent for none");
         }
+    }
+    Ok(())
+}
+
+fn validate_prefilter(method: MethodKind, p: &PrefilterConfig) -> Result<()> {
+    if method == MethodKind::Sld {
+        bail!("model.feature_prefilter is for the pixel methods (kpal, ours); S-LD reads every sample's features: remove it for method = \"sld\"");
+    }
+    if p.width == 0 || p.width > 1024 {
+        bail!("model.feature_prefilter.width = {} must be in 1..=1024", p.width);
+    }
+    if p.kernel_size % 2 == 0 || p.kernel_size > 21 {
+        bail!("model.feature_prefilter.kernel_size = {} must be odd, in 1..=21", p.kernel_size);
+    }
+    if !(1..=3).contains(&p.kernel_scales) {
+        bail!("model.feature_prefilter.kernel_scales = {} must be 1, 2 or 3", p.kernel_scales);
     }
     Ok(())
 }
@@ -514,6 +557,12 @@ fn validate_train(t: &TrainConfig) -> Result<()> {
         bail!(
             "train.feature_dropout = {} must be in [0, 1): the probability that an example's albedo, normal or depth is zeroed (0.2 is a usual value; 0 for none)",
             t.feature_dropout
+        );
+    }
+    if !(t.prefilter_loss_weight >= 0.0 && t.prefilter_loss_weight.is_finite()) {
+        bail!(
+            "train.prefilter_loss_weight = {} must be a number >= 0 (1, the default, adds the feature prefilter's L1 loss as it is; 0 trains it through the image loss alone)",
+            t.prefilter_loss_weight
         );
     }
     if t.validate_every == 0 || t.checkpoint_every == 0 {
@@ -646,6 +695,47 @@ mod tests {
         }
         let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
         let e = Config::from_str_with(&sld, "t.toml", &["train.feature_dropout=0.1".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
+    }
+
+    #[test]
+    fn feature_prefilter_keys() {
+        let c = Config::from_str_with(BASE, "t.toml", &[]).unwrap();
+        assert!(c.model.feature_prefilter.is_none() && c.train.prefilter_loss_weight == 1.0);
+        let text = c.to_toml();
+        assert!(!text.contains("prefilter"), "defaults stay out of a written config: {text}");
+        let pf = "model.feature_prefilter={ width = 8, kernel_size = 5, kernel_scales = 2 }";
+        let c = Config::from_str_with(BASE, "t.toml", &[pf.into(), "train.prefilter_loss_weight=0.5".into()]).unwrap();
+        let want = PrefilterConfig {
+            width: 8,
+            kernel_size: 5,
+            kernel_scales: 2,
+        };
+        assert_eq!(c.model.feature_prefilter, Some(want));
+        assert_eq!(c.train.prefilter_loss_weight, 0.5);
+        assert_eq!(Config::from_str_with(&c.to_toml(), "round", &[]).unwrap(), c);
+        for (bad, key) in [
+            ("{ width = 0, kernel_size = 5, kernel_scales = 2 }", "model.feature_prefilter.width"),
+            (
+                "{ width = 8, kernel_size = 4, kernel_scales = 2 }",
+                "model.feature_prefilter.kernel_size",
+            ),
+            (
+                "{ width = 8, kernel_size = 5, kernel_scales = 4 }",
+                "model.feature_prefilter.kernel_scales",
+            ),
+        ] {
+            let e = Config::from_str_with(BASE, "t.toml", &[format!("model.feature_prefilter={bad}")]).unwrap_err();
+            assert!(format!("{e:#}").contains(key), "{bad}: {e:#}");
+        }
+        let e = Config::from_str_with(BASE, "t.toml", &["model.feature_prefilter={ width = 8 }".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("kernel_size"), "a missing key is named: {e:#}");
+        for bad in ["-1", "nan"] {
+            let e = Config::from_str_with(BASE, "t.toml", &[format!("train.prefilter_loss_weight={bad}")]).unwrap_err();
+            assert!(format!("{e:#}").contains("train.prefilter_loss_weight"), "{bad}: {e:#}");
+        }
+        let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
+        let e = Config::from_str_with(&sld, "t.toml", &[pf.into()]).unwrap_err();
         assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
     }
 }

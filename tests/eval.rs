@@ -551,6 +551,37 @@ fn split_without(name: &str, absent: &[decompdn::io::channels::Buffer]) -> PathB
     out
 }
 
+/// The tiny KPAL-C run fine-tuned (`train.init_from`) with `extra` settings at a learning rate
+/// too small to move its weights, into `dir/NAME`.
+fn fine_tuned_tiny(dir: &std::path::Path, name: &str, extra: &[&str]) -> (PathBuf, String) {
+    let (a, _) = runs();
+    let tuned = dir.join(name);
+    let from = format!("train.init_from=\"{}\"", a.display());
+    // The source run's settings (init_from needs its [model] section) plus the fine-tune's.
+    let mut sets = TINY.to_vec();
+    sets.extend([NORMALISED, "train.learning_rate=1e-30", &from]);
+    sets.extend_from_slice(extra);
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &tuned, &sets, &[]);
+    assert!(ok, "{err}");
+    (tuned, err)
+}
+
+/// `decompdn denoise --run RUN --input INPUT --output DIR/OUT EXTRA...`: (success, stderr, output path).
+fn denoise_with(run_dir: &std::path::Path, input: &std::path::Path, out: PathBuf, extra: &[&str]) -> (bool, String, PathBuf) {
+    let mut args = vec![
+        "denoise",
+        "--run",
+        run_dir.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (ok, _, err) = run(&args);
+    (ok, err, out)
+}
+
 #[test]
 fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
     use decompdn::io::channels::Buffer;
@@ -558,48 +589,25 @@ fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
     let d = scratch("dropout");
     // Fine-tune the tiny KPAL-C with dropout and rotated normals at a learning rate too small
     // to move its weights: its output must equal the source run's.
-    let tuned = d.join("tuned");
-    let from = format!("train.init_from=\"{}\"", a.display());
-    // The source run's settings (init_from needs its [model] section) plus the fine-tune's.
-    let mut sets = TINY.to_vec();
-    sets.extend([
-        NORMALISED,
-        "train.feature_dropout=0.3",
-        "train.rotate_normals=true",
-        "train.learning_rate=1e-30",
-        &from,
-    ]);
-    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &tuned, &sets, &[]);
-    assert!(ok, "{err}");
+    let (tuned, err) = fine_tuned_tiny(&d, "tuned", &["train.feature_dropout=0.3", "train.rotate_normals=true"]);
     assert!(err.contains("starting from the weights of"), "{err}");
     let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
-    let denoise = |model: &std::path::Path, input: &std::path::Path, out: &str| {
-        let out = d.join(out);
-        let r = run(&[
-            "denoise",
-            "--run",
-            model.to_str().unwrap(),
-            "--input",
-            input.to_str().unwrap(),
-            "--output",
-            out.to_str().unwrap(),
-        ]);
-        (r, out)
-    };
-    let ((ok, _, err), src_out) = denoise(a, &input, "src.exr");
+    let denoise = |model: &std::path::Path, input: &std::path::Path, out: &str| denoise_with(model, input, d.join(out), &[]);
+    let (ok, err, src_out) = denoise(a, &input, "src.exr");
     assert!(ok, "{err}");
-    let ((ok, _, err), tuned_out) = denoise(&tuned, &input, "tuned.exr");
+    let (ok, err, tuned_out) = denoise(&tuned, &input, "tuned.exr");
     assert!(ok, "{err}");
     let load = |p: &std::path::Path| decompdn::io::frame::Frame::load(p).unwrap().0.color().to_vec();
     let (x, y) = (load(&src_out), load(&tuned_out));
     let worst = x.iter().zip(&y).map(|(p, q)| (p - q).abs() / (1.0 + p.abs())).fold(0f32, f32::max);
     assert!(worst < 1e-5, "init_from did not load the source weights: {worst}");
     // A different [model] is refused, naming the key.
-    let mut wide: Vec<&str> = sets
+    let from = format!("train.init_from=\"{}\"", a.display());
+    let mut wide: Vec<&str> = TINY
         .iter()
         .map(|s| if *s == "model.width=4" { "model.width=8" } else { s })
         .collect();
-    wide.retain(|s| !s.starts_with("train.learning_rate"));
+    wide.extend([NORMALISED, from.as_str()]);
     let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("wide"), &wide, &[]);
     assert!(!ok && err.contains("train.init_from") && err.contains("model.width"), "{err}");
     let nowhere = format!("train.init_from=\"{}\"", d.join("nowhere").display());
@@ -613,11 +621,11 @@ fn feature_dropout_runs_denoise_without_features_and_init_from_loads_weights() {
     f.buffers.remove(&Buffer::Normal);
     let partial = d.join("no_depth.exr");
     f.save(&partial).unwrap();
-    let ((ok, _, err), out) = denoise(&tuned, &partial, "partial.exr");
+    let (ok, err, out) = denoise(&tuned, &partial, "partial.exr");
     assert!(ok, "{err}");
     assert!(err.contains("notice") && err.contains("normal, depth"), "{err}");
     assert!(load(&out).iter().all(|v| v.is_finite()));
-    let ((ok, _, err), _) = denoise(a, &partial, "refused.exr");
+    let (ok, err, _) = denoise(a, &partial, "refused.exr");
     assert!(!ok && err.contains("normal") && err.contains("feature_dropout"), "{err}");
 
     // eval on a split without albedo: the dropout run is scored, the other run is refused.
@@ -698,5 +706,86 @@ fn ensembles_give_rows_and_the_runs_setting_is_the_default() {
     assert_fails(
         &["eval", "--data", data, "--run", a2.to_str().unwrap()],
         &["inference.ensemble = 3"],
+    );
+}
+
+/// `model.feature_prefilter` added to a trained run: `train.init_from` loads the run's weights
+/// and the new prefilter starts near the identity, so the fine-tuned run (at a learning rate
+/// too small to move anything) denoises close to the source run but not equal to it; it writes
+/// its prefiltered features with `--components` and is scored by eval. A prefiltered run
+/// cannot seed a model without a prefilter, and references without albedo are refused.
+#[test]
+fn a_feature_prefilter_fine_tunes_a_trained_run() {
+    use decompdn::io::channels::Buffer;
+    use decompdn::io::frame::Frame;
+    let (a, _) = runs();
+    let d = scratch("prefilter");
+    let prefilter = "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 2 }";
+    let (tuned, err) = fine_tuned_tiny(&d, "tuned", &[prefilter]);
+    assert!(err.contains("the new prefilter starts from its init"), "{err}");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let denoise = |model: &std::path::Path, out: &str, extra: &[&str]| {
+        let (ok, err, out) = denoise_with(model, &input, d.join(out), extra);
+        assert!(ok, "{err}");
+        Frame::load(&out).unwrap().0.color().to_vec()
+    };
+    let parts = d.join("parts");
+    std::fs::create_dir_all(&parts).unwrap();
+    let (x, y) = (
+        denoise(a, "src.exr", &[]),
+        denoise(&tuned, "tuned.exr", &["--components", parts.to_str().unwrap()]),
+    );
+    let rel: Vec<f32> = x.iter().zip(&y).map(|(p, q)| (p - q).abs() / (1e-2 + p.abs())).collect();
+    let mean = rel.iter().sum::<f32>() / rel.len() as f32;
+    assert!(mean > 0.0, "the prefilter changed nothing");
+    assert!(
+        mean < 2e-2,
+        "a new prefilter should start near the identity: mean relative change {mean}"
+    );
+    let (features, _) = Frame::load(&parts.join("prefiltered.exr")).unwrap();
+    let (noisy, _) = Frame::load(&input).unwrap();
+    for b in [Buffer::Albedo, Buffer::Normal] {
+        let (p, n) = (features.get(b).unwrap(), noisy.get(b).unwrap());
+        assert_eq!(p.len(), n.len(), "{}", b.name());
+        assert!(p.iter().all(|v| v.is_finite()) && p != n, "{}", b.name());
+    }
+    let test = tiny_dataset().join("test");
+    let (ok, table, err) = run(&["eval", "--data", test.to_str().unwrap(), "--run", tuned.to_str().unwrap()]);
+    assert!(ok && table.contains("KPAL-C"), "{table}\n{err}");
+
+    // The other way round is refused, naming the key.
+    let back = format!("train.init_from=\"{}\"", tuned.display());
+    let mut sets = TINY.to_vec();
+    sets.extend([NORMALISED, back.as_str()]);
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("back"), &sets, &[]);
+    assert!(!ok && err.contains("model.feature_prefilter"), "{err}");
+
+    // Training towards references without albedo is refused, naming the file and the key.
+    let data = d.join("no-albedo-refs");
+    copy_dir(tiny_dataset(), &data);
+    let reference = decompdn::io::dataset::Dataset::open(&data).unwrap().split("train").unwrap().scenes[0]
+        .reference
+        .clone();
+    let (mut f, _) = Frame::load(&reference).unwrap();
+    f.buffers.remove(&Buffer::Albedo);
+    f.save(&reference).unwrap();
+    let (data_arg, out_arg) = (data.to_str().unwrap().to_string(), d.join("refused").to_str().unwrap().to_string());
+    let mut args = vec![
+        "train",
+        "--config",
+        "configs/cpu/kpal-c.toml",
+        "--data",
+        &data_arg,
+        "--out",
+        &out_arg,
+    ];
+    for s in TINY.iter().chain([&prefilter]) {
+        args.extend(["--set", s]);
+    }
+    let (ok, _, err) = run(&args);
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains(&reference.display().to_string()) && err.contains("model.feature_prefilter") && err.contains("albedo"),
+        "{err}"
     );
 }

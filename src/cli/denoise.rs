@@ -40,7 +40,8 @@ pub struct DenoiseCmd {
     /// Per-sample file of the input, for sample-based runs (default: INPUT.samples.exr).
     #[arg(long)]
     samples: Option<PathBuf>,
-    /// Write every leaf's noisy component, mask and denoised component here.
+    /// Write every leaf's noisy component, mask and denoised component here (and, for a model
+    /// with a feature prefilter, its albedo and normal as prefiltered.exr).
     #[arg(long)]
     components: Option<PathBuf>,
     /// Write a PNG: noisy | denoised.

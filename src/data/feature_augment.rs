@@ -15,6 +15,7 @@
 use crate::config::TrainConfig;
 use crate::data::inputs::{Render, FEATURES};
 use crate::io::channels::Buffer;
+use crate::io::frame::Frame;
 use crate::rng::{hash, Rng};
 
 /// A uniformly random rotation matrix (Shoemake's uniform unit quaternion).
@@ -46,26 +47,38 @@ pub fn rotate_normals(plane: &mut [f32], m: &[[f32; 3]; 3]) {
     }
 }
 
-/// Apply `f` to buffer `b` of the render's pixels and of every sample.
-fn each_plane(r: &mut Render, b: Buffer, f: impl Fn(&mut Vec<f32>)) {
-    for frame in std::iter::once(&mut r.frame).chain(r.samples.iter_mut().flatten()) {
+/// Apply `f` to buffer `b` of every frame.
+fn each_plane(frames: &mut [&mut Frame], b: Buffer, f: impl Fn(&mut Vec<f32>)) {
+    for frame in frames.iter_mut() {
         if let Some(v) = frame.buffers.get_mut(&b) {
             f(v);
         }
     }
 }
 
-/// Augment the features of example `i` of `step`'s batch as `cfg` asks (nothing by default).
+/// Augment the features of example `i` of `step`'s batch as `cfg` asks (nothing by default):
+/// the render's pixels and every sample alike.
 pub fn augment_features(r: &mut Render, cfg: &TrainConfig, step: usize, i: usize) {
+    let mut frames: Vec<&mut Frame> = std::iter::once(&mut r.frame).chain(r.samples.iter_mut().flatten()).collect();
+    augment_frames(&mut frames, cfg, step, i);
+}
+
+/// The same augmentation of the reference crop of example `i` (the feature prefilter's
+/// target): the rotation and the dropped buffers its input got.
+pub fn augment_reference_features(reference: &mut Frame, cfg: &TrainConfig, step: usize, i: usize) {
+    augment_frames(&mut [reference], cfg, step, i);
+}
+
+fn augment_frames(frames: &mut [&mut Frame], cfg: &TrainConfig, step: usize, i: usize) {
     let mut rng = Rng::new(hash(&[cfg.seed, step as u64, i as u64, 0xFEA7]));
     if cfg.rotate_normals {
         let m = random_rotation(&mut rng);
-        each_plane(r, Buffer::Normal, |v| rotate_normals(v, &m));
+        each_plane(frames, Buffer::Normal, |v| rotate_normals(v, &m));
     }
     if cfg.feature_dropout > 0.0 {
         for b in FEATURES {
             if rng.chance(cfg.feature_dropout as f32) {
-                each_plane(r, b, |v| v.iter_mut().for_each(|x| *x = 0.0));
+                each_plane(frames, b, |v| v.iter_mut().for_each(|x| *x = 0.0));
             }
         }
     }
@@ -74,7 +87,6 @@ pub fn augment_features(r: &mut Render, cfg: &TrainConfig, step: usize, i: usize
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::frame::Frame;
 
     #[test]
     fn random_rotations_are_orthonormal_and_spread() {
@@ -169,5 +181,34 @@ mod tests {
             let rate = *d as f64 / n as f64;
             assert!((rate - 0.25).abs() < 0.04, "{}: dropped at rate {rate}", FEATURES[k].name());
         }
+    }
+
+    /// The reference crop of an example gets its input's augmentation: the same rotation of
+    /// the normals and the same buffers dropped, for every example of a batch.
+    #[test]
+    fn the_reference_gets_its_inputs_augmentation() {
+        let cfg = TrainConfig {
+            rotate_normals: true,
+            feature_dropout: 0.3,
+            ..TrainConfig::default()
+        };
+        let mut some_dropped = false;
+        for i in 0..40 {
+            let mut input = render();
+            let mut reference = render().frame;
+            augment_features(&mut input, &cfg, 5, i);
+            augment_reference_features(&mut reference, &cfg, 5, i);
+            for b in FEATURES {
+                assert_eq!(input.frame.get(b), reference.get(b), "example {i}: {}", b.name());
+                some_dropped |= reference.get(b).unwrap().iter().all(|x| *x == 0.0);
+            }
+            assert_ne!(
+                reference.get(Buffer::Normal),
+                render().frame.get(Buffer::Normal),
+                "example {i}: not rotated"
+            );
+            assert_eq!(reference.get(Buffer::Color), render().frame.get(Buffer::Color));
+        }
+        assert!(some_dropped, "dropout never drew in 40 examples");
     }
 }

@@ -3,7 +3,7 @@
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
 use crate::config::{Config, UserDecomposition};
-use crate::data::feature_augment::augment_features;
+use crate::data::feature_augment::{augment_features, augment_reference_features};
 use crate::data::inputs::{check_buffers, Render};
 use crate::io::dataset::{Dataset, Scene};
 use crate::io::frame::{augment, Frame};
@@ -137,7 +137,11 @@ impl TrainData {
             let mut input = noisy.crop(x0, y0, p, p).augment(t);
             augment_features(&mut input, &cfg.train, step, i);
             inputs.push(input);
-            targets.push(augment(&scene.reference.crop(x0, y0, p, p), t));
+            let mut target = augment(&scene.reference.crop(x0, y0, p, p), t);
+            if cfg.model.feature_prefilter.is_some() {
+                augment_reference_features(&mut target, &cfg.train, step, i);
+            }
+            targets.push(target);
         }
         (inputs, targets)
     }

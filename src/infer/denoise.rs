@@ -272,7 +272,7 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
     let frame = render.frame;
     write_output(a, &frame, &mut out.image)?;
     if let Some(dir) = &a.components {
-        write_components(dir, &out)?;
+        write_components(dir, &frame, &out)?;
     }
     Ok((out.width, out.height))
 }
@@ -296,8 +296,18 @@ fn ensemble_of(a: &DenoiseArgs, run: &TrainedRun) -> Ensemble {
     e
 }
 
-/// Every leaf's noisy component, mask (decomposition methods) and denoised component.
-fn write_components(dir: &Path, out: &crate::infer::Denoised) -> Result<()> {
+/// Every leaf's noisy component, mask (decomposition methods) and denoised component, and,
+/// when the model has a feature prefilter, `prefiltered.exr`: the noisy colour of `input` with
+/// the prefilter's albedo and normal (a frame to give another denoiser).
+fn write_components(dir: &Path, input: &Frame, out: &crate::infer::Denoised) -> Result<()> {
+    if let Some(p) = &out.prefiltered {
+        let mut f = Frame::new(out.width, out.height);
+        let hw = out.width * out.height;
+        f.buffers.insert(Buffer::Color, input.color().to_vec());
+        f.buffers.insert(Buffer::Albedo, p[..3 * hw].to_vec());
+        f.buffers.insert(Buffer::Normal, p[3 * hw..].to_vec());
+        f.save(&dir.join("prefiltered.exr"))?;
+    }
     for (i, l) in out.leaves.iter().enumerate() {
         let mut f = Frame::new(out.width, out.height);
         f.buffers.insert(Buffer::Color, l.denoised.clone());

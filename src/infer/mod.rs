@@ -31,6 +31,9 @@ pub struct Denoised {
     /// `[3, H, W]` linear radiance.
     pub image: Vec<f32>,
     pub leaves: Vec<LeafImages>,
+    /// The feature prefilter's albedo and normal `[6, H, W]` (models with
+    /// `model.feature_prefilter`), of the frame as given (an ensemble keeps its first pass's).
+    pub prefiltered: Option<Vec<f32>>,
 }
 
 /// Tiling: square tiles of `tile` pixels, of which `overlap` on each side are discarded.
@@ -74,9 +77,11 @@ fn denoise_whole(model: &Denoiser, render: &Render, device: &Device) -> Result<D
     let out = model.forward(&inputs);
     let (pw, ph, w, h) = (padded.frame.width, padded.frame.height, render.frame.width, render.frame.height);
     let crop = |t: Tensor<4>| crop_plane(&to_vec(t), 3, pw, ph, 0, 0, w, h);
+    let features = crate::model::prefilter::FILTERED;
     Ok(Denoised {
         width: w,
         height: h,
+        prefiltered: out.prefiltered.map(|t| crop_plane(&to_vec(t), features, pw, ph, 0, 0, w, h)),
         image: crop(out.image),
         leaves: out
             .leaves
@@ -98,11 +103,13 @@ fn denoise_tiled(model: &Denoiser, render: &Render, device: &Device, t: Tiling) 
         for cx in (0..w).step_by(core) {
             let (x0, y0) = (cx.saturating_sub(t.overlap), cy.saturating_sub(t.overlap));
             let (x1, y1) = ((cx + core + t.overlap).min(w), (cy + core + t.overlap).min(h));
-            let tile = denoise_whole(model, &render.crop(x0, y0, x1 - x0, y1 - y0), device)?;
+            let (tw, th) = (x1 - x0, y1 - y0);
+            let tile = denoise_whole(model, &render.crop(x0, y0, tw, th), device)?;
             let acc = out.get_or_insert_with(|| Denoised {
                 width: w,
                 height: h,
                 image: vec![0.0; 3 * w * h],
+                prefiltered: tile.prefiltered.as_ref().map(|p| vec![0.0; p.len() / (tw * th) * w * h]),
                 leaves: tile
                     .leaves
                     .iter()
@@ -113,10 +120,9 @@ fn denoise_tiled(model: &Denoiser, render: &Render, device: &Device, t: Tiling) 
                     })
                     .collect(),
             });
-            let (tw, th) = (x1 - x0, y1 - y0);
             let (ex, ey) = ((cx + core).min(w), (cy + core).min(h));
             let paste = |dst: &mut [f32], src: &[f32]| {
-                for c in 0..3 {
+                for c in 0..src.len() / (tw * th) {
                     for y in cy..ey {
                         for x in cx..ex {
                             dst[c * w * h + y * w + x] = src[c * tw * th + (y - y0) * tw + (x - x0)];
@@ -125,6 +131,9 @@ fn denoise_tiled(model: &Denoiser, render: &Render, device: &Device, t: Tiling) 
                 }
             };
             paste(&mut acc.image, &tile.image);
+            if let (Some(a), Some(p)) = (acc.prefiltered.as_mut(), tile.prefiltered.as_ref()) {
+                paste(a, p);
+            }
             for (a, l) in acc.leaves.iter_mut().zip(&tile.leaves) {
                 paste(&mut a.noisy, &l.noisy);
                 paste(&mut a.denoised, &l.denoised);
@@ -198,6 +207,19 @@ mod tests {
                 firefly_clamp: Some(3.0),
                 ..Default::default()
             },
+            // A feature prefilter in front, whose radius the overlap must cover too.
+            ModelConfig {
+                method: MethodKind::Kpal,
+                components: 1,
+                width: 4,
+                kernel_size: 3,
+                feature_prefilter: Some(crate::config::PrefilterConfig {
+                    width: 4,
+                    kernel_size: 5,
+                    kernel_scales: 2,
+                }),
+                ..Default::default()
+            },
         ];
         for cfg in cases {
             dev.seed(4);
@@ -221,6 +243,12 @@ mod tests {
                 .map(|(a, b)| (a - b).abs() / (1.0 + a.abs()))
                 .fold(0.0f32, f32::max);
             assert!(max < 1e-5, "{cfg:?}: tiled differs from whole by {max} (overlap {overlap})");
+            assert_eq!(whole.prefiltered.is_some(), cfg.feature_prefilter.is_some());
+            if let (Some(a), Some(b)) = (&whole.prefiltered, &tiled.prefiltered) {
+                assert_eq!(a.len(), 6 * w * h);
+                let max = a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+                assert!(max < 1e-5, "the tiled prefiltered features differ by {max}");
+            }
         }
     }
 }

@@ -22,7 +22,7 @@ pub struct KpalDenoiser {
 
 /// The intermediate results of one reconstruction, for tests and inspection.
 pub struct KpalOut {
-    /// `[B, 3, H, W]`
+    /// `[B, C, H, W]`: C = 3 for the radiance
     pub output: Tensor<4>,
     /// Per scale: `[B, k*k, H/2^s, W/2^s]`, each pixel's taps summing to 1.
     pub kernels: Vec<Tensor<4>>,
@@ -42,6 +42,27 @@ impl KpalDenoiser {
         }
     }
 
+    /// The same network set to start near the identity: every kernel head's bias favours the
+    /// centre tap by `centre` (logits), every alpha head's bias is `alpha` (a negative logit
+    /// keeps the fine scale). The random weights stay, so the gradients are the usual ones.
+    pub fn near_identity(mut self, centre: f32, alpha: f32) -> Self {
+        let taps = self.kernel_size * self.kernel_size;
+        let mut bias = vec![0f32; taps];
+        bias[taps / 2] = centre;
+        let set = |head: &mut Conv2d, values: &[f32]| {
+            let device = head.weight.val().device();
+            let t = Tensor::<1>::from_data(TensorData::new(values.to_vec(), [values.len()]), &device);
+            head.bias = Some(burn::module::Param::from_tensor(t));
+        };
+        for head in &mut self.kernel_heads {
+            set(head, &bias);
+        }
+        for head in &mut self.alpha_heads {
+            set(head, &[alpha]);
+        }
+        self
+    }
+
     pub fn scales(&self) -> usize {
         self.kernel_heads.len()
     }
@@ -49,9 +70,15 @@ impl KpalDenoiser {
     /// `color`: linear radiance `[B, 3, H, W]`; `features`: `[B, F, H, W]` -> denoised `[B, 3, H, W]`.
     pub fn forward(&self, color: Tensor<4>, features: Tensor<4>) -> KpalOut {
         let net_in = Tensor::cat(vec![crate::data::transform::log_color(color.clone()), features], 1);
+        self.filter(net_in, color)
+    }
+
+    /// The kernels and alphas predicted from `net_in` `[B, 3 + F, H, W]`, applied to `stack`
+    /// `[B, C, H, W]` (any C: the radiance for the denoiser, the features for the prefilter).
+    pub fn filter(&self, net_in: Tensor<4>, stack: Tensor<4>) -> KpalOut {
         let u = self.backbone.forward(net_in);
         let feats = [u.full, u.half, u.quarter];
-        let mut radiance = color;
+        let mut radiance = stack;
         let mut filtered = Vec::new();
         let mut kernels = Vec::new();
         for (s, head) in self.kernel_heads.iter().enumerate() {

@@ -9,6 +9,7 @@ pub mod kernels;
 pub mod kpal;
 pub mod loss;
 pub mod penalty;
+pub mod prefilter;
 pub mod receptive;
 pub mod sld;
 pub mod tree;
@@ -20,6 +21,7 @@ use blocks::FeatureEncoder;
 use burn::prelude::*;
 use decomposition::{Component, DecompositionModule};
 use kpal::KpalDenoiser;
+use prefilter::FeaturePrefilter;
 use tree::Topology;
 
 pub use inputs::{InputTransform, Inputs, PixelBatch};
@@ -44,6 +46,9 @@ pub struct Output {
     /// Sum of the denoised components `[B, 3, H, W]`.
     pub image: Tensor<4>,
     pub leaves: Vec<Leaf>,
+    /// The feature prefilter's albedo and normal `[B, 6, H, W]` (`model.feature_prefilter`;
+    /// None without one): what the model read instead of the rendered ones.
+    pub prefiltered: Option<Tensor<4>>,
 }
 
 /// A component on its way to the denoiser, with its masks when it comes from the tree.
@@ -77,6 +82,8 @@ impl PathMasks {
 /// Every pixel method: an optional decomposition in front of one shared KPAL denoiser.
 #[derive(Module, Debug)]
 pub struct PixelModel {
+    /// The learned feature prefilter in front of everything (`model.feature_prefilter`).
+    prefilter: Option<FeaturePrefilter>,
     encoder: FeatureEncoder,
     /// Decomposition modules in heap order (node i at index i-1); empty for KPAL.
     decomposers: Vec<DecompositionModule>,
@@ -107,6 +114,7 @@ impl Output {
                     ..l
                 })
                 .collect(),
+            ..self
         }
     }
 }
@@ -120,6 +128,7 @@ impl PixelModel {
             MethodKind::Sld => bail!("S-LD is not a pixel model: build it with Denoiser::new"),
         };
         Ok(PixelModel {
+            prefilter: cfg.feature_prefilter.map(|p| FeaturePrefilter::new(&p, device)),
             encoder: FeatureEncoder::new(w, device),
             decomposers: (0..modules)
                 .map(|_| DecompositionModule::new(w, cfg.feature_skip, cfg.mask_gain as f32, device))
@@ -138,7 +147,12 @@ impl PixelModel {
 
     /// Named parameter counts of the parts, for `decompdn model`.
     pub fn parts(&self) -> Vec<(String, usize)> {
-        let mut v = vec![("feature encoder".to_string(), self.encoder.num_params())];
+        let mut v: Vec<(String, usize)> = self
+            .prefilter
+            .iter()
+            .map(|p| ("feature prefilter".to_string(), p.num_params()))
+            .collect();
+        v.push(("feature encoder".to_string(), self.encoder.num_params()));
         for (i, d) in self.decomposers.iter().enumerate() {
             let t = self.topology();
             v.push((
@@ -166,6 +180,18 @@ impl PixelModel {
             1,
         );
         self.encoder.forward(x)
+    }
+
+    /// The batch the rest of the model reads: `b` with the prefilter's albedo and normal when
+    /// the model has one, and those (see [`Output::prefiltered`]).
+    fn prefiltered(&self, b: &PixelBatch) -> (PixelBatch, Option<Tensor<4>>) {
+        match &self.prefilter {
+            Some(p) => {
+                let f = p.forward(b);
+                (FeaturePrefilter::apply(b, &f), Some(f))
+            }
+            None => (b.clone(), None),
+        }
     }
 
     /// The components to denoise with their features and masks.
@@ -234,6 +260,7 @@ impl PixelModel {
     /// auxiliary buffers. Names as in [`PixelModel::parts`], shortened.
     pub fn dead_units(&self, b: &PixelBatch) -> Vec<(String, f64)> {
         let (b, _) = b.transformed(&self.transform);
+        let (b, _) = self.prefiltered(&b);
         let b = &b;
         fn dead(x: Tensor<4>) -> f64 {
             let c = x.dims()[1];
@@ -273,6 +300,8 @@ impl PixelModel {
     }
 
     fn forward_transformed(&self, b: &PixelBatch) -> Output {
+        let (b, prefiltered) = self.prefiltered(b);
+        let b = &b;
         let parts = self.decompose(b);
         let n = parts.len();
         let batch = b.color.dims()[0];
@@ -302,6 +331,7 @@ impl PixelModel {
         Output {
             image: image.expect("at least one component"),
             leaves,
+            prefiltered,
         }
     }
 
@@ -381,6 +411,12 @@ impl Denoiser {
         matches!(self, Denoiser::Sample(_))
     }
 
+    /// Does the model prefilter its features (`model.feature_prefilter`)? Its training then
+    /// needs the reference's albedo and normal.
+    pub fn has_prefilter(&self) -> bool {
+        matches!(self, Denoiser::Pixel(m) if m.prefilter.is_some())
+    }
+
     /// Denoise. The inputs must match the model kind (pixel or per-sample).
     pub fn forward(&self, x: &Inputs) -> Output {
         match (self, x) {
@@ -416,6 +452,17 @@ impl Denoiser {
 
     /// Load weights written by [`Denoiser::save_weights`] into a model of the same config.
     pub fn load_weights(self, path: &std::path::Path) -> Result<Denoiser> {
+        self.load_weights_from(path, false)
+    }
+
+    /// Load the weights of a model without a feature prefilter into this one, whose config is
+    /// that model's plus `model.feature_prefilter` (fine-tuning a shipped model with a new
+    /// prefilter): every other weight must be in the file; the prefilter keeps its init.
+    pub fn load_weights_without_prefilter(self, path: &std::path::Path) -> Result<Denoiser> {
+        self.load_weights_from(path, true)
+    }
+
+    fn load_weights_from(self, path: &std::path::Path, without_prefilter: bool) -> Result<Denoiser> {
         let short = |e: burn::store::RecordError| {
             let mut s = format!("{e:?}");
             if s.len() > 300 {
@@ -428,6 +475,12 @@ impl Denoiser {
             )
         };
         Ok(match self {
+            Denoiser::Pixel(m) if without_prefilter => {
+                // Strict on the rest: the file must hold exactly the model without its prefilter.
+                let prefilter = m.prefilter.clone();
+                let bare = PixelModel { prefilter: None, ..m }.try_load_file(path).map_err(short)?;
+                Denoiser::Pixel(PixelModel { prefilter, ..bare })
+            }
             Denoiser::Pixel(m) => Denoiser::Pixel(m.try_load_file(path).map_err(short)?),
             Denoiser::Sample(m) => Denoiser::Sample(m.try_load_file(path).map_err(short)?),
         })
@@ -445,3 +498,6 @@ mod decomposition_tests;
 
 #[cfg(test)]
 mod sld_tests;
+
+#[cfg(test)]
+mod prefilter_tests;

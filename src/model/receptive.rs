@@ -41,16 +41,20 @@ pub fn kpal(k: usize, scales: usize) -> usize {
 }
 
 /// The radius of a model of this config. A firefly clamp (`model.firefly_clamp`) adds the
-/// half-width of its neighbourhood in front of everything. (The exposure scale of
+/// half-width of its neighbourhood in front of everything, a feature prefilter its own radius. (The exposure scale of
 /// `model.normalize_exposure` comes from the whole frame and is handed to every tile, so it
 /// adds nothing here.)
 pub fn radius(cfg: &ModelConfig) -> usize {
     let denoiser = kpal(cfg.kernel_size, cfg.kernel_scales);
-    let clamp = if cfg.firefly_clamp.is_some() {
-        crate::data::transform::FIREFLY_WINDOW / 2
-    } else {
-        0
-    };
+    // A feature prefilter (a KPAL network of its own) reads the clamped colour, and the
+    // model reads its output.
+    let prefilter = cfg.feature_prefilter.map_or(0, |p| kpal(p.kernel_size, p.kernel_scales));
+    let clamp = prefilter
+        + if cfg.firefly_clamp.is_some() {
+            crate::data::transform::FIREFLY_WINDOW / 2
+        } else {
+            0
+        };
     match cfg.method {
         MethodKind::Kpal => clamp + ENCODER + denoiser,
         MethodKind::Ours => {
@@ -123,6 +127,18 @@ mod tests {
                 components: 4,
                 width: 4,
                 kernel_size: 3,
+                ..Default::default()
+            },
+            ModelConfig {
+                method: MethodKind::Kpal,
+                components: 1,
+                width: 4,
+                kernel_size: 3,
+                feature_prefilter: Some(crate::config::PrefilterConfig {
+                    width: 4,
+                    kernel_size: 5,
+                    kernel_scales: 3,
+                }),
                 ..Default::default()
             },
             ModelConfig {

@@ -320,6 +320,7 @@ impl ImprovedSld {
         Output {
             image: image.expect("L >= 1"),
             leaves,
+            prefiltered: None,
         }
     }
 }
@@ -357,7 +358,11 @@ impl OriginalSld {
                 denoised: c,
             })
             .collect();
-        Output { image, leaves }
+        Output {
+            image,
+            leaves,
+            prefiltered: None,
+        }
     }
 }
 

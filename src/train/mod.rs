@@ -60,7 +60,7 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
         _ => None,
     };
     let data = load_data(cfg, session.data.as_deref())?;
-    let mut t = trainer::Trainer::start(&args, cfg, &data, session.resumed, init.as_deref())?;
+    let mut t = trainer::Trainer::start(&args, cfg, &data, session.resumed, init.as_ref())?;
     while !t.done() {
         t.step()?;
         let validated = if t.validation_due() { Some(t.validate()?) } else { None };
@@ -116,6 +116,22 @@ fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
     let val = TrainData::load(&ds, "val", &[cfg.data.val_spp], Some(1), user, sample_based, &mut warnings)?;
     for w in warnings.iter().take(10) {
         eprintln!("warning: {w}");
+    }
+    if cfg.model.feature_prefilter.is_some() {
+        // The prefilter trains towards the reference's features (validation reads only colour).
+        // `TrainData::load` keeps the split's scene order.
+        for (scene, loaded) in ds.split("train")?.scenes.iter().zip(&train.scenes) {
+            for b in [crate::io::channels::Buffer::Albedo, crate::io::channels::Buffer::Normal] {
+                if loaded.reference.get(b).is_none() {
+                    bail!(
+                        "{}: model.feature_prefilter trains towards the reference's {} ({}), which this reference lacks; render the references with it, or remove model.feature_prefilter",
+                        scene.reference.display(),
+                        b.name(),
+                        b.channel_names().join(", ")
+                    );
+                }
+            }
+        }
     }
     if train.min_size() < cfg.train.patch_size {
         bail!(

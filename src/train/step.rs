@@ -5,7 +5,7 @@ use crate::config::{Config, LossKind};
 use crate::data::inputs::Render;
 use crate::io::frame::Frame;
 use crate::model::{l1_loss, relmse_loss, smape_loss, Denoiser, Inputs};
-use anyhow::Result;
+use anyhow::{bail, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
@@ -42,6 +42,9 @@ pub struct Part {
     pub inputs: Inputs,
     /// The reference colour `[b, 3, P, P]`.
     pub target: Tensor<4>,
+    /// The reference albedo and normal `[b, 6, P, P]`, the feature prefilter's target (models
+    /// with `model.feature_prefilter`; None otherwise).
+    pub target_features: Option<Tensor<4>>,
     /// This part's share of the batch (the parts' weights sum to 1).
     pub weight: f64,
     pub device: Device,
@@ -70,6 +73,7 @@ pub fn train_step(
     for Part {
         inputs,
         target,
+        target_features,
         weight,
         device,
     } in parts
@@ -81,6 +85,12 @@ pub fn train_step(
         // the variance penalty (a regulariser of the first steps) is added for the gradient only.
         let loss_value: f32 = image_loss.clone().into_scalar();
         let mut loss = image_loss;
+        if let (Some(f), Some(t)) = (out.prefiltered.clone(), target_features) {
+            let w = cfg.train.prefilter_loss_weight;
+            if w > 0.0 {
+                loss = loss + l1_loss(f, t).mul_scalar(w * weight);
+            }
+        }
         if penalty_weight > 0.0 {
             if let Some(p) = replica.penalty(&out) {
                 // A non-finite penalty makes the gradients non-finite: the check below skips it.
@@ -107,16 +117,26 @@ pub fn train_step(
     (optim.step(lr, model, grads), Some(total))
 }
 
-/// Examples as a part of `weight` on `device`: the model's inputs and the target colour.
+/// Examples as a part of `weight` on `device`: the model's inputs and the target colour (and
+/// the target features of a model with a feature prefilter).
 pub fn batch_part(model: &Denoiser, inputs: &[Render], targets: &[Frame], weight: f64, device: &Device) -> Result<Part> {
     let p = targets[0].width;
     let refs: Vec<&Render> = inputs.iter().collect();
     let batch = model.inputs(&refs, device)?;
     let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
     let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
+    let target_features = if model.has_prefilter() {
+        let Some(t) = crate::model::prefilter::reference_features(targets, device) else {
+            bail!("the model's feature prefilter trains towards the reference's albedo and normal, which a reference lacks; render the references with those buffers");
+        };
+        Some(t)
+    } else {
+        None
+    };
     Ok(Part {
         inputs: batch,
         target,
+        target_features,
         weight,
         device: device.clone(),
     })
@@ -226,6 +246,7 @@ mod tests {
             vec![Part {
                 inputs: x.clone(),
                 target: nan,
+                target_features: None,
                 weight: 1.0,
                 device: dev.clone(),
             }],
@@ -243,6 +264,7 @@ mod tests {
             vec![Part {
                 inputs: x,
                 target: Tensor::ones([1, 3, 8, 8], &dev),
+                target_features: None,
                 weight: 1.0,
                 device: dev.clone(),
             }],

@@ -58,7 +58,7 @@ impl<'a> Trainer<'a> {
         cfg: &'a Config,
         data: &'a Data,
         resumed: Option<TrainState>,
-        init: Option<&std::path::Path>,
+        init: Option<&InitWeights>,
     ) -> Result<Trainer<'a>> {
         let run = args.out.clone();
         let device = args.device.clone().autodiff();
@@ -70,9 +70,17 @@ impl<'a> Trainer<'a> {
         // code), not by Burn's per-parameter clipping.
         let mut optim = AdamConfig::new().init();
         let mut state = TrainState::default();
-        if let Some(weights) = init {
-            model = model.load_weights(weights)?;
-            eprintln!("starting from the weights of {}", weights.display());
+        if let Some(init) = init {
+            if init.adds_prefilter {
+                model = model.load_weights_without_prefilter(&init.path)?;
+                eprintln!(
+                    "starting from the weights of {} (a model without a feature prefilter: the new prefilter starts from its init)",
+                    init.path.display()
+                );
+            } else {
+                model = model.load_weights(&init.path)?;
+                eprintln!("starting from the weights of {}", init.path.display());
+            }
         }
         if let Some(s) = resumed {
             let dir = run.join(&s.dir);
@@ -318,9 +326,19 @@ impl<'a> Trainer<'a> {
     }
 }
 
+/// Where a fine-tuned run's first weights come from (`train.init_from`, checked).
+pub struct InitWeights {
+    /// The best checkpoint of the run named.
+    pub path: std::path::PathBuf,
+    /// That run's model is this config's without `model.feature_prefilter`: its weights load
+    /// into everything but the new prefilter, which starts from its init.
+    pub adds_prefilter: bool,
+}
+
 /// The best checkpoint of the run `train.init_from` names, after checking that its model is
-/// this config's (the weights would not fit another).
-pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::path::PathBuf> {
+/// this config's (the weights would not fit another), or this config's without the feature
+/// prefilter (a prefilter added to a trained model).
+pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitWeights> {
     let their = from.join("config.toml");
     if !their.exists() {
         bail!(
@@ -329,7 +347,12 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::
         );
     }
     let theirs = Config::load(&their, &[]).with_context(|| format!("train.init_from = {}", from.display()))?;
-    if theirs.model != cfg.model {
+    let without_prefilter = crate::config::ModelConfig {
+        feature_prefilter: None,
+        ..cfg.model.clone()
+    };
+    let adds_prefilter = cfg.model.feature_prefilter.is_some() && theirs.model == without_prefilter;
+    if theirs.model != cfg.model && !adds_prefilter {
         let (a, b) = (toml_table(&theirs.model)?, toml_table(&cfg.model)?);
         let keys: Vec<String> = a
             .keys()
@@ -340,7 +363,7 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::
             .into_iter()
             .collect();
         bail!(
-            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section",
+            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section (or the same plus model.feature_prefilter)",
             from.display(),
             keys.join(", ")
         );
@@ -353,7 +376,10 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<std::
             weights.display()
         );
     }
-    Ok(weights)
+    Ok(InitWeights {
+        path: weights,
+        adds_prefilter,
+    })
 }
 
 fn toml_table<T: serde::Serialize>(v: &T) -> Result<toml::Table> {
