@@ -96,6 +96,11 @@ if m.get("normalize_exposure"):
     skip += ", `model.normalize_exposure = true`: each frame is denoised at a normalised exposure, so the model is scale-equivariant"
 if m.get("firefly_clamp"):
     skip += f", `model.firefly_clamp = {m['firefly_clamp']}`"
+if m.get("feature_prefilter"):
+    p = m["feature_prefilter"]
+    skip += (f", `model.feature_prefilter`: a learned prefilter of albedo and normal (width {p['width']}, "
+             f"{p['kernel_size']}x{p['kernel_size']} kernels at {p['kernel_scales']} scales, L1 weight "
+             f"{t.get('prefilter_loss_weight', 1.0)} towards the reference's features)")
 # The training-side keys that change what the model can take (README, "train").
 augment = []
 if t.get("rotate_normals"):

@@ -399,6 +399,12 @@ impl Config {
                 self.inference.ensemble
             );
         }
+        if self.model.feature_prefilter.is_none() && self.train.prefilter_loss_weight != 1.0 {
+            bail!(
+                "train.prefilter_loss_weight = {} but the model has no feature prefilter: add [model.feature_prefilter] or remove the key",
+                self.train.prefilter_loss_weight
+            );
+        }
         if self.model.method == MethodKind::Sld && self.train.feature_dropout > 0.0 {
             bail!("train.feature_dropout is for the pixel methods (kpal, ours); S-LD reads every sample's features: remove it for method = \"sld\"");
         }
@@ -417,6 +423,12 @@ impl Config {
             bail!("data.spp = {:?} must be a non-empty list of positive sample counts", self.data.spp);
         }
         Ok(())
+    }
+
+    /// Does training need the reference's albedo and normal (a feature prefilter with its
+    /// own loss)?
+    pub fn trains_prefilter_towards_references(&self) -> bool {
+        self.model.feature_prefilter.is_some() && self.train.prefilter_loss_weight > 0.0
     }
 
     /// The method's name in tables (DESIGN §1).
@@ -512,6 +524,9 @@ fn validate_prefilter(method: MethodKind, p: &PrefilterConfig) -> Result<()> {
     }
     if !(1..=3).contains(&p.kernel_scales) {
         bail!("model.feature_prefilter.kernel_scales = {} must be 1, 2 or 3", p.kernel_scales);
+    }
+    if p.kernel_size == 1 && p.kernel_scales == 1 {
+        bail!("model.feature_prefilter with kernel_size = 1 and kernel_scales = 1 is the identity and cannot learn; use kernel_size = 5");
     }
     Ok(())
 }
@@ -736,6 +751,16 @@ mod tests {
         }
         let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
         let e = Config::from_str_with(&sld, "t.toml", &[pf.into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("model.feature_prefilter is for the pixel methods"),
+            "{e:#}"
+        );
+        let e = Config::from_str_with(BASE, "t.toml", &["train.prefilter_loss_weight=2".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("no feature prefilter"), "{e:#}");
+        let identity = "model.feature_prefilter={ width = 8, kernel_size = 1, kernel_scales = 1 }";
+        let e = Config::from_str_with(BASE, "t.toml", &[identity.into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("identity"), "{e:#}");
+        let c = Config::from_str_with(BASE, "t.toml", &[pf.into(), "train.prefilter_loss_weight=0".into()]).unwrap();
+        assert!(!c.trains_prefilter_towards_references());
     }
 }

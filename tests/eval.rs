@@ -758,7 +758,10 @@ fn a_feature_prefilter_fine_tunes_a_trained_run() {
     let mut sets = TINY.to_vec();
     sets.extend([NORMALISED, back.as_str()]);
     let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("back"), &sets, &[]);
-    assert!(!ok && err.contains("model.feature_prefilter"), "{err}");
+    assert!(
+        !ok && err.contains("differs from this config's in model.feature_prefilter;"),
+        "{err}"
+    );
 
     // Training towards references without albedo is refused, naming the file and the key.
     let data = d.join("no-albedo-refs");

@@ -138,7 +138,7 @@ impl TrainData {
             augment_features(&mut input, &cfg.train, step, i);
             inputs.push(input);
             let mut target = augment(&scene.reference.crop(x0, y0, p, p), t);
-            if cfg.model.feature_prefilter.is_some() {
+            if cfg.trains_prefilter_towards_references() {
                 augment_reference_features(&mut target, &cfg.train, step, i);
             }
             targets.push(target);
@@ -204,4 +204,50 @@ pub fn builtin_dataset_dir(preset: &str) -> Result<std::path::PathBuf> {
     };
     std::fs::create_dir_all(&base).with_context(|| format!("creating cache folder {}", base.display()))?;
     Ok(base.join(format!("{preset}-v{}", crate::render::GENERATOR_VERSION)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::channels::Buffer;
+
+    /// Every example's reference crop gets its input's crop, flip and feature augmentation: on
+    /// a scene whose noisy render is its reference (non-constant planes), the targets' albedo and
+    /// normal equal the inputs'.
+    #[test]
+    fn references_follow_their_inputs_augmentation() {
+        let (w, h) = (24, 20);
+        let mut f = Frame::new(w, h);
+        for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
+            f.buffers
+                .insert(b, (0..b.channels() * w * h).map(|i| ((i * 37) % 101) as f32 / 101.0).collect());
+        }
+        let data = TrainData {
+            scenes: vec![SceneData {
+                name: "s".into(),
+                noisy: vec![(4, Render::pixels_only(f.clone()))],
+                reference: f,
+            }],
+            user: UserDecomposition::None,
+            samples: false,
+        };
+        let cfg = crate::train::test_config(&[
+            "model.method=\"kpal\"",
+            "model.components=1",
+            "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 1 }",
+            "train.rotate_normals=true",
+            "train.feature_dropout=0.3",
+            "train.batch_size=6",
+            "train.patch_size=8",
+            "data.spp=[4]",
+        ]);
+        for step in 0..4 {
+            let (inputs, targets) = data.examples(&cfg, step);
+            for (i, (x, t)) in inputs.iter().zip(&targets).enumerate() {
+                for b in [Buffer::Albedo, Buffer::Normal, Buffer::Color] {
+                    assert_eq!(x.frame.get(b), t.get(b), "step {step}, example {i}: {}", b.name());
+                }
+            }
+        }
+    }
 }

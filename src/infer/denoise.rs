@@ -297,13 +297,18 @@ fn ensemble_of(a: &DenoiseArgs, run: &TrainedRun) -> Ensemble {
 }
 
 /// Every leaf's noisy component, mask (decomposition methods) and denoised component, and,
-/// when the model has a feature prefilter, `prefiltered.exr`: the noisy colour of `input` with
-/// the prefilter's albedo and normal (a frame to give another denoiser).
+/// when the model has a feature prefilter, `prefiltered.exr`: `input` (its noisy colour, and
+/// its depth where it has one, divided by its largest as every model reads it) with the
+/// prefilter's albedo and normal, a frame to give another denoiser. With an ensemble the
+/// features are the prefilter's on the frame as given.
 fn write_components(dir: &Path, input: &Frame, out: &crate::infer::Denoised) -> Result<()> {
     if let Some(p) = &out.prefiltered {
         let mut f = Frame::new(out.width, out.height);
         let hw = out.width * out.height;
         f.buffers.insert(Buffer::Color, input.color().to_vec());
+        if let Some(d) = input.get(Buffer::Depth) {
+            f.buffers.insert(Buffer::Depth, d.to_vec());
+        }
         f.buffers.insert(Buffer::Albedo, p[..3 * hw].to_vec());
         f.buffers.insert(Buffer::Normal, p[3 * hw..].to_vec());
         f.save(&dir.join("prefiltered.exr"))?;

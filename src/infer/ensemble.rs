@@ -76,7 +76,7 @@ pub fn inverse(t: usize) -> usize {
 }
 
 /// `denoise_frame` on the ensemble's symmetries: the image their per-pixel median, the leaves
-/// their means.
+/// their means; a feature prefilter's output is that of the frame as given (the first pass).
 pub fn denoise_ensemble(
     model: &Denoiser,
     render: &Render,

@@ -83,7 +83,7 @@ impl PathMasks {
 #[derive(Module, Debug)]
 pub struct PixelModel {
     /// The learned feature prefilter in front of everything (`model.feature_prefilter`).
-    prefilter: Option<FeaturePrefilter>,
+    pub(crate) prefilter: Option<FeaturePrefilter>,
     encoder: FeatureEncoder,
     /// Decomposition modules in heap order (node i at index i-1); empty for KPAL.
     decomposers: Vec<DecompositionModule>,

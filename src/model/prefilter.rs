@@ -6,9 +6,11 @@
 //!
 //! The prefilter is a KPAL network of its own: a U-Net on the log colour and the noisy
 //! features predicts per-pixel softmax kernels (at one to three scales), and the kernels filter
-//! the albedo and normal stack. Its output is a weighted mean of the noisy features around each
-//! pixel, so it keeps their ranges and edges and cannot invent a feature the render did not
-//! have. It is trained with the model, towards the reference's features (the L1 loss
+//! the albedo and normal stack. Its output is a combination of the noisy features around each
+//! pixel whose weights sum to 1 (a weighted mean at `kernel_scales = 1`; the scale combination
+//! `fine - alpha * up(down(fine)) + alpha * up(coarse)` can give a tap a negative weight, so
+//! the output is not clamped to the features' ranges), so constant features pass unchanged
+//! and it cannot invent an edge the render did not have. It is trained with the model, towards the reference's features (the L1 loss
 //! `train.prefilter_loss_weight` weighs) as well as through the image loss. Depth is passed on
 //! as rendered.
 
@@ -36,10 +38,16 @@ impl FeaturePrefilter {
     /// A new prefilter that starts near the identity ([`START_CENTRE`], [`START_ALPHA`]): a
     /// prefilter added to a trained model first hands it about the features it was trained on.
     pub fn new(cfg: &PrefilterConfig, device: &Device) -> FeaturePrefilter {
+        Self::starting_at(cfg, START_CENTRE, START_ALPHA, device)
+    }
+
+    /// A new prefilter whose kernels' centre tap and alphas start at these logit biases
+    /// (`KpalDenoiser::near_identity`; 0 and 0: random kernels, half-blended scales).
+    pub fn starting_at(cfg: &PrefilterConfig, centre: f32, alpha: f32, device: &Device) -> FeaturePrefilter {
         // Its U-Net reads the colour and the 7 feature channels (albedo, normal, depth).
         let kpn = KpalDenoiser::new(7, cfg.width, cfg.kernel_size, cfg.kernel_scales, device);
         FeaturePrefilter {
-            kpn: kpn.near_identity(START_CENTRE, START_ALPHA),
+            kpn: kpn.near_identity(centre, alpha),
         }
     }
 

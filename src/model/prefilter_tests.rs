@@ -1,7 +1,7 @@
 //! Tests of the feature prefilter (`model::prefilter`) and of a model that has one.
 
 use super::kernels::apply_kernels;
-use super::prefilter::{reference_features, FeaturePrefilter, FILTERED};
+use super::prefilter::{reference_features, FeaturePrefilter, FILTERED, START_ALPHA, START_CENTRE};
 use super::tests_support::*;
 use super::*;
 use crate::backend::cpu;
@@ -22,14 +22,15 @@ fn with_prefilter(method: MethodKind, k: usize) -> ModelConfig {
     }
 }
 
-/// Whatever its weights, the prefilter's output is a weighted mean of the features around each
-/// pixel: constant features come out unchanged, at every number of scales.
+/// Whatever its weights, the prefilter's output combines the features around each pixel with
+/// weights that sum to 1: constant features come out unchanged, at every number of scales,
+/// from the near-identity start and from random kernels with half-blended scales.
 #[test]
 fn constant_features_pass_unchanged() {
     let dev = cpu();
-    for scales in 1..=3 {
+    for (scales, start) in (1..=3).flat_map(|s| [(s, (START_CENTRE, START_ALPHA)), (s, (0.0, 0.0))]) {
         dev.seed(scales as u64);
-        let p = FeaturePrefilter::new(&prefilter_cfg(scales), &dev);
+        let p = FeaturePrefilter::starting_at(&prefilter_cfg(scales), start.0, start.1, &dev);
         let mut b = batch(2, 8, 12, &dev, false);
         let plane = |v: [f32; 3]| {
             let data: Vec<f32> = (0..2).flat_map(|_| v.iter().flat_map(|x| std::iter::repeat_n(*x, 96))).collect();

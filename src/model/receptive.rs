@@ -41,7 +41,8 @@ pub fn kpal(k: usize, scales: usize) -> usize {
 }
 
 /// The radius of a model of this config. A firefly clamp (`model.firefly_clamp`) adds the
-/// half-width of its neighbourhood in front of everything, a feature prefilter its own radius. (The exposure scale of
+/// half-width of its neighbourhood in front of everything, a feature prefilter
+/// (`model.feature_prefilter`) its own KPAL radius. (The exposure scale of
 /// `model.normalize_exposure` comes from the whole frame and is handed to every tile, so it
 /// adds nothing here.)
 pub fn radius(cfg: &ModelConfig) -> usize {
@@ -49,17 +50,17 @@ pub fn radius(cfg: &ModelConfig) -> usize {
     // A feature prefilter (a KPAL network of its own) reads the clamped colour, and the
     // model reads its output.
     let prefilter = cfg.feature_prefilter.map_or(0, |p| kpal(p.kernel_size, p.kernel_scales));
-    let clamp = prefilter
+    let front = prefilter
         + if cfg.firefly_clamp.is_some() {
             crate::data::transform::FIREFLY_WINDOW / 2
         } else {
             0
         };
     match cfg.method {
-        MethodKind::Kpal => clamp + ENCODER + denoiser,
+        MethodKind::Kpal => front + ENCODER + denoiser,
         MethodKind::Ours => {
             let depth = crate::model::tree::Topology::new(cfg.components).levels() - 1;
-            clamp + ENCODER + depth * (UNET + RES_BLOCK) + denoiser
+            front + ENCODER + depth * (UNET + RES_BLOCK) + denoiser
         }
         // Per-sample 1x1 layers add nothing; the context U-Net does.
         MethodKind::Sld => match cfg.sld_variant {

@@ -117,7 +117,7 @@ fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
     for w in warnings.iter().take(10) {
         eprintln!("warning: {w}");
     }
-    if cfg.model.feature_prefilter.is_some() {
+    if cfg.trains_prefilter_towards_references() {
         // The prefilter trains towards the reference's features (validation reads only colour).
         // `TrainData::load` keeps the split's scene order.
         for (scene, loaded) in ds.split("train")?.scenes.iter().zip(&train.scenes) {

@@ -117,17 +117,18 @@ pub fn train_step(
     (optim.step(lr, model, grads), Some(total))
 }
 
-/// Examples as a part of `weight` on `device`: the model's inputs and the target colour (and
-/// the target features of a model with a feature prefilter).
-pub fn batch_part(model: &Denoiser, inputs: &[Render], targets: &[Frame], weight: f64, device: &Device) -> Result<Part> {
+/// Examples as a part of `weight` on `device`: the model's inputs and the target colour (and,
+/// with `features`, the target albedo and normal of the model's feature prefilter).
+pub fn batch_part(model: &Denoiser, inputs: &[Render], targets: &[Frame], weight: f64, features: bool, device: &Device) -> Result<Part> {
     let p = targets[0].width;
     let refs: Vec<&Render> = inputs.iter().collect();
     let batch = model.inputs(&refs, device)?;
     let target_data: Vec<f32> = targets.iter().flat_map(|f| f.color().to_vec()).collect();
     let target = Tensor::from_data(TensorData::new(target_data, [targets.len(), 3, p, p]), device);
-    let target_features = if model.has_prefilter() {
+    let target_features = if features && model.has_prefilter() {
         let Some(t) = crate::model::prefilter::reference_features(targets, device) else {
-            bail!("the model's feature prefilter trains towards the reference's albedo and normal, which a reference lacks; render the references with those buffers");
+            // `load_data` has checked every reference, naming the file.
+            bail!("internal: a training reference lacks the albedo or normal its feature prefilter trains towards");
         };
         Some(t)
     } else {
@@ -319,5 +320,59 @@ mod tests {
         let mut s = Stats(&g, 0.0, 0.0);
         model.visit(&mut s);
         assert!((s.2.sqrt() - 1e-3).abs() < 1e-6, "norm {}", s.2.sqrt());
+    }
+
+    /// The prefilter's loss, weighed by `train.prefilter_loss_weight`, moves the prefilter and
+    /// nothing else: one step at weight 1 and one at weight 0 from the same model leave every
+    /// other weight equal and the prefilter's different.
+    #[test]
+    fn the_prefilter_loss_moves_only_the_prefilter() {
+        #[derive(Default)]
+        struct Collect(Vec<f32>);
+        impl ModuleVisitor for Collect {
+            fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
+            }
+        }
+        let dev = crate::backend::cpu().autodiff();
+        let pf = "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 1 }";
+        let step_at = |w: &str| {
+            let cfg = config(&[
+                "model.method=\"kpal\"",
+                "model.components=1",
+                pf,
+                &format!("train.prefilter_loss_weight={w}"),
+            ]);
+            dev.seed(3);
+            let model = Denoiser::new(&cfg.model, &dev).unwrap();
+            let mut f = crate::io::frame::Frame::new(8, 8);
+            for b in crate::io::channels::Buffer::ALL {
+                f.buffers
+                    .insert(b, (0..b.channels() * 64).map(|i| ((i * 7) % 11) as f32 / 11.0).collect());
+            }
+            let x = model.inputs(&[&crate::data::inputs::Render::pixels_only(f)], &dev).unwrap();
+            let part = Part {
+                inputs: x,
+                target: Tensor::ones([1, 3, 8, 8], &dev),
+                target_features: Some(Tensor::ones([1, 6, 8, 8], &dev).mul_scalar(0.25)),
+                weight: 1.0,
+                device: dev.clone(),
+            };
+            let mut optim = AdamConfig::new().init();
+            let (model, loss) = train_step(model, &mut optim, vec![part], &cfg, 1e-2, 0.0);
+            assert!(loss.is_some());
+            let Denoiser::Pixel(m) = model else { unreachable!() };
+            let (mut pre, mut all) = (Collect::default(), Collect::default());
+            m.prefilter.as_ref().unwrap().visit(&mut pre);
+            m.visit(&mut all);
+            // The prefilter is the model's first field: its weights come first.
+            assert_eq!(all.0[..pre.0.len()], pre.0[..]);
+            let rest = all.0[pre.0.len()..].to_vec();
+            (pre.0, rest)
+        };
+        let (pre1, rest1) = step_at("1");
+        let (pre0, rest0) = step_at("0");
+        assert_eq!(rest1, rest0, "the prefilter loss moved the rest of the model");
+        assert_ne!(pre1, pre0, "the prefilter loss did not move the prefilter");
     }
 }

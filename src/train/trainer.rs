@@ -71,14 +71,15 @@ impl<'a> Trainer<'a> {
         let mut optim = AdamConfig::new().init();
         let mut state = TrainState::default();
         if let Some(init) = init {
+            let context = || format!("train.init_from: loading {}", init.path.display());
             if init.adds_prefilter {
-                model = model.load_weights_without_prefilter(&init.path)?;
+                model = model.load_weights_without_prefilter(&init.path).with_context(context)?;
                 eprintln!(
                     "starting from the weights of {} (a model without a feature prefilter: the new prefilter starts from its init)",
                     init.path.display()
                 );
             } else {
-                model = model.load_weights(&init.path)?;
+                model = model.load_weights(&init.path).with_context(context)?;
                 eprintln!("starting from the weights of {}", init.path.display());
             }
         }
@@ -156,7 +157,8 @@ impl<'a> Trainer<'a> {
                 continue;
             }
             let weight = range.len() as f64 / inputs.len() as f64;
-            match batch_part(&model, &inputs[range.clone()], &targets[range], weight, dev) {
+            let features = cfg.trains_prefilter_towards_references();
+            match batch_part(&model, &inputs[range.clone()], &targets[range], weight, features, dev) {
                 Ok(part) => parts.push(part),
                 Err(e) => {
                     self.model = Some(model);
