@@ -9,14 +9,10 @@ use decompdn::data::inputs::Render;
 use decompdn::io::channels::Buffer;
 use decompdn::io::dataset::Split;
 use decompdn::io::frame::Frame;
+use decompdn::model::prefilter::FeatureError;
 use decompdn::run_dir::open::{Checkpoint, TrainedRun};
 use std::collections::BTreeMap;
 use std::path::Path;
-
-/// Mean |a - b| over a plane.
-fn mae(a: &[f32], b: &[f32]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / a.len() as f64
-}
 
 /// A scene's family: its name after the number (`003_motion-grid` -> `motion-grid`).
 fn family(scene: &str) -> &str {
@@ -42,42 +38,38 @@ fn main() -> Result<()> {
         );
     }
     let split = Split::open(Path::new(split))?;
-    // (family, spp) -> sums of [albedo noisy, albedo prefiltered, normal noisy, normal prefiltered], count
-    let mut sums: BTreeMap<(String, u32), ([f64; 4], usize)> = BTreeMap::new();
+    // (family, spp) -> the errors of its frames
+    let mut errors: BTreeMap<(String, u32), Vec<FeatureError>> = BTreeMap::new();
     for scene in &split.scenes {
         let (reference, _) = Frame::load(&scene.reference)?;
+        for b in [Buffer::Albedo, Buffer::Normal] {
+            reference.require(b, &scene.reference)?;
+        }
         for n in scene.noisy.iter().filter(|n| n.seed == 0 && spp.contains(&n.spp)) {
             let mut warnings = Vec::new();
             let render = Render::load(&n.path, None, &mut warnings)?;
+            for b in [Buffer::Albedo, Buffer::Normal] {
+                render.frame.require(b, &n.path)?;
+            }
             let out = decompdn::infer::denoise_frame(&run.model, &render, &device, None)?;
             let p = out.prefiltered.expect("a model with a prefilter gives its features");
-            let hw = out.width * out.height;
-            let mut e = [0f64; 4];
-            for (k, (b, range)) in [(Buffer::Albedo, 0..3 * hw), (Buffer::Normal, 3 * hw..6 * hw)]
-                .into_iter()
-                .enumerate()
-            {
-                let want = reference.require(b, &scene.reference)?;
-                e[2 * k] = mae(render.frame.require(b, &n.path)?, want);
-                e[2 * k + 1] = mae(&p[range], want);
-            }
+            let e = FeatureError::of(&render.frame, &p, &reference).expect("both frames have albedo and normal");
             for key in [(family(&scene.name).to_string(), n.spp), ("all".to_string(), n.spp)] {
-                let entry = sums.entry(key).or_insert(([0.0; 4], 0));
-                entry.0.iter_mut().zip(e).for_each(|(s, v)| *s += v);
-                entry.1 += 1;
+                errors.entry(key).or_default().push(e);
             }
         }
     }
     println!("mean absolute error against ref.exr (seed 0), as rendered -> prefiltered");
     println!("{:<20} {:>4} {:>8} {:>21} {:>21}", "family", "spp", "frames", "albedo", "normal");
-    for ((fam, s), (e, n)) in &sums {
-        let m = |i: usize| e[i] / *n as f64;
+    for ((fam, s), all) in &errors {
+        let e = FeatureError::mean(all).expect("one frame or more");
         println!(
-            "{fam:<20} {s:>4} {n:>8} {:>9.4} -> {:<9.4} {:>9.4} -> {:<9.4}",
-            m(0),
-            m(1),
-            m(2),
-            m(3)
+            "{fam:<20} {s:>4} {:>8} {:>9.4} -> {:<9.4} {:>9.4} -> {:<9.4}",
+            all.len(),
+            e.albedo[0],
+            e.albedo[1],
+            e.normal[0],
+            e.normal[1]
         );
     }
     Ok(())

@@ -723,6 +723,10 @@ fn a_feature_prefilter_fine_tunes_a_trained_run() {
     let prefilter = "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 2 }";
     let (tuned, err) = fine_tuned_tiny(&d, "tuned", &[prefilter]);
     assert!(err.contains("the new prefilter starts from its init"), "{err}");
+    assert!(
+        err.contains("prefilter MAE as rendered -> prefiltered: albedo"),
+        "the validation line: {err}"
+    );
     let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
     let denoise = |model: &std::path::Path, out: &str, extra: &[&str]| {
         let (ok, err, out) = denoise_with(model, &input, d.join(out), extra);

@@ -90,3 +90,55 @@ pub fn reference_features(targets: &[crate::io::frame::Frame], device: &Device) 
     }
     Some(Tensor::from_data(TensorData::new(data, [targets.len(), FILTERED, h, w]), device))
 }
+
+/// How far a frame's albedo and normal are from a reference's, as rendered and as
+/// prefiltered: mean absolute errors, `[rendered, prefiltered]` for each (training's
+/// validation line, `examples/prefilter_error.rs`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FeatureError {
+    pub albedo: [f64; 2],
+    pub normal: [f64; 2],
+}
+
+impl FeatureError {
+    /// The errors of `rendered`'s features and of `prefiltered` (`[6, H, W]`, as
+    /// [`FeaturePrefilter::forward`] orders it) against `reference`; None when either frame
+    /// lacks albedo or normal.
+    pub fn of(rendered: &crate::io::frame::Frame, prefiltered: &[f32], reference: &crate::io::frame::Frame) -> Option<FeatureError> {
+        use crate::io::channels::Buffer;
+        let mae = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).sum::<f64>() / a.len().max(1) as f64;
+        let half = prefiltered.len() / 2;
+        let pair = |b: Buffer, mine: &[f32]| -> Option<[f64; 2]> {
+            let want = reference.get(b)?;
+            Some([mae(rendered.get(b)?, want), mae(mine, want)])
+        };
+        Some(FeatureError {
+            albedo: pair(Buffer::Albedo, &prefiltered[..half])?,
+            normal: pair(Buffer::Normal, &prefiltered[half..])?,
+        })
+    }
+
+    /// The mean of several frames' errors (None for none).
+    pub fn mean(all: &[FeatureError]) -> Option<FeatureError> {
+        if all.is_empty() {
+            return None;
+        }
+        let k = all.len() as f64;
+        let avg = |f: fn(&FeatureError) -> [f64; 2]| {
+            let s = all.iter().map(f).fold([0.0, 0.0], |a, e| [a[0] + e[0], a[1] + e[1]]);
+            [s[0] / k, s[1] / k]
+        };
+        Some(FeatureError {
+            albedo: avg(|e| e.albedo),
+            normal: avg(|e| e.normal),
+        })
+    }
+
+    /// "albedo 0.0283 -> 0.0184, normal 0.0177 -> 0.0094"
+    pub fn summary(&self) -> String {
+        format!(
+            "albedo {:.4} -> {:.4}, normal {:.4} -> {:.4}",
+            self.albedo[0], self.albedo[1], self.normal[0], self.normal[1]
+        )
+    }
+}

@@ -1,7 +1,7 @@
 //! Tests of the feature prefilter (`model::prefilter`) and of a model that has one.
 
 use super::kernels::apply_kernels;
-use super::prefilter::{reference_features, FeaturePrefilter, FILTERED, START_ALPHA, START_CENTRE};
+use super::prefilter::{reference_features, FeatureError, FeaturePrefilter, FILTERED, START_ALPHA, START_CENTRE};
 use super::tests_support::*;
 use super::*;
 use crate::backend::cpu;
@@ -169,4 +169,35 @@ fn reference_features_stack_albedo_and_normal() {
     assert_eq!(v(t), (1..=12).map(|x| x as f32).collect::<Vec<_>>());
     f.buffers.remove(&crate::io::channels::Buffer::Normal);
     assert!(reference_features(&[f], &dev).is_none());
+}
+
+/// The feature errors by hand: two pixels, albedo and normal, rendered and prefiltered.
+#[test]
+fn feature_errors_by_hand() {
+    use crate::io::channels::Buffer;
+    let frame = |albedo: Vec<f32>, normal: Vec<f32>| {
+        let mut f = crate::io::frame::Frame::new(2, 1);
+        f.buffers.insert(Buffer::Albedo, albedo);
+        f.buffers.insert(Buffer::Normal, normal);
+        f
+    };
+    let reference = frame(vec![0.5; 6], vec![0.0; 6]);
+    let rendered = frame(vec![0.5, 0.5, 0.5, 0.5, 0.5, 1.1], vec![0.3; 6]);
+    // Prefiltered: albedo off by 0.06 in one value, normal by 0.1 everywhere.
+    let mut prefiltered = vec![0.5, 0.5, 0.5, 0.5, 0.5, 0.56];
+    prefiltered.extend([0.1; 6]);
+    let e = FeatureError::of(&rendered, &prefiltered, &reference).unwrap();
+    let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6;
+    assert!(close(e.albedo, [0.1, 0.01]), "{e:?}");
+    assert!(close(e.normal, [0.3, 0.1]), "{e:?}");
+    let twice = FeatureError::mean(&[e, FeatureError::default()]).unwrap();
+    assert!(close(twice.albedo, [0.05, 0.005]) && close(twice.normal, [0.15, 0.05]), "{twice:?}");
+    assert!(FeatureError::mean(&[]).is_none());
+    assert!(FeatureError::of(
+        &frame(vec![0.5; 6], vec![0.0; 6]),
+        &prefiltered,
+        &crate::io::frame::Frame::new(2, 1)
+    )
+    .is_none());
+    assert_eq!(e.summary(), "albedo 0.1000 -> 0.0100, normal 0.3000 -> 0.1000");
 }

@@ -95,7 +95,7 @@ impl<'a> Trainer<'a> {
         }
         let rows = run_dir::read_log(&run.join("log.csv"), state.step)?;
         let val_set = data.val.validation_set(cfg.data.val_spp);
-        let (_, noisy_val) = validate(&model.valid(), &val_set, &args.device)?;
+        let noisy_val = validate(&model.valid(), &val_set, &args.device)?.noisy_smape;
         let until = args.until.unwrap_or(cfg.train.steps).min(cfg.train.steps);
         let pb = crate::progress::bar((until.min(planned(cfg, &state)).saturating_sub(state.step)) as u64, "train");
         if args.quiet {
@@ -209,10 +209,18 @@ impl<'a> Trainer<'a> {
     /// the step count; returns the validation SMAPE.
     pub fn validate(&mut self) -> Result<f64> {
         let model = self.model().valid();
-        let (v, _) = validate(&model, &self.val_set, &self.eval_device)?;
+        let validation = validate(&model, &self.val_set, &self.eval_device)?;
+        let v = validation.smape;
+        let features = validation
+            .features
+            .map(|f| format!("; prefilter MAE as rendered -> prefiltered: {}", f.summary()))
+            .unwrap_or_default();
         if let Some((first, _)) = self.val_set.first() {
             if let Some(line) = health::check(&model, first, &self.eval_device, &self.run, self.state.step)? {
-                crate::progress::say(&self.pb, format!("step {}: validation SMAPE {v:.4}; {line}", self.state.step));
+                crate::progress::say(
+                    &self.pb,
+                    format!("step {}: validation SMAPE {v:.4}{features}; {line}", self.state.step),
+                );
             }
         }
         if self.state.best_val.is_none_or(|b| v < b) {
