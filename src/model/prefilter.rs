@@ -10,9 +10,9 @@
 //! pixel whose weights sum to 1 (a weighted mean at `kernel_scales = 1`; the scale combination
 //! `fine - alpha * up(down(fine)) + alpha * up(coarse)` can give a tap a negative weight, so
 //! the output is not clamped to the features' ranges), so constant features pass unchanged
-//! and it cannot invent an edge the render did not have. It is trained with the model, towards the reference's features (the L1 loss
-//! `train.prefilter_loss_weight` weighs) as well as through the image loss. Depth is passed on
-//! as rendered.
+//! and it cannot invent an edge the render did not have. It is trained with the model, towards
+//! the reference's features (the L1 loss `train.prefilter_loss_weight` weighs) as well as
+//! through the image loss. Depth is passed on as rendered.
 
 use super::kpal::KpalDenoiser;
 use super::PixelBatch;
@@ -36,7 +36,7 @@ pub struct FeaturePrefilter {
 
 impl FeaturePrefilter {
     /// A new prefilter that starts near the identity ([`START_CENTRE`], [`START_ALPHA`]): a
-    /// prefilter added to a trained model first hands it about the features it was trained on.
+    /// prefilter added to a trained model first hands it nearly the features it was trained on.
     pub fn new(cfg: &PrefilterConfig, device: &Device) -> FeaturePrefilter {
         Self::starting_at(cfg, START_CENTRE, START_ALPHA, device)
     }

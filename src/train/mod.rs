@@ -118,8 +118,9 @@ fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
         eprintln!("warning: {w}");
     }
     if cfg.trains_prefilter_towards_references() {
-        // The prefilter trains towards the reference's features (validation reads only colour).
-        // `TrainData::load` keeps the split's scene order.
+        // The prefilter's loss needs every training reference's features (validation only
+        // reports its feature error where the references have them). `TrainData::load` keeps
+        // the split's scene order.
         for (scene, loaded) in ds.split("train")?.scenes.iter().zip(&train.scenes) {
             for b in [crate::io::channels::Buffer::Albedo, crate::io::channels::Buffer::Normal] {
                 if loaded.reference.get(b).is_none() {
