@@ -119,6 +119,12 @@ pub struct ModelConfig {
     /// model reads the features as rendered.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feature_prefilter: Option<PrefilterConfig>,
+    /// Pixel methods: the per-pixel kernels filter each component divided by its albedo (plus
+    /// `model::demodulation::EPS`), and the result is multiplied back (`model::demodulation`):
+    /// texture then comes from the albedo, and the kernels average the smoother irradiance.
+    /// The kernel predictor reads what it reads without. Off by default (the shipped models).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub demodulate_albedo: bool,
 }
 
 /// `[model.feature_prefilter]`: the kernel-predicting network that filters the albedo and
@@ -157,6 +163,7 @@ impl Default for ModelConfig {
             normalize_exposure: false,
             firefly_clamp: None,
             feature_prefilter: None,
+            demodulate_albedo: false,
         }
     }
 }
@@ -501,6 +508,9 @@ fn validate_model(m: &ModelConfig) -> Result<()> {
     if m.method == MethodKind::Sld && (m.normalize_exposure || m.firefly_clamp.is_some()) {
         bail!("model.normalize_exposure and model.firefly_clamp are for the pixel methods (kpal, ours); remove them for method = \"sld\"");
     }
+    if m.method == MethodKind::Sld && m.demodulate_albedo {
+        bail!("model.demodulate_albedo is for the pixel methods (kpal, ours); S-LD splats every sample's radiance: remove it for method = \"sld\"");
+    }
     if let Some(p) = m.feature_prefilter {
         validate_prefilter(m.method, &p)?;
     }
@@ -711,6 +721,20 @@ mod tests {
         let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
         let e = Config::from_str_with(&sld, "t.toml", &["train.feature_dropout=0.1".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
+    }
+
+    #[test]
+    fn demodulate_albedo_key() {
+        let c = Config::from_str_with(BASE, "t.toml", &[]).unwrap();
+        assert!(!c.model.demodulate_albedo);
+        assert!(!c.to_toml().contains("demodulate"), "the default stays out of a written config");
+        let c = Config::from_str_with(BASE, "t.toml", &["model.demodulate_albedo=true".into()]).unwrap();
+        assert!(c.model.demodulate_albedo);
+        assert_eq!(Config::from_str_with(&c.to_toml(), "round", &[]).unwrap(), c);
+        let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
+        assert_ne!(sld, BASE, "BASE names its method");
+        let e = Config::from_str_with(&sld, "t.toml", &["model.demodulate_albedo=true".into()]).unwrap_err();
+        assert!(format!("{e:#}").contains("model.demodulate_albedo"), "{e:#}");
     }
 
     #[test]

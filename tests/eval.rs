@@ -709,6 +709,33 @@ fn ensembles_give_rows_and_the_runs_setting_is_the_default() {
     );
 }
 
+/// `model.demodulate_albedo` switched on for a trained run: `train.init_from` accepts it (the
+/// weights are the same), and the fine-tuned run (at a learning rate too small to move them)
+/// denoises differently from the source run, finitely, and is scored by eval.
+#[test]
+fn albedo_demodulation_fine_tunes_a_trained_run() {
+    use decompdn::io::frame::Frame;
+    let (a, _) = runs();
+    let d = scratch("demodulation");
+    let (tuned, err) = fine_tuned_tiny(&d, "tuned", &["model.demodulate_albedo=true"]);
+    assert!(err.contains("starting from the weights of"), "{err}");
+    let config = std::fs::read_to_string(tuned.join("config.toml")).unwrap();
+    assert!(config.contains("demodulate_albedo = true"), "{config}");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let denoise = |model: &std::path::Path, out: &str| {
+        let (ok, err, out) = denoise_with(model, &input, d.join(out), &[]);
+        assert!(ok, "{err}");
+        Frame::load(&out).unwrap().0.color().to_vec()
+    };
+    let (x, y) = (denoise(a, "src.exr"), denoise(&tuned, "tuned.exr"));
+    assert!(y.iter().all(|v| v.is_finite()));
+    let worst = x.iter().zip(&y).map(|(p, q)| (p - q).abs() / (1e-2 + p.abs())).fold(0f32, f32::max);
+    assert!(worst > 1e-4, "demodulation changed nothing: {worst}");
+    let test = tiny_dataset().join("test");
+    let (ok, table, err) = run(&["eval", "--data", test.to_str().unwrap(), "--run", tuned.to_str().unwrap()]);
+    assert!(ok && table.contains("KPAL-C"), "{table}\n{err}");
+}
+
 /// `model.feature_prefilter` added to a trained run: `train.init_from` loads the run's weights
 /// and the new prefilter starts near the identity, so the fine-tuned run (at a learning rate
 /// too small to move anything) denoises close to the source run but not equal to it; it writes

@@ -207,12 +207,14 @@ mod tests {
                 firefly_clamp: Some(3.0),
                 ..Default::default()
             },
-            // A feature prefilter in front, whose radius the overlap must cover too.
+            // A feature prefilter in front, whose radius the overlap must cover too, with
+            // the kernels filtering the colour demodulated by the prefiltered albedo.
             ModelConfig {
                 method: MethodKind::Kpal,
                 components: 1,
                 width: 4,
                 kernel_size: 3,
+                demodulate_albedo: true,
                 feature_prefilter: Some(crate::config::PrefilterConfig {
                     width: 4,
                     kernel_size: 5,

@@ -73,6 +73,16 @@ impl KpalDenoiser {
         self.filter(net_in, color)
     }
 
+    /// As [`forward`](Self::forward), but the kernels filter `color / divisor` and the output is
+    /// multiplied by `divisor` (`[B, 3, H, W]`, positive; `model::demodulation`). The kernels
+    /// are predicted from the same input as without.
+    pub fn forward_demodulated(&self, color: Tensor<4>, features: Tensor<4>, divisor: Tensor<4>) -> KpalOut {
+        let net_in = Tensor::cat(vec![crate::data::transform::log_color(color.clone()), features], 1);
+        let mut out = self.filter(net_in, color / divisor.clone());
+        out.output = out.output * divisor;
+        out
+    }
+
     /// The kernels and alphas predicted from `net_in` `[B, 3 + F, H, W]`, applied to `stack`
     /// `[B, C, H, W]` (any C: the radiance for the denoiser, the features for the prefilter).
     pub fn filter(&self, net_in: Tensor<4>, stack: Tensor<4>) -> KpalOut {

@@ -3,6 +3,7 @@
 
 pub mod blocks;
 pub mod decomposition;
+pub mod demodulation;
 pub mod flops;
 pub mod inputs;
 pub mod kernels;
@@ -96,6 +97,9 @@ pub struct PixelModel {
     k: usize,
     #[module(skip)]
     transform: InputTransform,
+    /// `model.demodulate_albedo`: the kernels filter each component divided by the albedo.
+    #[module(skip)]
+    demodulate: bool,
 }
 
 impl Output {
@@ -138,6 +142,7 @@ impl PixelModel {
             user: cfg.user_decomposition,
             k: cfg.components,
             transform: InputTransform::of(cfg),
+            demodulate: cfg.demodulate_albedo,
         })
     }
 
@@ -308,7 +313,16 @@ impl PixelModel {
         // All components through the shared denoiser as one batch.
         let colors: Vec<Tensor<4>> = parts.iter().map(|p| p.component.color.clone()).collect();
         let feats: Vec<Tensor<4>> = parts.iter().map(|p| p.component.features.clone()).collect();
-        let denoised = self.denoiser.forward(Tensor::cat(colors, 0), Tensor::cat(feats, 0)).output; // [n*B, 3, H, W]
+        let (colors, feats) = (Tensor::cat(colors, 0), Tensor::cat(feats, 0));
+        let denoised = if self.demodulate {
+            // Every component of a frame is divided by that frame's albedo (prefiltered, when
+            // the model has a prefilter).
+            let divisor = demodulation::divisor(&b.albedo);
+            let divisor = Tensor::cat((0..n).map(|_| divisor.clone()).collect(), 0);
+            self.denoiser.forward_demodulated(colors, feats, divisor).output
+        } else {
+            self.denoiser.forward(colors, feats).output
+        }; // [n*B, 3, H, W]
         let mut image: Option<Tensor<4>> = None;
         let mut leaves = Vec::with_capacity(n);
         for (i, part) in parts.into_iter().enumerate() {
@@ -501,3 +515,6 @@ mod sld_tests;
 
 #[cfg(test)]
 mod prefilter_tests;
+
+#[cfg(test)]
+mod demodulation_tests;

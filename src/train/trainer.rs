@@ -346,8 +346,8 @@ pub struct InitWeights {
 }
 
 /// The best checkpoint of the run `train.init_from` names, after checking that its model is
-/// this config's (the weights would not fit another), or this config's without the feature
-/// prefilter (a prefilter added to a trained model).
+/// this config's (the weights would not fit another) up to `model.demodulate_albedo`, or this
+/// config's without the feature prefilter (a prefilter added to a trained model).
 pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitWeights> {
     let their = from.join("config.toml");
     if !their.exists() {
@@ -357,13 +357,20 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitW
         );
     }
     let theirs = Config::load(&their, &[]).with_context(|| format!("train.init_from = {}", from.display()))?;
+    // model.demodulate_albedo changes what the kernels filter, not a weight: a run trained
+    // without it starts one with it (and the reverse).
+    let weights_of = |m: &crate::config::ModelConfig| crate::config::ModelConfig {
+        demodulate_albedo: false,
+        ..m.clone()
+    };
+    let (mine, theirs) = (weights_of(&cfg.model), weights_of(&theirs.model));
     let without_prefilter = crate::config::ModelConfig {
         feature_prefilter: None,
-        ..cfg.model.clone()
+        ..mine.clone()
     };
-    let adds_prefilter = cfg.model.feature_prefilter.is_some() && theirs.model == without_prefilter;
-    if theirs.model != cfg.model && !adds_prefilter {
-        let (a, b) = (toml_table(&theirs.model)?, toml_table(&cfg.model)?);
+    let adds_prefilter = mine.feature_prefilter.is_some() && theirs == without_prefilter;
+    if theirs != mine && !adds_prefilter {
+        let (a, b) = (toml_table(&theirs)?, toml_table(&mine)?);
         let keys: Vec<String> = a
             .keys()
             .chain(b.keys())
@@ -373,7 +380,7 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitW
             .into_iter()
             .collect();
         bail!(
-            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section (or the same plus model.feature_prefilter)",
+            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section (or the same plus model.feature_prefilter; model.demodulate_albedo may differ)",
             from.display(),
             keys.join(", ")
         );
