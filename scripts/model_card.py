@@ -101,6 +101,8 @@ if m.get("feature_prefilter"):
     skip += (f", `model.feature_prefilter`: a learned prefilter of albedo and normal (width {p['width']}, "
              f"{p['kernel_size']}x{p['kernel_size']} kernels at {p['kernel_scales']} scales, L1 weight "
              f"{t.get('prefilter_loss_weight', 1.0)} towards the reference's features)")
+if m.get("demodulate_albedo"):
+    skip += ", `model.demodulate_albedo = true`: the kernels filter the colour divided by the albedo, which is multiplied back"
 # The training-side keys that change what the model can take (README, "train").
 augment = []
 if t.get("rotate_normals"):
