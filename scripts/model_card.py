@@ -103,6 +103,8 @@ if m.get("feature_prefilter"):
              f"{t.get('prefilter_loss_weight', 1.0)} towards the reference's features)")
 if m.get("demodulate_albedo"):
     skip += ", `model.demodulate_albedo = true`: the kernels filter the colour divided by the albedo, which is multiplied back"
+if m.get("demodulation_blend"):
+    skip += ", `model.demodulation_blend = true`: a per-pixel weight blends the demodulated filtering with the plain one"
 # The training-side keys that change what the model can take (README, "train").
 augment = []
 if t.get("rotate_normals"):

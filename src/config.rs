@@ -125,6 +125,13 @@ pub struct ModelConfig {
     /// The kernel predictor reads what it reads without. Off by default (the shipped models).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub demodulate_albedo: bool,
+    /// With `demodulate_albedo`: the same kernels also filter each component as it is, and a
+    /// per-pixel weight the denoiser predicts (a 1x1 head on its full-resolution decoder
+    /// output) blends the demodulated result with the plain one, so that the model can keep
+    /// the plain filtering where the albedo is noisy (motion blur, depth of field at low spp).
+    /// Off by default.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub demodulation_blend: bool,
 }
 
 /// `[model.feature_prefilter]`: the kernel-predicting network that filters the albedo and
@@ -164,6 +171,7 @@ impl Default for ModelConfig {
             firefly_clamp: None,
             feature_prefilter: None,
             demodulate_albedo: false,
+            demodulation_blend: false,
         }
     }
 }
@@ -511,6 +519,9 @@ fn validate_model(m: &ModelConfig) -> Result<()> {
     if m.method == MethodKind::Sld && m.demodulate_albedo {
         bail!("model.demodulate_albedo is for the pixel methods (kpal, ours); S-LD splats every sample's radiance: remove it for method = \"sld\"");
     }
+    if m.demodulation_blend && !m.demodulate_albedo {
+        bail!("model.demodulation_blend blends the albedo-demodulated filtering with the plain one: set model.demodulate_albedo = true with it, or remove it");
+    }
     if let Some(p) = m.feature_prefilter {
         validate_prefilter(m.method, &p)?;
     }
@@ -735,6 +746,17 @@ mod tests {
         assert_ne!(sld, BASE, "BASE names its method");
         let e = Config::from_str_with(&sld, "t.toml", &["model.demodulate_albedo=true".into()]).unwrap_err();
         assert!(format!("{e:#}").contains("model.demodulate_albedo"), "{e:#}");
+        // The blend needs demodulation to blend with.
+        let blend = ["model.demodulate_albedo=true".into(), "model.demodulation_blend=true".into()];
+        let c = Config::from_str_with(BASE, "t.toml", &blend).unwrap();
+        assert!(c.model.demodulation_blend);
+        assert_eq!(Config::from_str_with(&c.to_toml(), "round", &[]).unwrap(), c);
+        let e = Config::from_str_with(BASE, "t.toml", &blend[1..]).unwrap_err();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("model.demodulation_blend") && e.contains("model.demodulate_albedo = true"),
+            "{e}"
+        );
     }
 
     #[test]

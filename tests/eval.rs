@@ -711,7 +711,8 @@ fn ensembles_give_rows_and_the_runs_setting_is_the_default() {
 
 /// `model.demodulate_albedo` switched on for a trained run: `train.init_from` accepts it (the
 /// weights are the same), and the fine-tuned run (at a learning rate too small to move them)
-/// denoises differently from the source run, finitely, and is scored by eval.
+/// denoises differently from the source run, finitely, and is scored by eval. The same with
+/// `model.demodulation_blend`, whose head is new.
 #[test]
 fn albedo_demodulation_fine_tunes_a_trained_run() {
     use decompdn::io::frame::Frame;
@@ -734,6 +735,19 @@ fn albedo_demodulation_fine_tunes_a_trained_run() {
     let test = tiny_dataset().join("test");
     let (ok, table, err) = run(&["eval", "--data", test.to_str().unwrap(), "--run", tuned.to_str().unwrap()]);
     assert!(ok && table.contains("KPAL-C"), "{table}\n{err}");
+
+    // With the per-pixel blend the new head starts from its init, and a run with one cannot
+    // seed a model without it.
+    let blend = ["model.demodulate_albedo=true", "model.demodulation_blend=true"];
+    let (blended, err) = fine_tuned_tiny(&d, "blended", &blend);
+    assert!(err.contains("the new blend head, which starts from its init"), "{err}");
+    let z = denoise(&blended, "blended.exr");
+    assert!(z.iter().all(|v| v.is_finite()) && z != y, "the blend changed nothing");
+    let back = format!("train.init_from=\"{}\"", blended.display());
+    let mut sets = TINY.to_vec();
+    sets.extend([NORMALISED, back.as_str(), "model.demodulate_albedo=true"]);
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("unblended"), &sets, &[]);
+    assert!(!ok && err.contains("model.demodulation_blend;"), "{err}");
 }
 
 /// `model.feature_prefilter` added to a trained run: `train.init_from` loads the run's weights
@@ -749,7 +763,7 @@ fn a_feature_prefilter_fine_tunes_a_trained_run() {
     let d = scratch("prefilter");
     let prefilter = "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 2 }";
     let (tuned, err) = fine_tuned_tiny(&d, "tuned", &[prefilter]);
-    assert!(err.contains("the new prefilter starts from its init"), "{err}");
+    assert!(err.contains("the new feature prefilter, which starts from its init"), "{err}");
     assert!(
         err.contains("prefilter MAE as rendered -> prefiltered: albedo"),
         "the validation line: {err}"

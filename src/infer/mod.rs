@@ -208,13 +208,15 @@ mod tests {
                 ..Default::default()
             },
             // A feature prefilter in front, whose radius the overlap must cover too, with
-            // the kernels filtering the colour demodulated by the prefiltered albedo.
+            // the kernels filtering the colour demodulated by the prefiltered albedo, blended
+            // per pixel with the plain filtering.
             ModelConfig {
                 method: MethodKind::Kpal,
                 components: 1,
                 width: 4,
                 kernel_size: 3,
                 demodulate_albedo: true,
+                demodulation_blend: true,
                 feature_prefilter: Some(crate::config::PrefilterConfig {
                     width: 4,
                     kernel_size: 5,

@@ -4,6 +4,12 @@
 //! kernels then average a smooth signal, and texture finer than their footprint comes back from
 //! the albedo. Every step is linear in the radiance, so a sum of demodulated components is the
 //! demodulated sum, and exposure scaling commutes with it.
+//!
+//! Where the albedo is noisy (motion blur, depth of field, at low spp) the albedo multiplied
+//! back brings its noise into the output. `model.demodulation_blend` lets the model choose per
+//! pixel: the same kernels filter the component as it is too, and a predicted weight beta gives
+//! `plain + beta * (demodulated - plain)` (`KpalDenoiser::forward_demodulated`). Both are the
+//! identity under a centre-tap kernel, so the blend is too.
 
 use burn::prelude::*;
 

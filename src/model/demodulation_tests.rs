@@ -109,3 +109,102 @@ fn gradients_flow_through_demodulation() {
     let g = b.color.grad(&grads).expect("the colour has a gradient");
     assert!(v(g).iter().all(|x| x.is_finite()));
 }
+
+fn blended() -> ModelConfig {
+    ModelConfig {
+        demodulation_blend: true,
+        ..demodulated(MethodKind::Kpal, 1)
+    }
+}
+
+/// `model.demodulation_blend`: the output is `plain + beta * (demodulated - plain)` with the
+/// same kernels for both. With the head set to a constant beta, the blended model is the plain
+/// model at beta = 0, the demodulated one at beta = 1 and their mean at 1/2 (the same weights
+/// without the head).
+#[test]
+fn the_blend_weighs_demodulated_against_plain() {
+    let dev = cpu();
+    dev.seed(15);
+    let m = PixelModel::new(&blended(), &dev).unwrap();
+    let b = batch(1, 8, 12, &dev, false);
+    let (bare, _) = m.denoiser.clone().take_blend_head();
+    let demodulated = PixelModel {
+        denoiser: bare.clone(),
+        ..m.clone()
+    };
+    let plain = PixelModel {
+        denoiser: bare,
+        demodulate: false,
+        ..m.clone()
+    };
+    let (d, p) = (v(demodulated.forward(&b).image), v(plain.forward(&b).image));
+    assert!(worst_relative(&d, &p) > 1e-3, "a textured albedo must separate the two");
+    let at = |logit: f32| {
+        let blended = PixelModel {
+            denoiser: m.denoiser.clone().constant_blend(logit),
+            ..m.clone()
+        };
+        v(blended.forward(&b).image)
+    };
+    assert!(worst_relative(&at(40.0), &d) < 1e-5);
+    assert!(worst_relative(&at(-40.0), &p) < 1e-5);
+    let mean: Vec<f32> = d.iter().zip(&p).map(|(x, y)| 0.5 * (x + y)).collect();
+    assert!(worst_relative(&at(0.0), &mean) < 1e-5);
+}
+
+/// The blend head gets a gradient, as does every other weight, and a new head starts at an
+/// even blend (its bias 0).
+#[test]
+fn gradients_reach_the_blend_head() {
+    let dev = cpu().autodiff();
+    dev.seed(16);
+    let m = PixelModel::new(&blended(), &dev).unwrap();
+    let (_, head) = m.denoiser.clone().take_blend_head();
+    let bias = head.expect("a blend head").bias.expect("a bias").val();
+    assert_eq!(v(bias.reshape([1, 1, 1, 1])), vec![0.0]);
+    let b = batch(1, 8, 8, &dev, false);
+    let grads = m.forward(&b).image.abs().mean().backward();
+    let mut gm = GradMass::new(&grads);
+    m.visit(&mut gm);
+    assert!(gm.count > 0 && gm.zero == 0, "{} of {} weights got no gradient", gm.zero, gm.count);
+    let mut without = GradMass::new(&grads);
+    PixelModel {
+        denoiser: m.denoiser.clone().take_blend_head().0,
+        ..m.clone()
+    }
+    .visit(&mut without);
+    assert!(without.count < gm.count, "the head's weights are counted");
+}
+
+/// Weights saved without a blend head load into a model with one (`NewParts::blend_head`,
+/// what `train.init_from` uses), the head keeping its init; strictly, so a file of another
+/// model is refused.
+#[test]
+fn weights_without_a_blend_head_load_into_a_blended_model() {
+    let dev = cpu();
+    dev.seed(17);
+    let source = Denoiser::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap();
+    let dir = std::env::temp_dir().join(format!("decompdn-blend-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.bpk");
+    source.save_weights(&path).unwrap();
+    dev.seed(18);
+    let fresh = Denoiser::new(&blended(), &dev).unwrap();
+    let new = NewParts {
+        blend_head: true,
+        ..NewParts::NONE
+    };
+    let loaded = fresh.clone().load_weights_adding(&path, new).unwrap();
+    let b = batch(1, 8, 8, &dev, false);
+    let (Denoiser::Pixel(src), Denoiser::Pixel(l)) = (&source, &loaded) else {
+        panic!("pixel models")
+    };
+    let at_one = PixelModel {
+        denoiser: l.denoiser.clone().constant_blend(40.0),
+        ..l.clone()
+    };
+    let worst = worst_relative(&v(at_one.forward(&b).image), &v(src.forward(&b).image));
+    assert!(worst < 1e-5, "the source's weights did not load: {worst}");
+    assert!(fresh.load_weights(&path).is_err(), "a file without the head loads only as such");
+    std::fs::remove_dir_all(&dir).ok();
+}

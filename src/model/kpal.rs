@@ -16,6 +16,9 @@ pub struct KpalDenoiser {
     kernel_heads: Vec<Conv2d>,
     /// One 1x1 alpha head per scale but the coarsest.
     alpha_heads: Vec<Conv2d>,
+    /// `model.demodulation_blend`: a 1x1 head on the full-resolution decoder output whose
+    /// sigmoid weighs, per pixel, the demodulated reconstruction against the plain one.
+    blend_head: Option<Conv2d>,
     #[module(skip)]
     kernel_size: usize,
 }
@@ -38,8 +41,42 @@ impl KpalDenoiser {
             backbone: UNet::new(3 + features, width, device),
             kernel_heads: (0..scales).map(|s| conv1(ch[s], kernel_size * kernel_size, device)).collect(),
             alpha_heads: (0..scales.saturating_sub(1)).map(|s| conv1(ch[s], 1, device)).collect(),
+            blend_head: None,
             kernel_size,
         }
+    }
+
+    /// The same network with a blend head ([`forward_demodulated`](Self::forward_demodulated)),
+    /// new or replacing its own; its bias starts at 0 (an even blend).
+    pub fn with_blend_head(self, device: &Device) -> Self {
+        let width = self.kernel_heads[0].weight.dims()[1];
+        let mut head = conv1(width, 1, device);
+        head.bias = Some(burn::module::Param::from_tensor(Tensor::zeros([1], device)));
+        KpalDenoiser {
+            blend_head: Some(head),
+            ..self
+        }
+    }
+
+    /// The network without its blend head, and the head (weights trained without one load
+    /// into the rest, and [`put_blend_head`](Self::put_blend_head) puts it back).
+    pub fn take_blend_head(self) -> (Self, Option<Conv2d>) {
+        let head = self.blend_head.clone();
+        (KpalDenoiser { blend_head: None, ..self }, head)
+    }
+
+    pub fn put_blend_head(self, head: Option<Conv2d>) -> Self {
+        KpalDenoiser { blend_head: head, ..self }
+    }
+
+    /// For tests: the blend head (which must exist) set to give every pixel `sigmoid(logit)`.
+    #[cfg(test)]
+    pub fn constant_blend(mut self, logit: f32) -> Self {
+        let head = self.blend_head.as_mut().expect("a blend head");
+        let device = head.weight.val().device();
+        head.weight = burn::module::Param::from_tensor(head.weight.val().zeros_like());
+        head.bias = Some(burn::module::Param::from_tensor(Tensor::full([1], logit, &device)));
+        self
     }
 
     /// The same network set to start near the identity: every kernel head's bias favours the
@@ -75,17 +112,37 @@ impl KpalDenoiser {
 
     /// As [`forward`](Self::forward), but the kernels filter `color / divisor` and the output is
     /// multiplied by `divisor` (`[B, 3, H, W]`, positive; `model::demodulation`). The kernels
-    /// are predicted from the same input as without.
+    /// are predicted from the same input as without. With a blend head the same kernels also
+    /// filter `color` as it is, and the output is `plain + beta * (demodulated - plain)`, beta
+    /// the head's sigmoid per pixel (`model::demodulation`).
     pub fn forward_demodulated(&self, color: Tensor<4>, features: Tensor<4>, divisor: Tensor<4>) -> KpalOut {
         let net_in = Tensor::cat(vec![crate::data::transform::log_color(color.clone()), features], 1);
-        let mut out = self.filter(net_in, color / divisor.clone());
-        out.output = out.output * divisor;
-        out
+        match &self.blend_head {
+            None => {
+                let mut out = self.filter(net_in, color / divisor.clone());
+                out.output = out.output * divisor;
+                out
+            }
+            Some(head) => {
+                let stack = Tensor::cat(vec![color.clone(), color / divisor.clone()], 1);
+                let (mut out, full) = self.filter_keeping_features(net_in, stack);
+                let plain = out.output.clone().narrow(1, 0, 3);
+                let demodulated = out.output.narrow(1, 3, 3) * divisor;
+                let beta = sigmoid(head.forward_fast(full));
+                out.output = plain.clone() + (demodulated - plain) * beta;
+                out
+            }
+        }
     }
 
     /// The kernels and alphas predicted from `net_in` `[B, 3 + F, H, W]`, applied to `stack`
     /// `[B, C, H, W]` (any C: the radiance for the denoiser, the features for the prefilter).
     pub fn filter(&self, net_in: Tensor<4>, stack: Tensor<4>) -> KpalOut {
+        self.filter_keeping_features(net_in, stack).0
+    }
+
+    /// [`filter`](Self::filter), and the U-Net's full-resolution decoder output it read.
+    fn filter_keeping_features(&self, net_in: Tensor<4>, stack: Tensor<4>) -> (KpalOut, Tensor<4>) {
         let u = self.backbone.forward(net_in);
         let feats = [u.full, u.half, u.quarter];
         let mut radiance = stack;
@@ -106,6 +163,7 @@ impl KpalDenoiser {
             .map(|(s, h)| sigmoid(h.forward_fast(feats[s].clone())))
             .collect();
         let output = combine_scales(filtered, alphas.clone());
-        KpalOut { output, kernels, alphas }
+        let [full, _, _] = feats;
+        (KpalOut { output, kernels, alphas }, full)
     }
 }

@@ -137,7 +137,14 @@ impl PixelModel {
             decomposers: (0..modules)
                 .map(|_| DecompositionModule::new(w, cfg.feature_skip, cfg.mask_gain as f32, device))
                 .collect(),
-            denoiser: KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device),
+            denoiser: {
+                let d = KpalDenoiser::new(w, w, cfg.kernel_size, cfg.kernel_scales, device);
+                if cfg.demodulation_blend {
+                    d.with_blend_head(device)
+                } else {
+                    d
+                }
+            },
             method: cfg.method,
             user: cfg.user_decomposition,
             k: cfg.components,
@@ -466,17 +473,13 @@ impl Denoiser {
 
     /// Load weights written by [`Denoiser::save_weights`] into a model of the same config.
     pub fn load_weights(self, path: &std::path::Path) -> Result<Denoiser> {
-        self.load_weights_from(path, false)
+        self.load_weights_adding(path, NewParts::NONE)
     }
 
-    /// Load the weights of a model without a feature prefilter into this one, whose config is
-    /// that model's plus `model.feature_prefilter` (fine-tuning a shipped model with a new
-    /// prefilter): every other weight must be in the file; the prefilter keeps its init.
-    pub fn load_weights_without_prefilter(self, path: &std::path::Path) -> Result<Denoiser> {
-        self.load_weights_from(path, true)
-    }
-
-    fn load_weights_from(self, path: &std::path::Path, without_prefilter: bool) -> Result<Denoiser> {
+    /// Load the weights of a model that lacks `new` into this one, whose config is that
+    /// model's plus those parts (fine-tuning a trained model with a new prefilter or blend
+    /// head): every other weight must be in the file; the new parts keep their init.
+    pub fn load_weights_adding(self, path: &std::path::Path, new: NewParts) -> Result<Denoiser> {
         let short = |e: burn::store::RecordError| {
             let mut s = format!("{e:?}");
             if s.len() > 300 {
@@ -489,15 +492,66 @@ impl Denoiser {
             )
         };
         Ok(match self {
-            Denoiser::Pixel(m) if without_prefilter => {
-                // Strict on the rest: the file must hold exactly the model without its prefilter.
+            Denoiser::Pixel(m) => {
+                // Strict on the rest: the file must hold exactly the model without the new parts.
                 let prefilter = m.prefilter.clone();
-                let bare = PixelModel { prefilter: None, ..m }.try_load_file(path).map_err(short)?;
-                Denoiser::Pixel(PixelModel { prefilter, ..bare })
+                let (bare_denoiser, head) = m.denoiser.clone().take_blend_head();
+                let bare = PixelModel {
+                    prefilter: prefilter.clone().filter(|_| !new.prefilter),
+                    denoiser: if new.blend_head { bare_denoiser } else { m.denoiser.clone() },
+                    ..m
+                };
+                let mut loaded = bare.try_load_file(path).map_err(short)?;
+                if new.prefilter {
+                    loaded.prefilter = prefilter;
+                }
+                if new.blend_head {
+                    loaded.denoiser = loaded.denoiser.put_blend_head(head);
+                }
+                Denoiser::Pixel(loaded)
             }
-            Denoiser::Pixel(m) => Denoiser::Pixel(m.try_load_file(path).map_err(short)?),
             Denoiser::Sample(m) => Denoiser::Sample(m.try_load_file(path).map_err(short)?),
         })
+    }
+}
+
+/// The parts of a pixel model that a fine-tune (`train.init_from`) may add to the trained
+/// model it starts from; they start from their init.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NewParts {
+    /// `model.feature_prefilter`.
+    pub prefilter: bool,
+    /// The blend head of `model.demodulation_blend`.
+    pub blend_head: bool,
+}
+
+impl NewParts {
+    pub const NONE: NewParts = NewParts {
+        prefilter: false,
+        blend_head: false,
+    };
+
+    /// `cfg` without these parts: the model config whose weights `cfg`'s model loads.
+    pub fn removed_from(self, cfg: &ModelConfig) -> ModelConfig {
+        ModelConfig {
+            feature_prefilter: if self.prefilter { None } else { cfg.feature_prefilter },
+            demodulation_blend: cfg.demodulation_blend && !self.blend_head,
+            ..cfg.clone()
+        }
+    }
+
+    /// Each combination of the parts `cfg` has, none first.
+    pub fn possible(cfg: &ModelConfig) -> Vec<NewParts> {
+        let mut out = Vec::new();
+        for prefilter in [false, true] {
+            for blend_head in [false, true] {
+                let fits = (!prefilter || cfg.feature_prefilter.is_some()) && (!blend_head || cfg.demodulation_blend);
+                if fits {
+                    out.push(NewParts { prefilter, blend_head });
+                }
+            }
+        }
+        out
     }
 }
 

@@ -71,17 +71,7 @@ impl<'a> Trainer<'a> {
         let mut optim = AdamConfig::new().init();
         let mut state = TrainState::default();
         if let Some(init) = init {
-            let context = || format!("train.init_from: loading {}", init.path.display());
-            if init.adds_prefilter {
-                model = model.load_weights_without_prefilter(&init.path).with_context(context)?;
-                eprintln!(
-                    "starting from the weights of {} (a model without a feature prefilter: the new prefilter starts from its init)",
-                    init.path.display()
-                );
-            } else {
-                model = model.load_weights(&init.path).with_context(context)?;
-                eprintln!("starting from the weights of {}", init.path.display());
-            }
+            model = init.load_into(model)?;
         }
         if let Some(s) = resumed {
             let dir = run.join(&s.dir);
@@ -340,14 +330,41 @@ impl<'a> Trainer<'a> {
 pub struct InitWeights {
     /// The best checkpoint of the run named.
     pub path: std::path::PathBuf,
-    /// That run's model is this config's without `model.feature_prefilter`: its weights load
-    /// into everything but the new prefilter, which starts from its init.
-    pub adds_prefilter: bool,
+    /// The parts of this config's model that run's lacks (a new `model.feature_prefilter`, a
+    /// new `model.demodulation_blend` head): its weights load into everything else.
+    pub adds: crate::model::NewParts,
+}
+
+impl InitWeights {
+    /// `model` with these weights, saying what it starts from (and which parts are new).
+    fn load_into(&self, model: Denoiser) -> Result<Denoiser> {
+        let context = || format!("train.init_from: loading {}", self.path.display());
+        let model = model.load_weights_adding(&self.path, self.adds).with_context(context)?;
+        let new: Vec<&str> = [(self.adds.prefilter, "feature prefilter"), (self.adds.blend_head, "blend head")]
+            .into_iter()
+            .filter_map(|(added, name)| added.then_some(name))
+            .collect();
+        if new.is_empty() {
+            eprintln!("starting from the weights of {}", self.path.display());
+        } else {
+            let starts = if new.len() == 1 {
+                "starts from its init"
+            } else {
+                "start from their init"
+            };
+            eprintln!(
+                "starting from the weights of {} (a model without the new {}, which {starts})",
+                self.path.display(),
+                new.join(" and ")
+            );
+        }
+        Ok(model)
+    }
 }
 
 /// The best checkpoint of the run `train.init_from` names, after checking that its model is
 /// this config's (the weights would not fit another) up to `model.demodulate_albedo`, or this
-/// config's without the feature prefilter (a prefilter added to a trained model).
+/// config's without its feature prefilter or blend head (parts added to a trained model).
 pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitWeights> {
     let their = from.join("config.toml");
     if !their.exists() {
@@ -364,12 +381,10 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitW
         ..m.clone()
     };
     let (mine, theirs) = (weights_of(&cfg.model), weights_of(&theirs.model));
-    let without_prefilter = crate::config::ModelConfig {
-        feature_prefilter: None,
-        ..mine.clone()
-    };
-    let adds_prefilter = mine.feature_prefilter.is_some() && theirs == without_prefilter;
-    if theirs != mine && !adds_prefilter {
+    let adds = crate::model::NewParts::possible(&mine)
+        .into_iter()
+        .find(|new| weights_of(&new.removed_from(&mine)) == theirs);
+    let Some(adds) = adds else {
         let (a, b) = (toml_table(&theirs)?, toml_table(&mine)?);
         let keys: Vec<String> = a
             .keys()
@@ -380,11 +395,11 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitW
             .into_iter()
             .collect();
         bail!(
-            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section (or the same plus model.feature_prefilter; model.demodulate_albedo may differ)",
+            "train.init_from = {}: its model differs from this config's in {}; fine-tuning needs the same [model] section (or the same plus model.feature_prefilter or model.demodulation_blend; model.demodulate_albedo may differ)",
             from.display(),
             keys.join(", ")
         );
-    }
+    };
     let weights = crate::run_dir::state::best_dir(from).join("model.bpk");
     if !weights.exists() {
         bail!(
@@ -393,10 +408,7 @@ pub(super) fn init_weights(from: &std::path::Path, cfg: &Config) -> Result<InitW
             weights.display()
         );
     }
-    Ok(InitWeights {
-        path: weights,
-        adds_prefilter,
-    })
+    Ok(InitWeights { path: weights, adds })
 }
 
 fn toml_table<T: serde::Serialize>(v: &T) -> Result<toml::Table> {
