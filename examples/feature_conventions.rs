@@ -21,6 +21,7 @@
 //!   features, as a prefilter that removed all their noise would give): what the features'
 //!   own noise (motion blur, depth of field, glass, anti-aliasing) costs a model.
 use anyhow::{bail, Context, Result};
+use decompdn::data::feature_augment::{specular_mask, zero_albedo_where};
 use decompdn::io::channels::Buffer;
 use decompdn::io::dataset::Split;
 use decompdn::io::frame::Frame;
@@ -111,17 +112,10 @@ fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
         "albedo-zero" => zero_buffers(frame, &[Buffer::Albedo]),
         "features-zero" => zero_buffers(frame, &[Buffer::Albedo, Buffer::Normal, Buffer::Depth]),
         "albedo-specular-zero" => {
-            let spec = reference.get(Buffer::Specular).context("the reference has no specular buffer")?;
-            let color = reference.color();
-            let lum = |v: &[f32], p: usize| v[p] + v[hw + p] + v[2 * hw + p];
-            let albedo = frame.buffers.get_mut(&Buffer::Albedo).context("no albedo buffer")?;
-            for p in 0..hw {
-                if lum(spec, p) >= 0.95 * lum(color, p) && lum(color, p) > 0.0 {
-                    for c in 0..3 {
-                        albedo[c * hw + p] = 0.0;
-                    }
-                }
-            }
+            // The same rule as training's `train.specular_albedo_zero`.
+            let mask = specular_mask(reference).context("the reference has no specular buffer")?;
+            frame.get(Buffer::Albedo).context("no albedo buffer")?;
+            zero_albedo_where(frame, &mask);
         }
         "depth-planar" => {
             let (w, h) = (frame.width, frame.height);

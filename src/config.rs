@@ -250,6 +250,13 @@ pub struct TrainConfig {
     /// notice. 0 (the default): every buffer is required.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub feature_dropout: f64,
+    /// Albedo-convention augmentation (pixel methods): with this probability a training
+    /// example's albedo is set to 0 wherever the reference's radiance is at least 95% specular
+    /// (mirrors, glass, metals; `data::feature_augment::specular_mask`), as renderers that
+    /// report no albedo for delta and conductor lobes write it. Needs the references'
+    /// specular buffer. 0 (the default): the albedo as rendered.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub specular_albedo_zero: f64,
     /// Turn each training example's normals by a uniformly random rotation
     /// (crate::data::feature_augment), so that the model does not depend on the frame normals
     /// are written in (world space y-up or z-up, camera space). Off by default.
@@ -337,6 +344,7 @@ impl Default for TrainConfig {
             budget_clock: BudgetClock::Wall,
             precision: Precision::Fp32,
             feature_dropout: 0.0,
+            specular_albedo_zero: 0.0,
             rotate_normals: false,
             init_from: None,
             prefilter_loss_weight: 1.0,
@@ -422,6 +430,9 @@ impl Config {
         }
         if self.model.method == MethodKind::Sld && self.train.feature_dropout > 0.0 {
             bail!("train.feature_dropout is for the pixel methods (kpal, ours); S-LD reads every sample's features: remove it for method = \"sld\"");
+        }
+        if self.model.method == MethodKind::Sld && self.train.specular_albedo_zero > 0.0 {
+            bail!("train.specular_albedo_zero is for the pixel methods (kpal, ours); S-LD reads every sample's features: remove it for method = \"sld\"");
         }
         self.validate_data()
     }
@@ -595,6 +606,12 @@ fn validate_train(t: &TrainConfig) -> Result<()> {
             t.feature_dropout
         );
     }
+    if !(0.0..1.0).contains(&t.specular_albedo_zero) {
+        bail!(
+            "train.specular_albedo_zero = {} must be in [0, 1): the probability that an example's albedo is zeroed on specular surfaces (0.3 is a usual value; 0 for none)",
+            t.specular_albedo_zero
+        );
+    }
     if !(t.prefilter_loss_weight >= 0.0 && t.prefilter_loss_weight.is_finite()) {
         bail!(
             "train.prefilter_loss_weight = {} must be a number >= 0 (1, the default, adds the feature prefilter's L1 loss as it is; 0 trains it through the image loss alone)",
@@ -719,19 +736,25 @@ mod tests {
                 "train.feature_dropout=0.2".into(),
                 "train.rotate_normals=true".into(),
                 "train.init_from=\"runs/a\"".into(),
+                "train.specular_albedo_zero=0.3".into(),
             ],
         )
         .unwrap();
-        assert!(c.train.feature_dropout == 0.2 && c.train.rotate_normals);
+        assert!(c.train.feature_dropout == 0.2 && c.train.rotate_normals && c.train.specular_albedo_zero == 0.3);
         assert_eq!(c.train.init_from.as_deref(), Some(std::path::Path::new("runs/a")));
         assert_eq!(Config::from_str_with(&c.to_toml(), "round", &[]).unwrap(), c);
-        for bad in ["1", "-0.1", "nan", "1.5"] {
-            let e = Config::from_str_with(BASE, "t.toml", &[format!("train.feature_dropout={bad}")]).unwrap_err();
-            assert!(format!("{e:#}").contains("train.feature_dropout"), "{bad}: {e:#}");
+        for key in ["train.feature_dropout", "train.specular_albedo_zero"] {
+            for bad in ["1", "-0.1", "nan", "1.5"] {
+                let e = Config::from_str_with(BASE, "t.toml", &[format!("{key}={bad}")]).unwrap_err();
+                assert!(format!("{e:#}").contains(key), "{bad}: {e:#}");
+            }
+            let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
+            let e = Config::from_str_with(&sld, "t.toml", &[format!("{key}=0.1")]).unwrap_err();
+            assert!(
+                format!("{e:#}").contains("pixel methods") && format!("{e:#}").contains(key),
+                "{e:#}"
+            );
         }
-        let sld = BASE.replace("method = \"ours\"", "method = \"sld\"");
-        let e = Config::from_str_with(&sld, "t.toml", &["train.feature_dropout=0.1".into()]).unwrap_err();
-        assert!(format!("{e:#}").contains("pixel methods"), "{e:#}");
     }
 
     #[test]

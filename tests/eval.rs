@@ -809,15 +809,30 @@ fn a_feature_prefilter_fine_tunes_a_trained_run() {
     );
 
     // Training towards references without albedo is refused, naming the file and the key.
-    let data = d.join("no-albedo-refs");
+    let sets: Vec<&str> = TINY.iter().copied().chain([prefilter]).collect();
+    let (reference, err) = train_without_in_a_reference(&d, Buffer::Albedo, &sets);
+    assert!(
+        err.contains(&reference) && err.contains("model.feature_prefilter") && err.contains("albedo"),
+        "{err}"
+    );
+}
+
+/// Train the tiny KPAL-C with `sets` on a copy of the tiny dataset (in `dir`) whose first
+/// training reference lacks `buffer`, which must fail: (that reference's path, stderr).
+fn train_without_in_a_reference(dir: &std::path::Path, buffer: decompdn::io::channels::Buffer, sets: &[&str]) -> (String, String) {
+    use decompdn::io::frame::Frame;
+    let data = dir.join(format!("refs-without-{}", buffer.name()));
     copy_dir(tiny_dataset(), &data);
     let reference = decompdn::io::dataset::Dataset::open(&data).unwrap().split("train").unwrap().scenes[0]
         .reference
         .clone();
     let (mut f, _) = Frame::load(&reference).unwrap();
-    f.buffers.remove(&Buffer::Albedo);
+    f.buffers.remove(&buffer);
     f.save(&reference).unwrap();
-    let (data_arg, out_arg) = (data.to_str().unwrap().to_string(), d.join("refused").to_str().unwrap().to_string());
+    let (data_arg, out_arg) = (
+        data.to_str().unwrap().to_string(),
+        dir.join("refused").to_str().unwrap().to_string(),
+    );
     let mut args = vec![
         "train",
         "--config",
@@ -827,13 +842,32 @@ fn a_feature_prefilter_fine_tunes_a_trained_run() {
         "--out",
         &out_arg,
     ];
-    for s in TINY.iter().chain([&prefilter]) {
+    for s in sets {
         args.extend(["--set", s]);
     }
     let (ok, _, err) = run(&args);
     assert!(!ok, "{err}");
+    (reference.display().to_string(), err)
+}
+
+/// `train.specular_albedo_zero` trains a model on the built-in data (whose references carry
+/// the specular buffer) and is written to the run's config; references without the specular
+/// buffer are refused, naming the file and the key.
+#[test]
+fn specular_albedo_zero_trains_and_needs_specular_references() {
+    use decompdn::io::channels::Buffer;
+    let d = scratch("specular-albedo");
+    let key = "train.specular_albedo_zero=0.5";
+    let mut sets = TINY.to_vec();
+    sets.extend([NORMALISED, "model.demodulate_albedo=true", key]);
+    let (ok, _, err) = train_tiny("configs/cpu/kpal-c.toml", &d.join("run"), &sets, &[]);
+    assert!(ok, "{err}");
+    let config = std::fs::read_to_string(d.join("run/config.toml")).unwrap();
+    assert!(config.contains("specular_albedo_zero = 0.5"), "{config}");
+
+    let (reference, err) = train_without_in_a_reference(&d, Buffer::Specular, &sets);
     assert!(
-        err.contains(&reference.display().to_string()) && err.contains("model.feature_prefilter") && err.contains("albedo"),
+        err.contains(&reference) && err.contains("train.specular_albedo_zero") && err.contains("specular"),
         "{err}"
     );
 }

@@ -9,7 +9,12 @@
 //!   replaced by zeros with probability `p`, independently, so that the model also learns to
 //!   denoise without them (an absent buffer is given as zeros at inference).
 //!
-//! Both draw from their own random stream, so a run with neither sees exactly the crops it saw
+//! - **albedo 0 on specular surfaces** (`train.specular_albedo_zero = p`): with probability
+//!   `p` an example's albedo is zeroed where the reference is specular ([`specular_mask`]), as
+//!   renderers that report no albedo for delta and conductor lobes write it; a model that
+//!   divides by the albedo (`model.demodulate_albedo`) otherwise never sees such an edge.
+//!
+//! They draw from their own random stream, so a run with none sees exactly the crops it saw
 //! before they existed.
 
 use crate::config::TrainConfig;
@@ -56,20 +61,51 @@ fn each_plane(frames: &mut [&mut Frame], b: Buffer, f: impl Fn(&mut Vec<f32>)) {
     }
 }
 
+/// The share of a pixel's radiance that must be specular for [`specular_mask`]: 95%.
+pub const SPECULAR_SHARE: f32 = 0.95;
+
+/// The pixels of `reference` whose specular radiance is at least [`SPECULAR_SHARE`] of its
+/// colour (summed over the channels; pixels with no radiance are not specular), or `None`
+/// when it has no specular buffer.
+pub fn specular_mask(reference: &Frame) -> Option<Vec<bool>> {
+    let spec = reference.get(Buffer::Specular)?;
+    let color = reference.color();
+    let hw = reference.pixels();
+    let sum = |v: &[f32], p: usize| v[p] + v[hw + p] + v[2 * hw + p];
+    Some(
+        (0..hw)
+            .map(|p| sum(color, p) > 0.0 && sum(spec, p) >= SPECULAR_SHARE * sum(color, p))
+            .collect(),
+    )
+}
+
+/// Zero the albedo of `frame` where `mask` is set.
+pub fn zero_albedo_where(frame: &mut Frame, mask: &[bool]) {
+    if let Some(a) = frame.buffers.get_mut(&Buffer::Albedo) {
+        let hw = mask.len();
+        for (p, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+            for c in 0..3 {
+                a[c * hw + p] = 0.0;
+            }
+        }
+    }
+}
+
 /// Augment the features of example `i` of `step`'s batch as `cfg` asks (nothing by default):
-/// the render's pixels and every sample alike.
-pub fn augment_features(r: &mut Render, cfg: &TrainConfig, step: usize, i: usize) {
+/// the render's pixels and every sample alike. `specular`: the [`specular_mask`] of the
+/// example's reference crop, which `train.specular_albedo_zero` needs.
+pub fn augment_features(r: &mut Render, cfg: &TrainConfig, step: usize, i: usize, specular: Option<&[bool]>) {
     let mut frames: Vec<&mut Frame> = std::iter::once(&mut r.frame).chain(r.samples.iter_mut().flatten()).collect();
-    augment_frames(&mut frames, cfg, step, i);
+    augment_frames(&mut frames, cfg, step, i, specular);
 }
 
 /// The same augmentation of the reference crop of example `i` (the feature prefilter's
-/// target): the rotation and the dropped buffers its input got.
-pub fn augment_reference_features(reference: &mut Frame, cfg: &TrainConfig, step: usize, i: usize) {
-    augment_frames(&mut [reference], cfg, step, i);
+/// target): the rotation, the dropped buffers and the zeroed albedo its input got.
+pub fn augment_reference_features(reference: &mut Frame, cfg: &TrainConfig, step: usize, i: usize, specular: Option<&[bool]>) {
+    augment_frames(&mut [reference], cfg, step, i, specular);
 }
 
-fn augment_frames(frames: &mut [&mut Frame], cfg: &TrainConfig, step: usize, i: usize) {
+fn augment_frames(frames: &mut [&mut Frame], cfg: &TrainConfig, step: usize, i: usize, specular: Option<&[bool]>) {
     let mut rng = Rng::new(hash(&[cfg.seed, step as u64, i as u64, 0xFEA7]));
     if cfg.rotate_normals {
         let m = random_rotation(&mut rng);
@@ -80,6 +116,12 @@ fn augment_frames(frames: &mut [&mut Frame], cfg: &TrainConfig, step: usize, i: 
             if rng.chance(cfg.feature_dropout as f32) {
                 each_plane(frames, b, |v| v.iter_mut().for_each(|x| *x = 0.0));
             }
+        }
+    }
+    if cfg.specular_albedo_zero > 0.0 && rng.chance(cfg.specular_albedo_zero as f32) {
+        let mask = specular.expect("train.specular_albedo_zero: the sampler passes the reference's specular mask");
+        for f in frames.iter_mut() {
+            zero_albedo_where(f, mask);
         }
     }
 }
@@ -139,7 +181,7 @@ mod tests {
     fn off_by_default_and_deterministic() {
         let cfg = TrainConfig::default();
         let mut r = render();
-        augment_features(&mut r, &cfg, 3, 1);
+        augment_features(&mut r, &cfg, 3, 1, None);
         assert_eq!(r.frame, render().frame, "no augmentation unless configured");
         let cfg = TrainConfig {
             rotate_normals: true,
@@ -147,8 +189,8 @@ mod tests {
             ..TrainConfig::default()
         };
         let (mut a, mut b) = (render(), render());
-        augment_features(&mut a, &cfg, 3, 1);
-        augment_features(&mut b, &cfg, 3, 1);
+        augment_features(&mut a, &cfg, 3, 1, None);
+        augment_features(&mut b, &cfg, 3, 1, None);
         assert_eq!(a.frame, b.frame, "the same (seed, step, example) gives the same augmentation");
         assert_eq!(a.frame.get(Buffer::Color), render().frame.get(Buffer::Color), "colour untouched");
     }
@@ -164,7 +206,7 @@ mod tests {
         let n = 2000;
         for i in 0..n {
             let mut r = render();
-            augment_features(&mut r, &cfg, 0, i);
+            augment_features(&mut r, &cfg, 0, i, None);
             for (k, b) in FEATURES.iter().enumerate() {
                 let v = r.frame.get(*b).unwrap();
                 if v.iter().all(|x| *x == 0.0) {
@@ -196,8 +238,8 @@ mod tests {
         for i in 0..40 {
             let mut input = render();
             let mut reference = render().frame;
-            augment_features(&mut input, &cfg, 5, i);
-            augment_reference_features(&mut reference, &cfg, 5, i);
+            augment_features(&mut input, &cfg, 5, i, None);
+            augment_reference_features(&mut reference, &cfg, 5, i, None);
             for b in FEATURES {
                 assert_eq!(input.frame.get(b), reference.get(b), "example {i}: {}", b.name());
                 some_dropped |= reference.get(b).unwrap().iter().all(|x| *x == 0.0);
@@ -210,5 +252,54 @@ mod tests {
             assert_eq!(reference.get(Buffer::Color), render().frame.get(Buffer::Color));
         }
         assert!(some_dropped, "dropout never drew in 40 examples");
+    }
+
+    /// A pixel is specular where the specular radiance is at least 95% of the colour, summed
+    /// over the channels: by hand on four pixels (one black).
+    #[test]
+    fn specular_mask_by_hand() {
+        let mut f = Frame::new(4, 1);
+        // Colour per pixel (the same in every channel): 1, 1, 2, 0; specular: 0.95, 0.9, 2, 0.
+        let color = [1.0, 1.0, 2.0, 0.0];
+        let spec = [0.95, 0.9, 2.0, 0.0];
+        f.buffers.insert(Buffer::Color, color.repeat(3));
+        assert_eq!(specular_mask(&f), None, "no specular buffer, no mask");
+        f.buffers.insert(Buffer::Specular, spec.repeat(3));
+        assert_eq!(specular_mask(&f), Some(vec![true, false, true, false]));
+    }
+
+    /// `train.specular_albedo_zero`: in about its share of the examples the albedo is 0
+    /// exactly where the mask is set, elsewhere it is untouched; the other buffers never
+    /// change, and the reference crop gets what its input got.
+    #[test]
+    fn specular_albedo_zero_at_its_rate_where_the_mask_is() {
+        let cfg = TrainConfig {
+            specular_albedo_zero: 0.3,
+            ..TrainConfig::default()
+        };
+        let mask: Vec<bool> = (0..8).map(|p| p % 3 == 0).collect();
+        let mut zeroed = 0;
+        let n = 2000;
+        for i in 0..n {
+            let mut r = render();
+            let mut reference = render().frame;
+            augment_features(&mut r, &cfg, 2, i, Some(&mask));
+            augment_reference_features(&mut reference, &cfg, 2, i, Some(&mask));
+            let a = r.frame.get(Buffer::Albedo).unwrap();
+            assert_eq!(Some(a), reference.get(Buffer::Albedo), "example {i}");
+            let hit = a[0] == 0.0;
+            zeroed += hit as usize;
+            for c in 0..3 {
+                for (p, m) in mask.iter().enumerate() {
+                    let want = if hit && *m { 0.0 } else { 0.7 };
+                    assert_eq!(a[c * 8 + p], want, "example {i}, channel {c}, pixel {p}");
+                }
+            }
+            for b in [Buffer::Color, Buffer::Normal, Buffer::Depth] {
+                assert_eq!(r.frame.get(b), render().frame.get(b), "{}", b.name());
+            }
+        }
+        let rate = zeroed as f64 / n as f64;
+        assert!((rate - 0.3).abs() < 0.04, "zeroed at rate {rate}");
     }
 }

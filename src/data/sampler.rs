@@ -3,7 +3,7 @@
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
 use crate::config::{Config, UserDecomposition};
-use crate::data::feature_augment::{augment_features, augment_reference_features};
+use crate::data::feature_augment::{augment_features, augment_reference_features, specular_mask};
 use crate::data::inputs::{check_buffers, Render};
 use crate::io::dataset::{Dataset, Scene};
 use crate::io::frame::{augment, Frame};
@@ -134,12 +134,13 @@ impl TrainData {
             let x0 = rng.below(w - p + 1);
             let y0 = rng.below(h - p + 1);
             let t = rng.below(8);
-            let mut input = noisy.crop(x0, y0, p, p).augment(t);
-            augment_features(&mut input, &cfg.train, step, i);
-            inputs.push(input);
             let mut target = augment(&scene.reference.crop(x0, y0, p, p), t);
+            let specular = (cfg.train.specular_albedo_zero > 0.0).then(|| specular_mask(&target)).flatten();
+            let mut input = noisy.crop(x0, y0, p, p).augment(t);
+            augment_features(&mut input, &cfg.train, step, i, specular.as_deref());
+            inputs.push(input);
             if cfg.trains_prefilter_towards_references() {
-                augment_reference_features(&mut target, &cfg.train, step, i);
+                augment_reference_features(&mut target, &cfg.train, step, i, specular.as_deref());
             }
             targets.push(target);
         }
@@ -213,15 +214,20 @@ mod tests {
 
     /// Every example's reference crop gets its input's crop, flip and feature augmentation: on
     /// a scene whose noisy render is its reference (non-constant planes), the targets' albedo and
-    /// normal equal the inputs'.
+    /// normal equal the inputs', and an input albedo zeroed on specular pixels is zeroed on
+    /// pixels whose reference is specular.
     #[test]
     fn references_follow_their_inputs_augmentation() {
         let (w, h) = (24, 20);
         let mut f = Frame::new(w, h);
         for b in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth] {
             f.buffers
-                .insert(b, (0..b.channels() * w * h).map(|i| ((i * 37) % 101) as f32 / 101.0).collect());
+                .insert(b, (0..b.channels() * w * h).map(|i| ((i * 37) % 101 + 1) as f32 / 102.0).collect());
         }
+        // Specular where x < 8 (all of the colour), diffuse elsewhere: the albedo augmentation's
+        // mask comes from the reference crop, so it moves with the crop and the flip.
+        let specular: Vec<f32> = (0..3 * w * h).map(|i| if i % w < 8 { f.color()[i] } else { 0.0 }).collect();
+        f.buffers.insert(Buffer::Specular, specular);
         let data = TrainData {
             scenes: vec![SceneData {
                 name: "s".into(),
@@ -237,17 +243,31 @@ mod tests {
             "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 1 }",
             "train.rotate_normals=true",
             "train.feature_dropout=0.3",
+            "train.specular_albedo_zero=0.5",
             "train.batch_size=6",
             "train.patch_size=8",
             "data.spp=[4]",
         ]);
+        let mut zeroed_some = false;
         for step in 0..4 {
             let (inputs, targets) = data.examples(&cfg, step);
             for (i, (x, t)) in inputs.iter().zip(&targets).enumerate() {
                 for b in [Buffer::Albedo, Buffer::Normal, Buffer::Color] {
                     assert_eq!(x.frame.get(b), t.get(b), "step {step}, example {i}: {}", b.name());
                 }
+                // No buffer holds a 0 but where an augmentation wrote it: the albedo is all 0
+                // (dropped), or 0 on some or all specular pixels and nowhere else.
+                let (albedo, mask) = (x.frame.get(Buffer::Albedo).unwrap(), specular_mask(t).unwrap());
+                let hw = mask.len();
+                let zero_at = |p: usize| (0..3).all(|c| albedo[c * hw + p] == 0.0);
+                let dropped = (0..hw).all(zero_at);
+                assert!(
+                    dropped || (0..hw).all(|p| mask[p] || !zero_at(p)),
+                    "step {step}, example {i}: albedo zeroed off the specular pixels"
+                );
+                zeroed_some |= !dropped && (0..hw).any(|p| mask[p] && zero_at(p));
             }
         }
+        assert!(zeroed_some, "the albedo augmentation never drew");
     }
 }

@@ -134,6 +134,18 @@ fn load_data(cfg: &Config, data: Option<&Path>) -> Result<Data> {
             }
         }
     }
+    if cfg.train.specular_albedo_zero > 0.0 {
+        // The augmentation finds specular surfaces in the reference's specular buffer.
+        for (scene, loaded) in ds.split("train")?.scenes.iter().zip(&train.scenes) {
+            if loaded.reference.get(crate::io::channels::Buffer::Specular).is_none() {
+                bail!(
+                    "{}: train.specular_albedo_zero finds specular surfaces in the reference's specular buffer ({}), which this reference lacks; render the references with it, or set train.specular_albedo_zero = 0",
+                    scene.reference.display(),
+                    crate::io::channels::Buffer::Specular.channel_names().join(", ")
+                );
+            }
+        }
+    }
     if train.min_size() < cfg.train.patch_size {
         bail!(
             "train.patch_size = {} is larger than the smallest training image ({} px); lower it (--set train.patch_size=N, a multiple of 4)",
