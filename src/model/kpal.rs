@@ -65,6 +65,7 @@ impl KpalDenoiser {
         (KpalDenoiser { blend_head: None, ..self }, head)
     }
 
+    /// The network with `head` as its blend head (none: without one).
     pub fn put_blend_head(self, head: Option<Conv2d>) -> Self {
         KpalDenoiser { blend_head: head, ..self }
     }
