@@ -127,7 +127,8 @@ fn the_blend_weighs_demodulated_against_plain() {
     dev.seed(15);
     let m = PixelModel::new(&blended(), &dev).unwrap();
     let b = batch(1, 8, 12, &dev, false);
-    let (bare, _) = m.denoiser.clone().take_blend_head();
+    let mut bare = m.denoiser.clone();
+    bare.take_blend_head();
     let demodulated = PixelModel {
         denoiser: bare.clone(),
         ..m.clone()
@@ -159,7 +160,7 @@ fn gradients_reach_the_blend_head() {
     let dev = cpu().autodiff();
     dev.seed(16);
     let m = PixelModel::new(&blended(), &dev).unwrap();
-    let (_, head) = m.denoiser.clone().take_blend_head();
+    let head = m.denoiser.clone().take_blend_head();
     let bias = head.expect("a blend head").bias.expect("a bias").val();
     assert_eq!(v(bias.reshape([1, 1, 1, 1])), vec![0.0]);
     let b = batch(1, 8, 8, &dev, false);
@@ -169,7 +170,11 @@ fn gradients_reach_the_blend_head() {
     assert!(gm.count > 0 && gm.zero == 0, "{} of {} weights got no gradient", gm.zero, gm.count);
     let mut without = GradMass::new(&grads);
     PixelModel {
-        denoiser: m.denoiser.clone().take_blend_head().0,
+        denoiser: {
+            let mut d = m.denoiser.clone();
+            d.take_blend_head();
+            d
+        },
         ..m.clone()
     }
     .visit(&mut without);

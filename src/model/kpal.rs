@@ -58,16 +58,15 @@ impl KpalDenoiser {
         }
     }
 
-    /// The network without its blend head, and the head (weights trained without one load
-    /// into the rest, and [`put_blend_head`](Self::put_blend_head) puts it back).
-    pub fn take_blend_head(self) -> (Self, Option<Conv2d>) {
-        let head = self.blend_head.clone();
-        (KpalDenoiser { blend_head: None, ..self }, head)
+    /// Remove the blend head and return it (weights trained without one load into the rest,
+    /// and [`put_blend_head`](Self::put_blend_head) puts it back).
+    pub fn take_blend_head(&mut self) -> Option<Conv2d> {
+        self.blend_head.take()
     }
 
-    /// The network with `head` as its blend head (none: without one).
-    pub fn put_blend_head(self, head: Option<Conv2d>) -> Self {
-        KpalDenoiser { blend_head: head, ..self }
+    /// Set the blend head (none: without one).
+    pub fn put_blend_head(&mut self, head: Option<Conv2d>) {
+        self.blend_head = head;
     }
 
     /// For tests: the blend head (which must exist) set to give every pixel `sigmoid(logit)`.

@@ -492,21 +492,17 @@ impl Denoiser {
             )
         };
         Ok(match self {
-            Denoiser::Pixel(m) => {
-                // Strict on the rest: the file must hold exactly the model without the new parts.
-                let prefilter = m.prefilter.clone();
-                let (bare_denoiser, head) = m.denoiser.clone().take_blend_head();
-                let bare = PixelModel {
-                    prefilter: prefilter.clone().filter(|_| !new.prefilter),
-                    denoiser: if new.blend_head { bare_denoiser } else { m.denoiser.clone() },
-                    ..m
-                };
-                let mut loaded = bare.try_load_file(path).map_err(short)?;
+            Denoiser::Pixel(mut m) => {
+                // Strict on the rest: the file must hold exactly the model without the new parts,
+                // which keep their init.
+                let prefilter = if new.prefilter { m.prefilter.take() } else { None };
+                let head = if new.blend_head { m.denoiser.take_blend_head() } else { None };
+                let mut loaded = m.try_load_file(path).map_err(short)?;
                 if new.prefilter {
                     loaded.prefilter = prefilter;
                 }
                 if new.blend_head {
-                    loaded.denoiser = loaded.denoiser.put_blend_head(head);
+                    loaded.denoiser.put_blend_head(head);
                 }
                 Denoiser::Pixel(loaded)
             }
