@@ -871,3 +871,42 @@ fn specular_albedo_zero_trains_and_needs_specular_references() {
         "{err}"
     );
 }
+
+/// An albedo of 0 on surface hits (renderers that write no albedo for specular surfaces) is
+/// read as white by the input transform (`data::albedo_convention`): the frame denoises exactly
+/// as the same frame with albedo 1 written there, with a notice.
+#[test]
+fn albedo_zero_on_surfaces_denoises_as_white() {
+    use decompdn::io::channels::Buffer;
+    use decompdn::io::frame::Frame;
+    let (a, _) = runs();
+    let d = scratch("albedo-convention");
+    let input = tiny_dataset().join("test/001_objects/spp0004_seed00.exr");
+    let (frame, _) = Frame::load(&input).unwrap();
+    let hw = frame.pixels();
+    let normal = frame.get(Buffer::Normal).unwrap().to_vec();
+    let hit = |i: usize| (0..3).map(|c| normal[c * hw + i].powi(2)).sum::<f32>() > 0.25;
+    // Every other hit pixel in the top half of the frame.
+    let chosen: Vec<usize> = (0..hw / 2).filter(|&i| hit(i) && i % 2 == 0).collect();
+    assert!(chosen.len() > 10 && (hw / 2..hw).any(hit), "the fixture needs surface hits");
+    let with_albedo = |v: f32, name: &str| {
+        let mut f = frame.clone();
+        let albedo = f.buffers.get_mut(&Buffer::Albedo).unwrap();
+        for &i in &chosen {
+            (0..3).for_each(|c| albedo[c * hw + i] = v);
+        }
+        let p = d.join(name);
+        f.save(&p).unwrap();
+        p
+    };
+    let (zero, white) = (with_albedo(0.0, "zero.exr"), with_albedo(1.0, "white.exr"));
+    let (ok, err_zero, out_zero) = denoise_with(a, &zero, d.join("out-zero.exr"), &[]);
+    assert!(ok, "{err_zero}");
+    let (ok, err_white, out_white) = denoise_with(a, &white, d.join("out-white.exr"), &[]);
+    assert!(ok, "{err_white}");
+    let notice = format!("albedo 0 on {} surface pixels", chosen.len());
+    assert!(err_zero.contains(&notice), "{err_zero}");
+    assert!(!err_white.contains("albedo 0 on"), "{err_white}");
+    let load = |p: &std::path::Path| Frame::load(p).unwrap().0.color().to_vec();
+    assert_eq!(load(&out_zero), load(&out_white));
+}

@@ -87,15 +87,31 @@ pub struct Render {
     /// The exposure scale of the whole frame (crate::data::transform::exposure), kept by its
     /// crops, tiles and augmentations; models with `model.normalize_exposure` use it.
     pub exposure: f32,
+    /// The pixels of the whole frame whose albedo 0 on a surface hit was read as white
+    /// (`data::albedo_convention`), for the notices of `eval` and `denoise`.
+    pub albedo_filled: usize,
 }
 
 impl Render {
-    /// A render of a whole frame (and its samples), put through the input transform's depth
-    /// normalisation (crate::data::transform): crops and tiles of it keep the whole frame's values.
+    /// A render of a whole frame (and its samples), put through the input transform's albedo
+    /// convention and depth normalisation (crate::data::transform): crops and tiles of it keep
+    /// the whole frame's values.
     pub fn new(mut frame: Frame, mut samples: Option<Vec<Frame>>) -> Render {
+        use crate::data::albedo_convention::fill_specular_albedo;
+        let albedo_filled = fill_specular_albedo(&mut frame);
+        if let Some(samples) = samples.as_mut() {
+            samples.iter_mut().for_each(|f| {
+                fill_specular_albedo(f);
+            });
+        }
         crate::data::transform::normalize_depth(&mut frame, samples.as_mut());
         let exposure = crate::data::transform::exposure(&frame);
-        Render { frame, samples, exposure }
+        Render {
+            frame,
+            samples,
+            exposure,
+            albedo_filled,
+        }
     }
 
     /// The same render with every radiance buffer (colour and the components, of the pixels
@@ -108,6 +124,7 @@ impl Render {
             frame,
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| f.scaled_radiance(k)).collect()),
             exposure,
+            albedo_filled: self.albedo_filled,
         }
     }
 
@@ -147,6 +164,7 @@ impl Render {
             frame: self.frame.crop(x0, y0, w, h),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| f.crop(x0, y0, w, h)).collect()),
             exposure: self.exposure,
+            albedo_filled: self.albedo_filled,
         }
     }
 
@@ -155,6 +173,7 @@ impl Render {
             frame: pad_frame(&self.frame, m),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| pad_frame(f, m)).collect()),
             exposure: self.exposure,
+            albedo_filled: self.albedo_filled,
         }
     }
 
@@ -164,6 +183,7 @@ impl Render {
             frame: augment(&self.frame, t),
             samples: self.samples.as_ref().map(|s| s.iter().map(|f| augment(f, t)).collect()),
             exposure: self.exposure,
+            albedo_filled: self.albedo_filled,
         }
     }
 }

@@ -27,7 +27,9 @@
 //!   cross its 1e-8 darkness threshold (a frame scaled by 0.01 whose darkest blocks lie
 //!   between 1e-8 and 1e-6).
 //! - **Albedo** and **normals** are used as loaded (albedo clamped to [0, 1], normals in
-//!   [-1, 1] by the loader). Normals are world-space in the built-in data, so the training
+//!   [-1, 1] by the loader), except that an albedo of 0 on a surface hit is read as 1, once,
+//!   when a render is made (`data::albedo_convention`: renderers that write no albedo for
+//!   specular surfaces). Normals are world-space in the built-in data, so the training
 //!   augmentations (flips, transposes of the image) leave their values alone.
 
 use crate::io::channels::Buffer;

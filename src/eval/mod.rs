@@ -95,6 +95,7 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
     let mut records = Vec::new();
     let mut variance = variance::VarianceSums::default();
     let mut noted_absent = false;
+    let mut noted_albedo = false;
     for scene in &split.scenes {
         let reference = Frame::load(&scene.reference)?.0.scaled_radiance(args.exposure);
         let r = reference.color();
@@ -105,6 +106,11 @@ pub fn evaluate(args: &EvalArgs) -> Result<EvalResults> {
                 let (input, source) = load_input(scene, level, seed, &reference, rows.need_samples(), args.exposure, &pb)?;
                 let noisy = &input.frame;
                 note_absent_features(noisy, &source, &mut noted_absent, &pb);
+                if input.albedo_filled > 0 && !noted_albedo {
+                    noted_albedo = true;
+                    let notice = crate::data::albedo_convention::notice(&source, input.albedo_filled, noisy.pixels());
+                    crate::progress::say(&pb, format!("{notice}; said for the first such frame only"));
+                }
                 megapixels += noisy.pixels() as f64 / 1e6;
                 let image = score::Image {
                     scene: &scene.name,

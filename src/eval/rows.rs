@@ -126,6 +126,7 @@ impl Rows {
                         frame,
                         samples: None,
                         exposure: input.exposure,
+                        albedo_filled: input.albedo_filled,
                     };
                     &filled
                 } else {

@@ -156,9 +156,14 @@ fn write_output(a: &DenoiseArgs, noisy: &Frame, image: &mut [f32]) -> Result<()>
 /// Denoise with Open Image Denoise: the same inputs and outputs as a model's denoise.
 fn denoise_oidn(a: &DenoiseArgs, prefilter: bool, lib: Option<&Path>) -> Result<(usize, usize)> {
     let oidn = crate::infer::oidn::Oidn::load(lib)?;
-    let (frame, report) = load_input(a)?;
+    let (mut frame, report) = load_input(a)?;
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
+    }
+    // The same albedo convention as the models' input transform (crate::data::inputs::Render).
+    let filled = crate::data::albedo_convention::fill_specular_albedo(&mut frame);
+    if filled > 0 {
+        eprintln!("{}", crate::data::albedo_convention::notice(&a.input, filled, frame.pixels()));
     }
     let mut image = oidn.denoise_frame(&frame, prefilter)?;
     write_output(a, &frame, &mut image)?;
@@ -261,6 +266,12 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
         None
     };
     let render = crate::data::inputs::Render::new(frame, samples);
+    if render.albedo_filled > 0 {
+        eprintln!(
+            "{}",
+            crate::data::albedo_convention::notice(&a.input, render.albedo_filled, render.frame.pixels())
+        );
+    }
     let tiling = Tiling {
         tile: a.tile,
         overlap: a
