@@ -11,6 +11,9 @@
 //! when its normal has length above 1/2; the built-in renderer and OIDN's files write a zero
 //! normal where the ray escapes, and there the albedo 0 is kept.
 //!
+//! Training references get the same reading (`data::sampler`), so a feature prefilter's target
+//! follows the convention of its inputs.
+//!
 //! Inputs without this pattern do not change: the built-in renderer's frames have no such
 //! pixel, because diffuse albedos are at least 0.015 and escaped rays have zero normals. A
 //! frame whose albedo is 0 on *every* surface pixel is left alone too. That is how an absent

@@ -44,8 +44,10 @@ fn load_checked(n: &crate::io::dataset::NoisyRender, user: UserDecomposition, sa
 }
 
 fn load_reference(scene: &Scene, like: &Frame, warnings: &mut Vec<String>) -> Result<Frame> {
-    let (r, report) = Frame::load(&scene.reference)?;
+    let (mut r, report) = Frame::load(&scene.reference)?;
     warnings.extend(report.warnings(&scene.reference));
+    // The prefilter's target reads the albedo by the same convention as its inputs.
+    crate::data::albedo_convention::fill_specular_albedo(&mut r);
     if (r.width, r.height) != (like.width, like.height) {
         bail!(
             "{}: reference is {}x{} but the noisy renders of {} are {}x{}; re-render one of them at the same size",
