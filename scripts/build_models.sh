@@ -23,9 +23,11 @@ if [ ! -f "$LARGE/dataset.toml" ]; then
 fi
 # The recipe of each shipped model (docs/generalisation.md, "Feature conventions", says why
 # the second stage; README, "Shipped models", what each stage gained):
-# 1. STAGE1 trains configs/cpu-long/NAME.toml; KPAL-C's stage kpal-c-stage1 trains
-#    kpal-c-w16.toml (width 16, 7x7 kernels; docs/scaling.md says why) and is the first stage
-#    of both kpal-c and kpal-c-dropout;
+# 1. STAGE1 trains configs/cpu-long/NAME.toml; kpal-c-dropout's first stage kpal-c-stage1
+#    trains kpal-c-w16.toml (width 16, 7x7 kernels; docs/scaling.md says why). kpal-c is one
+#    stage only, configs/cpu-long/kpal-c-demod.toml (the same recipe with albedo demodulation,
+#    its blend, a feature prefilter and rotated normals from the start, and the ensemble of 8;
+#    the file says why), and has none of the stages below;
 # 2. a fine-tune of it (train.init_from) with the same config and TUNE_SETS: each example's
 #    normals turned by a random rotation, lr 5e-4, a CPU-time budget (85 minutes for the KPAL-C
 #    models, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal and depth
@@ -33,18 +35,20 @@ fi
 #    models' trained masks. For Ours this is the model; for the KPAL-C models it is
 #    NAME-stage2, and
 # 3. NAME fine-tunes that once more on 64 px crops in batches of 2 (the same pixels per step as
-#    8 crops of 32), lr 3e-4, 75 minutes of CPU time.
+#    8 crops of 32), lr 3e-4, 75 minutes of CPU time (kpal-c-dropout).
 # The KPAL-C models' configs ask eval and denoise for an ensemble of the 8 symmetries of the
 # frame (inference.ensemble; training does not read it).
 stage1_of() {
   case $1 in
-    kpal-c | kpal-c-dropout) echo kpal-c-stage1 ;;
+    kpal-c) echo kpal-c ;;
+    kpal-c-dropout) echo kpal-c-stage1 ;;
     *) echo "$1-stage1" ;;
   esac
 }
 config_of() {
-  case ${1%-stage1} in
-    kpal-c | kpal-c-dropout) echo configs/cpu-long/kpal-c-w16.toml ;;
+  case $1 in
+    kpal-c) echo configs/cpu-long/kpal-c-demod.toml ;;
+    kpal-c-stage1 | kpal-c-dropout) echo configs/cpu-long/kpal-c-w16.toml ;;
     *) echo "configs/cpu-long/${1%-stage1}.toml" ;;
   esac
 }
@@ -52,13 +56,14 @@ TUNE_SETS=(--set train.rotate_normals=true --set train.learning_rate=5e-4 --set 
 # The stage-2 settings of one model, into the array TUNE.
 tune_sets_of() {
   case $1 in
-    kpal-c) TUNE=(--set train.max_minutes=85) ;;
     kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2) ;;
     *) TUNE=(--set train.max_minutes=30 --set train.feature_dropout=0.2 --set 'train.variance_penalty={ weight = 10.0, until_step = 0 }') ;;
   esac
 }
+# The models whose first stage is the model (no fine-tunes).
+single_stage() { [ "$(stage1_of "$1")" = "$1" ]; }
 # The models with a third stage, and its settings (on top of the second stage's).
-has_stage3() { case $1 in kpal-c | kpal-c-dropout) return 0 ;; *) return 1 ;; esac; }
+has_stage3() { case $1 in kpal-c-dropout) return 0 ;; *) return 1 ;; esac; }
 STAGE3_SETS=(--set train.patch_size=64 --set train.batch_size=2 --set train.learning_rate=3e-4 --set train.max_minutes=75 --set inference.ensemble=8)
 finished() { [ -f "$RUNS/$1/last.json" ] && ! grep -q '"stopped": "interrupted"' "$RUNS/$1/last.json"; }
 # train_one RUN CONFIG [ARGS...]: train (or resume, or keep when finished) one run folder.
@@ -94,7 +99,7 @@ stage3_one() {
 stage1s=$(for m in $MODELS; do finished "$m" || finished "$(stage2_of "$m")" || stage1_of "$m"; done | sort -u)
 for s1 in $stage1s; do train_one "$s1" "$(config_of "$s1")" & done
 wait
-for m in $MODELS; do finished "$m" || tune_one "$m" & done
+for m in $MODELS; do single_stage "$m" || finished "$m" || tune_one "$m" & done
 wait
 for m in $MODELS; do if has_stage3 "$m"; then stage3_one "$m" & fi; done
 wait
