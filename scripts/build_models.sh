@@ -4,7 +4,7 @@
 # each gets an equal share of the 2 cores and an equal wall-clock budget), evaluate them
 # together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
 # folder and card (models/NAME/MODEL.md) and models/EVAL.md.
-#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 235 minutes here (KPAL-C's three stages), plus the render if not cached
+#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 235 minutes here (kpal-c-dropout's three stages), plus the render if not cached
 #   (VIRTUAL_ENV: a venv with `pip install pyoidn`, for the OIDN rows of the table; optional)
 #   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget (every stage): the other
 #   models already in models/ are kept, and evaluated again beside the new ones for models/EVAL.md
