@@ -24,30 +24,31 @@ fi
 # The recipe of each shipped model (docs/generalisation.md, "Feature conventions", says why
 # the second stage; README, "Shipped models", what each stage gained):
 # 1. STAGE1 trains configs/cpu-long/NAME.toml; kpal-c-dropout's first stage kpal-c-stage1
-#    trains kpal-c-w16.toml (width 16, 7x7 kernels; docs/scaling.md says why). kpal-c is one
-#    stage only, configs/cpu-long/kpal-c-demod.toml (the same recipe with albedo demodulation,
-#    its blend, a feature prefilter and rotated normals from the start, and the ensemble of 8;
-#    the file says why), and has none of the stages below;
+#    trains kpal-c-w16.toml (width 16, 7x7 kernels; docs/scaling.md says why). kpal-c's first
+#    stage kpal-c-demod trains configs/cpu-long/kpal-c-demod.toml (the same recipe with albedo
+#    demodulation, its blend, a feature prefilter and rotated normals from the start, and the
+#    ensemble of 8; the file says why);
 # 2. a fine-tune of it (train.init_from) with the same config and TUNE_SETS: each example's
-#    normals turned by a random rotation, lr 5e-4, a CPU-time budget (85 minutes for the KPAL-C
-#    models, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal and depth
-#    in 20% of the examples each, and the variance penalty is not applied again to the Ours
-#    models' trained masks. For Ours this is the model; for the KPAL-C models it is
-#    NAME-stage2, and
+#    normals turned by a random rotation, lr 5e-4, a CPU-time budget (85 minutes for
+#    kpal-c-dropout, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal
+#    and depth in 20% of the examples each, and the variance penalty is not applied again to the
+#    Ours models' trained masks. kpal-c's fine-tune is on 64 px crops in batches of 2 (the same
+#    pixels per step as 8 crops of 32), lr 3e-4, 70 minutes of CPU time. For Ours and kpal-c
+#    this is the model; for kpal-c-dropout it is kpal-c-dropout-stage2, and
 # 3. NAME fine-tunes that once more on 64 px crops in batches of 2 (the same pixels per step as
 #    8 crops of 32), lr 3e-4, 75 minutes of CPU time (kpal-c-dropout).
 # The KPAL-C models' configs ask eval and denoise for an ensemble of the 8 symmetries of the
 # frame (inference.ensemble; training does not read it).
 stage1_of() {
   case $1 in
-    kpal-c) echo kpal-c ;;
+    kpal-c) echo kpal-c-demod ;;
     kpal-c-dropout) echo kpal-c-stage1 ;;
     *) echo "$1-stage1" ;;
   esac
 }
 config_of() {
   case $1 in
-    kpal-c) echo configs/cpu-long/kpal-c-demod.toml ;;
+    kpal-c-demod | kpal-c) echo configs/cpu-long/kpal-c-demod.toml ;;
     kpal-c-stage1 | kpal-c-dropout) echo configs/cpu-long/kpal-c-w16.toml ;;
     *) echo "configs/cpu-long/${1%-stage1}.toml" ;;
   esac
@@ -56,6 +57,7 @@ TUNE_SETS=(--set train.rotate_normals=true --set train.learning_rate=5e-4 --set 
 # The stage-2 settings of one model, into the array TUNE.
 tune_sets_of() {
   case $1 in
+    kpal-c) TUNE=(--set train.steps=400000 --set train.max_minutes=70 --set train.patch_size=64 --set train.batch_size=2 --set train.learning_rate=3e-4) ;;
     kpal-c-dropout) TUNE=(--set train.max_minutes=85 --set train.feature_dropout=0.2) ;;
     *) TUNE=(--set train.max_minutes=30 --set train.feature_dropout=0.2 --set 'train.variance_penalty={ weight = 10.0, until_step = 0 }') ;;
   esac
