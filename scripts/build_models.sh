@@ -62,8 +62,6 @@ tune_sets_of() {
     *) TUNE=(--set train.max_minutes=30 --set train.feature_dropout=0.2 --set 'train.variance_penalty={ weight = 10.0, until_step = 0 }') ;;
   esac
 }
-# The models whose first stage is the model (no fine-tunes).
-single_stage() { [ "$(stage1_of "$1")" = "$1" ]; }
 # The models with a third stage, and its settings (on top of the second stage's).
 has_stage3() { case $1 in kpal-c-dropout) return 0 ;; *) return 1 ;; esac; }
 STAGE3_SETS=(--set train.patch_size=64 --set train.batch_size=2 --set train.learning_rate=3e-4 --set train.max_minutes=75 --set inference.ensemble=8)
@@ -101,7 +99,7 @@ stage3_one() {
 stage1s=$(for m in $MODELS; do finished "$m" || finished "$(stage2_of "$m")" || stage1_of "$m"; done | sort -u)
 for s1 in $stage1s; do train_one "$s1" "$(config_of "$s1")" & done
 wait
-for m in $MODELS; do single_stage "$m" || finished "$m" || tune_one "$m" & done
+for m in $MODELS; do finished "$m" || tune_one "$m" & done
 wait
 for m in $MODELS; do if has_stage3 "$m"; then stage3_one "$m" & fi; done
 wait
