@@ -1,10 +1,14 @@
 #!/usr/bin/env bash
 # Rebuild everything in models/ from the repository: render the large preset (into the cache,
-# once), train every shipped model with configs/cpu-long (all at once, one thread each, so that
-# each gets an equal share of the 2 cores and an equal wall-clock budget), evaluate them
+# once), train every shipped model with configs/cpu-long (all at once, one thread each: the
+# fine-tunes' budgets are CPU time, so sharing the cores does not change their steps; the first
+# stages keep their configs' budgets: a fixed step count for kpal-c-demod, wall-clock minutes
+# for kpal-c-stage1 and the Ours models, which therefore get fewer steps while four runs share
+# the 2 cores; the shipped Ours first stages predate this script: README, "Shipped models"),
+# evaluate them
 # together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
 # folder and card (models/NAME/MODEL.md) and models/EVAL.md.
-#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # about 235 minutes here (kpal-c-dropout's three stages), plus the render if not cached
+#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # kpal-c-dropout's three stages are 230 CPU-minutes, plus the render if not cached
 #   (VIRTUAL_ENV: a venv with `pip install pyoidn`, for the OIDN rows of the table; optional)
 #   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget (every stage): the other
 #   models already in models/ are kept, and evaluated again beside the new ones for models/EVAL.md
