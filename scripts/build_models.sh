@@ -8,7 +8,7 @@
 # evaluate them
 # together on the large preset's test split (3 seeds, 2-32 spp), and write each model's
 # folder and card (models/NAME/MODEL.md) and models/EVAL.md.
-#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # kpal-c-dropout's three stages are 230 CPU-minutes, plus the render if not cached
+#   VIRTUAL_ENV=~/oidn scripts/build_models.sh   # the longest chain, kpal-c, is about 250 CPU-minutes (104 + 70 + 75), plus the render if not cached
 #   (VIRTUAL_ENV: a venv with `pip install pyoidn`, for the OIDN rows of the table; optional)
 #   MODELS="kpal-c" MINUTES=80 scripts/build_models.sh   # a subset, another budget (every stage): the other
 #   models already in models/ are kept, and evaluated again beside the new ones for models/EVAL.md
@@ -37,10 +37,11 @@ fi
 #    kpal-c-dropout, 30 for Ours); kpal-c-dropout and the Ours models also drop albedo, normal
 #    and depth in 20% of the examples each, and the variance penalty is not applied again to the
 #    Ours models' trained masks. kpal-c's fine-tune is on 64 px crops in batches of 2 (the same
-#    pixels per step as 8 crops of 32), lr 3e-4, 70 minutes of CPU time. For Ours and kpal-c
-#    this is the model; for kpal-c-dropout it is kpal-c-dropout-stage2, and
-# 3. NAME fine-tunes that once more on 64 px crops in batches of 2 (the same pixels per step as
-#    8 crops of 32), lr 3e-4, 75 minutes of CPU time (kpal-c-dropout).
+#    pixels per step as 8 crops of 32), lr 3e-4, 70 minutes of CPU time. For Ours this is the
+#    model; for the KPAL-C models it is NAME-stage2, and
+# 3. NAME fine-tunes that once more for 75 minutes of CPU time: kpal-c-dropout on 64 px crops in
+#    batches of 2 (the same pixels per step as 8 crops of 32), lr 3e-4; kpal-c on whole 96 px
+#    training frames, one per step, lr 2e-4 (docs/generalisation.md, "Whole frames").
 # The KPAL-C models' configs ask eval and denoise for an ensemble of the 8 symmetries of the
 # frame (inference.ensemble; training does not read it).
 stage1_of() {
@@ -67,8 +68,14 @@ tune_sets_of() {
   esac
 }
 # The models with a third stage, and its settings (on top of the second stage's).
-has_stage3() { case $1 in kpal-c-dropout) return 0 ;; *) return 1 ;; esac; }
-STAGE3_SETS=(--set train.patch_size=64 --set train.batch_size=2 --set train.learning_rate=3e-4 --set train.max_minutes=75 --set inference.ensemble=8)
+has_stage3() { case $1 in kpal-c | kpal-c-dropout) return 0 ;; *) return 1 ;; esac; }
+# The stage-3 settings of one model (on top of its stage-2 settings), into the array STAGE3.
+stage3_sets_of() {
+  case $1 in
+    kpal-c) STAGE3=(--set train.patch_size=96 --set train.batch_size=1 --set train.learning_rate=2e-4 --set train.max_minutes=75) ;;
+    *) STAGE3=(--set train.patch_size=64 --set train.batch_size=2 --set train.learning_rate=3e-4 --set train.max_minutes=75 --set inference.ensemble=8) ;;
+  esac
+}
 finished() { [ -f "$RUNS/$1/last.json" ] && ! grep -q '"stopped": "interrupted"' "$RUNS/$1/last.json"; }
 # train_one RUN CONFIG [ARGS...]: train (or resume, or keep when finished) one run folder.
 train_one() {
@@ -94,9 +101,10 @@ tune_one() {
   train_one "$(stage2_of "$1")" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" --set "train.init_from=\"$RUNS/$(stage1_of "$1")\""
 }
 stage3_one() {
-  local TUNE
+  local TUNE STAGE3
   tune_sets_of "$1"
-  train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" "${STAGE3_SETS[@]}" --set "train.init_from=\"$RUNS/$1-stage2\""
+  stage3_sets_of "$1"
+  train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" "${STAGE3[@]}" --set "train.init_from=\"$RUNS/$1-stage2\""
 }
 # First stages (each once, all at once), then second stages, then third stages. A finished
 # model needs none of its earlier stages on this machine.
