@@ -15,7 +15,7 @@
 # Resumable: rerun after an interruption; finished runs are kept, interrupted ones resume.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-MODELS=${MODELS:-"ours-c4 ours-c2 kpal-c kpal-c-dropout"}
+MODELS=${MODELS:-"ours-c4 ours-c2 kpal-c kpal-c-albedo kpal-c-dropout"}
 RUNS=${RUNS:-runs/models}
 BIN=target/release/decompdn
 cargo build --release --quiet
@@ -53,7 +53,7 @@ stage1_of() {
 }
 config_of() {
   case $1 in
-    kpal-c-demod | kpal-c) echo configs/cpu-long/kpal-c-demod.toml ;;
+    kpal-c-demod | kpal-c | kpal-c-albedo) echo configs/cpu-long/kpal-c-demod.toml ;;
     kpal-c-stage1 | kpal-c-dropout) echo configs/cpu-long/kpal-c-w16.toml ;;
     *) echo "configs/cpu-long/${1%-stage1}.toml" ;;
   esac
@@ -106,26 +106,42 @@ stage3_one() {
   stage3_sets_of "$1"
   train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" "${TUNE[@]}" "${STAGE3[@]}" --set "train.init_from=\"$RUNS/$1-stage2\""
 }
-# First stages (each once, all at once), then second stages, then third stages. A finished
-# model needs none of its earlier stages on this machine.
-stage1s=$(for m in $MODELS; do finished "$m" || finished "$(stage2_of "$m")" || stage1_of "$m"; done | sort -u)
+# The models fine-tuned from another finished shipped model, after its last stage:
+# kpal-c-albedo is kpal-c fine-tuned with feature dropout on whole frames, 40 CPU-minutes,
+# lr 2e-4 (docs/generalisation.md, "A demodulated feature-dropout model").
+base_of() { case $1 in kpal-c-albedo) echo kpal-c ;; *) return 1 ;; esac; }
+derived_one() {
+  local base init
+  base=$(base_of "$1")
+  # The base as rebuilt now, or as shipped when it is not rebuilt here.
+  if finished "$base"; then init="$RUNS/$base"; else init="models/$base"; fi
+  train_one "$1" "$(config_of "$1")" "${TUNE_SETS[@]}" --set train.steps=400000 --set train.patch_size=96 \
+    --set train.batch_size=1 --set train.learning_rate=2e-4 --set train.max_minutes=40 \
+    --set train.feature_dropout=0.2 --set "train.init_from=\"$init\""
+}
+# First stages (each once, all at once), then second stages, then third stages, then the
+# derived models. A finished model needs none of its earlier stages on this machine.
+own=$(for m in $MODELS; do base_of "$m" > /dev/null || echo "$m"; done)
+stage1s=$(for m in $own; do finished "$m" || finished "$(stage2_of "$m")" || stage1_of "$m"; done | sort -u)
 for s1 in $stage1s; do train_one "$s1" "$(config_of "$s1")" & done
 wait
-for m in $MODELS; do finished "$m" || tune_one "$m" & done
+for m in $own; do finished "$m" || tune_one "$m" & done
 wait
-for m in $MODELS; do if has_stage3 "$m"; then stage3_one "$m" & fi; done
+for m in $own; do if has_stage3 "$m"; then stage3_one "$m" & fi; done
+wait
+for m in $MODELS; do if base_of "$m" > /dev/null; then derived_one "$m" & fi; done
 wait
 # The table's order: ours-c4, ours-c2, kpal-c, then any other model built now. The shipped
 # models not rebuilt now stay in the table, evaluated again beside the new ones.
 evargs=()
-for m in ours-c4 ours-c2 kpal-c kpal-c-dropout; do
+for m in ours-c4 ours-c2 kpal-c kpal-c-albedo kpal-c-dropout; do
   case " $MODELS " in
     *" $m "*) evargs+=(--run "$RUNS/$m") ;;
     *) if [ -f "models/$m/best/model.bpk" ]; then evargs+=(--run "models/$m"); fi ;;
   esac
 done
 for m in $MODELS; do
-  case " ours-c4 ours-c2 kpal-c kpal-c-dropout " in *" $m "*) ;; *) evargs+=(--run "$RUNS/$m") ;; esac
+  case " ours-c4 ours-c2 kpal-c kpal-c-albedo kpal-c-dropout " in *" $m "*) ;; *) evargs+=(--run "$RUNS/$m") ;; esac
 done
 # The OIDN rows when the library is there (pyoidn in $VIRTUAL_ENV, or OIDN_LIBRARY).
 oidn=()

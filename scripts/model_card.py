@@ -19,7 +19,7 @@ best = json.load(open(f"{run}/best.json"))
 res = json.load(open(eval_json))
 methods, spp = res["methods"], res["spp"]
 summary = {(s["method"], s["spp"]): s for s in res["summary"]}
-BASE = {"kpal-c": "KPAL-C", "kpal-c-dropout": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}
+BASE = {"kpal-c": "KPAL-C", "kpal-c-albedo": "KPAL-C", "kpal-c-dropout": "KPAL-C", "ours-c2": "Ours-C2", "ours-c4": "Ours-C4"}
 # eval names two runs of one method by their folders: "KPAL-C (kpal-c)", "KPAL-C (kpal-c-dropout)".
 method = BASE.get(name, name)
 if any(me == f"{method} ({name})" or me.startswith(f"{method} ({name}),") for me in methods):
@@ -89,7 +89,8 @@ else:
     side = ", one thread, side by side with the other models of scripts/build_models.sh" if t.get("max_minutes", 0) >= 60 else ", alone (2 threads)"
 default = {
     "kpal-c": " (the default when neither --run nor --model is given)",
-    "kpal-c-dropout": " (the default instead of kpal-c when neither --run nor --model is given and the input lacks albedo, normal or depth)",
+    "kpal-c-albedo": " (the default instead of kpal-c when neither --run nor --model is given and the input has an albedo but lacks normal or depth)",
+    "kpal-c-dropout": " (the default instead of kpal-c when neither --run nor --model is given and the input lacks albedo; and for any other partial input when kpal-c-albedo is absent)",
 }.get(name, "")
 skip = ", `model.feature_skip = true`: each child's residual block adds onto the parent's features" if m.get("feature_skip") else ""
 if m.get("normalize_exposure"):
@@ -170,7 +171,7 @@ print(f"""# {base} (shipped model `{name}`)
 ## Evaluation
 
 `decompdn eval --data <large>/test --run models/ours-c4 --run models/ours-c2 --run models/kpal-c
---run models/kpal-c-dropout --seeds 3 --ensemble 1,8 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
+--run models/kpal-c-albedo --run models/kpal-c-dropout --seeds 3 --ensemble 1,8 --oidn` (24 test scenes of 96x96 rendered by the built-in renderer, 8 of them the held-out
 `motion-grid` family; 2048 spp references, whose own noise is about 0.009 SMAPE; 3 seeds).
 Degenerate outputs of this model: {len(deg)} of {n_rec}. {oidn_note}
 This model's rows beside the reference rows; every shipped model side by side: `models/EVAL.md`.

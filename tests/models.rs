@@ -1,11 +1,11 @@
 //! The shipped models of models/: each loads and denoises a tiny frame to finite values, and
 //! `denoise` without --run uses the default shipped model (KPAL-C, the best of models/EVAL.md),
-//! or for an input without some feature buffers the feature-dropout KPAL-C.
+//! or for an input without some feature buffers the first stand-in whose needs it meets.
 
 mod common;
 use common::*;
 
-const SHIPPED: [&str; 4] = ["ours-c4", "ours-c2", "kpal-c", "kpal-c-dropout"];
+const SHIPPED: [&str; 5] = ["ours-c4", "ours-c2", "kpal-c", "kpal-c-albedo", "kpal-c-dropout"];
 
 #[test]
 fn every_shipped_model_denoises_a_tiny_frame() {
@@ -60,22 +60,35 @@ fn denoise_without_a_run_uses_the_default_shipped_model() {
 }
 
 #[test]
-fn denoise_without_a_run_gives_an_input_without_depth_to_the_dropout_model() {
+fn denoise_without_a_run_gives_a_partial_input_to_the_stand_in_it_meets() {
     use decompdn::io::channels::Buffer;
-    use decompdn::run_dir::shipped::{DEFAULT, WITHOUT_FEATURES};
+    use decompdn::run_dir::shipped::{DEFAULT, STAND_INS, WITHOUT_FEATURES};
     let d = scratch("default-partial");
-    let (mut f, _) = decompdn::io::frame::Frame::load(&tiny_dataset().join("test/001_objects/spp0004_seed00.exr")).unwrap();
-    f.buffers.remove(&Buffer::Depth);
-    let input = d.join("no_depth.exr");
-    f.save(&input).unwrap();
-    let (a, b) = (d.join("default.exr"), d.join("named.exr"));
-    let (ok, _, err) = denoise(None, &input, &a);
-    assert!(ok, "{err}");
-    assert!(err.contains(WITHOUT_FEATURES) && err.contains("instead"), "{err}");
-    let (ok, _, err) = denoise(Some(WITHOUT_FEATURES), &input, &b);
-    assert!(ok, "{err}");
-    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
-    // Named explicitly, the default model does not give way: it needs the depth.
-    let (ok, _, err) = denoise(Some(DEFAULT), &input, &a);
-    assert!(!ok && err.contains("depth") && err.contains("feature_dropout"), "{err}");
+    let with_albedo = STAND_INS.iter().find(|s| s.needs_albedo).unwrap().name;
+    // Without depth the albedo stand-in denoises; without albedo (and depth), the dropout model.
+    for (absent, want) in [
+        (vec![Buffer::Depth], with_albedo),
+        (vec![Buffer::Depth, Buffer::Albedo], WITHOUT_FEATURES),
+    ] {
+        let (mut f, _) = decompdn::io::frame::Frame::load(&tiny_dataset().join("test/001_objects/spp0004_seed00.exr")).unwrap();
+        for b in &absent {
+            f.buffers.remove(b);
+        }
+        let input = d.join(format!("partial_{}.exr", absent.len()));
+        f.save(&input).unwrap();
+        let (a, b) = (d.join("default.exr"), d.join("named.exr"));
+        let (ok, _, err) = denoise(None, &input, &a);
+        assert!(ok, "{err}");
+        assert!(
+            err.contains(&format!("models/{want} (")) && err.contains("instead"),
+            "{want}: {err}"
+        );
+        let (ok, _, err) = denoise(Some(want), &input, &b);
+        assert!(ok, "{err}");
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "{want}");
+        // Named explicitly, the default model does not give way: it needs the buffers.
+        let (ok, _, err) = denoise(Some(DEFAULT), &input, &a);
+        assert!(!ok && err.contains("feature_dropout"), "{err}");
+        assert!(absent.len() > 1 || err.contains("depth"), "{err}");
+    }
 }

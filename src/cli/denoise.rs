@@ -16,8 +16,8 @@ pub struct DenoiseCmd {
     /// A run folder (from `decompdn train`); default: the shipped model --model.
     #[arg(long, conflicts_with = "model")]
     run: Option<PathBuf>,
-    /// A shipped model of models/ (kpal-c, the default when no --run, or kpal-c-dropout for an
-    /// input without albedo, normal or depth; ours-c2; ours-c4).
+    /// A shipped model of models/ (kpal-c, the default when no --run; kpal-c-albedo for an input
+    /// with albedo but no normal or depth, kpal-c-dropout for one without albedo; ours-c2; ours-c4).
     #[arg(long)]
     model: Option<String>,
     /// `oidn` or `oidn-prefiltered`: denoise with Intel Open Image Denoise instead of a
@@ -103,10 +103,13 @@ pub fn run(a: DenoiseCmd) -> Result<()> {
         (None, Some(_)) => PathBuf::new(),
         (None, None) => crate::run_dir::shipped::find(model.as_deref().unwrap_or(crate::run_dir::shipped::DEFAULT))?,
     };
-    // The default model gives way to the feature-dropout model for inputs without features.
+    // The default model gives way to a feature-dropout model for inputs without features.
     let fallback = match (&run_given, &model, &method) {
-        (false, None, None) => crate::run_dir::shipped::find(crate::run_dir::shipped::WITHOUT_FEATURES).ok(),
-        _ => None,
+        (false, None, None) => crate::run_dir::shipped::STAND_INS
+            .iter()
+            .filter_map(|s| crate::run_dir::shipped::find(s.name).ok().map(|p| (p, s.needs_albedo)))
+            .collect(),
+        _ => Vec::new(),
     };
     let args = crate::infer::denoise::DenoiseArgs {
         run,

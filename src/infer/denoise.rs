@@ -12,9 +12,10 @@ use std::path::{Path, PathBuf};
 
 pub struct DenoiseArgs {
     pub run: PathBuf,
-    /// The run to use instead when the input lacks a feature buffer and `run` was not trained
-    /// without them (the shipped default's stand-in, crate::run_dir::shipped::WITHOUT_FEATURES).
-    pub fallback: Option<PathBuf>,
+    /// The runs to use instead when the input lacks a feature buffer and `run` was not trained
+    /// without them, best first, each with whether it needs the albedo (the shipped default's
+    /// stand-ins, crate::run_dir::shipped::STAND_INS): the first whose needs the input meets.
+    pub fallback: Vec<(PathBuf, bool)>,
     pub checkpoint: Checkpoint,
     pub input: PathBuf,
     pub output: PathBuf,
@@ -194,8 +195,14 @@ fn run_and_input(a: &DenoiseArgs) -> Result<(TrainedRun, Frame)> {
     for w in report.warnings(&a.input) {
         eprintln!("warning: {w}");
     }
-    let lacks_features = !crate::data::inputs::absent_features(&frame).is_empty();
-    if let (Some(fallback), true, false) = (&a.fallback, lacks_features, run.accepts_absent_features()) {
+    let absent = crate::data::inputs::absent_features(&frame);
+    let lacks_albedo = absent.contains(&crate::io::channels::Buffer::Albedo);
+    let fallback = a
+        .fallback
+        .iter()
+        .find(|(_, needs_albedo)| !(*needs_albedo && lacks_albedo))
+        .map(|(p, _)| p);
+    if let (Some(fallback), true, false) = (fallback, !absent.is_empty(), run.accepts_absent_features()) {
         let stand_in = TrainedRun::open(fallback, a.checkpoint, &a.device)?;
         eprintln!(
             "notice: {} lacks a feature buffer that {} ({}) reads: denoising with {} ({}, trained with feature dropout) instead",

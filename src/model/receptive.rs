@@ -212,7 +212,13 @@ mod tests {
     #[test]
     fn shipped_models_default_overlaps() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-        for (name, want) in [("kpal-c", 96), ("kpal-c-dropout", 56), ("ours-c2", 84), ("ours-c4", 116)] {
+        for (name, want) in [
+            ("kpal-c", 96),
+            ("kpal-c-albedo", 96),
+            ("kpal-c-dropout", 56),
+            ("ours-c2", 84),
+            ("ours-c4", 116),
+        ] {
             let cfg = crate::config::Config::load(&root.join(name).join("config.toml"), &[]).unwrap();
             assert_eq!(default_overlap(&cfg.model), want, "{name}");
         }

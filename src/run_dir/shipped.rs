@@ -10,9 +10,33 @@ use std::path::PathBuf;
 /// fails on the held-out family, see models/ours-c4/MODEL.md).
 pub const DEFAULT: &str = "kpal-c";
 
-/// The model `denoise` uses instead of [`DEFAULT`] when given neither --run nor --model and the
-/// input lacks an albedo, normal or depth buffer: KPAL-C fine-tuned with feature dropout
-/// (models/kpal-c-dropout/MODEL.md), which denoises without them.
+/// A model `denoise` uses instead of [`DEFAULT`] when given neither --run nor --model and the
+/// input lacks an albedo, normal or depth buffer.
+pub struct StandIn {
+    /// The shipped model's name (a folder of models/).
+    pub name: &'static str,
+    /// Whether it needs the albedo (it is given zeros for any other absent buffer).
+    pub needs_albedo: bool,
+}
+
+/// The stand-ins, best first; `denoise` takes the first whose needs the input meets:
+/// - `kpal-c-albedo`, the demodulated KPAL-C fine-tuned with feature dropout, for inputs with an
+///   albedo but no depth or normal (OIDN-style files), where it is 5% better than
+///   `kpal-c-dropout` at 2 spp; without the albedo it divides by is 12% worse
+///   (docs/generalisation.md, "A demodulated feature-dropout model");
+/// - `kpal-c-dropout` (models/kpal-c-dropout/MODEL.md) for every other input.
+pub const STAND_INS: [StandIn; 2] = [
+    StandIn {
+        name: "kpal-c-albedo",
+        needs_albedo: true,
+    },
+    StandIn {
+        name: WITHOUT_FEATURES,
+        needs_albedo: false,
+    },
+];
+
+/// The stand-in for an input without albedo (and the last resort for any partial input).
 pub const WITHOUT_FEATURES: &str = "kpal-c-dropout";
 
 /// The folders searched for shipped models, in order: `$DECOMPDN_MODELS`, `./models`, and the
