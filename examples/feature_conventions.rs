@@ -17,6 +17,9 @@
 //!   conductor lobes write it;
 //! - `depth-planar`: depth scaled by the cosine of each pixel's angle to the image centre's
 //!   ray (camera-plane z instead of ray distance, for a 40 degree field of view);
+//! - `depth-background-1e10`: depth 1e10 where no sample hit a surface (the built-in renderer
+//!   writes 0 there), as Blender writes its Z pass;
+//! - `depth-negative`: depth negated (camera-space z of a camera looking down -z);
 //! - `features-reference`: albedo, normal and depth taken from `ref.exr` (the converged
 //!   features, as a prefilter that removed all their noise would give): what the features'
 //!   own noise (motion blur, depth of field, glass, anti-aliasing) costs a model.
@@ -27,7 +30,7 @@ use decompdn::io::dataset::Split;
 use decompdn::io::frame::Frame;
 use std::path::Path;
 
-const VARIANTS: [&str; 12] = [
+const VARIANTS: [&str; 14] = [
     "normals-rotated",
     "normals-absent",
     "depth-absent",
@@ -39,6 +42,8 @@ const VARIANTS: [&str; 12] = [
     "features-zero",
     "albedo-specular-zero",
     "depth-planar",
+    "depth-background-1e10",
+    "depth-negative",
     "features-reference",
 ];
 
@@ -127,6 +132,14 @@ fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
                     d[y * w + x] *= focal / (focal * focal + dx * dx + dy * dy).sqrt();
                 }
             }
+        }
+        "depth-background-1e10" => {
+            let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
+            d.iter_mut().filter(|v| **v == 0.0).for_each(|v| *v = 1e10);
+        }
+        "depth-negative" => {
+            let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
+            d.iter_mut().for_each(|v| *v = -*v);
         }
         _ => unreachable!("checked against VARIANTS"),
     }

@@ -1,5 +1,7 @@
 //! One render's pixel buffers in memory, loaded and sanitised (the OIDN training-code
-//! convention: NaN/Inf -> 0 and counted, negative radiance -> 0, albedo clamped to [0,1]).
+//! convention: NaN/Inf -> 0 and counted, negative radiance -> 0, albedo clamped to [0,1]; and
+//! depth brought to the built-in renderer's convention, a positive distance with 0 where no
+//! surface was hit).
 //!
 //! Planes are channel-major `[C, H, W]`, row-major within a channel, so they become tensors
 //! without reshuffling.
@@ -32,6 +34,13 @@ pub struct LoadReport {
     /// Normals looked [0,1]-encoded (no negative value, mean near 0.5) and were decoded to [-1,1].
     pub normal_decoded: bool,
     pub normal_out_of_range: usize,
+    /// Depth values at or above [`DEPTH_NO_SURFACE`] (a renderer's background marker) set to 0.
+    pub depth_background: usize,
+    /// The depth had negative values and no positive one (camera-space z of a camera looking
+    /// down -z) and was negated.
+    pub depth_negated: bool,
+    /// Negative depth values beside positive ones, clamped to 0.
+    pub depth_negative_clamped: usize,
 }
 
 impl LoadReport {
@@ -72,6 +81,26 @@ impl LoadReport {
                 "{}: {} normal components outside [-1,1] (clamped); normals should be in [-1,1]",
                 path.display(),
                 self.normal_out_of_range
+            ));
+        }
+        if self.depth_background > 0 {
+            w.push(format!(
+                "{}: {} depth values at or above {DEPTH_NO_SURFACE:e} read as background (no surface hit) and set to 0, the convention of the built-in renderer",
+                path.display(),
+                self.depth_background
+            ));
+        }
+        if self.depth_negated {
+            w.push(format!(
+                "{}: depth has no positive value (camera-space z looking down -z?); negated to a positive distance",
+                path.display()
+            ));
+        }
+        if self.depth_negative_clamped > 0 {
+            w.push(format!(
+                "{}: {} negative depth values beside positive ones clamped to 0; depth should be a distance >= 0",
+                path.display(),
+                self.depth_negative_clamped
             ));
         }
         w
@@ -278,7 +307,15 @@ fn oidn_stem(color: &Path) -> Option<String> {
 /// taps and 3 scales, (d - r)^2) stays finite in f32.
 pub const MAX_RADIANCE: f32 = 1e8;
 
-/// Replace non-finite values, clamp radiance and albedo, decode or check normals.
+/// A depth at or above this marks a pixel where no surface was hit: renderers write a huge
+/// distance there (Blender's Z pass 1e10, others 1e30 or the largest float), the built-in
+/// renderer 0. Left as it is, one such pixel would set the frame's depth scale (the depth is
+/// divided by the frame's maximum, crate::data::transform) and flatten every real depth to
+/// nearly 0. No scene the tool is meant for is 1e8 units deep.
+pub const DEPTH_NO_SURFACE: f32 = 1e8;
+
+/// Replace non-finite values, clamp radiance and albedo, decode or check normals, bring depth
+/// to a positive distance with 0 for the background.
 pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
     for v in plane.iter_mut() {
         if !v.is_finite() {
@@ -326,7 +363,24 @@ pub fn sanitize(b: Buffer, plane: &mut [f32], report: &mut LoadReport) {
                 *v = v.clamp(-1.0, 1.0);
             }
         }
+        Buffer::Depth => sanitize_depth(plane, report),
         _ => {}
+    }
+}
+
+fn sanitize_depth(plane: &mut [f32], report: &mut LoadReport) {
+    if plane.iter().any(|v| *v < 0.0) && !plane.iter().any(|v| *v > 0.0) {
+        report.depth_negated = true;
+        plane.iter_mut().for_each(|v| *v = -*v);
+    }
+    for v in plane.iter_mut() {
+        if *v >= DEPTH_NO_SURFACE {
+            *v = 0.0;
+            report.depth_background += 1;
+        } else if *v < 0.0 {
+            *v = 0.0;
+            report.depth_negative_clamped += 1;
+        }
     }
 }
 
@@ -402,5 +456,37 @@ mod tests {
         let mut a = vec![1.5, -0.1, 0.5];
         sanitize(Buffer::Albedo, &mut a, &mut r);
         assert_eq!(a, vec![1.0, 0.0, 0.5]);
+    }
+
+    #[test]
+    fn depth_becomes_a_positive_distance_with_0_for_the_background() {
+        let mut r = LoadReport::default();
+        // Blender's background marker and an infinity beside real depths.
+        let mut d = vec![2.0, 1e10, 5.0, f32::INFINITY, 3.4e38, 7.5e7];
+        sanitize(Buffer::Depth, &mut d, &mut r);
+        assert_eq!(d, vec![2.0, 0.0, 5.0, 0.0, 0.0, 7.5e7]);
+        assert_eq!((r.non_finite, r.depth_background, r.depth_negated), (1, 2, false));
+        // Camera-space z looking down -z: all negative (0 for the background) -> negated.
+        let mut r = LoadReport::default();
+        let mut d = vec![-2.0, 0.0, -5.5, -1e10];
+        sanitize(Buffer::Depth, &mut d, &mut r);
+        assert_eq!(d, vec![2.0, 0.0, 5.5, 0.0]);
+        assert!(r.depth_negated);
+        assert_eq!((r.depth_background, r.depth_negative_clamped), (1, 0));
+        // Stray negatives beside positive depths are clamped, not negated.
+        let mut r = LoadReport::default();
+        let mut d = vec![-0.5, 3.0, 4.0];
+        sanitize(Buffer::Depth, &mut d, &mut r);
+        assert_eq!(d, vec![0.0, 3.0, 4.0]);
+        assert!(!r.depth_negated);
+        assert_eq!(r.depth_negative_clamped, 1);
+        let w = r.warnings(Path::new("f.exr"));
+        assert!(w.iter().any(|s| s.contains("f.exr") && s.contains("1 negative depth")), "{w:?}");
+        // The built-in renderer's depth is left alone.
+        let mut r = LoadReport::default();
+        let mut d = vec![0.0, 1.5, 30.0];
+        sanitize(Buffer::Depth, &mut d, &mut r);
+        assert_eq!(d, vec![0.0, 1.5, 30.0]);
+        assert_eq!(r, LoadReport::default());
     }
 }
