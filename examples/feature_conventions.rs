@@ -4,7 +4,7 @@
 //!
 //! `cargo run --release --example feature_conventions -- SRC_SPLIT DST_SPLIT VARIANT`
 //!
-//! Variants (only the noisy pixel files change; `ref.exr` is linked, per-sample files are left out):
+//! Variants (only the noisy pixel files change, but for `colours-bgr`; `ref.exr` is linked, per-sample files are left out):
 //! - `normals-rotated`: normals turned by a fixed rotation (90 degrees about x, then 30 about
 //!   y), as camera-space normals differ from world-space ones;
 //! - `normals-absent`, `depth-absent`, `albedo-absent`, `features-absent`: those buffers
@@ -20,17 +20,22 @@
 //! - `depth-background-1e10`: depth 1e10 where no sample hit a surface (the built-in renderer
 //!   writes 0 there), as Blender writes its Z pass;
 //! - `depth-negative`: depth negated (camera-space z of a camera looking down -z);
+//! - `colours-bgr`: R and B swapped in the colour, its components and the albedo, of the noisy
+//!   renders and of the reference alike (the one variant that writes its own `ref.exr`): the
+//!   same light transport in another palette, for a model's dependence on the built-in
+//!   renderer's colours;
 //! - `features-reference`: albedo, normal and depth taken from `ref.exr` (the converged
 //!   features, as a prefilter that removed all their noise would give): what the features'
 //!   own noise (motion blur, depth of field, glass, anti-aliasing) costs a model.
 use anyhow::{bail, Context, Result};
+use decompdn::data::colour_permutation::permute_frame;
 use decompdn::data::feature_augment::{specular_mask, zero_albedo_where};
 use decompdn::io::channels::Buffer;
 use decompdn::io::dataset::Split;
 use decompdn::io::frame::Frame;
 use std::path::Path;
 
-const VARIANTS: [&str; 14] = [
+const VARIANTS: [&str; 15] = [
     "normals-rotated",
     "normals-absent",
     "depth-absent",
@@ -44,8 +49,12 @@ const VARIANTS: [&str; 14] = [
     "depth-planar",
     "depth-background-1e10",
     "depth-negative",
+    "colours-bgr",
     "features-reference",
 ];
+
+/// R and B swapped (`colours-bgr`).
+const BGR: [usize; 3] = [2, 1, 0];
 
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -65,10 +74,14 @@ fn main() -> Result<()> {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let reference = std::fs::canonicalize(&scene.reference).with_context(|| format!("resolving {}", scene.reference.display()))?;
         let link = dir.join("ref.exr");
-        if !link.exists() {
+        let (refer, _) = Frame::load(&scene.reference)?;
+        if variant == "colours-bgr" {
+            let mut swapped = refer.clone();
+            permute_frame(&mut swapped, BGR);
+            swapped.save(&link)?;
+        } else if !link.exists() {
             std::os::unix::fs::symlink(&reference, &link).with_context(|| format!("linking {}", link.display()))?;
         }
-        let (refer, _) = Frame::load(&scene.reference)?;
         for noisy in &scene.noisy {
             let (mut frame, _) = Frame::load(&noisy.path)?;
             perturb(&mut frame, &refer, variant)
@@ -137,6 +150,7 @@ fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
             let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
             d.iter_mut().filter(|v| **v == 0.0).for_each(|v| *v = 1e10);
         }
+        "colours-bgr" => permute_frame(frame, BGR),
         "depth-negative" => {
             let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
             d.iter_mut().for_each(|v| *v = -*v);

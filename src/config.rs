@@ -262,6 +262,11 @@ pub struct TrainConfig {
     /// are written in (world space y-up or z-up, camera space). Off by default.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub rotate_normals: bool,
+    /// Reorder each training example's R, G and B by a uniformly random permutation, in the
+    /// input's and the reference's colour buffers alike (crate::data::colour_permutation), so
+    /// that the model does not depend on the built-in renderer's palette. Off by default.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub permute_channels: bool,
     /// Start from the weights of another run's best checkpoint (a run folder with the same
     /// `[model]` section) instead of a random init: fine-tuning. Optimizer state and step
     /// count start afresh; a resumed run continues from its own checkpoint.
@@ -346,6 +351,7 @@ impl Default for TrainConfig {
             feature_dropout: 0.0,
             specular_albedo_zero: 0.0,
             rotate_normals: false,
+            permute_channels: false,
             init_from: None,
             prefilter_loss_weight: 1.0,
         }

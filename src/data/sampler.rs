@@ -3,6 +3,7 @@
 //! batch of step s depends only on (seed, s), so a resumed run sees the same data order.
 
 use crate::config::{Config, UserDecomposition};
+use crate::data::colour_permutation::{draw as draw_permutation, permute_example};
 use crate::data::feature_augment::{augment_features, augment_reference_features, specular_mask};
 use crate::data::inputs::{check_buffers, Render};
 use crate::io::dataset::{Dataset, Scene};
@@ -139,6 +140,9 @@ impl TrainData {
             let mut target = augment(&scene.reference.crop(x0, y0, p, p), t);
             let specular = (cfg.train.specular_albedo_zero > 0.0).then(|| specular_mask(&target)).flatten();
             let mut input = noisy.crop(x0, y0, p, p).augment(t);
+            if cfg.train.permute_channels {
+                permute_example(&mut input, &mut target, draw_permutation(cfg.train.seed, step, i));
+            }
             augment_features(&mut input, &cfg.train, step, i, specular.as_deref());
             inputs.push(input);
             if cfg.trains_prefilter_towards_references() {
@@ -246,6 +250,7 @@ mod tests {
             "train.rotate_normals=true",
             "train.feature_dropout=0.3",
             "train.specular_albedo_zero=0.5",
+            "train.permute_channels=true",
             "train.batch_size=6",
             "train.patch_size=8",
             "data.spp=[4]",
@@ -271,5 +276,73 @@ mod tests {
             }
         }
         assert!(zeroed_some, "the albedo augmentation never drew");
+    }
+
+    /// `train.permute_channels` reorders the colours of the same crops: with it on, every
+    /// example's colour and albedo are those of the run without it, channels permuted (input
+    /// and reference by the same permutation), its normals and depth are unchanged, and more
+    /// than one permutation is drawn.
+    #[test]
+    fn channel_permutation_reorders_the_same_crops() {
+        let (w, h) = (20, 16);
+        let mut f = Frame::new(w, h);
+        for (k, b) in [Buffer::Color, Buffer::Albedo, Buffer::Normal, Buffer::Depth]
+            .into_iter()
+            .enumerate()
+        {
+            f.buffers.insert(
+                b,
+                (0..b.channels() * w * h)
+                    .map(|i| ((i * 31 + k * 7) % 97 + 1) as f32 / 98.0)
+                    .collect(),
+            );
+        }
+        let mut reference = f.clone();
+        reference.buffers.insert(Buffer::Color, f.color().iter().map(|v| 0.5 * v).collect());
+        let data = TrainData {
+            scenes: vec![SceneData {
+                name: "s".into(),
+                noisy: vec![(4, Render::pixels_only(f))],
+                reference,
+            }],
+            user: UserDecomposition::None,
+            samples: false,
+        };
+        let base = [
+            "model.method=\"kpal\"",
+            "model.components=1",
+            "train.batch_size=4",
+            "train.patch_size=8",
+            "data.spp=[4]",
+        ];
+        let plain = crate::train::test_config(&base);
+        let permuted = crate::train::test_config(&[&base[..], &["train.permute_channels=true"]].concat());
+        let hw = 8 * 8;
+        let mut seen = std::collections::BTreeSet::new();
+        for step in 0..6 {
+            let (xa, ta) = data.examples(&plain, step);
+            let (xb, tb) = data.examples(&permuted, step);
+            for i in 0..xa.len() {
+                let perm = crate::data::colour_permutation::draw(permuted.train.seed, step, i);
+                seen.insert(perm);
+                for (a, b) in [(&xa[i].frame, &xb[i].frame), (&ta[i], &tb[i])] {
+                    for buf in [Buffer::Color, Buffer::Albedo] {
+                        let (pa, pb) = (a.get(buf).unwrap(), b.get(buf).unwrap());
+                        for c in 0..3 {
+                            assert_eq!(
+                                &pb[c * hw..(c + 1) * hw],
+                                &pa[perm[c] * hw..(perm[c] + 1) * hw],
+                                "step {step} example {i} {}",
+                                buf.name()
+                            );
+                        }
+                    }
+                    for buf in [Buffer::Normal, Buffer::Depth] {
+                        assert_eq!(a.get(buf), b.get(buf));
+                    }
+                }
+            }
+        }
+        assert!(seen.len() > 1, "one permutation only: {seen:?}");
     }
 }

@@ -24,6 +24,22 @@ impl ExrChannels {
     pub fn names(&self) -> String {
         self.channels.keys().cloned().collect::<Vec<_>>().join(", ")
     }
+
+    /// The channels named `LAYER.rest`, renamed `rest` (one render layer of a Blender
+    /// multilayer file); the others are left out.
+    pub fn layer(&self, layer: &str) -> ExrChannels {
+        let prefix = format!("{layer}.");
+        ExrChannels {
+            width: self.width,
+            height: self.height,
+            origin: self.origin,
+            channels: self
+                .channels
+                .iter()
+                .filter_map(|(n, v)| n.strip_prefix(&prefix).map(|rest| (rest.to_string(), v.clone())))
+                .collect(),
+        }
+    }
 }
 
 /// Check that `path` starts with a readable OpenEXR header (cheap: the pixels are not read).

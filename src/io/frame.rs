@@ -6,7 +6,7 @@
 //! Planes are channel-major `[C, H, W]`, row-major within a channel, so they become tensors
 //! without reshuffling.
 
-use crate::io::channels::{aliases, Buffer};
+use crate::io::channels::{aliases, render_layer, Buffer};
 use crate::io::exr::{read_exr, write_exr_at, ExrChannels};
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
@@ -41,6 +41,8 @@ pub struct LoadReport {
     pub depth_negated: bool,
     /// Negative depth values beside positive ones, clamped to 0.
     pub depth_negative_clamped: usize,
+    /// The buffers were read from this render layer of a Blender multilayer file.
+    pub render_layer: Option<String>,
 }
 
 impl LoadReport {
@@ -81,6 +83,12 @@ impl LoadReport {
                 "{}: {} normal components outside [-1,1] (clamped); normals should be in [-1,1]",
                 path.display(),
                 self.normal_out_of_range
+            ));
+        }
+        if let Some(layer) = &self.render_layer {
+            w.push(format!(
+                "{}: read as a Blender multilayer file, render layer {layer:?}: colour from its Noisy Image pass (or Combined where there is none), albedo from Denoising Albedo, normals from Denoising Normal (or Normal), depth from Depth",
+                path.display()
             ));
         }
         if self.depth_background > 0 {
@@ -166,9 +174,22 @@ impl Frame {
     }
 
     pub fn from_channels(exr: &ExrChannels, path: &Path) -> Result<(Frame, LoadReport)> {
+        let mut report = LoadReport::default();
+        let layer = match render_layer(exr.channels.keys().map(String::as_str)) {
+            Ok(layer) => layer,
+            Err(layers) => bail!(
+                "{}: {} render layers have a colour pass ({}); decompdn denoises one render layer: \
+                 write each to a file of its own",
+                path.display(),
+                layers.len(),
+                layers.join(", ")
+            ),
+        };
+        let stripped = layer.as_ref().map(|l| exr.layer(l));
+        report.render_layer = layer;
+        let exr = stripped.as_ref().unwrap_or(exr);
         let mut frame = Frame::new(exr.width, exr.height);
         frame.origin = exr.origin;
-        let mut report = LoadReport::default();
         for b in Buffer::ALL {
             match take_buffer(exr, b) {
                 Some(mut plane) => {
@@ -177,7 +198,8 @@ impl Frame {
                 }
                 None if b == Buffer::Color => bail!(
                     "{}: missing colour channels R,G,B; the file has: {}. decompdn reads colour from \
-                     R,G,B (or color.R.., default.R..)",
+                     R,G,B (or color.R.., default.R.., RGBA.R.., or a Blender render layer's Noisy \
+                     Image or Combined pass)",
                     path.display(),
                     exr.names()
                 ),
@@ -488,5 +510,54 @@ mod tests {
         sanitize(Buffer::Depth, &mut d, &mut r);
         assert_eq!(d, vec![0.0, 1.5, 30.0]);
         assert_eq!(r, LoadReport::default());
+    }
+
+    /// A Blender multilayer file (one render layer, `LAYER.PASS.CHANNEL`) loads its noisy
+    /// colour (not the denoised Combined), Denoising Albedo and Normal, and Depth with the
+    /// background marker 1e10 read as 0; two layers with colour are an error naming both.
+    #[test]
+    fn blender_multilayer_files_load_one_render_layer() {
+        let dir = tempfile::tempdir().unwrap();
+        let n = 4;
+        let plane = |v: f32| vec![v; n];
+        let mut channels: Vec<(String, Vec<f32>)> = Vec::new();
+        for (pass, chans, v) in [
+            ("Combined", ["R", "G", "B"], 0.1),
+            ("Noisy Image", ["R", "G", "B"], 0.7),
+            ("Denoising Albedo", ["R", "G", "B"], 0.4),
+            ("Normal", ["X", "Y", "Z"], -0.2),
+            ("Denoising Normal", ["X", "Y", "Z"], -0.6),
+        ] {
+            for c in chans {
+                channels.push((format!("ViewLayer.{pass}.{c}"), plane(v)));
+            }
+        }
+        channels.push(("ViewLayer.Depth.Z".into(), vec![2.0, 1e10, 3.0, 4.0]));
+        let path = dir.path().join("blender.exr");
+        let refs: Vec<(String, &[f32])> = channels.iter().map(|(k, v)| (k.clone(), v.as_slice())).collect();
+        write_exr_at(&path, 2, 2, (0, 0), &refs).unwrap();
+        let (f, report) = Frame::load(&path).unwrap();
+        assert_eq!(f.color(), &[0.7; 12][..]);
+        assert_eq!(f.get(Buffer::Albedo).unwrap(), &[0.4; 12][..]);
+        assert_eq!(f.get(Buffer::Normal).unwrap(), &[-0.6; 12][..]);
+        assert_eq!(f.get(Buffer::Depth).unwrap(), &[2.0, 0.0, 3.0, 4.0][..]);
+        assert_eq!(report.render_layer.as_deref(), Some("ViewLayer"));
+        assert_eq!(report.depth_background, 1);
+        assert!(report.warnings(&path).iter().any(|w| w.contains("render layer \"ViewLayer\"")));
+
+        // Only Combined: the colour comes from it.
+        let only: Vec<(String, &[f32])> = refs.iter().filter(|(k, _)| !k.contains("Noisy")).cloned().collect();
+        write_exr_at(&path, 2, 2, (0, 0), &only).unwrap();
+        assert_eq!(Frame::load(&path).unwrap().0.color(), &[0.1; 12][..]);
+
+        // A second layer with a colour pass is refused, naming both.
+        let mut two = only.clone();
+        let other = plane(0.3);
+        for c in ["R", "G", "B"] {
+            two.push((format!("Shadows.Combined.{c}"), other.as_slice()));
+        }
+        write_exr_at(&path, 2, 2, (0, 0), &two).unwrap();
+        let e = format!("{:#}", Frame::load(&path).unwrap_err());
+        assert!(e.contains("Shadows, ViewLayer") && e.contains("blender.exr"), "{e}");
     }
 }
