@@ -173,6 +173,14 @@ pub fn resolve_dataset(cli_data: Option<&std::path::Path>, cfg: &Config) -> Resu
         bail!("data.preset = {preset:?} is not a built-in dataset");
     };
     let dir = builtin_dataset_dir(preset)?;
+    if let Some(levels) = crate::render::added_levels(&dir, &spec)? {
+        // The preset has gained spp levels since this cache was rendered.
+        eprintln!(
+            "the built-in {preset} dataset at {} lacks spp levels {levels:?} of the preset: adding them (same scenes and references; seconds to minutes)",
+            dir.display()
+        );
+        crate::render::render_dataset(&dir, &spec, false)?;
+    }
     if !dir.join("dataset.toml").exists() {
         let tmp = dir.with_extension("partial");
         eprintln!(

@@ -1,6 +1,8 @@
 //! The built-in data source: a small physically based path tracer and random scene generator
 //! that writes datasets in the layout of DESIGN §3 (`decompdn render`).
 
+mod extend;
+pub use extend::added_levels;
 pub mod families;
 pub mod generate;
 pub mod math;
@@ -472,12 +474,7 @@ fn render_scene(
     pb.inc((w * h) as u64 * ref_spp as u64);
     for spp in spec.spp_levels() {
         for s in 0..spec.seeds_for(split) {
-            let keep = spp == spec.samples_spp || (split == "test" && spec.test_samples_all);
-            let (frame, samples) = render_image(&scene, w, h, spp, hash(&[sseed, 0x5EED, spp as u64, s as u64]), keep);
-            frame.save(&dir.join(noisy_name(spp, s)))?;
-            if let Some(samples) = samples {
-                samples.save(&dir.join(samples_name(spp, s)))?;
-            }
+            render_noisy(dir, &scene, spec, split, sseed, spp, s)?;
             pb.inc((w * h) as u64 * spp as u64);
         }
     }
@@ -489,11 +486,39 @@ fn render_scene(
     })
 }
 
+/// Whether the noisy renders of `split` at `spp` get per-sample files.
+fn keeps_samples(spec: &RenderSpec, split: &str, spp: u32) -> bool {
+    spp == spec.samples_spp || (split == "test" && spec.test_samples_all)
+}
+
+/// Render noisy render `seed` at `spp` of a scene into `dir` (with its per-sample file where
+/// the spec keeps one). Its random stream depends on the scene, `spp` and `seed` only, so a
+/// level added to a finished dataset later gets the bytes a render with it from the start has.
+fn render_noisy(dir: &Path, scene: &Scene, spec: &RenderSpec, split: &str, sseed: u64, spp: u32, seed: u32) -> Result<()> {
+    let keep = keeps_samples(spec, split, spp);
+    let (frame, samples) = render_image(
+        scene,
+        spec.size,
+        spec.size,
+        spp,
+        hash(&[sseed, 0x5EED, spp as u64, seed as u64]),
+        keep,
+    );
+    frame.save(&dir.join(noisy_name(spp, seed)))?;
+    if let Some(samples) = samples {
+        samples.save(&dir.join(samples_name(spp, seed)))?;
+    }
+    Ok(())
+}
+
 /// Render a whole dataset into `out`. Same spec, same bytes. Resumable: a rerun after an
 /// interruption skips the finished scenes (and a finished dataset) and goes on.
 pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> {
     spec.validate()?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if let Some(levels) = extend::added_levels(out, spec)? {
+        return extend::add_levels(out, spec, &levels, quiet);
+    }
     if check_folder(out, spec)? {
         if !quiet {
             eprintln!("{}: already rendered with these settings", out.display());
@@ -539,11 +564,18 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
     if resumed > 0 && !quiet {
         eprintln!("resumed: {resumed} of {} scenes were already rendered", entries.len());
     }
+    write_dataset_toml(out, spec, entries)?;
+    std::fs::remove_file(out.join(PROGRESS_FILE)).with_context(|| format!("removing {}", out.join(PROGRESS_FILE).display()))?;
+    Ok(())
+}
+
+/// Write `out/dataset.toml` (atomically): the spec, the scenes and the conventions.
+fn write_dataset_toml(out: &Path, spec: &RenderSpec, scenes: Vec<SceneEntry>) -> Result<()> {
     let meta = DatasetToml {
         generator: "decompdn-pt (built-in path tracer)".into(),
         version: GENERATOR_VERSION,
         spec,
-        scenes: entries,
+        scenes,
         notes: vec![
             "diffuse/specular split by the lobe at the first scattering vertex; directly seen emitters and environment are diffuse",
             "direct = paths with at most one scattering vertex; indirect = the rest",
@@ -553,9 +585,7 @@ pub fn render_dataset(out: &Path, spec: &RenderSpec, quiet: bool) -> Result<()> 
         ],
     };
     let text = toml::to_string_pretty(&meta).context("serialising dataset.toml")?;
-    write_text_atomic(&out.join("dataset.toml"), &text)?;
-    std::fs::remove_file(out.join(PROGRESS_FILE)).with_context(|| format!("removing {}", out.join(PROGRESS_FILE).display()))?;
-    Ok(())
+    write_text_atomic(&out.join("dataset.toml"), &text)
 }
 
 #[cfg(test)]

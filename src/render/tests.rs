@@ -332,20 +332,7 @@ fn a_killed_render_resumes_to_the_same_bytes() {
     render_dataset(a.path(), &spec, true).unwrap();
     let b = tempfile::tempdir().unwrap();
     render_dataset(b.path(), &spec, true).unwrap();
-    let files = |d: &std::path::Path| {
-        let mut v: Vec<(String, Vec<u8>)> = Vec::new();
-        for split in ["train", "val", "test"] {
-            for scene in std::fs::read_dir(d.join(split)).unwrap() {
-                for f in std::fs::read_dir(scene.unwrap().path()).unwrap() {
-                    let p = f.unwrap().path();
-                    v.push((p.strip_prefix(d).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
-                }
-            }
-        }
-        v.push(("dataset.toml".into(), std::fs::read(d.join("dataset.toml")).unwrap()));
-        v.sort();
-        v
-    };
+    let files = dataset_files;
     let want = files(a.path());
     // Kill: the last two train scenes unfinished (one with its reference only).
     std::fs::remove_file(b.path().join("dataset.toml")).unwrap();
@@ -372,6 +359,79 @@ fn a_killed_render_resumes_to_the_same_bytes() {
     let other = RenderSpec { seed: 1, ..spec.clone() };
     let err = render_dataset(b.path(), &other, true).unwrap_err().to_string();
     assert!(err.contains("other settings"), "{err}");
+}
+
+/// Every file of a rendered dataset folder, by relative path, with its bytes.
+fn dataset_files(d: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = Vec::new();
+    for split in ["train", "val", "test"] {
+        for scene in std::fs::read_dir(d.join(split)).unwrap() {
+            for f in std::fs::read_dir(scene.unwrap().path()).unwrap() {
+                let p = f.unwrap().path();
+                v.push((p.strip_prefix(d).unwrap().display().to_string(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    v.push(("dataset.toml".into(), std::fs::read(d.join("dataset.toml")).unwrap()));
+    v.sort();
+    v
+}
+
+#[test]
+fn spp_levels_added_to_a_finished_dataset_give_the_bytes_of_a_whole_render() {
+    // A dataset at spp 2 (per-sample files at 2), then the same spec with spp 1 and 2 over it:
+    // only the level-1 renders are traced, and every file, dataset.toml included, equals a
+    // render of spp 1 and 2 from the start. An extension killed midway (a level-1 file gone,
+    // the old dataset.toml back) goes on to the same bytes. A spec that drops a level, or
+    // changes anything else, is refused.
+    let old = RenderSpec {
+        train: 2,
+        val: 1,
+        test: 1,
+        size: 8,
+        spp: vec![2],
+        ref_spp: 16,
+        eval_ref_spp: Some(32),
+        samples_spp: 2,
+        test_samples_all: false,
+        ..RenderSpec::large()
+    };
+    let new = RenderSpec {
+        spp: vec![1, 2],
+        ..old.clone()
+    };
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    render_dataset(a.path(), &old, true).unwrap();
+    let old_meta = std::fs::read(a.path().join("dataset.toml")).unwrap();
+    assert_eq!(added_levels(a.path(), &new).unwrap(), Some(vec![1]));
+    assert_eq!(added_levels(a.path(), &old).unwrap(), None);
+    render_dataset(a.path(), &new, true).unwrap();
+    render_dataset(b.path(), &new, true).unwrap();
+    let want = dataset_files(b.path());
+    assert_eq!(dataset_files(a.path()), want);
+    assert!(want.iter().any(|(p, _)| p.ends_with(&crate::io::dataset::noisy_name(1, 0))));
+
+    std::fs::write(a.path().join("dataset.toml"), &old_meta).unwrap();
+    let test_scene = std::fs::read_dir(a.path().join("test")).unwrap().next().unwrap().unwrap().path();
+    std::fs::remove_file(test_scene.join(crate::io::dataset::noisy_name(1, 2))).unwrap();
+    render_dataset(a.path(), &new, true).unwrap();
+    assert_eq!(dataset_files(a.path()), want);
+
+    for other in [
+        RenderSpec {
+            spp: vec![1],
+            ..old.clone()
+        },
+        RenderSpec {
+            spp: vec![1, 2],
+            seed: 5,
+            ..old.clone()
+        },
+    ] {
+        assert_eq!(added_levels(a.path(), &other).unwrap(), None);
+        let err = render_dataset(a.path(), &other, true).unwrap_err().to_string();
+        assert!(err.contains("other settings"), "{err}");
+    }
 }
 
 #[test]
