@@ -19,6 +19,8 @@
 //!   ray (camera-plane z instead of ray distance, for a 40 degree field of view);
 //! - `depth-background-1e10`: depth 1e10 where no sample hit a surface (the built-in renderer
 //!   writes 0 there), as Blender writes its Z pass;
+//! - `depth-flat`: depth 1 where the normal marks a surface hit (longer than 1/2), 0 elsewhere: a
+//!   stand-in for an absent depth that keeps the background apart, unlike zeros;
 //! - `depth-negative`: depth negated (camera-space z of a camera looking down -z);
 //! - `colours-bgr`: R and B swapped in the colour, its components and the albedo, of the noisy
 //!   renders and of the reference alike (the one variant that writes its own `ref.exr`): the
@@ -35,7 +37,7 @@ use decompdn::io::dataset::Split;
 use decompdn::io::frame::Frame;
 use std::path::Path;
 
-const VARIANTS: [&str; 15] = [
+const VARIANTS: [&str; 16] = [
     "normals-rotated",
     "normals-absent",
     "depth-absent",
@@ -49,6 +51,7 @@ const VARIANTS: [&str; 15] = [
     "depth-planar",
     "depth-background-1e10",
     "depth-negative",
+    "depth-flat",
     "colours-bgr",
     "features-reference",
 ];
@@ -151,6 +154,14 @@ fn perturb(frame: &mut Frame, reference: &Frame, variant: &str) -> Result<()> {
             d.iter_mut().filter(|v| **v == 0.0).for_each(|v| *v = 1e10);
         }
         "colours-bgr" => permute_frame(frame, BGR),
+        "depth-flat" => {
+            let n = frame.get(Buffer::Normal).context("no normal buffer")?.to_vec();
+            let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
+            for (p, v) in d.iter_mut().enumerate() {
+                let len2 = n[p] * n[p] + n[hw + p] * n[hw + p] + n[2 * hw + p] * n[2 * hw + p];
+                *v = if len2 > 0.25 { 1.0 } else { 0.0 };
+            }
+        }
         "depth-negative" => {
             let d = frame.buffers.get_mut(&Buffer::Depth).context("no depth buffer")?;
             d.iter_mut().for_each(|v| *v = -*v);
