@@ -311,13 +311,11 @@ fn sun_lights_a_plane_as_its_cone_says() {
     assert!((mean - want).abs() < 0.02 * want, "mean {mean}, expected {want}");
 }
 
-#[test]
-fn a_killed_render_resumes_to_the_same_bytes() {
-    // Render a small spec with the large preset's families and measured reference noise, then
-    // undo the end of it as a kill would (last scenes unfinished, no dataset.toml, the progress
-    // file back) and render again: every file equals the uninterrupted render's.
-    let spec = RenderSpec {
-        train: 4,
+/// The large preset's families, seeds and measured reference noise, at 8x8 px with `train`
+/// train scenes, one val and one test scene, spp 2 with per-sample files.
+fn small_large_spec(train: usize) -> RenderSpec {
+    RenderSpec {
+        train,
         val: 1,
         test: 1,
         size: 8,
@@ -327,7 +325,15 @@ fn a_killed_render_resumes_to_the_same_bytes() {
         samples_spp: 2,
         test_samples_all: false,
         ..RenderSpec::large()
-    };
+    }
+}
+
+#[test]
+fn a_killed_render_resumes_to_the_same_bytes() {
+    // Render a small spec with the large preset's families and measured reference noise, then
+    // undo the end of it as a kill would (last scenes unfinished, no dataset.toml, the progress
+    // file back) and render again: every file equals the uninterrupted render's.
+    let spec = small_large_spec(4);
     let a = tempfile::tempdir().unwrap();
     render_dataset(a.path(), &spec, true).unwrap();
     let b = tempfile::tempdir().unwrap();
@@ -384,18 +390,7 @@ fn spp_levels_added_to_a_finished_dataset_give_the_bytes_of_a_whole_render() {
     // render of spp 1 and 2 from the start. An extension killed midway (a level-1 file gone,
     // the old dataset.toml back) goes on to the same bytes. A spec that drops a level, or
     // changes anything else, is refused.
-    let old = RenderSpec {
-        train: 2,
-        val: 1,
-        test: 1,
-        size: 8,
-        spp: vec![2],
-        ref_spp: 16,
-        eval_ref_spp: Some(32),
-        samples_spp: 2,
-        test_samples_all: false,
-        ..RenderSpec::large()
-    };
+    let old = small_large_spec(2);
     let new = RenderSpec {
         spp: vec![1, 2],
         ..old.clone()
