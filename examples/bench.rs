@@ -5,11 +5,11 @@
 //! `cargo run --release --example bench -- CONFIG [--set k=v ...] [--infer-size PX]`
 //! `cargo run --release --example bench -- --unet WIDTH [--batch B --size PX --cin C]`: the U-Net alone.
 //! Any of them with `--backend cpu|ndarray|wgpu|tch|cuda` (default cpu = burn-flex; the others need their feature)
-//! and `--precision fp32|bf16` (default fp32; bf16 needs AMX-BF16, else fp32 with a notice).
+//! and `--precision fp32|bf16` (default fp32; bf16 needs AMX-BF16 or AVX512-BF16, else fp32 with a notice).
 //!
 //! GFLOP/s count the convolutions only (decompdn::model::flops), a training step as 3x the
-//! forward. The FP32 peak assumes 2 AVX-512 FMA units per core: cores x 2 x 16 lanes x 2 FLOP
-//! x the clock of /proc/cpuinfo.
+//! forward. The FP32 peak is measured: every thread runs a register-only FMA loop at once
+//! (`shared/peak.rs`), so it holds for a Xeon's two 512-bit FMA units per core and a Zen 4's one.
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use decompdn::config::{Config, MethodKind};
@@ -18,6 +18,9 @@ use decompdn::io::channels::Buffer;
 use decompdn::io::frame::Frame;
 use decompdn::model::Denoiser;
 use std::time::Instant;
+
+#[path = "shared/peak.rs"]
+mod peak;
 
 fn synthetic(w: usize, h: usize, spp: Option<usize>, seed: u64) -> Render {
     let mut rng = decompdn::rng::Rng::new(seed);
@@ -73,6 +76,8 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The FP32 peak of this machine's threads (measured: `shared/peak.rs`), and the clock that
+/// /proc/cpuinfo reports (for reference only: turbo clocks differ).
 fn peak_gflops() -> (f64, f64) {
     let mhz = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -82,9 +87,8 @@ fn peak_gflops() -> (f64, f64) {
                 .and_then(|l| l.split(':').nth(1))
                 .and_then(|v| v.trim().parse::<f64>().ok())
         })
-        .unwrap_or(2000.0);
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) as f64;
-    (cores * 2.0 * 16.0 * 2.0 * mhz / 1000.0, mhz)
+        .unwrap_or(f64::NAN);
+    (peak::fp32_all_cores().unwrap_or(f64::NAN), mhz)
 }
 
 fn bench_unet(args: &[String]) -> anyhow::Result<()> {
@@ -192,7 +196,10 @@ fn bench_precision(args: &[String]) -> anyhow::Result<()> {
     if let Some(n) = notice {
         eprintln!("{n}");
     }
-    eprintln!("precision: {}", used.name());
+    match used {
+        Precision::Bf16 => eprintln!("precision: bf16 on {}", decompdn::ops::precision::bf16_unit_name()),
+        Precision::Fp32 => eprintln!("precision: fp32"),
+    }
     Ok(())
 }
 

@@ -12,14 +12,17 @@ fn main() {
     #[cfg(target_arch = "x86_64")]
     {
         use decompdn::ops::{bf16, conv, conv::ConvShape};
-        if decompdn::ops::amx::unit() != Some(decompdn::ops::amx::Unit::Hardware) {
-            println!("no AMX-BF16 on this CPU (or the OS refused the tile state, or the emulation is asked for): nothing to measure");
+        let Some(unit) = decompdn::ops::tiles::unit().filter(|u| u.is_hardware()) else {
+            println!("no AMX-BF16 or AVX512-BF16 on this CPU (or the emulation is asked for): nothing to measure");
             return;
-        }
+        };
+        println!("bf16 products on {}", unit.describe());
         println!(
             "{:<44} {:>22} {:>22} {:>22}",
             "shape (B x Cin -> Cout, px, k)", "forward f32 / bf16", "input grad f32 / bf16", "weight grad f32 / bf16"
         );
+        // (label, batch, cin, cout, input px, kernel); kernel 2 is the U-Nets' 2x2 stride-2
+        // down-sampling, every other kernel stride 1 with "same" padding.
         for (label, batch, cin, cout, px, kernel) in [
             ("paper level 0", 4, 64, 64, 128, 3),
             ("paper level 1", 4, 128, 128, 64, 3),
@@ -27,14 +30,19 @@ fn main() {
             ("paper decoder 192 -> 64", 4, 192, 64, 128, 3),
             ("paper lift 10 -> 64", 4, 10, 64, 128, 3),
             ("paper head 1x1 64 -> 25", 4, 64, 25, 128, 1),
+            ("paper down 64 -> 128", 4, 64, 128, 128, 2),
             ("cpu level 0", 8, 12, 12, 32, 3),
             ("cpu level 2", 8, 48, 48, 8, 3),
             ("cpu decoder 72 -> 24", 8, 72, 24, 16, 3),
+            ("cpu down 24 -> 48", 8, 24, 48, 16, 2),
+            ("cpu head 1x1 48 -> 25", 8, 48, 25, 8, 1),
             ("cpu inference level 0", 1, 12, 12, 256, 3),
             ("cpu inference level 2", 1, 48, 48, 64, 3),
             ("cpu inference decoder 72 -> 24", 1, 72, 24, 128, 3),
+            ("cpu inference down 24 -> 48", 1, 24, 48, 128, 2),
+            ("cpu inference head 1x1 48 -> 25", 1, 48, 25, 64, 1),
         ] {
-            let pad = kernel / 2;
+            let (stride, pad) = if kernel == 2 { (2, 0) } else { (1, kernel / 2) };
             let s = ConvShape {
                 batch,
                 cin,
@@ -42,7 +50,7 @@ fn main() {
                 h: px,
                 w: px,
                 kernel,
-                stride: 1,
+                stride,
                 pad,
             };
             let mut rng = decompdn::rng::Rng::new(1);

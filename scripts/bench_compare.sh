@@ -5,7 +5,7 @@
 #   BACKEND=tch TCH_VENV=/path/to/venv-with-torch-2.9.0 PYTHON=... scripts/bench_compare.sh
 #   DN_FLAGS="--precision bf16" TWIN_FLAGS="--bf16 --channels-last" PYTHON=... scripts/bench_compare.sh
 # DN_FLAGS go to decompdn's bench, TWIN_FLAGS to the twin (both sides at their best: bf16 on the
-# AMX tile units against PyTorch's autocast with channels_last).
+# AMX tile units or AVX512-BF16 against PyTorch's autocast with channels_last).
 # Needs a Python with torch (pip install torch, in a venv outside the repository). BACKEND=tch
 # runs decompdn on burn-tch (LibTorch from TCH_VENV's torch 2.9.0 wheel) instead of burn-flex.
 set -euo pipefail

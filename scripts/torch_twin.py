@@ -10,7 +10,8 @@ coarse to fine). Written from decompdn's own description, not from any other cod
 
 --channels-last: the models and 4-D inputs in NHWC memory format (oneDNN's preferred layout).
 --bf16: the forward passes under torch.autocast("cpu", dtype=torch.bfloat16) (losses in fp32);
-on a CPU with AMX-BF16 oneDNN then runs the convolutions on the tile units.
+on a CPU with AMX-BF16 oneDNN then runs the convolutions on the tile units, on one with
+AVX512-BF16 alone (AMD Zen 4) on its VDPBF16PS kernels.
 
 CASE: unet | conv-passes | kpal-c-cpu | ours-c2-cpu | ours-c4-cpu | sld-c4-cpu | kpal-c-paper | sld-c4-paper-b1 | ...
 Prints one line: `CASE train_step_s infer_s_per_mp peak_rss_mib`.

@@ -1,8 +1,8 @@
 //! The bf16 mode end to end (issue 19): a whole model's denoised frame against fp32, the
 //! configuration key and flag, the emulated tile units (`DECOMPDN_EMULATE_AMX`), and the
-//! fallback to fp32 where the CPU has no AMX-BF16 (forced with `DECOMPDN_NO_AMX` on a CPU that
-//! has it). Where the CPU has no units, the bf16 paths run on the emulation, so these tests
-//! check them on every machine. The kernels themselves are tested against the f32 passes in
+//! fallback to fp32 where the CPU has neither AMX-BF16 nor AVX512-BF16 (forced with
+//! `DECOMPDN_NO_BF16` on a CPU that has them). Where the CPU has neither, the bf16 paths run on
+//! the emulation, so these tests check them on every machine. The kernels themselves are tested against the f32 passes in
 //! `src/ops/bf16`. This file's tests share one process-wide precision: each one that selects
 //! bf16 works only with the result it computes itself.
 
@@ -26,28 +26,29 @@ fn synthetic(w: usize, h: usize, seed: u64) -> Render {
 
 /// Ours-C2 at width 32 (so that every U-Net level and the KPAL heads take the bf16 paths, the
 /// direct and the im2col ones): the denoised image in bf16 within 1e-2 of fp32's largest value.
-/// On the tile units where the CPU has them; elsewhere this test runs itself again in a child
-/// process on the emulated units (the process-wide choice is made once, from the environment).
+/// On the CPU's bf16 units where it has them (AMX or AVX512-BF16), and also, in a child process
+/// (the process-wide choice is made once, from the environment), on the emulated units.
 #[test]
 fn denoised_frame_in_bf16_is_close_to_fp32() {
     if precision::bf16_available() {
-        return compare_denoised_frames();
+        compare_denoised_frames();
     }
-    if std::env::var_os("DECOMPDN_EMULATE_AMX").is_some() || std::env::var_os("DECOMPDN_NO_AMX").is_some() {
-        eprintln!("bf16 is turned off here (DECOMPDN_NO_AMX): nothing to compare");
+    if std::env::var_os("DECOMPDN_EMULATE_AMX").is_some() || std::env::var_os("DECOMPDN_NO_BF16").is_some() {
+        eprintln!("the emulation is this process's unit, or bf16 is turned off (DECOMPDN_NO_BF16): no child");
         return;
     }
     let name = "denoised_frame_in_bf16_is_close_to_fp32";
     let o = std::process::Command::new(std::env::current_exe().unwrap())
         .args(["--exact", name, "--nocapture", "--test-threads=1"])
         .env("DECOMPDN_EMULATE_AMX", "1")
+        .env_remove("DECOMPDN_NO_BF16")
         .output()
         .unwrap();
     let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "on the emulated units:\n{out}\n{err}");
     assert!(out.contains("1 passed"), "the child ran no test:\n{out}");
     assert!(
-        err.contains("compared on Emulated"),
+        err.contains("compared on emulated tile units"),
         "the child did not compare on the emulation:\n{err}"
     );
 }
@@ -69,8 +70,8 @@ fn compare_denoised_frames() {
     assert!(worst <= 1e-2 * scale, "bf16 differs from fp32 by {worst} (largest value {scale})");
     // bf16 is not fp32: some difference must show, or the bf16 kernels did not run.
     assert!(worst > 0.0, "bf16 output identical to fp32: the bf16 passes were not used");
-    let unit = if precision::bf16_emulated() { "Emulated" } else { "Hardware" };
-    eprintln!("compared on {unit} tile units: max difference {worst:.3e} of {scale:.3e}");
+    let unit = precision::bf16_unit_name();
+    eprintln!("compared on {unit}: max difference {worst:.3e} of {scale:.3e}");
 }
 
 #[test]
@@ -107,10 +108,10 @@ fn precision_is_a_train_key_and_flag_with_a_fallback_notice() {
         err
     };
     // Without the units (forced here): fp32, with a one-line notice, and the run still trains.
-    let err = train_with("no-amx", "DECOMPDN_NO_AMX", "DECOMPDN_EMULATE_AMX");
+    let err = train_with("no-bf16", "DECOMPDN_NO_BF16", "DECOMPDN_EMULATE_AMX");
     assert!(err.contains("needs AMX-BF16") && err.contains("running fp32"), "{err}");
     // On the emulated units (any CPU): bf16 with its notice, and the run trains.
-    let err = train_with("emulated", "DECOMPDN_EMULATE_AMX", "DECOMPDN_NO_AMX");
+    let err = train_with("emulated", "DECOMPDN_EMULATE_AMX", "DECOMPDN_NO_BF16");
     assert!(err.contains("bf16 on emulated tile units"), "{err}");
     let log = std::fs::read_to_string(d.join("emulated/log.csv")).unwrap();
     let last = log.lines().last().unwrap();

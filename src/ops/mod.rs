@@ -12,13 +12,13 @@
 //! [`ConvForward`] can be tallied ([`count_conv_flops`]; `model::flops` counts the networks so).
 
 #[cfg(target_arch = "x86_64")]
-pub mod amx;
-#[cfg(target_arch = "x86_64")]
 pub mod bf16;
 pub mod conv;
 pub mod kpa;
 pub mod precision;
 pub mod resample;
+#[cfg(target_arch = "x86_64")]
+pub mod tiles;
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;

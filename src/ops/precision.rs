@@ -1,14 +1,14 @@
 //! The arithmetic of the convolutions (`train.precision`, `--precision`; issue 19): f32, or
 //! bf16 mixed precision, in which the convolutions' products (forward, input and weight
-//! gradients) take bf16 inputs and sum in f32 on the AMX tile units ([`super::bf16`]; the
-//! passes too narrow to gain stay f32, [`super::bf16::pays`]), while weights, gradients, Adam's
-//! state, the losses, the variance penalty and the per-pixel kernel application stay f32.
+//! gradients) take bf16 inputs and sum in f32 ([`super::bf16`]; the passes too narrow to gain
+//! stay f32, [`super::bf16::pays`]), while weights, gradients, Adam's state, the losses, the
+//! variance penalty and the per-pixel kernel application stay f32.
 //!
 //! The choice is one per process ([`select`], made by the commands before any model runs): a
-//! run trains, evaluates or denoises in one precision. Without AMX-BF16 (an AMD EPYC, an older
-//! Xeon, or a kernel that refuses the tile state) bf16 falls back to f32 with a one-line notice.
-//! There is no AVX512-BF16 path between the two: on this project's Xeon `VDPBF16PS` peaks at
-//! half the f32 FMA rate (`examples/bf16_peak`, docs/benchmarks.md), so it cannot beat f32.
+//! run trains, evaluates or denoises in one precision. The products run on the AMX tile units
+//! where the CPU has them, else on AVX512-BF16 (`VDPBF16PS`; AMD Zen 4), else bf16 falls back
+//! to f32 with a one-line notice (an older EPYC or Xeon, or a kernel that refuses the tile
+//! state on a CPU with tiles but not AVX512-BF16); [`super::tiles::unit`].
 
 pub use crate::config::Precision;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,12 +17,27 @@ use super::conv::{self, ConvShape};
 
 static BF16: AtomicBool = AtomicBool::new(false);
 
-/// Whether bf16 can run here: the AMX-BF16 tile units, with the OS's permission, or their
-/// emulation where `DECOMPDN_EMULATE_AMX` asks for it ([`super::amx::unit`]).
+/// What runs the bf16 products here, if anything: the AMX-BF16 tile units (with the OS's
+/// permission), AVX512-BF16, or the emulation where `DECOMPDN_EMULATE_AMX` asks for it.
+#[cfg(target_arch = "x86_64")]
+pub fn bf16_unit() -> Option<super::tiles::Unit> {
+    super::tiles::unit()
+}
+
+/// The name of what runs the bf16 products here, for messages ("none" where nothing can).
+pub fn bf16_unit_name() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(unit) = super::tiles::unit() {
+        return unit.describe();
+    }
+    "none"
+}
+
+/// Whether bf16 can run here ([`bf16_unit`] is some).
 pub fn bf16_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        super::amx::available()
+        super::tiles::available()
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -38,7 +53,7 @@ pub fn select(requested: Precision) -> (Precision, Option<String>) {
     match (requested, bf16) {
         (Precision::Bf16, false) => (
             Precision::Fp32,
-            Some("note: precision bf16 needs AMX-BF16 tile units (Intel Sapphire Rapids or later), which this CPU or OS does not offer: running fp32".into()),
+            Some("note: precision bf16 needs AMX-BF16 tile units (Intel Sapphire Rapids or later) or AVX512-BF16 (AMD Zen 4 or later), which this CPU or OS does not offer: running fp32".into()),
         ),
         (Precision::Bf16, true) if bf16_emulated() => (
             Precision::Bf16,
@@ -54,7 +69,7 @@ pub fn select(requested: Precision) -> (Precision, Option<String>) {
 pub fn bf16_emulated() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        super::amx::unit() == Some(super::amx::Unit::Emulated)
+        super::tiles::unit() == Some(super::tiles::Unit::Emulated)
     }
     #[cfg(not(target_arch = "x86_64"))]
     {

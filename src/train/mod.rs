@@ -49,7 +49,8 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     if let Some(notice) = notice {
         eprintln!("{notice}");
     } else if precision == crate::config::Precision::Bf16 && !args.quiet {
-        eprintln!("precision: bf16 convolutions on the AMX tile units (f32 sums, weights and optimizer)");
+        let unit = crate::ops::precision::bf16_unit_name();
+        eprintln!("precision: bf16 convolutions on {unit} (f32 sums, weights and optimizer)");
     }
     std::fs::create_dir_all(run).with_context(|| format!("creating {}", run.display()))?;
     // The resolved config first: the run folder is self-contained from its first moment.

@@ -17,8 +17,8 @@
 //!   block of channels and keeps its nine taps' accumulators over a chunk of positions at a time,
 //!   so that the chunk of both operands stays in L2 across the taps.
 
-use crate::ops::amx::{bf16_high, block_sum, pair, round_up, Tiles};
 use crate::ops::conv::{written_vec, ConvShape};
+use crate::ops::tiles::{bf16_high, block_sum, pair, round_up, Tiles};
 use crate::ops::SharedMut;
 use rayon::prelude::*;
 use std::mem::MaybeUninit;

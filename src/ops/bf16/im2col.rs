@@ -9,8 +9,8 @@
 //!   (patch x pixels) * dy^T (pixels x cout)`, the patches as `A` rows (pixels along K), `dy`
 //!   as VNNI pairs of neighbouring pixels.
 
-use crate::ops::amx::{bf16_high, block, block16, pair, round_up, Tiles};
 use crate::ops::conv::{patches, patches_of, with_scratch, written_vec, ConvShape, WeightGradPlan};
+use crate::ops::tiles::{bf16_high, block, block16, pair, round_up, Tiles};
 use crate::ops::SharedMut;
 use rayon::prelude::*;
 

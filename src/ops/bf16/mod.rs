@@ -1,7 +1,8 @@
-//! The convolution passes of [`conv`](super::conv) in bf16 on the AMX tile units (the
-//! mixed-precision mode of issue 19; `super::precision` chooses it). Operands are rounded to
-//! bf16 (nearest even) as they are packed into the tiles' layouts; `TDPBF16PS` sums in f32;
-//! outputs, gradients and accumulators stay f32.
+//! The convolution passes of [`conv`](super::conv) in bf16 (the mixed-precision mode of issue
+//! 19; `super::precision` chooses it), on the block products of [`super::tiles`]: the AMX tile
+//! units, or AVX512-BF16. Operands are rounded to bf16 (nearest even) as they are packed into
+//! the tiles' layouts; `TDPBF16PS` or `VDPBF16PS` sums in f32; outputs, gradients and
+//! accumulators stay f32.
 //!
 //! Two ways to feed the tiles: [`direct`] for stride 1 and input channels a multiple of 32
 //! (the input packed once onto a bordered grid, every tap's tiles read from it at an offset: no
@@ -13,12 +14,12 @@
 //! heads with under 32 outputs) the packing costs more than the tiles save, and those passes
 //! stay f32 in the bf16 mode ([`pays`]; measured with `examples/bf16_conv`, docs/benchmarks.md).
 //!
-//! Callers check [`super::amx::available`] first (the units, or their emulation).
+//! Callers check [`super::tiles::available`] first (the units, or their emulation).
 
 /// Defines `fn NAME(args)` (or `unsafe fn`) running `BODY`, an `#[inline(always)]` function of
 /// the same arguments, compiled for AVX-512F where the CPU has it, so that the packing loops
-/// vectorise 16 wide as before (every AMX CPU has AVX-512F), and as plain code elsewhere (the
-/// emulated tile units, `super::amx::emulated`, run on any CPU).
+/// vectorise 16 wide as before (every AMX or AVX512-BF16 CPU has AVX-512F), and as plain code elsewhere (the
+/// emulated tile units, `super::tiles::emulated`, run on any CPU).
 macro_rules! avx512_where_present {
     (@emit [$($unsafe:tt)?] $(#[$m:meta])* $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
         $(#[$m])*
@@ -50,6 +51,7 @@ mod direct;
 mod im2col;
 
 use super::conv::{self, ConvShape};
+use super::tiles::Unit;
 
 /// A pass of a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,22 +61,47 @@ pub enum Pass {
     WeightGradient,
 }
 
-/// Whether `pass` of `s` runs faster in bf16 than in f32 (by the measurements of
-/// `examples/bf16_conv`): forward and input gradient when either side has 32 channels or more
+/// Whether `pass` of `s` runs faster in bf16 than in f32 on this process's unit, by the
+/// measurements of `examples/bf16_conv` (docs/benchmarks.md).
+///
+/// On the AMX tile units: forward and input gradient when either side has 32 channels or more
 /// (12 -> 12 at 32 px: forward 111 against 91 GFLOP/s, input gradient 132 against 92, in f32's
 /// favour); the weight gradient unless the kernel is 1x1 with under 32 outputs (64 -> 25: 126
 /// against 81).
+///
+/// On AVX512-BF16, where the products are only twice as fast as f32's, the padding of a side to
+/// blocks of 32 costs more, so a side counts only where it fills its blocks to 75% or more
+/// ([`fills`]: 48 and 72 channels do, 36 does not): forward and input gradient when the
+/// convolution they run (for the input gradient, the one from `cout` to `cin` channels) has a
+/// kernel wider than 1x1 and such an output side (72 -> 24: forward 112 against 83 GFLOP/s in
+/// f32's favour; the input gradient of 10 -> 64, 77 against 59; 1x1 64 -> 25, 93 against 80);
+/// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
+/// favour). In a whole Ours-C4 step, 36 -> 12's input and weight gradients were 11-25% slower
+/// in bf16.
 pub fn pays(pass: Pass, s: &ConvShape) -> bool {
-    match pass {
-        Pass::Forward | Pass::InputGradient => s.cin.max(s.cout) >= 32,
-        Pass::WeightGradient => s.kernel > 1 || s.cout >= 32,
+    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, s))
+}
+
+/// Whether `channels` is at least one block of 32 and fills its blocks to 75% or more.
+fn fills(channels: usize) -> bool {
+    channels >= 32 && 4 * channels >= 3 * channels.next_multiple_of(32)
+}
+
+/// [`pays`] on `unit` (the emulation stands in for the tile units).
+fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
+    match (unit, pass) {
+        (Unit::Avx512Bf16, Pass::Forward) => s.kernel > 1 && fills(s.cout),
+        (Unit::Avx512Bf16, Pass::InputGradient) => s.kernel > 1 && fills(s.cin),
+        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cin) || fills(s.cout),
+        (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
+        (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
     }
 }
 
 fn check(s: &ConvShape, a: usize, b: usize, want: (usize, usize)) {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
     assert_eq!((a, b), want, "conv buffers do not match {s:?}");
-    assert!(super::amx::available(), "internal: bf16 convolution without AMX");
+    assert!(super::tiles::available(), "internal: bf16 convolution without a bf16 unit");
 }
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`: [`conv::forward`] in bf16.
@@ -110,7 +137,42 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::amx::{self, from_bf16, to_bf16};
+    use crate::ops::tiles::{self, from_bf16, to_bf16};
+
+    /// Which passes run bf16 on each unit, for the layers that `examples/bf16_conv` measured
+    /// (docs/benchmarks.md): the winners there, pass by pass.
+    #[test]
+    fn passes_that_pay_follow_the_measurements() {
+        let shape = |cin, cout, kernel| ConvShape {
+            batch: 1,
+            cin,
+            cout,
+            h: 32,
+            w: 32,
+            kernel,
+            stride: if kernel == 2 { 2 } else { 1 },
+            pad: kernel / 2 * usize::from(kernel != 2),
+        };
+        let all = |unit, s: &ConvShape| [Pass::Forward, Pass::InputGradient, Pass::WeightGradient].map(|p| pays_on(unit, p, s));
+        // (cin, cout, kernel), AMX tiles, AVX512-BF16: forward, input gradient, weight gradient.
+        let table = [
+            ((64, 64, 3), [true; 3], [true; 3]),
+            ((10, 64, 3), [true; 3], [true, false, true]),
+            ((64, 25, 1), [true, true, false], [false, false, true]),
+            ((64, 128, 2), [true; 3], [true; 3]),
+            ((12, 12, 3), [false, false, true], [false; 3]),
+            ((48, 48, 3), [true; 3], [true; 3]),
+            ((72, 24, 3), [true; 3], [false, true, true]),
+            ((36, 12, 3), [true; 3], [false; 3]),
+            ((24, 40, 3), [true; 3], [false; 3]),
+        ];
+        for ((cin, cout, kernel), amx, avx512) in table {
+            let s = shape(cin, cout, kernel);
+            assert_eq!(all(Unit::Amx, &s), amx, "AMX, {cin} -> {cout}, {kernel}x{kernel}");
+            assert_eq!(all(Unit::Emulated, &s), amx, "emulated, {cin} -> {cout}, {kernel}x{kernel}");
+            assert_eq!(all(Unit::Avx512Bf16, &s), avx512, "AVX512-BF16, {cin} -> {cout}, {kernel}x{kernel}");
+        }
+    }
 
     fn pseudo(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = crate::rng::Rng::new(seed);
@@ -126,13 +188,13 @@ mod tests {
     /// blocks, padded columns), strides, 1x1, 2x2, 5x5 and padding.
     #[test]
     fn matches_f32_passes() {
-        // The hardware where the CPU has it, else the emulated units (`amx::emulated`), so
+        // The CPU's units where it has them, else the emulated ones (`tiles::emulated`), so
         // that the packed layouts are checked on every CPU.
-        if !amx::available() {
-            eprintln!("DECOMPDN_NO_AMX is set: the bf16 convolution is not run");
+        if !tiles::available() {
+            eprintln!("DECOMPDN_NO_BF16 is set: the bf16 convolution is not run");
             return;
         }
-        eprintln!("bf16 kernels on {:?} tile units", amx::unit().unwrap());
+        eprintln!("bf16 kernels on {}", tiles::unit().unwrap().describe());
         let round = |v: &[f32]| -> Vec<f32> { v.iter().map(|&x| from_bf16(to_bf16(x))).collect() };
         let shapes = [
             (2, 5, 12, 9, 11, 3, 1, 1),

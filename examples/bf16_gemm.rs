@@ -1,6 +1,7 @@
-//! The AMX bf16 matmul (src/ops/amx/matmul.rs) against the f32 gemm the convolution uses, on the
-//! im2col shapes of a 3x3 convolution (M = output channels, K = input channels x 9, N = pixels).
-//! `cargo run --release --example amx_gemm`; a benchmark, not a test (timings vary with load).
+//! The bf16 block-product matmul (src/ops/tiles/matmul.rs, on the AMX tile units or AVX512-BF16,
+//! whichever `tiles::unit` picks) against the f32 gemm the convolution uses, on the im2col
+//! shapes of a 3x3 convolution (M = output channels, K = input channels x 9, N = pixels).
+//! `cargo run --release --example bf16_gemm`; a benchmark, not a test (timings vary with load).
 
 #[path = "shared/timing.rs"]
 mod timing;
@@ -8,11 +9,12 @@ mod timing;
 fn main() {
     #[cfg(target_arch = "x86_64")]
     {
-        use decompdn::ops::amx;
-        if amx::unit() != Some(amx::Unit::Hardware) {
-            println!("no AMX-BF16 on this CPU (or the OS refused the tile state, or the emulation is asked for): nothing to measure");
+        use decompdn::ops::tiles;
+        let Some(unit) = tiles::unit().filter(|u| u.is_hardware()) else {
+            println!("no AMX-BF16 or AVX512-BF16 on this CPU (or the emulation is asked for): nothing to measure");
             return;
-        }
+        };
+        println!("bf16 products on {}", unit.describe());
         let threads = rayon::current_num_threads();
         for (label, m, k, n) in [
             ("paper width 64, 128x128", 64, 576, 16384),
@@ -25,14 +27,14 @@ fn main() {
             let flops = 2.0 * (m * k * n) as f64;
             let time = timing::median_of_7;
             let t_amx = time(&mut || {
-                std::hint::black_box(amx::matmul(&a, &b, m, k, n));
+                std::hint::black_box(tiles::matmul(&a, &b, m, k, n));
             });
-            let packed = amx::pack(&a, &b, m, k, n);
+            let packed = tiles::pack(&a, &b, m, k, n);
             let t_pack = time(&mut || {
-                std::hint::black_box(amx::pack(&a, &b, m, k, n));
+                std::hint::black_box(tiles::pack(&a, &b, m, k, n));
             });
             let t_tiles = time(&mut || {
-                std::hint::black_box(amx::matmul_packed(&packed));
+                std::hint::black_box(tiles::matmul_packed(&packed));
             });
             // The f32 gemm as the convolution calls it: single-threaded calls, one per column
             // chunk, in parallel on rayon's pool.
@@ -74,7 +76,7 @@ fn main() {
                 std::hint::black_box(&c);
             });
             println!(
-                "{label} (M {m}, K {k}, N {n}): AMX bf16 {:.2} ms ({:.0} GFLOP/s; packing {:.2} ms, tiles {:.2} ms = {:.0} GFLOP/s), f32 gemm {:.2} ms ({:.0} GFLOP/s): {:.1}x",
+                "{label} (M {m}, K {k}, N {n}): bf16 {:.2} ms ({:.0} GFLOP/s; packing {:.2} ms, tiles {:.2} ms = {:.0} GFLOP/s), f32 gemm {:.2} ms ({:.0} GFLOP/s): {:.1}x",
                 t_amx * 1e3, flops / t_amx / 1e9, t_pack * 1e3, t_tiles * 1e3, flops / t_tiles / 1e9, t_f32 * 1e3, flops / t_f32 / 1e9, t_f32 / t_amx
             );
         }

@@ -1,7 +1,7 @@
-//! `C = A B` on the tile units ([`super::block`]): `A: M x K` and `B: K x N` in f32, rounded
+//! `C = A B` on the bf16 block products ([`super::block`]): `A: M x K` and `B: K x N` in f32, rounded
 //! to bf16 when packed, products summed in f32. `A` is packed into rows of `K` padded to 32,
 //! `B` into VNNI pairs, one contiguous panel per 32 columns; M and N are padded to multiples of
-//! 32. A building block and a benchmark (`examples/amx_gemm`); the convolutions pack their own
+//! 32. A building block and a benchmark (`examples/bf16_gemm`); the convolutions pack their own
 //! layouts (`super::super::bf16`).
 
 use super::{block, round_up, to_bf16, Tiles};
@@ -77,7 +77,7 @@ pub fn pack(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Packed {
     }
 }
 
-/// `C = A B` (row-major, `A: m x k`, `B: k x n`, `C: m x n`) on the AMX units, inputs rounded to
+/// `C = A B` (row-major, `A: m x k`, `B: k x n`, `C: m x n`) on the bf16 unit, inputs rounded to
 /// bf16, sums in f32. Panics if the tiles are not [`super::available`] (callers check first).
 pub fn matmul(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
     matmul_packed(&pack(a, b, m, k, n))
@@ -85,7 +85,7 @@ pub fn matmul(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
 
 /// [`matmul`] on packed operands. Column panels of 32 run in parallel on rayon's pool.
 pub fn matmul_packed(p: &Packed) -> Vec<f32> {
-    assert!(super::available(), "internal: AMX matmul called without AMX or its emulation");
+    assert!(super::available(), "internal: bf16 matmul called without a bf16 unit");
     let (mp, kp, np) = (p.mp, p.kp, p.np);
     // C padded to mp x np, computed in column panels of 32 (each task owns its columns).
     let mut cp = vec![0f32; mp * np];
@@ -120,7 +120,7 @@ pub fn matmul_packed(p: &Packed) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::amx::from_bf16;
+    use crate::ops::tiles::from_bf16;
 
     fn naive(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, round: bool) -> Vec<f64> {
         let r = |x: f32| if round { from_bf16(to_bf16(x)) as f64 } else { x as f64 };

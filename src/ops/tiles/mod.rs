@@ -1,42 +1,68 @@
-//! bf16 matrix products on the CPU's AMX tile units (Intel Sapphire Rapids and later): the
-//! building block of the bf16 mixed-precision mode of issue 19. Operands are rounded to bf16
-//! (round to nearest even) when packed, products summed in f32 by `TDPBF16PS`, results in f32.
+//! bf16 matrix products in blocks of 32 x 32, the building block of the bf16 mixed-precision
+//! mode of issue 19: operands rounded to bf16 (round to nearest even) when packed into the AMX
+//! tiles' layouts, products summed in f32, results in f32. Three units run [`block_sum`] from
+//! the same packed memory:
 //!
-//! The tile instructions are written with `asm!` ([`asm`]; stable, where
-//! `is_x86_feature_detected!("amx-bf16")` and the AMX intrinsics are not): CPUID says whether
-//! the units exist, and on Linux the process must ask the kernel for the tile data state once
-//! (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`) before any thread uses it. [`unit`]
-//! does both and caches the answer; without the units the callers keep their f32 path.
+//! - [`amx`]: the AMX-BF16 tile units (Intel Sapphire Rapids and later), in `asm!` (stable,
+//!   where `is_x86_feature_detected!("amx-bf16")` and the AMX intrinsics are not). CPUID says
+//!   whether the units exist, and on Linux the process must ask the kernel for the tile data
+//!   state once (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`) before any thread uses
+//!   it. Measured on the project's Xeon (a register-only loop of `TDPBF16PS`): about 3.1 TFLOP/s
+//!   on one core, about 21-23x its AVX-512 FP32 peak (docs/benchmarks.md).
+//! - [`avx512`]: `VDPBF16PS` (AVX512-BF16, without tiles: AMD Zen 4 and later). On the Zen 4
+//!   EPYC it peaks at twice the f32 FMA rate (`examples/bf16_peak`: 191-211 against
+//!   106-112 GFLOP/s on one core); on the Xeon, at half of it, where the tiles are used instead.
+//! - [`emulated`]: the same arithmetic in scalar Rust, one tile operation at a time (about 100x
+//!   slower than f32), so that the layouts the kernels pack (pair order, tap offsets, padding)
+//!   are tested on every CPU, CI's included. The unit tests use it where the CPU has neither of
+//!   the others.
 //!
-//! [`emulated`] is the same arithmetic in scalar Rust, one tile operation at a time: every
-//! kernel built on [`block_sum`] runs on it unchanged (about 100x slower), so that the layouts
-//! the kernels pack (pair order, tap offsets, padding) are tested on every CPU, CI's included,
-//! not only where the units exist. The unit tests use it where the CPU has no units;
-//! `DECOMPDN_EMULATE_AMX=1` selects it for a whole process (to check bf16 numerics on any
-//! machine); `DECOMPDN_NO_AMX=1` turns both off (to run the fp32 fallback on a CPU that has the
-//! units).
+//! [`unit`] picks one per process and caches the answer: `DECOMPDN_NO_BF16=1` turns them all off
+//! (the fp32 fallback on any CPU); `DECOMPDN_EMULATE_AMX=1` selects the emulation (to check
+//! bf16 numerics on any machine); `DECOMPDN_NO_AMX=1` leaves out the tile units (AVX512-BF16 or
+//! fp32 then, to compare the two on a CPU that has both). Without any, callers keep their f32
+//! path.
 //!
-//! Layout (one 32 x 32 block of `C`): four accumulator tiles (tmm0-3) fed by two `A` tiles
-//! (tmm4-5, 16 rows of 32 bf16 each) and two `B` tiles (tmm6-7, 16 rows of the "VNNI" pairs
-//! the instruction wants: row k/2 holds, for every column n, the bf16 pair `B[k][n], B[k+1][n]`)
-//! per step of 32 along K. Measured on the project's Xeon (a register-only loop of
-//! `TDPBF16PS`): about 3.1 TFLOP/s on one core, about 21-23x its AVX-512 FP32 peak
-//! (docs/benchmarks.md).
+//! Layout (one 32 x 32 block of `C`): on the tile units, four accumulator tiles (tmm0-3) fed
+//! by two `A` tiles (tmm4-5, 16 rows of 32 bf16 each) and two `B` tiles (tmm6-7, 16 rows of the
+//! "VNNI" pairs the instruction wants: row k/2 holds, for every column n, the bf16 pair
+//! `B[k][n], B[k+1][n]`) per step of 32 along K. A `B` tile row (16 pairs, 64 bytes) is also
+//! exactly one AVX-512 register, which is how [`avx512`] reads the same memory.
 
 #[cfg(target_arch = "x86_64")]
-mod asm;
+mod amx;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 mod emulated;
 mod matmul;
 
 pub use matmul::{matmul, matmul_packed, pack, Packed};
 
-/// What runs the tile operations.
+/// What runs the block products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Unit {
-    /// The CPU's AMX-BF16 tile units.
-    Hardware,
+    /// The CPU's AMX-BF16 tile units ([`amx`]).
+    Amx,
+    /// The CPU's AVX512-BF16 `VDPBF16PS` ([`avx512`]).
+    Avx512Bf16,
     /// [`emulated`]: the same arithmetic in scalar code, for tests and numerics checks.
     Emulated,
+}
+
+impl Unit {
+    /// Whether this is the CPU's own bf16 arithmetic (not the emulation).
+    pub fn is_hardware(self) -> bool {
+        self != Unit::Emulated
+    }
+
+    /// The unit's name in notices and benchmark output.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Unit::Amx => "AMX-BF16 tile units",
+            Unit::Avx512Bf16 => "AVX512-BF16 (VDPBF16PS)",
+            Unit::Emulated => "emulated tile units",
+        }
+    }
 }
 
 /// f32 to bf16, round to nearest even (NaN stays NaN).
@@ -49,20 +75,22 @@ pub fn from_bf16(h: u16) -> f32 {
     f32::from_bits((h as u32) << 16)
 }
 
-/// What runs the tile operations in this process, decided once: none where the environment
-/// sets `DECOMPDN_NO_AMX`; the emulation where it sets `DECOMPDN_EMULATE_AMX`; the hardware
-/// where the CPU has AMX-BF16 and the OS lets this process use the tiles; else none (the unit
-/// tests: the emulation).
+/// What runs the block products in this process, decided once: none where the environment
+/// sets `DECOMPDN_NO_BF16`; the emulation where it sets `DECOMPDN_EMULATE_AMX`; the tile units
+/// where the CPU has AMX-BF16 and the OS lets this process use them (unless `DECOMPDN_NO_AMX`);
+/// else AVX512-BF16 where the CPU has it; else none (the unit tests: the emulation).
 pub fn unit() -> Option<Unit> {
     static UNIT: std::sync::OnceLock<Option<Unit>> = std::sync::OnceLock::new();
     *UNIT.get_or_init(|| {
         let set = |name| std::env::var_os(name).is_some_and(|v| !v.is_empty() && v != "0");
-        if set("DECOMPDN_NO_AMX") {
+        if set("DECOMPDN_NO_BF16") {
             None
         } else if set("DECOMPDN_EMULATE_AMX") {
             Some(Unit::Emulated)
-        } else if hardware() {
-            Some(Unit::Hardware)
+        } else if !set("DECOMPDN_NO_AMX") && hardware() {
+            Some(Unit::Amx)
+        } else if avx512_bf16() {
+            Some(Unit::Avx512Bf16)
         } else if cfg!(test) {
             Some(Unit::Emulated)
         } else {
@@ -71,7 +99,19 @@ pub fn unit() -> Option<Unit> {
     })
 }
 
-/// Whether the bf16 tile operations can run in this process ([`unit`] is some).
+/// Whether the CPU has AVX512-BF16 (and AVX-512F, which its registers need).
+fn avx512_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Whether the bf16 block products can run in this process ([`unit`] is some).
 pub fn available() -> bool {
     unit().is_some()
 }
@@ -104,8 +144,9 @@ pub(super) fn round_up(x: usize, m: usize) -> usize {
     x.div_ceil(m) * m
 }
 
-/// The tile units configured on this thread for [`block_sum`], [`block`] and [`block16`]
-/// while the value lives (released when it is dropped), or the emulation standing in for them.
+/// The unit that runs [`block_sum`], [`block`] and [`block16`] on this thread: the tile units
+/// configured while the value lives (released when it is dropped), or AVX512-BF16 or the
+/// emulation, which need no set-up.
 pub struct Tiles {
     unit: Unit,
 }
@@ -116,8 +157,8 @@ impl Tiles {
     pub(super) unsafe fn configure() -> Tiles {
         let unit = unit().expect("internal: tiles configured without AMX or its emulation");
         #[cfg(target_arch = "x86_64")]
-        if unit == Unit::Hardware {
-            asm::configure();
+        if unit == Unit::Amx {
+            amx::configure();
         }
         Tiles { unit }
     }
@@ -126,9 +167,9 @@ impl Tiles {
 impl Drop for Tiles {
     fn drop(&mut self) {
         #[cfg(target_arch = "x86_64")]
-        if self.unit == Unit::Hardware {
+        if self.unit == Unit::Amx {
             // SAFETY: the tiles were configured by `configure` on this thread.
-            unsafe { asm::release() }
+            unsafe { amx::release() }
         }
     }
 }
@@ -168,7 +209,9 @@ pub(super) unsafe fn block_sum(
 ) {
     match t.unit {
         #[cfg(target_arch = "x86_64")]
-        Unit::Hardware => asm::block_sum(steps, step, a_layout, sb, out, init),
+        Unit::Amx => amx::block_sum(steps, step, a_layout, sb, out, init),
+        #[cfg(target_arch = "x86_64")]
+        Unit::Avx512Bf16 => avx512::block_sum(32, steps, step, a_layout, sb, out, init),
         _ => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
     }
 }
@@ -181,9 +224,13 @@ pub(super) unsafe fn block_sum(
 pub(super) unsafe fn block16(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize) {
     match t.unit {
         #[cfg(target_arch = "x86_64")]
-        Unit::Hardware => asm::block16(a, b, c, kp, ldc),
-        _ => {
+        Unit::Amx => amx::block16(a, b, c, kp, ldc),
+        unit => {
             let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
+            #[cfg(target_arch = "x86_64")]
+            if unit == Unit::Avx512Bf16 {
+                return avx512::block_sum(16, kp / 32, step, (kp * 2, 0), 128, (c, ldc), None);
+            }
             emulated::block_sum(16, kp / 32, &step, (kp * 2, 0), 128, (c, ldc), None)
         }
     }

@@ -63,14 +63,14 @@ pub(super) unsafe fn block_sum(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::super::{pair, to_bf16};
     use super::*;
 
     /// Operands for two steps of a 32 x 32 block in the layouts [`block_sum`] reads, with
     /// padded strides (A rows 40 elements apart, its second half 1000 elements on; B rows 48
     /// pairs, 96 elements, apart), from random `a: 32 x 64` and `b: 64 x 32` (bf16 values).
-    fn operands() -> (Vec<f32>, Vec<f32>, Vec<u16>, Vec<u16>) {
+    pub(in super::super) fn operands() -> (Vec<f32>, Vec<f32>, Vec<u16>, Vec<u16>) {
         let mut rng = crate::rng::Rng::new(5);
         let mut value = || from_bf16(to_bf16(rng.range(-1.0, 1.0)));
         let a: Vec<f32> = (0..32 * 64).map(|_| value()).collect();
@@ -151,9 +151,9 @@ mod tests {
         // SAFETY: the units exist (checked) and are configured for this thread around the call.
         unsafe {
             block_sum(32, 2, &step, (80, 1000), 192, (emulated.as_mut_ptr(), 32), None);
-            super::super::asm::configure();
-            super::super::asm::block_sum(2, step, (80, 1000), 192, (hardware.as_mut_ptr(), 32), None);
-            super::super::asm::release();
+            super::super::amx::configure();
+            super::super::amx::block_sum(2, step, (80, 1000), 192, (hardware.as_mut_ptr(), 32), None);
+            super::super::amx::release();
         }
         for (i, (e, h)) in emulated.iter().zip(&hardware).enumerate() {
             assert!((e - h).abs() <= 1e-5 * (1.0 + h.abs()), "[{i}]: emulated {e}, hardware {h}");

@@ -1,0 +1,122 @@
+//! The block products on AVX512-BF16 (`VDPBF16PS`), for CPUs that have the instruction but no
+//! tile units (AMD Zen 4 and later). It reads the tiles' packed memory unchanged: a row of a `B`
+//! tile (16 columns of VNNI pairs, 64 bytes) is one register, and `VDPBF16PS` multiplies it
+//! lane by lane with one `A` pair broadcast to every lane, adding both products to the 16 f32
+//! accumulators of a row of `C`. A 32 x 32 block is computed in groups of 8 rows: 16
+//! accumulators (8 rows by 2 halves of 16 columns) and the 2 registers of a `B` row, fed by 8
+//! broadcasts per 16 products; each group re-reads the steps' `B` from cache.
+
+use std::arch::x86_64::*;
+
+/// Rows of `C` a group keeps in registers.
+const GROUP: usize = 8;
+
+/// [`super::block_sum`]'s contract for `rows` (32, or 16 for [`super::block16`]) rows of `C` by
+/// 32 columns.
+///
+/// # Safety
+/// The CPU must have AVX-512F and AVX512-BF16 ([`super::unit`] chose this unit), and the memory
+/// described must lie inside its buffers, as for [`super::block_sum`].
+#[target_feature(enable = "avx512f,avx512bf16")]
+pub(super) unsafe fn block_sum(
+    rows: usize,
+    steps: usize,
+    step: impl Fn(usize) -> (*const u16, *const u16),
+    (sa, a_half): (usize, usize),
+    sb: usize,
+    (c, ldc): (*mut f32, usize),
+    init: Option<(*const f32, usize)>,
+) {
+    debug_assert!(rows == 16 || rows == 32);
+    // Strides in bf16 elements (the tile loads take bytes).
+    let (a_row, b_row) = (sa / 2, sb / 2);
+    for g in (0..rows).step_by(GROUP) {
+        let mut acc = [[_mm512_setzero_ps(); 2]; GROUP];
+        if let Some((c0, ld0)) = init {
+            for (j, row) in acc.iter_mut().enumerate() {
+                let src = c0.add((g + j) * ld0);
+                *row = [_mm512_loadu_ps(src), _mm512_loadu_ps(src.add(16))];
+            }
+        }
+        for s in 0..steps {
+            let (a, b) = step(s);
+            // A group never straddles the two halves of A (rows 0-15, 16-31).
+            let a_g = if g < 16 {
+                a.add(g * a_row)
+            } else {
+                a.add(a_half + (g - 16) * a_row)
+            };
+            for r in 0..16 {
+                let b_r = b.add(r * b_row);
+                let b_lo: __m512bh = std::mem::transmute(_mm512_loadu_si512(b_r as *const __m512i));
+                let b_hi: __m512bh = std::mem::transmute(_mm512_loadu_si512(b_r.add(32) as *const __m512i));
+                for (j, row) in acc.iter_mut().enumerate() {
+                    let pair = (a_g.add(j * a_row + 2 * r) as *const i32).read_unaligned();
+                    let a_pair: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));
+                    row[0] = _mm512_dpbf16_ps(row[0], a_pair, b_lo);
+                    row[1] = _mm512_dpbf16_ps(row[1], a_pair, b_hi);
+                }
+            }
+        }
+        for (j, row) in acc.iter().enumerate() {
+            let dst = c.add((g + j) * ldc);
+            _mm512_storeu_ps(dst, row[0]);
+            _mm512_storeu_ps(dst.add(16), row[1]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::emulated;
+    use super::*;
+
+    /// Against the emulation (itself tested against naive loops) on the same packed operands,
+    /// padded strides and split `A`, from zero, from an initial block and accumulating in
+    /// place, for 32 and 16 rows: equal within the f32 rounding of a 64-term sum, and nothing
+    /// written outside the block.
+    #[test]
+    fn block_sum_matches_the_emulation() {
+        if !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16")) {
+            eprintln!("no AVX512-BF16 here: the VDPBF16PS block products are not run");
+            return;
+        }
+        let (_, _, pa, pb) = emulated::tests::operands();
+        let step = |s: usize| -> (*const u16, *const u16) {
+            // SAFETY: both offsets lie inside the buffers built by `operands`.
+            unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) }
+        };
+        let c0: Vec<f32> = (0..32 * 33).map(|i| (i % 7) as f32 - 3.0).collect();
+        for rows in [32, 16] {
+            for case in ["zero", "init", "in place"] {
+                let (mut want, mut got) = (vec![f32::NAN; 32 * 33], vec![f32::NAN; 32 * 33]);
+                if case == "in place" {
+                    want.copy_from_slice(&c0);
+                    got.copy_from_slice(&c0);
+                }
+                let init = |c: &[f32]| match case {
+                    "zero" => None,
+                    "init" => Some((c0.as_ptr(), 33)),
+                    _ => Some((c.as_ptr(), 33)),
+                };
+                // SAFETY: the CPU has the features (checked); `step` stays inside `pa`/`pb`; the
+                // blocks hold 32 rows of 33 floats.
+                unsafe {
+                    emulated::block_sum(rows, 2, &step, (80, 1000), 192, (want.as_mut_ptr(), 33), init(&want));
+                    block_sum(rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got));
+                }
+                for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                    let (m, n) = (i / 33, i % 33);
+                    if m < rows && n < 32 {
+                        assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "rows {rows} {case} [{m},{n}]: {g} vs {w}");
+                    } else {
+                        assert!(
+                            g.to_bits() == w.to_bits(),
+                            "rows {rows} {case}: wrote outside the block at [{m},{n}]"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
