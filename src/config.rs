@@ -239,8 +239,9 @@ pub struct TrainConfig {
     #[serde(default, skip_serializing_if = "BudgetClock::is_wall")]
     pub budget_clock: BudgetClock,
     /// The convolutions' arithmetic: "fp32" (the default) or "bf16" (bf16 products summed in
-    /// f32 on the AMX tile units; weights, Adam, losses and the penalty stay f32; fp32 with a
-    /// notice on a CPU without AMX-BF16). `--precision` on train, eval and denoise overrides it.
+    /// f32 on the AMX tile units or AVX512-BF16; weights, Adam, losses and the penalty stay
+    /// f32; fp32 with a notice on a CPU with neither). `--precision` on train, eval and denoise
+    /// overrides it.
     #[serde(default, skip_serializing_if = "Precision::is_fp32")]
     pub precision: Precision,
     /// Feature dropout (pixel methods): each training example's albedo, normal and depth are

@@ -58,8 +58,8 @@ pub struct DenoiseCmd {
     checkpoint: crate::run_dir::Checkpoint,
     #[arg(long, value_enum, default_value = "cpu")]
     backend: crate::backend::BackendChoice,
-    /// The convolutions' arithmetic: fp32, or bf16 on the AMX tile units (fp32 with a notice
-    /// where the CPU has none).
+    /// The convolutions' arithmetic: fp32, or bf16 on the AMX tile units or
+    /// AVX512-BF16 (fp32 with a notice where the CPU has neither).
     #[arg(long, value_enum, default_value = "fp32")]
     precision: crate::config::Precision,
     /// Combine the model's outputs (per-pixel median) on this many symmetries of the frame: 1 (off), 2 (flip

@@ -27,7 +27,7 @@ pub struct TrainCmd {
     #[arg(long)]
     max_minutes: Option<f64>,
     /// The convolutions' arithmetic (sets train.precision): fp32, or bf16 on the AMX tile
-    /// units (fp32 with a notice where the CPU has none).
+    /// units or AVX512-BF16 (fp32 with a notice where the CPU has neither).
     #[arg(long, value_enum)]
     precision: Option<crate::config::Precision>,
     #[arg(long, value_enum, default_value = "cpu")]

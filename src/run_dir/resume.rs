@@ -9,8 +9,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 /// Keys that a resume may change: how often to validate and checkpoint, the time budget, the
-/// convolutions' arithmetic (`train.precision`: a run moved to a CPU without AMX-BF16 runs
-/// bf16 as fp32 in any case), and how eval and denoise run the result (`inference.ensemble`:
+/// convolutions' arithmetic (`train.precision`: a run moved to a CPU without AMX-BF16 or
+/// AVX512-BF16 runs bf16 as fp32 in any case), and how eval and denoise run the result (`inference.ensemble`:
 /// training does not read it); the change is logged like the others.
 pub const SAFE_ON_RESUME: [&str; 5] = [
     "train.validate_every",
