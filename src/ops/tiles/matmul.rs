@@ -141,6 +141,10 @@ mod tests {
     /// 1e-2 of it (bf16 keeps 8 bits of mantissa). Odd sizes exercise the padding.
     #[test]
     fn matmul_matches_naive_loops() {
+        if !super::super::available() {
+            eprintln!("DECOMPDN_NO_BF16 is set: the bf16 matmul is not run");
+            return;
+        }
         let mut rng = crate::rng::Rng::new(7);
         for (m, k, n) in [(1, 1, 1), (12, 108, 200), (33, 65, 47), (64, 576, 96)] {
             let a: Vec<f32> = (0..m * k).map(|_| rng.range(-1.0, 1.0)).collect();
