@@ -155,7 +155,7 @@ impl Tiles {
     /// # Safety
     /// [`unit`] must be some; no other `Tiles` may be alive on this thread.
     pub(super) unsafe fn configure() -> Tiles {
-        let unit = unit().expect("internal: tiles configured without AMX or its emulation");
+        let unit = unit().expect("internal: block products set up without a bf16 unit");
         #[cfg(target_arch = "x86_64")]
         if unit == Unit::Amx {
             amx::configure();
