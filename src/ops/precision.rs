@@ -17,13 +17,6 @@ use super::conv::{self, ConvShape};
 
 static BF16: AtomicBool = AtomicBool::new(false);
 
-/// What runs the bf16 products here, if anything: the AMX-BF16 tile units (with the OS's
-/// permission), AVX512-BF16, or the emulation where `DECOMPDN_EMULATE_AMX` asks for it.
-#[cfg(target_arch = "x86_64")]
-pub fn bf16_unit() -> Option<super::tiles::Unit> {
-    super::tiles::unit()
-}
-
 /// The name of what runs the bf16 products here, for messages ("none" where nothing can).
 pub fn bf16_unit_name() -> &'static str {
     #[cfg(target_arch = "x86_64")]
@@ -33,7 +26,9 @@ pub fn bf16_unit_name() -> &'static str {
     "none"
 }
 
-/// Whether bf16 can run here ([`bf16_unit`] is some).
+/// Whether bf16 can run here: on the AMX-BF16 tile units (with the OS's permission), on
+/// AVX512-BF16, or on the emulation where `DECOMPDN_EMULATE_AMX` asks for it
+/// ([`super::tiles::unit`]).
 pub fn bf16_available() -> bool {
     #[cfg(target_arch = "x86_64")]
     {

@@ -29,9 +29,8 @@
 //! `B[k][n], B[k+1][n]`) per step of 32 along K. A `B` tile row (16 pairs, 64 bytes) is also
 //! exactly one AVX-512 register, which is how [`avx512`] reads the same memory.
 
-#[cfg(target_arch = "x86_64")]
+// The whole module is built for x86_64 only (`super`), so its parts need no cfg of their own.
 mod amx;
-#[cfg(target_arch = "x86_64")]
 mod avx512;
 mod emulated;
 mod matmul;
@@ -101,14 +100,7 @@ pub fn unit() -> Option<Unit> {
 
 /// Whether the CPU has AVX512-BF16 (and AVX-512F, which its registers need).
 fn avx512_bf16() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bf16")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bf16")
 }
 
 /// Whether the bf16 block products can run in this process ([`unit`] is some).
@@ -156,7 +148,6 @@ impl Tiles {
     /// [`unit`] must be some; no other `Tiles` may be alive on this thread.
     pub(super) unsafe fn configure() -> Tiles {
         let unit = unit().expect("internal: block products set up without a bf16 unit");
-        #[cfg(target_arch = "x86_64")]
         if unit == Unit::Amx {
             amx::configure();
         }
@@ -166,7 +157,6 @@ impl Tiles {
 
 impl Drop for Tiles {
     fn drop(&mut self) {
-        #[cfg(target_arch = "x86_64")]
         if self.unit == Unit::Amx {
             // SAFETY: the tiles were configured by `configure` on this thread.
             unsafe { amx::release() }
@@ -208,11 +198,9 @@ pub(super) unsafe fn block_sum(
     init: Option<(*const f32, usize)>,
 ) {
     match t.unit {
-        #[cfg(target_arch = "x86_64")]
         Unit::Amx => amx::block_sum(steps, step, a_layout, sb, out, init),
-        #[cfg(target_arch = "x86_64")]
         Unit::Avx512Bf16 => avx512::block_sum(32, steps, step, a_layout, sb, out, init),
-        _ => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
+        Unit::Emulated => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
     }
 }
 
@@ -222,17 +210,11 @@ pub(super) unsafe fn block_sum(
 /// # Safety
 /// As [`block`], with 16 rows of `A` and of `C`.
 pub(super) unsafe fn block16(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize) {
+    let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
     match t.unit {
-        #[cfg(target_arch = "x86_64")]
         Unit::Amx => amx::block16(a, b, c, kp, ldc),
-        unit => {
-            let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
-            #[cfg(target_arch = "x86_64")]
-            if unit == Unit::Avx512Bf16 {
-                return avx512::block_sum(16, kp / 32, step, (kp * 2, 0), 128, (c, ldc), None);
-            }
-            emulated::block_sum(16, kp / 32, &step, (kp * 2, 0), 128, (c, ldc), None)
-        }
+        Unit::Avx512Bf16 => avx512::block_sum(16, kp / 32, step, (kp * 2, 0), 128, (c, ldc), None),
+        Unit::Emulated => emulated::block_sum(16, kp / 32, &step, (kp * 2, 0), 128, (c, ldc), None),
     }
 }
 
