@@ -401,15 +401,17 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
 pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, ConvShape) {
     let k = s.kernel;
     let mut flipped = vec![0.0f32; weight.len()];
-    for co in 0..s.cout {
-        for ci in 0..s.cin {
+    // One new output channel (old input channel) at a time, in parallel (590K weights at 256
+    // channels).
+    flipped.par_chunks_mut(s.cout * k * k).enumerate().for_each(|(ci, dst)| {
+        for co in 0..s.cout {
             for ky in 0..k {
                 for kx in 0..k {
-                    flipped[((ci * s.cout + co) * k + ky) * k + kx] = weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
+                    dst[(co * k + ky) * k + kx] = weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
                 }
             }
         }
-    }
+    });
     let t = ConvShape {
         cin: s.cout,
         cout: s.cin,

@@ -23,6 +23,33 @@ use crate::ops::SharedMut;
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
+/// The input of a pass here: `s.cin` consecutive channels, from channel `first`, of images of
+/// `total` channels each in `data` (all of them, or the channels past a few that
+/// [`super::split`] runs in f32, without a copy).
+#[derive(Clone, Copy)]
+pub(super) struct Channels<'a> {
+    pub data: &'a [f32],
+    pub total: usize,
+    pub first: usize,
+}
+
+impl<'a> Channels<'a> {
+    /// Every channel of `x`, the input of `s`.
+    pub fn all(x: &'a [f32], s: &ConvShape) -> Self {
+        Channels {
+            data: x,
+            total: s.cin,
+            first: 0,
+        }
+    }
+
+    /// Channel `c` (of the `s.cin` taken) of image `b`: `h x w` floats.
+    fn plane(&self, s: &ConvShape, b: usize, c: usize) -> &'a [f32] {
+        let hw = s.h * s.w;
+        &self.data[(b * self.total + self.first + c) * hw..][..hw]
+    }
+}
+
 /// Whether these passes compute `s`.
 pub(super) fn applies(s: &ConvShape) -> bool {
     s.stride == 1 && s.cin % 32 == 0
@@ -170,21 +197,22 @@ fn placed_planes<T: Copy + Default + Send>(
 }
 
 /// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels: `[batch][cin / 2][len]`.
-fn pack_channel_pairs(x: &[f32], s: &ConvShape, grid: &Grid) -> Vec<u32> {
-    let (hw, w, pairs) = (s.h * s.w, s.w, s.cin / 2);
+fn pack_channel_pairs(x: Channels, s: &ConvShape, grid: &Grid) -> Vec<u32> {
+    let (w, pairs) = (s.w, s.cin / 2);
     placed_planes(s.batch * pairs, Placement::input(s, grid, grid.len32), |plane, iy, dst| {
         let (b, cp) = (plane / pairs, plane % pairs);
-        let x0 = &x[(b * s.cin + 2 * cp) * hw + iy * w..][..w];
-        let x1 = &x[(b * s.cin + 2 * cp + 1) * hw + iy * w..][..w];
+        let x0 = &x.plane(s, b, 2 * cp)[iy * w..][..w];
+        let x1 = &x.plane(s, b, 2 * cp + 1)[iy * w..][..w];
         pair_row(dst, x0, x1);
     })
 }
 
-/// `planes` planes of `rows x row_len` floats (`src`) as bf16 planes placed by `at`.
-fn pack_planes(src: &[f32], planes: usize, at: Placement) -> Vec<u16> {
-    let (n, w) = (at.rows * at.row_len, at.row_len);
+/// `planes` planes of `rows x row_len` floats, plane `p` being `src(p)`, as bf16 planes placed
+/// by `at`.
+fn pack_planes<'a>(src: impl Fn(usize) -> &'a [f32] + Sync, planes: usize, at: Placement) -> Vec<u16> {
+    let w = at.row_len;
     placed_planes(planes, at, |plane, iy, dst| {
-        bf16_row(dst, &src[plane * n + iy * w..][..w]);
+        bf16_row(dst, &src(plane)[iy * w..][..w]);
     })
 }
 
@@ -198,7 +226,8 @@ const PAIR_BLOCK: usize = 64;
 /// (channels x pairs to pairs x channels), in L1.
 fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> Vec<u32> {
     let (cout, half) = (s.cout, grid.g / 2);
-    let planes = pack_planes(dy, s.batch * cout, Placement::output(grid));
+    let n = grid.out_h * grid.out_w;
+    let planes = pack_planes(|p| &dy[p * n..][..n], s.batch * cout, Placement::output(grid));
     let pair = |i: usize| planes[2 * i] as u32 | (planes[2 * i + 1] as u32) << 16;
     let mut out: Vec<u32> = Vec::with_capacity(s.batch * half * coutp);
     out.spare_capacity_mut()[..s.batch * half * coutp]
@@ -227,13 +256,17 @@ fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> 
 fn pack_taps(weight: &[f32], s: &ConvShape, coutp: usize) -> Vec<u16> {
     let (kk, cin) = (s.kernel * s.kernel, s.cin);
     let mut out = vec![0u16; kk * coutp * cin];
-    for co in 0..s.cout {
-        for ci in 0..cin {
-            for t in 0..kk {
-                out[(t * coutp + co) * cin + ci] = (bf16_high(weight[(co * cin + ci) * kk + t]) >> 16) as u16;
+    // One row (tap, output channel) at a time, in parallel: the 256 -> 256 layer has 590K
+    // weights, a millisecond's work on one thread beside an 8 ms pass.
+    out.par_chunks_mut(cin).enumerate().for_each(|(row, dst)| {
+        let (t, co) = (row / coutp, row % coutp);
+        if co < s.cout {
+            let src = &weight[co * cin * kk..][..cin * kk];
+            for (ci, d) in dst.iter_mut().enumerate() {
+                *d = (bf16_high(src[ci * kk + t]) >> 16) as u16;
             }
         }
-    }
+    });
     out
 }
 
@@ -241,7 +274,7 @@ fn pack_taps(weight: &[f32], s: &ConvShape, coutp: usize) -> Vec<u16> {
 const FORWARD_CHUNK: usize = 128;
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
-pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+pub(super) fn forward(x: Channels, weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len) = (s.cin, s.cout, grid.len32);
     let coutp = round_up(cout, 32);
@@ -387,35 +420,53 @@ unsafe fn write_block(
 /// 32 channels of each, stays in L2 for the nine taps).
 const WEIGHT_CHUNK: usize = 512;
 
+/// Weight-gradient tasks to aim for: a few per thread on small machines. A constant, not the
+/// pool's size, so that the order of the sums (and so the result) does not depend on the
+/// thread count.
+const WEIGHT_TASKS: usize = 16;
+
 /// The gradient of the weight: `cout x cin x k x k`.
-pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
+pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len, kk) = (s.cin, s.cout, grid.len16, grid.kk);
     let coutp = round_up(cout, 32);
-    let x1 = pack_planes(x, s.batch * s.cin, Placement::input(s, &grid, grid.len16));
+    let x1 = pack_planes(
+        |p| x.plane(s, p / cin, p % cin),
+        s.batch * cin,
+        Placement::input(s, &grid, grid.len16),
+    );
     let dy2 = pack_position_pairs(dy, s, &grid, coutp);
     let blocks: Vec<(usize, usize)> = (0..cin / 32).flat_map(|i| (0..coutp / 32).map(move |q| (i, q))).collect();
-    // Each task: taps x (32 input x 32 output channels), accumulated in f32.
-    let sums: Vec<Vec<f32>> = blocks
+    // The positions in chunks (image, first position), split into parts so that there are
+    // several tasks even where there are few blocks (64 -> 64 has 4): with one task per block,
+    // a thread that a neighbour on the machine slows down holds up the whole pass.
+    let chunks: Vec<(usize, usize)> = (0..s.batch)
+        .flat_map(|b| (0..grid.g).step_by(WEIGHT_CHUNK).map(move |g0| (b, g0)))
+        .collect();
+    let parts = (WEIGHT_TASKS / blocks.len()).clamp(1, chunks.len());
+    let tasks: Vec<((usize, usize), &[(usize, usize)])> = blocks
+        .iter()
+        .flat_map(|&blk| chunks.chunks(chunks.len().div_ceil(parts)).map(move |part| (blk, part)))
+        .collect();
+    // Each task: taps x (32 input x 32 output channels) over its chunks, accumulated in f32.
+    let sums: Vec<Vec<f32>> = tasks
         .par_iter()
-        .map(|&(i, q)| {
+        .map(|&((i, q), part)| {
             let mut acc = vec![0f32; kk * 32 * 32];
             // SAFETY: A steps read 32 channel rows of image b at positions below
             // g + offset < len; B steps 16 position pairs of 32 channels of dy2; `acc` holds the
             // kk blocks.
             unsafe {
                 let tiles = Tiles::configure();
-                for b in 0..s.batch {
+                for &(b, g0) in part {
                     let xa = x1.as_ptr().add((b * cin + i * 32) * len);
                     let db = dy2.as_ptr().add(b * grid.g / 2 * coutp + q * 32) as *const u16;
-                    for g0 in (0..grid.g).step_by(WEIGHT_CHUNK) {
-                        let steps = (WEIGHT_CHUNK.min(grid.g - g0)) / 32;
-                        for t in 0..kk {
-                            let off = g0 + grid.taps[t];
-                            let step = |k: usize| (xa.add(off + 32 * k), db.add((g0 / 2 + 16 * k) * coutp * 2));
-                            let c = acc.as_mut_ptr().add(t * 1024);
-                            block_sum(&tiles, steps, step, (len * 2, 16 * len), coutp * 4, (c, 32), Some((c, 32)));
-                        }
+                    let steps = (WEIGHT_CHUNK.min(grid.g - g0)) / 32;
+                    for t in 0..kk {
+                        let off = g0 + grid.taps[t];
+                        let step = |k: usize| (xa.add(off + 32 * k), db.add((g0 / 2 + 16 * k) * coutp * 2));
+                        let c = acc.as_mut_ptr().add(t * 1024);
+                        block_sum(&tiles, steps, step, (len * 2, 16 * len), coutp * 4, (c, 32), Some((c, 32)));
                     }
                 }
             }
@@ -423,13 +474,13 @@ pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> 
         })
         .collect();
     let mut dw = vec![0f32; s.weight_len()];
-    for (&(i, q), acc) in blocks.iter().zip(&sums) {
+    for (&((i, q), _), acc) in tasks.iter().zip(&sums) {
         for t in 0..kk {
             for r in 0..32 {
                 let ci = i * 32 + r;
                 for col in 0..32.min(cout.saturating_sub(q * 32)) {
                     let co = q * 32 + col;
-                    dw[(co * cin + ci) * kk + t] = acc[t * 1024 + r * 32 + col];
+                    dw[(co * cin + ci) * kk + t] += acc[t * 1024 + r * 32 + col];
                 }
             }
         }

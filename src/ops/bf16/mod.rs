@@ -49,6 +49,7 @@ macro_rules! avx512_where_present {
 
 mod direct;
 mod im2col;
+mod split;
 
 use super::conv::{self, ConvShape};
 use super::tiles::Unit;
@@ -78,8 +79,11 @@ pub enum Pass {
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
 /// favour). In a whole Ours-C4 step, 36 -> 12's input and weight gradients were 11-25% slower
 /// in bf16.
+///
+/// A convolution that [`split`] divides is judged by its bf16 part.
 pub fn pays(pass: Pass, s: &ConvShape) -> bool {
-    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, s))
+    let s = split::split(s).map_or(*s, |r| split::shapes(s, r).1);
+    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, &s))
 }
 
 /// Whether `channels` is at least one block of 32 and fills its blocks to 75% or more.
@@ -107,8 +111,10 @@ fn check(s: &ConvShape, a: usize, b: usize, want: (usize, usize)) {
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`: [`conv::forward`] in bf16.
 pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     check(s, x.len(), weight.len(), (s.input_len(), s.weight_len()));
-    if direct::applies(s) {
-        direct::forward(x, weight, bias, relu, s)
+    if let Some(r) = split::split(s) {
+        split::forward(x, weight, bias, relu, s, r)
+    } else if direct::applies(s) {
+        direct::forward(direct::Channels::all(x, s), weight, bias, relu, s)
     } else {
         im2col::forward(x, weight, bias, relu, s)
     }
@@ -120,6 +126,9 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     if s.stride != 1 {
         return conv::backward_input(dy, weight, s);
     }
+    if let Some(r) = split::split(s) {
+        return split::backward_input(dy, weight, s, r);
+    }
     let (flipped, t) = conv::flipped_transposed(weight, s);
     forward(dy, &flipped, None, false, &t)
 }
@@ -127,8 +136,10 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
 /// The gradient of the weight ([`conv::backward_weight`]) in bf16: `cout x cin x k x k`.
 pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     check(s, x.len(), dy.len(), (s.input_len(), s.output_len()));
-    if direct::applies(s) {
-        direct::backward_weight(x, dy, s)
+    if let Some(r) = split::split(s) {
+        split::backward_weight(x, dy, s, r)
+    } else if direct::applies(s) {
+        direct::backward_weight(direct::Channels::all(x, s), dy, s)
     } else {
         im2col::backward_weight(x, dy, s)
     }
@@ -180,7 +191,8 @@ mod tests {
     }
 
     /// The three passes against the f32 passes of `conv` (themselves tested against naive loops)
-    /// and against the f32 passes on bf16-rounded inputs. The latter differ only in the order
+    /// and against the f32 passes on bf16-rounded inputs (where [`split`] runs the first input
+    /// channels in f32, only the others rounded). The latter differ only in the order
     /// of the f32 sums: within 1e-4 of the largest output. Against f32 inputs, bf16 keeps 8 bits
     /// of mantissa: within 2e-2 of the largest output on these uniform inputs (the errors of
     /// hundreds of products partly cancel). Shapes cover both paths (direct: 32 and 64 input
@@ -210,6 +222,10 @@ mod tests {
             (1, 80, 3, 8, 13, 1, 1, 0),
             (1, 3, 40, 12, 12, 5, 1, 2),
             (1, 6, 20, 11, 9, 3, 2, 1),
+            (2, 35, 40, 9, 11, 3, 1, 1),
+            (1, 67, 64, 4, 32, 3, 1, 1),
+            (2, 36, 12, 5, 7, 1, 1, 0),
+            (1, 67, 32, 6, 6, 3, 2, 1),
         ];
         for (batch, cin, cout, h, w, kernel, stride, pad) in shapes {
             let s = ConvShape {
@@ -226,24 +242,62 @@ mod tests {
             let wt = pseudo(s.weight_len(), 2);
             let bias = pseudo(cout, 3);
             let dy = pseudo(s.output_len(), 4);
+            // Input channels below `r` run f32 (`split`), and so do the output channels below
+            // `r_out` in the input gradient (the forward pass of the flipped kernel, from `cout`
+            // channels, splits too): left unrounded in the references.
+            let r = split::split(&s).unwrap_or(0);
+            let r_out = if stride == 1 {
+                split::split(&ConvShape { cin: cout, ..s }).unwrap_or(0)
+            } else {
+                0
+            };
+            let kk = kernel * kernel;
+            // Whether element i of a tensor of `channels` channels of `per` elements (cycling)
+            // lies in a channel below `first`.
+            let below = |i: usize, per: usize, channels: usize, first: usize| (i / per) % channels < first;
+            let round_from = |v: &[f32], (per, channels, first): (usize, usize, usize)| -> Vec<f32> {
+                let keep = |i| below(i, per, channels, first);
+                v.iter()
+                    .enumerate()
+                    .map(|(i, &x)| if keep(i) { x } else { from_bf16(to_bf16(x)) })
+                    .collect()
+            };
+            // `rounded`'s elements of an input channel below `r`, taken from `exact`.
+            let exact_below_r = |rounded: Vec<f32>, exact: &[f32], per: usize| -> Vec<f32> {
+                rounded
+                    .iter()
+                    .zip(exact)
+                    .enumerate()
+                    .map(|(i, (&a, &e))| if below(i, per, cin, r) { e } else { a })
+                    .collect()
+            };
+            let ohw = s.out_h() * s.out_w();
+            let (dx_exact, dw_exact) = (conv::backward_input(&dy, &wt, &s), conv::backward_weight(&x, &dy, &s));
+            let dx_rounded = conv::backward_input(&round_from(&dy, (ohw, cout, r_out)), &round_from(&wt, (cin * kk, cout, r_out)), &s);
             let cases: [(&str, Vec<f32>, Vec<f32>, Vec<f32>); 3] = [
                 (
                     "forward",
                     forward(&x, &wt, Some(&bias), true, &s),
-                    conv::forward(&round(&x), &round(&wt), Some(&bias), true, &s),
+                    conv::forward(
+                        &round_from(&x, (h * w, cin, r)),
+                        &round_from(&wt, (kk, cin, r)),
+                        Some(&bias),
+                        true,
+                        &s,
+                    ),
                     conv::forward(&x, &wt, Some(&bias), true, &s),
                 ),
                 (
                     "input gradient",
                     backward_input(&dy, &wt, &s),
-                    conv::backward_input(&round(&dy), &round(&wt), &s),
-                    conv::backward_input(&dy, &wt, &s),
+                    exact_below_r(dx_rounded, &dx_exact, h * w),
+                    dx_exact.clone(),
                 ),
                 (
                     "weight gradient",
                     backward_weight(&x, &dy, &s),
-                    conv::backward_weight(&round(&x), &round(&dy), &s),
-                    conv::backward_weight(&x, &dy, &s),
+                    exact_below_r(conv::backward_weight(&round(&x), &round(&dy), &s), &dw_exact, kk),
+                    dw_exact.clone(),
                 ),
             ];
             for (name, got, rounded, exact) in cases {

@@ -1,0 +1,105 @@
+//! Convolutions whose input has a few channels more than a multiple of 32, stride 1 (the
+//! U-Nets' first convolution in KPAL and in the decomposition modules: 3 log-colour channels
+//! and 64 features, 67): im2col would run all of them at the im2col passes' rate, and padding
+//! to 96 channels would waste 30% of the products. A convolution is linear in its input
+//! channels, so the first `r` (the 3) run as their own f32 convolution and the other `cin - r`
+//! (the 64) on the direct bf16 passes ([`super::direct`]), read in place:
+//!
+//! - forward: `y = conv(x[r..], w[:, r..]) + conv(x[..r], w[:, ..r]) + bias`, the ReLU after
+//!   the sum;
+//! - input gradient: `dx[..r]` and `dx[r..]` each from its own part of the kernel;
+//! - weight gradient: `dw[:, ..r]` and `dw[:, r..]` each from its own input channels.
+
+use super::direct::{self, Channels};
+use crate::ops::conv::{self, ConvShape};
+use rayon::prelude::*;
+
+/// The most input channels split off into f32.
+const MAX_SPLIT: usize = 8;
+
+/// `Some(r)` where `s` runs its first `r` input channels in f32 and the other `cin - r` (a
+/// multiple of 32) on the direct passes: stride 1, `cin` more than 32 and `r = cin % 32` at
+/// most [`MAX_SPLIT`].
+pub(super) fn split(s: &ConvShape) -> Option<usize> {
+    let r = s.cin % 32;
+    (s.stride == 1 && s.cin > 32 && (1..=MAX_SPLIT).contains(&r)).then_some(r)
+}
+
+/// The two convolutions: of the first `r` input channels, and of the rest.
+pub(super) fn shapes(s: &ConvShape, r: usize) -> (ConvShape, ConvShape) {
+    (ConvShape { cin: r, ..*s }, ConvShape { cin: s.cin - r, ..*s })
+}
+
+/// `weight` (`cout x cin x k x k`) as its first `r` input channels and the rest.
+fn split_weight(weight: &[f32], s: &ConvShape, r: usize) -> (Vec<f32>, Vec<f32>) {
+    let kk = s.kernel * s.kernel;
+    let (mut lo, mut hi) = (Vec::with_capacity(s.cout * r * kk), Vec::with_capacity(s.cout * (s.cin - r) * kk));
+    for row in weight.chunks_exact(s.cin * kk) {
+        lo.extend_from_slice(&row[..r * kk]);
+        hi.extend_from_slice(&row[r * kk..]);
+    }
+    (lo, hi)
+}
+
+/// Channels `[0, r)` of every image of `x` (`batch x cin x h x w`), contiguous.
+fn first_channels(x: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
+    let hw = s.h * s.w;
+    x.chunks_exact(s.cin * hw).flat_map(|image| &image[..r * hw]).copied().collect()
+}
+
+/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
+pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape, r: usize) -> Vec<f32> {
+    let (lo, hi) = shapes(s, r);
+    let (w_lo, w_hi) = split_weight(weight, s, r);
+    let rest = Channels {
+        data: x,
+        total: s.cin,
+        first: r,
+    };
+    let mut y = direct::forward(rest, &w_hi, bias, false, &hi);
+    let y_lo = conv::forward(&first_channels(x, s, r), &w_lo, None, false, &lo);
+    y.par_chunks_mut(1 << 14).zip(y_lo.par_chunks(1 << 14)).for_each(|(y, part)| {
+        for (v, &p) in y.iter_mut().zip(part) {
+            *v = if relu { (*v + p).max(0.0) } else { *v + p };
+        }
+    });
+    y
+}
+
+/// The gradient of the input: the bf16 part's channels from [`super::backward_input`], the
+/// first `r` from [`conv::backward_input`].
+pub(super) fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
+    let (lo, hi) = shapes(s, r);
+    let (w_lo, w_hi) = split_weight(weight, s, r);
+    let dx_hi = super::backward_input(dy, &w_hi, &hi);
+    let dx_lo = conv::backward_input(dy, &w_lo, &lo);
+    let hw = s.h * s.w;
+    let mut dx = vec![0f32; s.input_len()];
+    dx.par_chunks_mut(s.cin * hw)
+        .zip(dx_lo.par_chunks(r * hw).zip(dx_hi.par_chunks((s.cin - r) * hw)))
+        .for_each(|(image, (part_lo, part_hi))| {
+            image[..r * hw].copy_from_slice(part_lo);
+            image[r * hw..].copy_from_slice(part_hi);
+        });
+    dx
+}
+
+/// The gradient of the weight: `cout x cin x k x k`, the first `r` input channels' from
+/// [`conv::backward_weight`].
+pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
+    let (lo, hi) = shapes(s, r);
+    let rest = Channels {
+        data: x,
+        total: s.cin,
+        first: r,
+    };
+    let dw_hi = direct::backward_weight(rest, dy, &hi);
+    let dw_lo = conv::backward_weight(&first_channels(x, s, r), dy, &lo);
+    let kk = s.kernel * s.kernel;
+    let mut dw = Vec::with_capacity(s.weight_len());
+    for (part_lo, part_hi) in dw_lo.chunks_exact(r * kk).zip(dw_hi.chunks_exact((s.cin - r) * kk)) {
+        dw.extend_from_slice(part_lo);
+        dw.extend_from_slice(part_hi);
+    }
+    dw
+}
