@@ -25,6 +25,9 @@ pub struct ConvShape {
     pub pad: usize,
 }
 
+/// Weights from which a kernel's rearrangement (flip, bf16 packing) runs in parallel.
+pub(super) const PARALLEL_WEIGHTS: usize = 1 << 16;
+
 /// Floats of one im2col tile (about 384 KiB: inside the L2 of current x86 cores).
 const TILE_FLOATS: usize = 96 * 1024;
 /// Fewest output pixels per tile: below this the gemm's per-call packing dominates.
@@ -401,9 +404,9 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
 pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, ConvShape) {
     let k = s.kernel;
     let mut flipped = vec![0.0f32; weight.len()];
-    // One new output channel (old input channel) at a time, in parallel (590K weights at 256
-    // channels).
-    flipped.par_chunks_mut(s.cout * k * k).enumerate().for_each(|(ci, dst)| {
+    // One new output channel (old input channel) at a time, in parallel where the kernel is
+    // large (590K weights at 256 channels; the cpu width's 1296 are not worth a fork).
+    let flip = |(ci, dst): (usize, &mut [f32])| {
         for co in 0..s.cout {
             for ky in 0..k {
                 for kx in 0..k {
@@ -411,7 +414,13 @@ pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, Co
                 }
             }
         }
-    });
+    };
+    let per_channel = s.cout * k * k;
+    if weight.len() >= PARALLEL_WEIGHTS {
+        flipped.par_chunks_mut(per_channel).enumerate().for_each(flip);
+    } else {
+        flipped.chunks_mut(per_channel).enumerate().for_each(flip);
+    }
     let t = ConvShape {
         cin: s.cout,
         cout: s.cin,

@@ -73,9 +73,11 @@ pub enum Pass {
 /// On AVX512-BF16, where the products are only twice as fast as f32's, the padding of a side to
 /// blocks of 32 costs more, so a side counts only where it fills its blocks to 75% or more
 /// ([`fills`]: 48 and 72 channels do, 36 does not): forward and input gradient when the
-/// convolution they run (for the input gradient, the one from `cout` to `cin` channels) has a
-/// kernel wider than 1x1 and such an output side (72 -> 24: forward 112 against 83 GFLOP/s in
-/// f32's favour; the input gradient of 10 -> 64, 77 against 59; 1x1 64 -> 25, 93 against 80);
+/// convolution they run (for the input gradient, the one from `cout` to `cin` channels) has
+/// such an output side and a kernel wider than 1x1, or a 1x1 kernel with both sides filled
+/// (72 -> 24: forward 112 against 83 GFLOP/s in f32's favour; the input gradient of 10 -> 64,
+/// 77 against 59; 1x1 64 -> 25, 93 against 80; but S-LD's per-sample 1x1 64 -> 64, forward 91-105
+/// against 122-137 and input gradient 122-135 against 130-161 in bf16's favour);
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
 /// favour). In a whole Ours-C4 step, 36 -> 12's input and weight gradients were 11-25% slower
 /// in bf16.
@@ -94,8 +96,8 @@ fn fills(channels: usize) -> bool {
 /// [`pays`] on `unit` (the emulation stands in for the tile units).
 fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
     match (unit, pass) {
-        (Unit::Avx512Bf16, Pass::Forward) => s.kernel > 1 && fills(s.cout),
-        (Unit::Avx512Bf16, Pass::InputGradient) => s.kernel > 1 && fills(s.cin),
+        (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
+        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && (s.kernel > 1 || fills(s.cout)),
         (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cin) || fills(s.cout),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
@@ -170,6 +172,7 @@ mod tests {
             ((64, 64, 3), [true; 3], [true; 3]),
             ((10, 64, 3), [true; 3], [true, false, true]),
             ((64, 25, 1), [true, true, false], [false, false, true]),
+            ((64, 64, 1), [true; 3], [true; 3]),
             ((64, 128, 2), [true; 3], [true; 3]),
             ((12, 12, 3), [false, false, true], [false; 3]),
             ((48, 48, 3), [true; 3], [true; 3]),
