@@ -9,6 +9,9 @@
 //!   the sum;
 //! - input gradient: `dx[..r]` and `dx[r..]` each from its own part of the kernel;
 //! - weight gradient: `dw[:, ..r]` and `dw[:, r..]` each from its own input channels.
+//!
+//! The input gradient of a convolution with a few output channels past a multiple of 32 splits
+//! the same way, as the forward pass of the flipped kernel from those channels.
 
 use super::direct::{self, Channels};
 use crate::ops::conv::{self, ConvShape};
