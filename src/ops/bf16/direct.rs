@@ -228,7 +228,6 @@ fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> 
     let (cout, half) = (s.cout, grid.g / 2);
     let n = grid.out_h * grid.out_w;
     let planes = pack_planes(|p| &dy[p * n..][..n], s.batch * cout, Placement::output(grid));
-    let pair = |i: usize| planes[2 * i] as u32 | (planes[2 * i + 1] as u32) << 16;
     let mut out: Vec<u32> = Vec::with_capacity(s.batch * half * coutp);
     out.spare_capacity_mut()[..s.batch * half * coutp]
         .par_chunks_mut(PAIR_BLOCK * coutp)
@@ -241,15 +240,76 @@ fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> 
                 let (b, pr) = ((blk * PAIR_BLOCK + k) / half, (blk * PAIR_BLOCK + k) % half);
                 *o = b * cout * half + pr;
             }
-            for co in 0..coutp {
-                for (k, &o) in base[..rows].iter().enumerate() {
-                    dst[k * coutp + co].write(if co < cout { pair(o + co * half) } else { 0 });
-                }
+            let at = PairRows {
+                base: &base[..rows],
+                cout,
+                half,
+                coutp,
+            };
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (just checked); `at` addresses pairs of `planes`.
+                unsafe { at.gather(&planes, dst) }
+            } else {
+                at.copy(&planes, dst)
             }
         });
     // SAFETY: every element was written above.
     unsafe { out.set_len(s.batch * half * coutp) };
     out
+}
+
+/// Rows of [`pack_position_pairs`]' output: row `k` holds, for each channel `co < coutp`, the
+/// pair at `base[k] + co * half` of the bf16 planes (as `u32`s), zero from `cout`.
+struct PairRows<'a> {
+    base: &'a [usize],
+    cout: usize,
+    half: usize,
+    coutp: usize,
+}
+
+impl PairRows<'_> {
+    /// The rows into `dst` (`base.len() x coutp`), one element at a time.
+    fn copy(&self, planes: &[u16], dst: &mut [MaybeUninit<u32>]) {
+        let pair = |i: usize| planes[2 * i] as u32 | (planes[2 * i + 1] as u32) << 16;
+        for (k, &o) in self.base.iter().enumerate() {
+            for co in 0..self.coutp {
+                dst[k * self.coutp + co].write(if co < self.cout { pair(o + co * self.half) } else { 0 });
+            }
+        }
+    }
+
+    /// [`copy`](Self::copy) with one AVX-512 gather per 16 channels of a row (a tenth of the
+    /// weight gradient's time went to the element-wise copy).
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn gather(&self, planes: &[u16], dst: &mut [MaybeUninit<u32>]) {
+        use std::arch::x86_64::*;
+        let pairs = planes.len() / 2;
+        let half = i32::try_from(self.half).expect("internal: planes too long for a 32-bit gather");
+        let index = _mm512_mullo_epi32(
+            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+            _mm512_set1_epi32(half),
+        );
+        for (k, &o) in self.base.iter().enumerate() {
+            let row = &mut dst[k * self.coutp..][..self.coutp];
+            for (c, out) in row.chunks_exact_mut(16).enumerate() {
+                let co = 16 * c;
+                let lanes = self.cout.saturating_sub(co).min(16);
+                let v = if lanes == 0 {
+                    _mm512_setzero_si512()
+                } else {
+                    // The last lane reads pair o + (co + lanes - 1) * half: inside the planes.
+                    assert!(o + (co + lanes - 1) * self.half < pairs, "internal: pair gather past the planes");
+                    let from = (planes.as_ptr() as *const u32).add(o + co * self.half) as *const i32;
+                    let mask = ((1u32 << lanes) - 1) as __mmask16;
+                    _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), mask, index, from)
+                };
+                _mm512_storeu_si512(out.as_mut_ptr() as *mut __m512i, v);
+            }
+        }
+    }
 }
 
 /// The weights as one `coutp x cin` bf16 matrix per tap: `[kk][coutp][cin]`, zero rows past `cout`.
@@ -491,4 +551,51 @@ pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32
         }
     }
     dw
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The gathered pair rows equal the element-wise copy (the path of CPUs without AVX-512F),
+    /// for channel counts that fill their blocks of 16 and that do not (the zero lanes), rows
+    /// from two images, and a block of channels wholly past `cout`.
+    #[test]
+    fn gathered_pair_rows_match_the_copy() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("no AVX-512F here: the gather is not run (the copy is)");
+            return;
+        }
+        let mut rng = crate::rng::Rng::new(5);
+        for (cout, coutp) in [(32, 32), (33, 64), (12, 32), (64, 64)] {
+            let (batch, half) = (2, 48);
+            let planes: Vec<u16> = (0..batch * cout * half * 2).map(|_| (rng.f32() * 65535.0) as u16).collect();
+            // Pairs 40..48 of image 0 and 0..8 of image 1, as in a block that crosses images.
+            let base: Vec<usize> = (40..48).chain(0..8).map(|p| if p >= 40 { p } else { cout * half + p }).collect();
+            let at = PairRows {
+                base: &base,
+                cout,
+                half,
+                coutp,
+            };
+            let mut want = vec![MaybeUninit::new(u32::MAX); base.len() * coutp];
+            let mut got = vec![MaybeUninit::new(u32::MAX); base.len() * coutp];
+            at.copy(&planes, &mut want);
+            // SAFETY: the CPU has AVX-512F (checked above).
+            unsafe { at.gather(&planes, &mut got) };
+            // SAFETY: both were written in full (every element starts initialised).
+            let (want, got): (Vec<u32>, Vec<u32>) = unsafe {
+                (
+                    want.iter().map(|v| v.assume_init()).collect(),
+                    got.iter().map(|v| v.assume_init()).collect(),
+                )
+            };
+            assert_eq!(got, want, "cout {cout}, coutp {coutp}");
+            assert!(want.chunks(coutp).all(|row| row[cout..].iter().all(|&v| v == 0)), "zero past cout");
+            assert_eq!(
+                want[coutp + 1],
+                planes[2 * (41 + half)] as u32 | (planes[2 * (41 + half) + 1] as u32) << 16
+            );
+        }
+    }
 }
