@@ -287,7 +287,9 @@ impl PairRows<'_> {
     unsafe fn gather(&self, planes: &[u16], dst: &mut [MaybeUninit<u32>]) {
         use std::arch::x86_64::*;
         let pairs = planes.len() / 2;
-        let half = i32::try_from(self.half).expect("internal: planes too long for a 32-bit gather");
+        // Lane offsets up to 15 half-planes, as 32-bit indices.
+        assert!(15 * self.half <= i32::MAX as usize, "internal: planes too long for a 32-bit gather");
+        let half = self.half as i32;
         let index = _mm512_mullo_epi32(
             _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
             _mm512_set1_epi32(half),
