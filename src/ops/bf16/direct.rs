@@ -1,5 +1,6 @@
 //! The bf16 passes without im2col, for stride 1 and input channels a multiple of 32 (every
-//! 3x3 and 1x1 convolution of the paper-width U-Net but its first): the input is packed once per
+//! 3x3 and 1x1 convolution of the paper-width U-Net, and the 64 feature channels of its first,
+//! through [`super::split`]): the input is packed once per
 //! call onto a zero-bordered grid, and every tap of the kernel reads its tiles from that grid at
 //! a fixed offset, so that the tile loads themselves do the im2col.
 //!
@@ -14,8 +15,9 @@
 //! - weight gradient: `dW_tap^T (cin x cout) = X (cin x g + offset) * dy^T (g x cout)`, the input
 //!   as plain bf16 rows (`A` tiles read 16 channels by 32 positions at any offset), `dy` as VNNI
 //!   pairs of neighbouring grid positions (zero at the dropped ones). Each task owns one 32 x 32
-//!   block of channels and keeps its nine taps' accumulators over a chunk of positions at a time,
-//!   so that the chunk of both operands stays in L2 across the taps.
+//!   block of channels over a part of the positions (the parts' sums are added at the end) and
+//!   keeps its nine taps' accumulators over a chunk of positions at a time, so that the chunk of
+//!   both operands stays in L2 across the taps.
 
 use crate::ops::conv::{written_vec, ConvShape, PARALLEL_WEIGHTS};
 use crate::ops::tiles::{bf16_high, block_sum, pair, round_up, Tiles};
@@ -286,7 +288,17 @@ impl PairRows<'_> {
     #[target_feature(enable = "avx512f")]
     unsafe fn gather(&self, planes: &[u16], dst: &mut [MaybeUninit<u32>]) {
         use std::arch::x86_64::*;
+        // Every row is written whole in blocks of 16 (`coutp` is a multiple of 32), and the
+        // last lane any row reads, pair o + (cout - 1) * half, lies inside the planes.
         let pairs = planes.len() / 2;
+        assert!(
+            self.coutp % 16 == 0 && dst.len() == self.base.len() * self.coutp,
+            "internal: pair rows of 16-channel blocks"
+        );
+        assert!(
+            self.cout == 0 || self.base.iter().all(|&o| o + (self.cout - 1) * self.half < pairs),
+            "internal: pair gather past the planes"
+        );
         // Lane offsets up to 15 half-planes, as 32-bit indices.
         assert!(15 * self.half <= i32::MAX as usize, "internal: planes too long for a 32-bit gather");
         let half = self.half as i32;
@@ -302,8 +314,6 @@ impl PairRows<'_> {
                 let v = if lanes == 0 {
                     _mm512_setzero_si512()
                 } else {
-                    // The last lane reads pair o + (co + lanes - 1) * half: inside the planes.
-                    assert!(o + (co + lanes - 1) * self.half < pairs, "internal: pair gather past the planes");
                     let from = (planes.as_ptr() as *const u32).add(o + co * self.half) as *const i32;
                     let mask = ((1u32 << lanes) - 1) as __mmask16;
                     _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), mask, index, from)

@@ -4,11 +4,14 @@
 //! the tiles' layouts; `TDPBF16PS` or `VDPBF16PS` sums in f32; outputs, gradients and
 //! accumulators stay f32.
 //!
-//! Two ways to feed the tiles: [`direct`] for stride 1 and input channels a multiple of 32
+//! Three ways to feed the tiles: [`direct`] for stride 1 and input channels a multiple of 32
 //! (the input packed once onto a bordered grid, every tap's tiles read from it at an offset: no
-//! im2col), and [`im2col`] for every other shape (the f32 passes' tiles and im2col, packed in
-//! cache). The input gradient of a stride-1 convolution is the forward pass on the flipped
-//! kernel, as in f32; the strided one (the 2x2 down-sampling, a few percent of a step) stays f32.
+//! im2col); [`split`] for stride 1 and up to 8 input channels past such a multiple (the U-Nets'
+//! 3 + 64: the few in f32, the rest direct); and [`im2col`] for every other shape (the f32
+//! passes' tiles and im2col, packed in cache). The input gradient of a stride-1 convolution is
+//! the forward pass on the flipped kernel, as in f32 (split by its input channels where the
+//! convolution splits); the strided one (the 2x2 down-sampling, a few percent of a step) stays
+//! f32.
 //!
 //! Not every pass pays in bf16: on narrow layers (the cpu width's 12 and 24 channels, 1x1
 //! heads with under 32 outputs) the packing costs more than the tiles save, and those passes
@@ -198,9 +201,11 @@ mod tests {
     /// channels in f32, only the others rounded). The latter differ only in the order
     /// of the f32 sums: within 1e-4 of the largest output. Against f32 inputs, bf16 keeps 8 bits
     /// of mantissa: within 2e-2 of the largest output on these uniform inputs (the errors of
-    /// hundreds of products partly cancel). Shapes cover both paths (direct: 32 and 64 input
-    /// channels, rows of 32 output pixels stored straight from the tiles or not; im2col: the rest), odd sizes, 12, 33 and 64 output channels (16- and 32-row
-    /// blocks, padded columns), strides, 1x1, 2x2, 5x5 and padding.
+    /// hundreds of products partly cancel). Shapes cover the three paths (direct: 32 and 64 input
+    /// channels, rows of 32 output pixels stored straight from the tiles or not, weight
+    /// gradients over several chunks of positions and parts per block; split: 35, 36 and 67
+    /// input channels; im2col: the rest), odd sizes, 12, 33 and 64 output channels (16- and
+    /// 32-row blocks, padded columns), strides, 1x1, 2x2, 5x5 and padding.
     #[test]
     fn matches_f32_passes() {
         // The CPU's units where it has them, else the emulated ones (`tiles::emulated`), so
@@ -229,6 +234,8 @@ mod tests {
             (1, 67, 64, 4, 32, 3, 1, 1),
             (2, 36, 12, 5, 7, 1, 1, 0),
             (1, 67, 32, 6, 6, 3, 2, 1),
+            (1, 32, 32, 32, 32, 3, 1, 1),
+            (1, 64, 64, 40, 56, 3, 1, 1),
         ];
         for (batch, cin, cout, h, w, kernel, stride, pad) in shapes {
             let s = ConvShape {
