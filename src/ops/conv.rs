@@ -26,7 +26,19 @@ pub struct ConvShape {
 }
 
 /// Weights from which a kernel's rearrangement (flip, bf16 packing) runs in parallel.
-pub(super) const PARALLEL_WEIGHTS: usize = 1 << 16;
+const PARALLEL_WEIGHTS: usize = 1 << 16;
+
+/// `fill((i, row))` for every row `i` of `row_len` elements of `out`, a rearrangement of a
+/// kernel of `weights` weights: in parallel from [`PARALLEL_WEIGHTS`] (590K at 256 channels, a
+/// millisecond on one thread beside an 8 ms pass), on this thread below (the cpu width's 1296
+/// are not worth a fork).
+pub(super) fn rearrange_rows<T: Send>(out: &mut [T], row_len: usize, weights: usize, fill: impl Fn((usize, &mut [T])) + Sync + Send) {
+    if weights >= PARALLEL_WEIGHTS {
+        out.par_chunks_mut(row_len).enumerate().for_each(fill);
+    } else {
+        out.chunks_mut(row_len).enumerate().for_each(fill);
+    }
+}
 
 /// Floats of one im2col tile (about 384 KiB: inside the L2 of current x86 cores).
 const TILE_FLOATS: usize = 96 * 1024;
@@ -404,9 +416,8 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
 pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, ConvShape) {
     let k = s.kernel;
     let mut flipped = vec![0.0f32; weight.len()];
-    // One new output channel (old input channel) at a time, in parallel where the kernel is
-    // large (590K weights at 256 channels; the cpu width's 1296 are not worth a fork).
-    let flip = |(ci, dst): (usize, &mut [f32])| {
+    // One new output channel (old input channel) at a time.
+    rearrange_rows(&mut flipped, s.cout * k * k, weight.len(), |(ci, dst)| {
         for co in 0..s.cout {
             for ky in 0..k {
                 for kx in 0..k {
@@ -414,13 +425,7 @@ pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, Co
                 }
             }
         }
-    };
-    let per_channel = s.cout * k * k;
-    if weight.len() >= PARALLEL_WEIGHTS {
-        flipped.par_chunks_mut(per_channel).enumerate().for_each(flip);
-    } else {
-        flipped.chunks_mut(per_channel).enumerate().for_each(flip);
-    }
+    });
     let t = ConvShape {
         cin: s.cout,
         cout: s.cin,

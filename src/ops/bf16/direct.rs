@@ -19,7 +19,7 @@
 //!   keeps its nine taps' accumulators over a chunk of positions at a time, so that the chunk of
 //!   both operands stays in L2 across the taps.
 
-use crate::ops::conv::{written_vec, ConvShape, PARALLEL_WEIGHTS};
+use crate::ops::conv::{rearrange_rows, written_vec, ConvShape};
 use crate::ops::tiles::{bf16_high, block_sum, pair, round_up, Tiles};
 use crate::ops::SharedMut;
 use rayon::prelude::*;
@@ -328,9 +328,8 @@ impl PairRows<'_> {
 fn pack_taps(weight: &[f32], s: &ConvShape, coutp: usize) -> Vec<u16> {
     let (kk, cin) = (s.kernel * s.kernel, s.cin);
     let mut out = vec![0u16; kk * coutp * cin];
-    // One row (tap, output channel) at a time, in parallel where the kernel is large: the
-    // 256 -> 256 layer has 590K weights, a millisecond's work on one thread beside an 8 ms pass.
-    let row = |(row, dst): (usize, &mut [u16])| {
+    // One row (tap, output channel) at a time.
+    rearrange_rows(&mut out, cin, weight.len(), |(row, dst)| {
         let (t, co) = (row / coutp, row % coutp);
         if co < s.cout {
             let src = &weight[co * cin * kk..][..cin * kk];
@@ -338,12 +337,7 @@ fn pack_taps(weight: &[f32], s: &ConvShape, coutp: usize) -> Vec<u16> {
                 *d = (bf16_high(src[ci * kk + t]) >> 16) as u16;
             }
         }
-    };
-    if weight.len() >= PARALLEL_WEIGHTS {
-        out.par_chunks_mut(cin).enumerate().for_each(row);
-    } else {
-        out.chunks_mut(cin).enumerate().for_each(row);
-    }
+    });
     out
 }
 

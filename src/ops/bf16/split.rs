@@ -44,6 +44,15 @@ fn split_weight(weight: &[f32], s: &ConvShape, r: usize) -> (Vec<f32>, Vec<f32>)
     (lo, hi)
 }
 
+/// Channels `[r, cin)` of every image of `x`, in place: the bf16 part's input.
+fn rest<'a>(x: &'a [f32], s: &ConvShape, r: usize) -> Channels<'a> {
+    Channels {
+        data: x,
+        total: s.cin,
+        first: r,
+    }
+}
+
 /// Channels `[0, r)` of every image of `x` (`batch x cin x h x w`), contiguous.
 fn first_channels(x: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
     let hw = s.h * s.w;
@@ -54,12 +63,7 @@ fn first_channels(x: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape, r: usize) -> Vec<f32> {
     let (lo, hi) = shapes(s, r);
     let (w_lo, w_hi) = split_weight(weight, s, r);
-    let rest = Channels {
-        data: x,
-        total: s.cin,
-        first: r,
-    };
-    let mut y = direct::forward(rest, &w_hi, bias, false, &hi);
+    let mut y = direct::forward(rest(x, s, r), &w_hi, bias, false, &hi);
     let y_lo = conv::forward(&first_channels(x, s, r), &w_lo, None, false, &lo);
     y.par_chunks_mut(1 << 14).zip(y_lo.par_chunks(1 << 14)).for_each(|(y, part)| {
         for (v, &p) in y.iter_mut().zip(part) {
@@ -91,12 +95,7 @@ pub(super) fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape, r: usize
 /// [`conv::backward_weight`].
 pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
     let (lo, hi) = shapes(s, r);
-    let rest = Channels {
-        data: x,
-        total: s.cin,
-        first: r,
-    };
-    let dw_hi = direct::backward_weight(rest, dy, &hi);
+    let dw_hi = direct::backward_weight(rest(x, s, r), dy, &hi);
     let dw_lo = conv::backward_weight(&first_channels(x, s, r), dy, &lo);
     let kk = s.kernel * s.kernel;
     let mut dw = Vec::with_capacity(s.weight_len());
