@@ -426,15 +426,20 @@ pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, Co
             }
         }
     });
-    let t = ConvShape {
+    (flipped, transposed(s))
+}
+
+/// The stride-1 convolution of `dy` whose output is the gradient of `s`'s input, with the
+/// flipped, transposed kernel ([`flipped_transposed`]).
+pub(super) fn transposed(s: &ConvShape) -> ConvShape {
+    ConvShape {
         cin: s.cout,
         cout: s.cin,
         h: s.out_h(),
         w: s.out_w(),
-        pad: k - 1 - s.pad,
+        pad: s.kernel - 1 - s.pad,
         ..*s
-    };
-    (flipped, t)
+    }
 }
 
 /// The gradient of the input: `dy` is `batch x cout x out_h x out_w`; returns `batch x cin x h x w`.

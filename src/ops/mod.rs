@@ -31,6 +31,40 @@ struct SharedMut(*mut f32);
 unsafe impl Send for SharedMut {}
 unsafe impl Sync for SharedMut {}
 
+/// A vector of `len` elements written in parallel, chunk by chunk: `fill(k, chunk)` writes every
+/// element of chunk `k` (`chunk` elements each, the last one shorter). This skips the zero-fill
+/// of `vec![0.0; len]`, a serial pass over the whole buffer (which on memory fresh from the OS
+/// also takes the page faults, on one thread).
+///
+/// # Safety
+/// `fill` writes every element of the chunk it is given.
+unsafe fn chunks_written<T: Send>(len: usize, chunk: usize, fill: impl Fn(usize, &mut [std::mem::MaybeUninit<T>]) + Sync) -> Vec<T> {
+    use rayon::prelude::*;
+    let mut v: Vec<T> = Vec::with_capacity(len);
+    v.spare_capacity_mut()[..len]
+        .par_chunks_mut(chunk.max(1))
+        .enumerate()
+        .for_each(|(k, dst)| fill(k, dst));
+    // SAFETY: the caller guarantees that every chunk, and so all `len` elements, was written.
+    v.set_len(len);
+    v
+}
+
+/// `dst[i] = src[i]`, into memory not yet written (for [`chunks_written`]).
+fn write_copy<T: Copy>(dst: &mut [std::mem::MaybeUninit<T>], src: &[T]) {
+    assert_eq!(dst.len(), src.len(), "internal: copy of unequal lengths");
+    // SAFETY: `dst` holds `src.len()` elements, and the two are distinct borrows. (A memcpy:
+    // the element-wise loop compiled to 16-byte moves.)
+    unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr() as *mut T, src.len()) }
+}
+
+/// Zeros into memory not yet written (for [`chunks_written`]): a memset, for the integer types
+/// (the packed bf16 planes' `u16` and `u32`) whose zero is all-zero bytes.
+fn write_zeros<T: Copy>(dst: &mut [std::mem::MaybeUninit<T>]) {
+    // SAFETY: any bytes may be written into `MaybeUninit`s.
+    unsafe { std::ptr::write_bytes(dst.as_mut_ptr(), 0, dst.len()) };
+}
+
 #[cfg(feature = "flex")]
 mod flex {
     use super::conv::{self, ConvShape};

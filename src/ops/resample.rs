@@ -7,7 +7,7 @@
 //! Layouts are NCHW: `coarse` is `batch x cc x h x w`, `skip` is `batch x cs x 2h x 2w`, the
 //! result `batch x (cc + cs) x 2h x 2w`.
 
-use rayon::prelude::*;
+use super::{chunks_written, write_copy};
 
 /// The shape of one join.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -40,24 +40,26 @@ pub fn up2_cat(coarse: &[f32], skip: &[f32], s: &UpCatShape) -> Vec<f32> {
         "up2_cat buffers do not match {s:?}"
     );
     let channels = s.coarse + s.skip;
-    let mut out = vec![0.0f32; s.output_len()];
-    out.par_chunks_mut(fine).enumerate().for_each(|(plane, dst)| {
-        let (b, c) = (plane / channels, plane % channels);
-        if c < s.coarse {
-            let src = &coarse[(b * s.coarse + c) * hw..][..hw];
-            for (y, row) in src.chunks_exact(s.w).enumerate() {
-                let (top, bottom) = dst[2 * y * 2 * s.w..(2 * y + 2) * 2 * s.w].split_at_mut(2 * s.w);
-                for (pair, &v) in top.chunks_exact_mut(2).zip(row) {
-                    pair[0] = v;
-                    pair[1] = v;
+    // SAFETY: every element of each fine plane is written: both rows of each coarse row's
+    // pixels, or the skip plane whole.
+    unsafe {
+        chunks_written(s.output_len(), fine, |plane, dst| {
+            let (b, c) = (plane / channels, plane % channels);
+            if c < s.coarse {
+                let src = &coarse[(b * s.coarse + c) * hw..][..hw];
+                for (row, pairs) in src.chunks_exact(s.w).zip(dst.chunks_exact_mut(4 * s.w)) {
+                    let (top, bottom) = pairs.split_at_mut(2 * s.w);
+                    for ((t, d), &v) in top.chunks_exact_mut(2).zip(bottom.chunks_exact_mut(2)).zip(row) {
+                        for e in t.iter_mut().chain(d) {
+                            e.write(v);
+                        }
+                    }
                 }
-                bottom.copy_from_slice(top);
+            } else {
+                write_copy(dst, &skip[(b * s.skip + c - s.coarse) * fine..][..fine]);
             }
-        } else {
-            dst.copy_from_slice(&skip[(b * s.skip + c - s.coarse) * fine..][..fine]);
-        }
-    });
-    out
+        })
+    }
 }
 
 /// The gradients of [`up2_cat`] from the result's gradient `g`: for `coarse`, the sum of each
@@ -67,21 +69,24 @@ pub fn up2_cat_backward(g: &[f32], s: &UpCatShape) -> (Vec<f32>, Vec<f32>) {
     assert_eq!(g.len(), s.output_len(), "up2_cat gradient does not match {s:?}");
     let channels = s.coarse + s.skip;
     let plane = |b: usize, c: usize| &g[(b * channels + c) * fine..][..fine];
-    let mut d_coarse = vec![0.0f32; s.batch * s.coarse * hw];
-    d_coarse.par_chunks_mut(hw).enumerate().for_each(|(p, dst)| {
-        let src = plane(p / s.coarse, p % s.coarse);
-        for (y, row) in dst.chunks_exact_mut(s.w).enumerate() {
-            let top = &src[2 * y * 2 * s.w..][..2 * s.w];
-            let bottom = &src[(2 * y + 1) * 2 * s.w..][..2 * s.w];
-            for ((d, t), b) in row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
-                *d = (t[0] + t[1]) + (b[0] + b[1]);
+    // SAFETY: each coarse plane's pixels are all written, each from its four fine pixels.
+    let d_coarse = unsafe {
+        chunks_written(s.batch * s.coarse * hw, hw, |p, dst| {
+            let src = plane(p / s.coarse, p % s.coarse);
+            for (row, fine_rows) in dst.chunks_exact_mut(s.w).zip(src.chunks_exact(4 * s.w)) {
+                let (top, bottom) = fine_rows.split_at(2 * s.w);
+                for ((d, t), b) in row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
+                    d.write((t[0] + t[1]) + (b[0] + b[1]));
+                }
             }
-        }
-    });
-    let mut d_skip = vec![0.0f32; s.batch * s.skip * fine];
-    d_skip.par_chunks_mut(fine).enumerate().for_each(|(p, dst)| {
-        dst.copy_from_slice(plane(p / s.skip, s.coarse + p % s.skip));
-    });
+        })
+    };
+    // SAFETY: each skip plane is copied whole.
+    let d_skip = unsafe {
+        chunks_written(s.batch * s.skip * fine, fine, |p, dst| {
+            write_copy(dst, plane(p / s.skip, s.coarse + p % s.skip));
+        })
+    };
     (d_coarse, d_skip)
 }
 

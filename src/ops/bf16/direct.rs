@@ -19,9 +19,9 @@
 //!   keeps its nine taps' accumulators over a chunk of positions at a time, so that the chunk of
 //!   both operands stays in L2 across the taps.
 
-use crate::ops::conv::{rearrange_rows, written_vec, ConvShape};
-use crate::ops::tiles::{bf16_high, block_sum, pair, round_up, Tiles};
-use crate::ops::SharedMut;
+use crate::ops::conv::{written_vec, ConvShape};
+use crate::ops::tiles::{bf16_high, block_sum, fence, pair, round_up, Store, Tiles};
+use crate::ops::{chunks_written, write_zeros, SharedMut};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
@@ -169,33 +169,20 @@ impl Placement {
 /// `planes` planes placed by `at`: plane `p`'s row `iy` written by `row(p, iy, dst)` at its
 /// place, every other element (the border, the dropped columns, the tail) zero. Only those are
 /// zeroed: a zero-fill of the whole buffer first was a pass as long as the packing.
-fn placed_planes<T: Copy + Default + Send>(
-    planes: usize,
-    at: Placement,
-    row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync,
-) -> Vec<T> {
-    let mut out: Vec<T> = Vec::with_capacity(planes * at.len);
-    let zero = |d: &mut [MaybeUninit<T>]| {
-        d.iter_mut().for_each(|v| {
-            v.write(T::default());
-        })
-    };
-    out.spare_capacity_mut()[..planes * at.len]
-        .par_chunks_mut(at.len)
-        .enumerate()
-        .for_each(|(p, dst)| {
+fn placed_planes<T: Copy + Send>(planes: usize, at: Placement, row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync) -> Vec<T> {
+    // SAFETY: every element of every plane is written: the rows at their place, zeros elsewhere.
+    unsafe {
+        chunks_written(planes * at.len, at.len, |p, dst| {
             let mut end = 0;
             for iy in 0..at.rows {
                 let start = at.first + iy * at.wp;
-                zero(&mut dst[end..start]);
+                write_zeros(&mut dst[end..start]);
                 row(p, iy, &mut dst[start..start + at.row_len]);
                 end = start + at.row_len;
             }
-            zero(&mut dst[end..]);
-        });
-    // SAFETY: every element of every plane was written above.
-    unsafe { out.set_len(planes * at.len) };
-    out
+            write_zeros(&mut dst[end..]);
+        })
+    }
 }
 
 /// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels: `[batch][cin / 2][len]`.
@@ -324,33 +311,17 @@ impl PairRows<'_> {
     }
 }
 
-/// The weights as one `coutp x cin` bf16 matrix per tap: `[kk][coutp][cin]`, zero rows past `cout`.
-fn pack_taps(weight: &[f32], s: &ConvShape, coutp: usize) -> Vec<u16> {
-    let (kk, cin) = (s.kernel * s.kernel, s.cin);
-    let mut out = vec![0u16; kk * coutp * cin];
-    // One row (tap, output channel) at a time.
-    rearrange_rows(&mut out, cin, weight.len(), |(row, dst)| {
-        let (t, co) = (row / coutp, row % coutp);
-        if co < s.cout {
-            let src = &weight[co * cin * kk..][..cin * kk];
-            for (ci, d) in dst.iter_mut().enumerate() {
-                *d = (bf16_high(src[ci * kk + t]) >> 16) as u16;
-            }
-        }
-    });
-    out
-}
-
 /// Output positions a forward task computes (4 blocks of 32).
 const FORWARD_CHUNK: usize = 128;
 
-/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
-pub(super) fn forward(x: Channels, weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+/// `y = conv(x, W) + bias`, then `max(y, 0)` with `relu`, `W` given as its tap matrices `wt`
+/// ([`super::taps`]: `[kk][coutp][cin]`, `coutp` = `cout` rounded up to 32).
+pub(super) fn forward(x: Channels, wt: &[u16], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len) = (s.cin, s.cout, grid.len32);
     let coutp = round_up(cout, 32);
+    assert_eq!(wt.len(), grid.kk * coutp * cin, "internal: tap matrices do not match {s:?}");
     let xp = pack_channel_pairs(x, s, &grid);
-    let wt = pack_taps(weight, s, coutp);
     // The steps of one block's sum: (tap, block of 32 input channels) as (A, B) offsets.
     let steps: Vec<(usize, usize)> = (0..grid.kk)
         .flat_map(|t| (0..cin / 32).map(move |c| (t * coutp * cin + c * 32, c * 16 * len + grid.taps[t])))
@@ -358,7 +329,7 @@ pub(super) fn forward(x: Channels, weight: &[f32], bias: Option<&[f32]>, relu: b
     let ohw = grid.out_h * grid.out_w;
     let x_of = |b: usize| xp[b * cin / 2 * len..].as_ptr();
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
-        return forward_rows(s, &grid, (&wt, &steps, x_of), bias, relu);
+        return forward_rows(s, &grid, (wt, &steps, x_of), bias, relu);
     }
     let tasks: Vec<(usize, usize)> = (0..s.batch)
         .flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0)))
@@ -377,7 +348,16 @@ pub(super) fn forward(x: Channels, weight: &[f32], bias: Option<&[f32]>, relu: b
                         let (a, bo) = steps[k];
                         (wt.as_ptr().add(a + i * cin), x_b.add(bo + gb) as *const u16)
                     };
-                    block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (c.as_mut_ptr(), 32), None);
+                    block_sum(
+                        &tiles,
+                        steps.len(),
+                        step,
+                        (cin * 2, 16 * cin),
+                        len * 4,
+                        (c.as_mut_ptr(), 32),
+                        None,
+                        Store::PLAIN,
+                    );
                     write_block(&c, (dst, b * cout * ohw), (i, cout), gb, &grid, bias, relu);
                 }
             }
@@ -389,7 +369,9 @@ pub(super) fn forward(x: Channels, weight: &[f32], bias: Option<&[f32]>, relu: b
 
 /// [`forward`] where output rows are whole blocks of 32 pixels and the channels whole blocks of
 /// 32 (every layer of the paper-width U-Net at 32 px and up): each block's tiles start from the
-/// bias and are stored straight into the output planes, the ReLU applied to them in L1.
+/// bias and are stored straight into the output planes, the ReLU applied to them as they are
+/// stored (the planes are a multiple of 4 KiB apart, so a pass over a stored block afterwards
+/// met its 32 rows in one set of L1: 4% of an Ours-C4 inference in `perf`).
 fn forward_rows(
     s: &ConvShape,
     grid: &Grid,
@@ -400,6 +382,10 @@ fn forward_rows(
     let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
     // Each channel's bias repeated over a row of 32: the tiles' starting value.
     let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
+    let store = Store {
+        relu,
+        streaming: s.output_len() * 4 >= STREAM_BYTES,
+    };
     let task = |dst: SharedMut, (b, oy): (usize, usize)| {
         let x_b = x_of(b);
         // SAFETY: as in `forward`; the block of channels [i, i + 32) x pixels [ox0, ox0 + 32)
@@ -419,15 +405,11 @@ fn forward_rows(
                     };
                     let out = dst.0.add((b * cout + i) * ohw + oy * ow + ox0);
                     let init = bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32));
-                    block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (out, ohw), init);
-                    if relu {
-                        for r in 0..32 {
-                            for v in std::slice::from_raw_parts_mut(out.add(r * ohw), 32) {
-                                *v = v.max(0.0);
-                            }
-                        }
-                    }
+                    block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (out, ohw), init, store);
                 }
+            }
+            if store.streaming {
+                fence();
             }
         }
     };
@@ -435,6 +417,14 @@ fn forward_rows(
     // SAFETY: the rows cover every output pixel of every channel once.
     unsafe { written_vec(s.output_len(), |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
 }
+
+/// Outputs from this size on are written with streaming stores ([`Store::streaming`]): the
+/// last-level cache of the machines measured (32 MiB on the Zen 4 EPYC), which could not hold
+/// them until the next layer reads them, so that plain stores would only add a read of every
+/// line. Measured there on a chain of 4 x 64 -> 64 convolutions at 256 px (67 MB outputs,
+/// an Ours-C4 inference's KPAL level 0), each output the next one's input, two alternating
+/// rounds of each in one process: 305-351 GFLOP/s plain, 334-382 streaming.
+const STREAM_BYTES: usize = 32 << 20;
 
 /// Writes block `c` (channels `i..i + 32`, positions `gb..gb + 32`) into image `(out, base)`'s
 /// output pixels, adding the bias and applying the ReLU; dropped positions and channels past
@@ -537,7 +527,16 @@ pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32
                         let off = g0 + grid.taps[t];
                         let step = |k: usize| (xa.add(off + 32 * k), db.add((g0 / 2 + 16 * k) * coutp * 2));
                         let c = acc.as_mut_ptr().add(t * 1024);
-                        block_sum(&tiles, steps, step, (len * 2, 16 * len), coutp * 4, (c, 32), Some((c, 32)));
+                        block_sum(
+                            &tiles,
+                            steps,
+                            step,
+                            (len * 2, 16 * len),
+                            coutp * 4,
+                            (c, 32),
+                            Some((c, 32)),
+                            Store::PLAIN,
+                        );
                     }
                 }
             }

@@ -53,6 +53,7 @@ macro_rules! avx512_where_present {
 mod direct;
 mod im2col;
 mod split;
+mod taps;
 
 use super::conv::{self, ConvShape};
 use super::tiles::Unit;
@@ -119,7 +120,7 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
     if let Some(r) = split::split(s) {
         split::forward(x, weight, bias, relu, s, r)
     } else if direct::applies(s) {
-        direct::forward(direct::Channels::all(x, s), weight, bias, relu, s)
+        direct::forward(direct::Channels::all(x, s), &taps::forward(weight, s), bias, relu, s)
     } else {
         im2col::forward(x, weight, bias, relu, s)
     }
@@ -133,6 +134,11 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     }
     if let Some(r) = split::split(s) {
         return split::backward_input(dy, weight, s, r);
+    }
+    let t = conv::transposed(s);
+    if direct::applies(&t) {
+        // The flipped kernel's tap matrices straight from the weights.
+        return direct::forward(direct::Channels::all(dy, &t), &taps::input_gradient(weight, s), None, false, &t);
     }
     let (flipped, t) = conv::flipped_transposed(weight, s);
     forward(dy, &flipped, None, false, &t)

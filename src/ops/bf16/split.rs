@@ -14,7 +14,9 @@
 //! the same way, as the forward pass of the flipped kernel from those channels.
 
 use super::direct::{self, Channels};
+use super::taps;
 use crate::ops::conv::{self, ConvShape};
+use crate::ops::{chunks_written, write_copy};
 use rayon::prelude::*;
 
 /// The most input channels split off into f32.
@@ -63,7 +65,7 @@ fn first_channels(x: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape, r: usize) -> Vec<f32> {
     let (lo, hi) = shapes(s, r);
     let (w_lo, w_hi) = split_weight(weight, s, r);
-    let mut y = direct::forward(rest(x, s, r), &w_hi, bias, false, &hi);
+    let mut y = direct::forward(rest(x, s, r), &taps::forward(&w_hi, &hi), bias, false, &hi);
     let y_lo = conv::forward(&first_channels(x, s, r), &w_lo, None, false, &lo);
     y.par_chunks_mut(1 << 14).zip(y_lo.par_chunks(1 << 14)).for_each(|(y, part)| {
         for (v, &p) in y.iter_mut().zip(part) {
@@ -81,14 +83,15 @@ pub(super) fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape, r: usize
     let dx_hi = super::backward_input(dy, &w_hi, &hi);
     let dx_lo = conv::backward_input(dy, &w_lo, &lo);
     let hw = s.h * s.w;
-    let mut dx = vec![0f32; s.input_len()];
-    dx.par_chunks_mut(s.cin * hw)
-        .zip(dx_lo.par_chunks(r * hw).zip(dx_hi.par_chunks((s.cin - r) * hw)))
-        .for_each(|(image, (part_lo, part_hi))| {
-            image[..r * hw].copy_from_slice(part_lo);
-            image[r * hw..].copy_from_slice(part_hi);
-        });
-    dx
+    // SAFETY: each image's channels are written whole, the first r from the f32 part, the rest
+    // from the bf16 one.
+    unsafe {
+        chunks_written(s.input_len(), s.cin * hw, |b, image| {
+            let (lo, hi) = image.split_at_mut(r * hw);
+            write_copy(lo, &dx_lo[b * r * hw..][..r * hw]);
+            write_copy(hi, &dx_hi[b * (s.cin - r) * hw..][..(s.cin - r) * hw]);
+        })
+    }
 }
 
 /// The gradient of the weight: `cout x cin x k x k`, the first `r` input channels' from

@@ -12,7 +12,8 @@ use std::arch::x86_64::*;
 const GROUP: usize = 8;
 
 /// [`super::block_sum`]'s contract for `rows` (32, or 16 for [`super::block16`]) rows of `C` by
-/// 32 columns.
+/// 32 columns, the ReLU applied to the sums in registers and the stores streaming as `store`
+/// says.
 ///
 /// # Safety
 /// The CPU must have AVX-512F and AVX512-BF16 ([`super::unit`] chose this unit), and the memory
@@ -26,10 +27,13 @@ pub(super) unsafe fn block_sum(
     sb: usize,
     (c, ldc): (*mut f32, usize),
     init: Option<(*const f32, usize)>,
+    store: super::Store,
 ) {
     debug_assert!(rows == 16 || rows == 32);
     // Strides in bf16 elements (the tile loads take bytes).
     let (a_row, b_row) = (sa / 2, sb / 2);
+    // Streaming stores need 64-byte aligned rows.
+    let streaming = store.streaming && (c as usize) % 64 == 0 && ldc % 16 == 0;
     for g in (0..rows).step_by(GROUP) {
         let mut acc = [[_mm512_setzero_ps(); 2]; GROUP];
         if let Some((c0, ld0)) = init {
@@ -58,10 +62,23 @@ pub(super) unsafe fn block_sum(
                 }
             }
         }
+        // max(x, -inf) is x: one form for both (a separate ReLU pass over `acc` measured 2.5x
+        // slower: the accumulators were spilled).
+        let floor = if store.relu {
+            _mm512_setzero_ps()
+        } else {
+            _mm512_set1_ps(f32::NEG_INFINITY)
+        };
         for (j, row) in acc.iter().enumerate() {
             let dst = c.add((g + j) * ldc);
-            _mm512_storeu_ps(dst, row[0]);
-            _mm512_storeu_ps(dst.add(16), row[1]);
+            let (lo, hi) = (_mm512_max_ps(row[0], floor), _mm512_max_ps(row[1], floor));
+            if streaming {
+                _mm512_stream_ps(dst, lo);
+                _mm512_stream_ps(dst.add(16), hi);
+            } else {
+                _mm512_storeu_ps(dst, lo);
+                _mm512_storeu_ps(dst.add(16), hi);
+            }
         }
     }
 }
@@ -73,7 +90,8 @@ mod tests {
 
     /// Against the emulation (itself tested against naive loops) on the same packed operands,
     /// padded strides and split `A`, from zero, from an initial block and accumulating in
-    /// place, for 32 and 16 rows: equal within the f32 rounding of a 64-term sum, and nothing
+    /// place, for 32 and 16 rows, with and without the ReLU: equal within the f32 rounding of a
+    /// 64-term sum (after the ReLU, exactly 0 where the emulated sum is negative), and nothing
     /// written outside the block.
     #[test]
     fn block_sum_matches_the_emulation() {
@@ -87,7 +105,8 @@ mod tests {
             unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) }
         };
         let c0: Vec<f32> = (0..32 * 33).map(|i| (i % 7) as f32 - 3.0).collect();
-        for rows in [32, 16] {
+        let mut clipped = 0;
+        for (rows, relu) in [(32, false), (16, false), (32, true), (16, true)] {
             for case in ["zero", "init", "in place"] {
                 let (mut want, mut got) = (vec![f32::NAN; 32 * 33], vec![f32::NAN; 32 * 33]);
                 if case == "in place" {
@@ -103,12 +122,21 @@ mod tests {
                 // blocks hold 32 rows of 33 floats.
                 unsafe {
                     emulated::block_sum(rows, 2, &step, (80, 1000), 192, (want.as_mut_ptr(), 33), init(&want));
-                    block_sum(rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got));
+                    let store = super::super::Store { relu, streaming: false };
+                    block_sum(rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got), store);
                 }
                 for (i, (g, w)) in got.iter().zip(&want).enumerate() {
                     let (m, n) = (i / 33, i % 33);
                     if m < rows && n < 32 {
-                        assert!((g - w).abs() <= 1e-5 * (1.0 + w.abs()), "rows {rows} {case} [{m},{n}]: {g} vs {w}");
+                        if relu && *w < 0.0 {
+                            assert_eq!(*g, 0.0, "rows {rows} {case} relu [{m},{n}]: {g} for {w}");
+                            clipped += 1;
+                        } else {
+                            assert!(
+                                (g - w).abs() <= 1e-5 * (1.0 + w.abs()),
+                                "rows {rows} {case} relu {relu} [{m},{n}]: {g} vs {w}"
+                            );
+                        }
                     } else {
                         assert!(
                             g.to_bits() == w.to_bits(),
@@ -117,6 +145,54 @@ mod tests {
                     }
                 }
             }
+        }
+        assert!(clipped > 100, "the operands give negative sums for the ReLU to clip ({clipped})");
+    }
+
+    /// Streaming stores write the same bits as plain ones, on 64-byte aligned rows, and nothing
+    /// outside the block.
+    #[test]
+    fn streaming_stores_match_plain_ones() {
+        if !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16")) {
+            eprintln!("no AVX512-BF16 here: the VDPBF16PS block products are not run");
+            return;
+        }
+        let (_, _, pa, pb) = emulated::tests::operands();
+        let step = |s: usize| -> (*const u16, *const u16) {
+            // SAFETY: both offsets lie inside the buffers built by `operands`.
+            unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) }
+        };
+        // Rows of 48 floats (192 bytes), from a 64-byte aligned start.
+        let ldc = 48;
+        let blocks = |relu: bool, streaming: bool| -> Vec<u32> {
+            let mut buf = vec![f32::NAN; 32 * ldc + 16];
+            let skip = buf.as_ptr().align_offset(64);
+            let c = &mut buf[skip..skip + 32 * ldc];
+            assert_eq!(c.as_ptr() as usize % 64, 0);
+            // SAFETY: the CPU has the features (checked); `step` stays inside `pa`/`pb`; `c`
+            // holds 32 rows of 48 floats.
+            unsafe {
+                block_sum(
+                    32,
+                    2,
+                    step,
+                    (80, 1000),
+                    192,
+                    (c.as_mut_ptr(), ldc),
+                    None,
+                    super::super::Store { relu, streaming },
+                );
+                if streaming {
+                    super::super::fence();
+                }
+            }
+            c.iter().map(|v| v.to_bits()).collect()
+        };
+        for relu in [false, true] {
+            let (plain, streamed) = (blocks(relu, false), blocks(relu, true));
+            assert_eq!(plain, streamed, "relu {relu}");
+            let untouched = plain.chunks(ldc).all(|row| row[32..].iter().all(|&b| b == f32::NAN.to_bits()));
+            assert!(untouched, "wrote outside the block");
         }
     }
 }

@@ -174,12 +174,41 @@ impl Drop for Tiles {
 pub(super) unsafe fn block(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32, kp: usize, ldc: usize, accumulate: bool) {
     let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
     let init = accumulate.then_some((c as *const f32, ldc));
-    block_sum(t, kp / 32, step, (kp * 2, 16 * kp), 128, (c, ldc), init);
+    block_sum(t, kp / 32, step, (kp * 2, 16 * kp), 128, (c, ldc), init, Store::PLAIN);
+}
+
+/// How [`block_sum`] stores a block's sums.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub(super) struct Store {
+    /// `C = max(C, 0)`: on AVX512-BF16 in registers before the store, on the other units over
+    /// the stored block.
+    pub relu: bool,
+    /// Non-temporal stores, past the caches (AVX512-BF16 only, where `C`'s rows are 64-byte
+    /// aligned; elsewhere plain stores): for outputs too large to stay in the cache until
+    /// they are read, whose plain stores would first read every line in. A caller that
+    /// streams must [`fence`] before another thread reads the output.
+    pub streaming: bool,
+}
+
+impl Store {
+    /// Plain stores of the sums.
+    pub const PLAIN: Store = Store {
+        relu: false,
+        streaming: false,
+    };
+}
+
+/// Orders this thread's streaming stores ([`Store::streaming`]) before its later stores, so that
+/// a thread that synchronises with it afterwards sees them.
+pub(super) fn fence() {
+    // SAFETY: SFENCE has no preconditions (SSE, part of x86_64).
+    unsafe { std::arch::x86_64::_mm_sfence() }
 }
 
 /// One 32 x 32 block of `C` (at `c`, row-major, leading dimension `ldc` floats): `C = C0 + sum
 /// over s < steps of A_s B_s`, where `step(s) = (a_s, b_s)` and `C0` is zero, or the 32 x 32
-/// floats at `init = Some((c0, ld0))` (`C` itself to accumulate, a broadcast bias...). `A_s` is
+/// floats at `init = Some((c0, ld0))` (`C` itself to accumulate, a broadcast bias...), stored
+/// as `store` says ([`Store`]). `A_s` is
 /// 32 rows of 32 bf16, rows `sa` bytes apart, its rows 16-31 at `a_s + a_half` (elements);
 /// `B_s` is 16 rows of VNNI pairs (32 columns), rows `sb` bytes apart, its columns 16-31 at
 /// `b_s + 32`.
@@ -196,11 +225,20 @@ pub(super) unsafe fn block_sum(
     sb: usize,
     out: (*mut f32, usize),
     init: Option<(*const f32, usize)>,
+    store: Store,
 ) {
     match t.unit {
         Unit::Amx => amx::block_sum(steps, step, a_layout, sb, out, init),
-        Unit::Avx512Bf16 => avx512::block_sum(32, steps, step, a_layout, sb, out, init),
+        Unit::Avx512Bf16 => return avx512::block_sum(32, steps, step, a_layout, sb, out, init, store),
         Unit::Emulated => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
+    }
+    if store.relu {
+        let (c, ldc) = out;
+        for r in 0..32 {
+            for v in std::slice::from_raw_parts_mut(c.add(r * ldc), 32) {
+                *v = v.max(0.0);
+            }
+        }
     }
 }
 
@@ -213,7 +251,7 @@ pub(super) unsafe fn block16(t: &Tiles, a: *const u16, b: *const u16, c: *mut f3
     let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
     match t.unit {
         Unit::Amx => amx::block16(a, b, c, kp, ldc),
-        Unit::Avx512Bf16 => avx512::block_sum(16, kp / 32, step, (kp * 2, 0), 128, (c, ldc), None),
+        Unit::Avx512Bf16 => avx512::block_sum(16, kp / 32, step, (kp * 2, 0), 128, (c, ldc), None, Store::PLAIN),
         Unit::Emulated => emulated::block_sum(16, kp / 32, &step, (kp * 2, 0), 128, (c, ldc), None),
     }
 }

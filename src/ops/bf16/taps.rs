@@ -1,0 +1,206 @@
+//! The kernel's weights as the direct passes read them ([`super::direct`]): one bf16 matrix per
+//! tap of the kernel, rows padded with zeros to a multiple of 32, for the forward pass and for
+//! the input gradient (the flipped, transposed kernel of [`conv::flipped_transposed`], packed
+//! straight from the weights).
+//!
+//! Both are a strided gather of the `cout x cin x k x k` weights: a row of tap `t` of the
+//! forward's matrix is one output channel's weights at tap `t` (stride `k * k`), a row of the
+//! input gradient's is one input channel's at the mirrored tap over every output channel
+//! (stride `cin * k * k`). Every pass packs its weights afresh (in training they change every
+//! step), and with one image at paper width the element-wise packing was a fifth of the level-2
+//! forward's time (0.7-1.2 ms for 256 -> 256 beside 3.5-4 ms of products); on AVX-512 the
+//! rows are gathered 16 at a time.
+
+use crate::ops::conv::{rearrange_rows, ConvShape};
+use crate::ops::tiles::{bf16_high, round_up};
+
+/// The weights as one `coutp x cin` matrix per tap, `[kk][coutp][cin]` (`coutp` = `cout`
+/// rounded up to 32, zero rows past `cout`): `y = sum over taps of W_t x_t`.
+pub(super) fn forward(weight: &[f32], s: &ConvShape) -> Vec<u16> {
+    let kk = s.kernel * s.kernel;
+    let rows = Rows {
+        taps: kk,
+        rows: s.cout,
+        padded: round_up(s.cout, 32),
+        cols: s.cin,
+        stride: kk,
+    };
+    rows.gather(weight, |t, co| co * s.cin * kk + t)
+}
+
+/// The flipped, transposed kernel's matrices, `[kk][cinp][cout]` (`cinp` = `cin` rounded up to
+/// 32): the forward matrices of [`conv::flipped_transposed`]`(weight, s)`, whose convolution of
+/// `dy` is the gradient of the input (stride 1).
+pub(super) fn input_gradient(weight: &[f32], s: &ConvShape) -> Vec<u16> {
+    let kk = s.kernel * s.kernel;
+    let rows = Rows {
+        taps: kk,
+        rows: s.cin,
+        padded: round_up(s.cin, 32),
+        cols: s.cout,
+        stride: s.cin * kk,
+    };
+    rows.gather(weight, |t, ci| ci * kk + (kk - 1 - t))
+}
+
+/// `taps` matrices of `padded x cols` bf16: row `r < rows` of tap `t` holds
+/// `src[start(t, r) + j * stride]` for `j < cols`, the rows from `rows` on are zero.
+struct Rows {
+    taps: usize,
+    rows: usize,
+    padded: usize,
+    cols: usize,
+    stride: usize,
+}
+
+impl Rows {
+    fn gather(&self, src: &[f32], start: impl Fn(usize, usize) -> usize + Sync) -> Vec<u16> {
+        let mut out = vec![0u16; self.taps * self.padded * self.cols];
+        let last = |first: usize| first + (self.cols - 1) * self.stride;
+        rearrange_rows(&mut out, self.cols.max(1), src.len(), |(row, dst)| {
+            let (t, r) = (row / self.padded, row % self.padded);
+            if r >= self.rows || self.cols == 0 {
+                return;
+            }
+            let first = start(t, r);
+            assert!(last(first) < src.len(), "internal: tap rows past the weights");
+            if wide_gather(self.stride) {
+                // SAFETY: the CPU has AVX-512F (just checked); the row's elements lie inside
+                // `src` (asserted above).
+                unsafe { gather_row(src, first, self.stride, dst) }
+            } else {
+                copy_row(src, first, self.stride, dst);
+            }
+        });
+        out
+    }
+}
+
+/// Whether [`gather_row`] can run: AVX-512F, and lane offsets up to 15 strides in 32 bits.
+fn wide_gather(stride: usize) -> bool {
+    std::arch::is_x86_feature_detected!("avx512f") && 15 * stride <= i32::MAX as usize
+}
+
+/// `dst[j] = bf16(src[first + j * stride])`, one element at a time.
+fn copy_row(src: &[f32], first: usize, stride: usize, dst: &mut [u16]) {
+    for (j, d) in dst.iter_mut().enumerate() {
+        *d = (bf16_high(src[first + j * stride]) >> 16) as u16;
+    }
+}
+
+/// [`copy_row`] with one AVX-512 gather and rounding per 16 elements (the tail one at a time).
+///
+/// # Safety
+/// The CPU must have AVX-512F, `15 * stride` must fit an `i32`, and `first + (dst.len() - 1) *
+/// stride` must lie inside `src`.
+#[target_feature(enable = "avx512f")]
+unsafe fn gather_row(src: &[f32], first: usize, stride: usize, dst: &mut [u16]) {
+    use std::arch::x86_64::*;
+    let index = _mm512_mullo_epi32(
+        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+        _mm512_set1_epi32(stride as i32),
+    );
+    let whole = dst.len() / 16 * 16;
+    for (c, out) in dst[..whole].chunks_exact_mut(16).enumerate() {
+        let from = src.as_ptr().add(first + 16 * c * stride) as *const i32;
+        let b = _mm512_i32gather_epi32::<4>(index, from);
+        // bf16_high, lane by lane: round to nearest even; a NaN stays a (quiet) NaN.
+        let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(b), _mm512_set1_epi32(1));
+        let rounded = _mm512_add_epi32(b, _mm512_add_epi32(_mm512_set1_epi32(0x7FFF), odd));
+        let magnitude = _mm512_and_si512(b, _mm512_set1_epi32(0x7FFF_FFFF));
+        let nan = _mm512_cmpgt_epu32_mask(magnitude, _mm512_set1_epi32(0x7F80_0000));
+        let quiet = _mm512_or_si512(b, _mm512_set1_epi32(0x0040_0000));
+        let high = _mm512_srli_epi32::<16>(_mm512_mask_blend_epi32(nan, rounded, quiet));
+        _mm256_storeu_si256(out.as_mut_ptr() as *mut __m256i, _mm512_cvtepi32_epi16(high));
+    }
+    copy_row(src, first + whole * stride, stride, &mut dst[whole..]);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::conv;
+
+    /// Weights with every kind of value the rounding treats apart: ties to even either way,
+    /// values that round up into the next exponent, infinities, NaNs, denormals, zeros.
+    fn weights(n: usize) -> Vec<f32> {
+        let special = [
+            f32::from_bits(0x3F80_8000), // a tie, rounds down to even
+            f32::from_bits(0x3F81_8000), // a tie, rounds up to even
+            f32::from_bits(0x3FFF_FFFF), // rounds up into the next exponent
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            f32::from_bits(0x7F80_0001), // a signalling NaN
+            f32::from_bits(0x0000_0001), // the smallest denormal
+            -0.0,
+        ];
+        let mut rng = crate::rng::Rng::new(11);
+        (0..n)
+            .map(|i| {
+                if i % 7 == 0 {
+                    special[i / 7 % special.len()]
+                } else {
+                    rng.range(-3.0, 3.0)
+                }
+            })
+            .collect()
+    }
+
+    fn bf16(x: f32) -> u16 {
+        (bf16_high(x) >> 16) as u16
+    }
+
+    /// Both layouts, element by element from their definitions, for shapes whose rows are whole
+    /// blocks of 16, have a tail, are shorter than 16 and are padded; and the input gradient's
+    /// matrices are the forward ones of `conv::flipped_transposed`.
+    #[test]
+    fn tap_matrices_follow_their_definitions() {
+        for (cin, cout, kernel) in [(64, 64, 3), (35, 40, 3), (7, 33, 3), (96, 25, 1), (32, 12, 5)] {
+            let s = ConvShape {
+                batch: 1,
+                cin,
+                cout,
+                h: 8,
+                w: 8,
+                kernel,
+                stride: 1,
+                pad: kernel / 2,
+            };
+            let kk = kernel * kernel;
+            let w = weights(s.weight_len());
+            let (coutp, cinp) = (round_up(cout, 32), round_up(cin, 32));
+            let fwd = forward(&w, &s);
+            assert_eq!(fwd.len(), kk * coutp * cin);
+            for t in 0..kk {
+                for co in 0..coutp {
+                    for ci in 0..cin {
+                        let want = if co < cout { bf16(w[(co * cin + ci) * kk + t]) } else { 0 };
+                        assert_eq!(fwd[(t * coutp + co) * cin + ci], want, "forward {s:?} tap {t} [{co},{ci}]");
+                    }
+                }
+            }
+            let (flipped, shape) = conv::flipped_transposed(&w, &s);
+            assert_eq!(input_gradient(&w, &s), forward(&flipped, &shape), "input gradient {s:?}");
+            assert_eq!(input_gradient(&w, &s).len(), kk * cinp * cout);
+        }
+    }
+
+    /// The gathered rows equal the element-wise ones, bit for bit (the path of CPUs without
+    /// AVX-512F), over the special values and both strides.
+    #[test]
+    fn gathered_rows_match_the_copy() {
+        if !wide_gather(9) {
+            eprintln!("no AVX-512F here: the gather is not run (the copy is)");
+            return;
+        }
+        let src = weights(40_000);
+        for (first, stride, cols) in [(0, 9, 64), (4, 9, 37), (5, 640, 40), (1, 1, 15)] {
+            let (mut want, mut got) = (vec![1u16; cols], vec![1u16; cols]);
+            copy_row(&src, first, stride, &mut want);
+            // SAFETY: AVX-512F is present (checked); the last element read lies inside `src`.
+            unsafe { gather_row(&src, first, stride, &mut got) };
+            assert_eq!(got, want, "first {first}, stride {stride}, {cols} columns");
+        }
+    }
+}
