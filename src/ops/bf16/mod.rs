@@ -51,6 +51,7 @@ macro_rules! avx512_where_present {
 }
 
 mod direct;
+mod down;
 mod im2col;
 mod split;
 mod taps;
@@ -126,9 +127,13 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
     }
 }
 
-/// The gradient of the input ([`conv::backward_input`]): bf16 for stride 1, f32 otherwise.
+/// The gradient of the input ([`conv::backward_input`]): bf16 for stride 1 and the 2x2
+/// stride-2 down-sampling ([`down`]), f32 otherwise.
 pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     check(s, dy.len(), weight.len(), (s.output_len(), s.weight_len()));
+    if down::applies(s) {
+        return down::backward_input(dy, weight, s);
+    }
     if s.stride != 1 {
         return conv::backward_input(dy, weight, s);
     }
@@ -233,6 +238,7 @@ mod tests {
             (1, 64, 32, 2, 64, 1, 1, 0),
             (2, 7, 33, 10, 10, 2, 2, 0),
             (1, 64, 32, 8, 8, 2, 2, 0),
+            (2, 24, 64, 6, 10, 2, 2, 0),
             (1, 80, 3, 8, 13, 1, 1, 0),
             (1, 3, 40, 12, 12, 5, 1, 2),
             (1, 6, 20, 11, 9, 3, 2, 1),
@@ -317,8 +323,9 @@ mod tests {
                 ),
             ];
             for (name, got, rounded, exact) in cases {
-                // The strided input gradient is f32 by design: it must equal the f32 pass.
-                let f32_by_design = name == "input gradient" && stride != 1;
+                // The strided input gradient is f32 by design (but the down-sampling's): it
+                // must equal the f32 pass.
+                let f32_by_design = name == "input gradient" && stride != 1 && !down::applies(&s);
                 let (tol, want): (f32, &Vec<f32>) = if f32_by_design { (1e-6, &exact) } else { (1e-4, &rounded) };
                 let scale = exact.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
                 for (tol, reference) in [(tol, want), (2e-2, &exact)] {

@@ -43,6 +43,20 @@ pub(super) fn input_gradient(weight: &[f32], s: &ConvShape) -> Vec<u16> {
     rows.gather(weight, |t, ci| ci * kk + (kk - 1 - t))
 }
 
+/// The one matrix of [`super::down`]'s 1x1 convolution of `dy`, `[4 cin padded to 32][cout]`:
+/// row `ci * 4 + ky * 2 + kx` holds `w[co][ci][ky][kx]` over `co` (`s` is 2x2, stride 2).
+pub(super) fn down_input_gradient(weight: &[f32], s: &ConvShape) -> Vec<u16> {
+    assert_eq!(s.kernel, 2, "internal: the down-sampling's taps for a 2x2 kernel");
+    let rows = Rows {
+        taps: 1,
+        rows: 4 * s.cin,
+        padded: round_up(4 * s.cin, 32),
+        cols: s.cout,
+        stride: 4 * s.cin,
+    };
+    rows.gather(weight, |_, r| r)
+}
+
 /// `taps` matrices of `padded x cols` bf16: row `r < rows` of tap `t` holds
 /// `src[start(t, r) + j * stride]` for `j < cols`, the rows from `rows` on are zero.
 struct Rows {
@@ -183,6 +197,34 @@ mod tests {
             let (flipped, shape) = conv::flipped_transposed(&w, &s);
             assert_eq!(input_gradient(&w, &s), forward(&flipped, &shape), "input gradient {s:?}");
             assert_eq!(input_gradient(&w, &s).len(), kk * cinp * cout);
+        }
+    }
+
+    /// The down-sampling's matrix, element by element, for a padded and a whole row count.
+    #[test]
+    fn the_down_sampling_matrix_holds_each_tap_over_the_outputs() {
+        for (cin, cout) in [(6, 32), (64, 128)] {
+            let s = ConvShape {
+                batch: 1,
+                cin,
+                cout,
+                h: 8,
+                w: 8,
+                kernel: 2,
+                stride: 2,
+                pad: 0,
+            };
+            let w = weights(s.weight_len());
+            let m = down_input_gradient(&w, &s);
+            let padded = round_up(4 * cin, 32);
+            assert_eq!(m.len(), padded * cout);
+            for r in 0..padded {
+                for co in 0..cout {
+                    let (ci, t) = (r / 4, r % 4);
+                    let want = if ci < cin { bf16(w[(co * cin + ci) * 4 + t]) } else { 0 };
+                    assert_eq!(m[r * cout + co], want, "{cin} -> {cout}: [{r},{co}]");
+                }
+            }
         }
     }
 
