@@ -14,7 +14,8 @@
 //!   positions straight from it), the weights as one `A` matrix per tap;
 //! - weight gradient: `dW_tap^T (cin x cout) = X (cin x g + offset) * dy^T (g x cout)`, the input
 //!   as plain bf16 rows (`A` tiles read 16 channels by 32 positions at any offset), `dy` as VNNI
-//!   pairs of neighbouring grid positions (zero at the dropped ones). Each task owns one 32 x 32
+//!   pairs of neighbouring positions: the output pixels where rows are whole blocks of 32, else
+//!   every grid position (zero at the dropped ones; [`Positions`]). Each task owns one 32 x 32
 //!   block of channels over a part of the positions (the parts' sums are added at the end) and
 //!   keeps its nine taps' accumulators over a chunk of positions at a time, so that the chunk of
 //!   both operands stays in L2 across the taps.
@@ -208,15 +209,63 @@ fn pack_planes<'a>(src: impl Fn(usize) -> &'a [f32] + Sync, planes: usize, at: P
 /// Pairs of `dy` transposed per block: `PAIR_BLOCK` pairs by every channel (16 KiB at 64).
 const PAIR_BLOCK: usize = 64;
 
-/// `dy` (`batch x cout x out_h x out_w`) on the output grid as VNNI pairs of neighbouring
-/// positions by `coutp` channels: `[batch][g / 2][coutp]`, zero at dropped positions and past
-/// `cout`. Two passes: every channel converted to bf16 on the grid (where its neighbouring
-/// positions are already pairs, one `u32` each), then a blocked transpose of those `u32`s
-/// (channels x pairs to pairs x channels), in L1.
-fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> Vec<u32> {
-    let (cout, half) = (s.cout, grid.g / 2);
+/// The positions the weight gradient sums over, per image: where output rows are whole blocks of
+/// 32 (every paper-width layer), only the output pixels, `oy * out_w + ox`, so that the dropped
+/// positions of the grid are not summed (2 of 34 at 32 px); else every position of the grid
+/// ([`Grid::g`]).
+#[derive(Clone, Copy)]
+struct Positions {
+    /// Positions per image, a multiple of 32.
+    len: usize,
+    /// The output row length where the positions are the output pixels.
+    compact: Option<usize>,
+    wp: usize,
+}
+
+impl Positions {
+    fn new(grid: &Grid) -> Self {
+        let compact = grid.out_w % 32 == 0;
+        Positions {
+            len: if compact { grid.out_h * grid.out_w } else { grid.g },
+            compact: compact.then_some(grid.out_w),
+            wp: grid.wp,
+        }
+    }
+
+    /// The grid position of position `p`; from a multiple of 32, the next 31 follow it on the
+    /// grid too (a block of 32 never crosses an output row).
+    fn on_grid(&self, p: usize) -> usize {
+        self.compact.map_or(p, |ow| p / ow * self.wp + p % ow)
+    }
+
+    /// Where `dy`'s rows sit among the positions.
+    fn placement(&self, grid: &Grid) -> Placement {
+        match self.compact {
+            // Planes an odd number of cache lines long (as the grid's, `Grid::len16`): the
+            // transpose gathers 16 channels a plane apart, and 128 x 128 pixels are 32 KiB of
+            // bf16, which put all 16 in one set of L1.
+            Some(ow) => Placement {
+                rows: grid.out_h,
+                row_len: ow,
+                first: 0,
+                wp: ow,
+                len: odd_lines(self.len, 32),
+            },
+            None => Placement::output(grid),
+        }
+    }
+}
+
+/// `dy` (`batch x cout x out_h x out_w`) over the weight gradient's positions as VNNI pairs of
+/// neighbouring positions by `coutp` channels: `[batch][positions / 2][coutp]`, zero at dropped
+/// positions and past `cout`. Two passes: every channel converted to bf16 at its positions
+/// (where neighbouring positions are already pairs, one `u32` each), then a blocked transpose of
+/// those `u32`s (channels x pairs to pairs x channels), in L1.
+fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, at: &Positions, coutp: usize) -> Vec<u32> {
+    // Pairs per image in the result, and between channel planes of the bf16 planes.
+    let (cout, half, stride) = (s.cout, at.len / 2, at.placement(grid).len / 2);
     let n = grid.out_h * grid.out_w;
-    let planes = pack_planes(|p| &dy[p * n..][..n], s.batch * cout, Placement::output(grid));
+    let planes = pack_planes(|p| &dy[p * n..][..n], s.batch * cout, at.placement(grid));
     let mut out: Vec<u32> = Vec::with_capacity(s.batch * half * coutp);
     out.spare_capacity_mut()[..s.batch * half * coutp]
         .par_chunks_mut(PAIR_BLOCK * coutp)
@@ -227,12 +276,12 @@ fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> 
             let mut base = [0usize; PAIR_BLOCK];
             for (k, o) in base[..rows].iter_mut().enumerate() {
                 let (b, pr) = ((blk * PAIR_BLOCK + k) / half, (blk * PAIR_BLOCK + k) % half);
-                *o = b * cout * half + pr;
+                *o = b * cout * stride + pr;
             }
             let at = PairRows {
                 base: &base[..rows],
                 cout,
-                half,
+                stride,
                 coutp,
             };
             if std::arch::is_x86_feature_detected!("avx512f") {
@@ -248,11 +297,12 @@ fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, coutp: usize) -> 
 }
 
 /// Rows of [`pack_position_pairs`]' output: row `k` holds, for each channel `co < coutp`, the
-/// pair at `base[k] + co * half` of the bf16 planes (as `u32`s), zero from `cout`.
+/// pair at `base[k] + co * stride` of the bf16 planes (as `u32`s), zero from `cout`.
 struct PairRows<'a> {
     base: &'a [usize],
     cout: usize,
-    half: usize,
+    /// Pairs from one channel's plane to the next.
+    stride: usize,
     coutp: usize,
 }
 
@@ -262,7 +312,7 @@ impl PairRows<'_> {
         let pair = |i: usize| planes[2 * i] as u32 | (planes[2 * i + 1] as u32) << 16;
         for (k, &o) in self.base.iter().enumerate() {
             for co in 0..self.coutp {
-                dst[k * self.coutp + co].write(if co < self.cout { pair(o + co * self.half) } else { 0 });
+                dst[k * self.coutp + co].write(if co < self.cout { pair(o + co * self.stride) } else { 0 });
             }
         }
     }
@@ -276,22 +326,25 @@ impl PairRows<'_> {
     unsafe fn gather(&self, planes: &[u16], dst: &mut [MaybeUninit<u32>]) {
         use std::arch::x86_64::*;
         // Every row is written whole in blocks of 16 (`coutp` is a multiple of 32), and the
-        // last lane any row reads, pair o + (cout - 1) * half, lies inside the planes.
+        // last lane any row reads, pair o + (cout - 1) * stride, lies inside the planes.
         let pairs = planes.len() / 2;
         assert!(
             self.coutp % 16 == 0 && dst.len() == self.base.len() * self.coutp,
             "internal: pair rows of 16-channel blocks"
         );
         assert!(
-            self.cout == 0 || self.base.iter().all(|&o| o + (self.cout - 1) * self.half < pairs),
+            self.cout == 0 || self.base.iter().all(|&o| o + (self.cout - 1) * self.stride < pairs),
             "internal: pair gather past the planes"
         );
-        // Lane offsets up to 15 half-planes, as 32-bit indices.
-        assert!(15 * self.half <= i32::MAX as usize, "internal: planes too long for a 32-bit gather");
-        let half = self.half as i32;
+        // Lane offsets up to 15 plane strides, as 32-bit indices.
+        assert!(
+            15 * self.stride <= i32::MAX as usize,
+            "internal: planes too long for a 32-bit gather"
+        );
+        let stride = self.stride as i32;
         let index = _mm512_mullo_epi32(
             _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-            _mm512_set1_epi32(half),
+            _mm512_set1_epi32(stride),
         );
         for (k, &o) in self.base.iter().enumerate() {
             let row = &mut dst[k * self.coutp..][..self.coutp];
@@ -301,7 +354,7 @@ impl PairRows<'_> {
                 let v = if lanes == 0 {
                     _mm512_setzero_si512()
                 } else {
-                    let from = (planes.as_ptr() as *const u32).add(o + co * self.half) as *const i32;
+                    let from = (planes.as_ptr() as *const u32).add(o + co * self.stride) as *const i32;
                     let mask = ((1u32 << lanes) - 1) as __mmask16;
                     _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), mask, index, from)
                 };
@@ -496,13 +549,14 @@ pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32
         s.batch * cin,
         Placement::input(s, &grid, grid.len16),
     );
-    let dy2 = pack_position_pairs(dy, s, &grid, coutp);
+    let at = Positions::new(&grid);
+    let dy2 = pack_position_pairs(dy, s, &grid, &at, coutp);
     let blocks: Vec<(usize, usize)> = (0..cin / 32).flat_map(|i| (0..coutp / 32).map(move |q| (i, q))).collect();
     // The positions in chunks (image, first position), split into parts so that there are
     // several tasks even where there are few blocks (64 -> 64 has 4): with one task per block,
     // a thread that a neighbour on the machine slows down holds up the whole pass.
     let chunks: Vec<(usize, usize)> = (0..s.batch)
-        .flat_map(|b| (0..grid.g).step_by(WEIGHT_CHUNK).map(move |g0| (b, g0)))
+        .flat_map(|b| (0..at.len).step_by(WEIGHT_CHUNK).map(move |g0| (b, g0)))
         .collect();
     let parts = (WEIGHT_TASKS / blocks.len()).clamp(1, chunks.len());
     let tasks: Vec<((usize, usize), &[(usize, usize)])> = blocks
@@ -514,18 +568,24 @@ pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32
         .par_iter()
         .map(|&((i, q), part)| {
             let mut acc = vec![0f32; kk * 32 * 32];
-            // SAFETY: A steps read 32 channel rows of image b at positions below
-            // g + offset < len; B steps 16 position pairs of 32 channels of dy2; `acc` holds the
-            // kk blocks.
+            // SAFETY: A steps read 32 channel rows of image b at 32 grid positions from
+            // on_grid(p) (inside one grid row), below g + offset < len; B steps 16 position
+            // pairs of 32 channels of dy2; `acc` holds the kk blocks.
             unsafe {
                 let tiles = Tiles::configure();
                 for &(b, g0) in part {
                     let xa = x1.as_ptr().add((b * cin + i * 32) * len);
-                    let db = dy2.as_ptr().add(b * grid.g / 2 * coutp + q * 32) as *const u16;
-                    let steps = (WEIGHT_CHUNK.min(grid.g - g0)) / 32;
+                    let db = dy2.as_ptr().add(b * at.len / 2 * coutp + q * 32) as *const u16;
+                    let steps = (WEIGHT_CHUNK.min(at.len - g0)) / 32;
+                    // The steps' grid positions, worked out once for the taps (not a division
+                    // in every group's step).
+                    let mut on_grid = [0usize; WEIGHT_CHUNK / 32];
+                    for (k, o) in on_grid[..steps].iter_mut().enumerate() {
+                        *o = at.on_grid(g0 + 32 * k);
+                    }
                     for t in 0..kk {
-                        let off = g0 + grid.taps[t];
-                        let step = |k: usize| (xa.add(off + 32 * k), db.add((g0 / 2 + 16 * k) * coutp * 2));
+                        let tap = grid.taps[t];
+                        let step = |k: usize| (xa.add(on_grid[k] + tap), db.add((g0 / 2 + 16 * k) * coutp * 2));
                         let c = acc.as_mut_ptr().add(t * 1024);
                         block_sum(
                             &tiles,
@@ -580,7 +640,7 @@ mod tests {
             let at = PairRows {
                 base: &base,
                 cout,
-                half,
+                stride: half,
                 coutp,
             };
             let mut want = vec![MaybeUninit::new(u32::MAX); base.len() * coutp];
