@@ -18,14 +18,7 @@ use crate::ops::tiles::{bf16_high, round_up};
 /// rounded up to 32, zero rows past `cout`): `y = sum over taps of W_t x_t`.
 pub(super) fn forward(weight: &[f32], s: &ConvShape) -> Vec<u16> {
     let kk = s.kernel * s.kernel;
-    let rows = Rows {
-        taps: kk,
-        rows: s.cout,
-        padded: round_up(s.cout, 32),
-        cols: s.cin,
-        stride: kk,
-    };
-    rows.gather(weight, |t, co| co * s.cin * kk + t)
+    Rows::new(kk, s.cout, s.cin, kk).gather(weight, |t, co| co * s.cin * kk + t)
 }
 
 /// The flipped, transposed kernel's matrices, `[kk][cinp][cout]` (`cinp` = `cin` rounded up to
@@ -33,28 +26,14 @@ pub(super) fn forward(weight: &[f32], s: &ConvShape) -> Vec<u16> {
 /// `dy` is the gradient of the input (stride 1).
 pub(super) fn input_gradient(weight: &[f32], s: &ConvShape) -> Vec<u16> {
     let kk = s.kernel * s.kernel;
-    let rows = Rows {
-        taps: kk,
-        rows: s.cin,
-        padded: round_up(s.cin, 32),
-        cols: s.cout,
-        stride: s.cin * kk,
-    };
-    rows.gather(weight, |t, ci| ci * kk + (kk - 1 - t))
+    Rows::new(kk, s.cin, s.cout, s.cin * kk).gather(weight, |t, ci| ci * kk + (kk - 1 - t))
 }
 
 /// The one matrix of [`super::down`]'s 1x1 convolution of `dy`, `[4 cin padded to 32][cout]`:
 /// row `ci * 4 + ky * 2 + kx` holds `w[co][ci][ky][kx]` over `co` (`s` is 2x2, stride 2).
 pub(super) fn down_input_gradient(weight: &[f32], s: &ConvShape) -> Vec<u16> {
     assert_eq!(s.kernel, 2, "internal: the down-sampling's taps for a 2x2 kernel");
-    let rows = Rows {
-        taps: 1,
-        rows: 4 * s.cin,
-        padded: round_up(4 * s.cin, 32),
-        cols: s.cout,
-        stride: 4 * s.cin,
-    };
-    rows.gather(weight, |_, r| r)
+    Rows::new(1, 4 * s.cin, s.cout, 4 * s.cin).gather(weight, |_, r| r)
 }
 
 /// `taps` matrices of `padded x cols` bf16: row `r < rows` of tap `t` holds
@@ -68,6 +47,17 @@ struct Rows {
 }
 
 impl Rows {
+    /// `taps` matrices of `rows` rows (padded to 32) of `cols` elements `stride` apart.
+    fn new(taps: usize, rows: usize, cols: usize, stride: usize) -> Self {
+        Rows {
+            taps,
+            rows,
+            padded: round_up(rows, 32),
+            cols,
+            stride,
+        }
+    }
+
     fn gather(&self, src: &[f32], start: impl Fn(usize, usize) -> usize + Sync) -> Vec<u16> {
         let mut out = vec![0u16; self.taps * self.padded * self.cols];
         let last = |first: usize| first + (self.cols - 1) * self.stride;
@@ -161,6 +151,20 @@ mod tests {
             .collect()
     }
 
+    /// One 8 x 8 image through `cin -> cout` with this kernel, stride and padding.
+    fn shape(cin: usize, cout: usize, kernel: usize, stride: usize, pad: usize) -> ConvShape {
+        ConvShape {
+            batch: 1,
+            cin,
+            cout,
+            h: 8,
+            w: 8,
+            kernel,
+            stride,
+            pad,
+        }
+    }
+
     fn bf16(x: f32) -> u16 {
         (bf16_high(x) >> 16) as u16
     }
@@ -171,16 +175,7 @@ mod tests {
     #[test]
     fn tap_matrices_follow_their_definitions() {
         for (cin, cout, kernel) in [(64, 64, 3), (35, 40, 3), (7, 33, 3), (96, 25, 1), (32, 12, 5)] {
-            let s = ConvShape {
-                batch: 1,
-                cin,
-                cout,
-                h: 8,
-                w: 8,
-                kernel,
-                stride: 1,
-                pad: kernel / 2,
-            };
+            let s = shape(cin, cout, kernel, 1, kernel / 2);
             let kk = kernel * kernel;
             let w = weights(s.weight_len());
             let (coutp, cinp) = (round_up(cout, 32), round_up(cin, 32));
@@ -204,16 +199,7 @@ mod tests {
     #[test]
     fn the_down_sampling_matrix_holds_each_tap_over_the_outputs() {
         for (cin, cout) in [(6, 32), (64, 128)] {
-            let s = ConvShape {
-                batch: 1,
-                cin,
-                cout,
-                h: 8,
-                w: 8,
-                kernel: 2,
-                stride: 2,
-                pad: 0,
-            };
+            let s = shape(cin, cout, 2, 2, 0);
             let w = weights(s.weight_len());
             let m = down_input_gradient(&w, &s);
             let padded = round_up(4 * cin, 32);

@@ -88,6 +88,23 @@ mod tests {
     use super::super::emulated;
     use super::*;
 
+    /// The emulation's test operands (two steps of a 32 x 32 block), or `None`, with a notice,
+    /// where the CPU has no AVX512-BF16.
+    fn hardware_operands() -> Option<(Vec<u16>, Vec<u16>)> {
+        if !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16")) {
+            eprintln!("no AVX512-BF16 here: the VDPBF16PS block products are not run");
+            return None;
+        }
+        let (_, _, pa, pb) = emulated::tests::operands();
+        Some((pa, pb))
+    }
+
+    /// `block_sum`'s steps over those operands.
+    fn steps<'a>(pa: &'a [u16], pb: &'a [u16]) -> impl Fn(usize) -> (*const u16, *const u16) + Copy + 'a {
+        // SAFETY: both offsets lie inside the buffers built by `operands`.
+        move |s: usize| unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) }
+    }
+
     /// Against the emulation (itself tested against naive loops) on the same packed operands,
     /// padded strides and split `A`, from zero, from an initial block and accumulating in
     /// place, for 32 and 16 rows, with and without the ReLU: equal within the f32 rounding of a
@@ -95,15 +112,8 @@ mod tests {
     /// written outside the block.
     #[test]
     fn block_sum_matches_the_emulation() {
-        if !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16")) {
-            eprintln!("no AVX512-BF16 here: the VDPBF16PS block products are not run");
-            return;
-        }
-        let (_, _, pa, pb) = emulated::tests::operands();
-        let step = |s: usize| -> (*const u16, *const u16) {
-            // SAFETY: both offsets lie inside the buffers built by `operands`.
-            unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) }
-        };
+        let Some((pa, pb)) = hardware_operands() else { return };
+        let step = steps(&pa, &pb);
         let c0: Vec<f32> = (0..32 * 33).map(|i| (i % 7) as f32 - 3.0).collect();
         let mut clipped = 0;
         for (rows, relu) in [(32, false), (16, false), (32, true), (16, true)] {
@@ -153,15 +163,8 @@ mod tests {
     /// outside the block.
     #[test]
     fn streaming_stores_match_plain_ones() {
-        if !(is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16")) {
-            eprintln!("no AVX512-BF16 here: the VDPBF16PS block products are not run");
-            return;
-        }
-        let (_, _, pa, pb) = emulated::tests::operands();
-        let step = |s: usize| -> (*const u16, *const u16) {
-            // SAFETY: both offsets lie inside the buffers built by `operands`.
-            unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) }
-        };
+        let Some((pa, pb)) = hardware_operands() else { return };
+        let step = steps(&pa, &pb);
         // Rows of 48 floats (192 bytes), from a 64-byte aligned start.
         let ldc = 48;
         let blocks = |relu: bool, streaming: bool| -> Vec<u32> {
