@@ -58,9 +58,14 @@ fn write_copy<T: Copy>(dst: &mut [std::mem::MaybeUninit<T>], src: &[T]) {
     unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), dst.as_mut_ptr() as *mut T, src.len()) }
 }
 
-/// Zeros into memory not yet written (for [`chunks_written`]): a memset, for the integer types
-/// (the packed bf16 planes' `u16` and `u32`) whose zero is all-zero bytes.
-fn write_zeros<T: Copy>(dst: &mut [std::mem::MaybeUninit<T>]) {
+/// The element types whose zero is all-zero bytes, for [`write_zeros`].
+trait ZeroBytes: Copy {}
+impl ZeroBytes for u16 {}
+impl ZeroBytes for u32 {}
+impl ZeroBytes for f32 {}
+
+/// Zeros into memory not yet written (for [`chunks_written`]): a memset.
+fn write_zeros<T: ZeroBytes>(dst: &mut [std::mem::MaybeUninit<T>]) {
     // SAFETY: any bytes may be written into `MaybeUninit`s.
     unsafe { std::ptr::write_bytes(dst.as_mut_ptr(), 0, dst.len()) };
 }

@@ -22,7 +22,7 @@
 
 use crate::ops::conv::{written_vec, ConvShape};
 use crate::ops::tiles::{bf16_high, block_sum, fence, pair, round_up, Store, Tiles};
-use crate::ops::{chunks_written, write_zeros, SharedMut};
+use crate::ops::{chunks_written, write_zeros, SharedMut, ZeroBytes};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
@@ -170,7 +170,7 @@ impl Placement {
 /// `planes` planes placed by `at`: plane `p`'s row `iy` written by `row(p, iy, dst)` at its
 /// place, every other element (the border, the dropped columns, the tail) zero. Only those are
 /// zeroed: a zero-fill of the whole buffer first was a pass as long as the packing.
-fn placed_planes<T: Copy + Send>(planes: usize, at: Placement, row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync) -> Vec<T> {
+fn placed_planes<T: ZeroBytes + Send>(planes: usize, at: Placement, row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync) -> Vec<T> {
     // SAFETY: every element of every plane is written: the rows at their place, zeros elsewhere.
     unsafe {
         chunks_written(planes * at.len, at.len, |p, dst| {
@@ -423,8 +423,9 @@ pub(super) fn forward(x: Channels, wt: &[u16], bias: Option<&[f32]>, relu: bool,
 /// [`forward`] where output rows are whole blocks of 32 pixels and the channels whole blocks of
 /// 32 (every layer of the paper-width U-Net at 32 px and up): each block's tiles start from the
 /// bias and are stored straight into the output planes, the ReLU applied to them as they are
-/// stored (the planes are a multiple of 4 KiB apart, so a pass over a stored block afterwards
-/// met its 32 rows in one set of L1: 4% of an Ours-C4 inference in `perf`).
+/// stored (at the paper's power-of-two sizes the planes are a multiple of 4 KiB apart, so a pass
+/// over a stored block afterwards met its 32 rows in one set of L1: 4% of an Ours-C4 inference
+/// in `perf`).
 fn forward_rows(
     s: &ConvShape,
     grid: &Grid,
@@ -475,8 +476,10 @@ fn forward_rows(
 /// last-level cache of the machines measured (32 MiB on the Zen 4 EPYC), which could not hold
 /// them until the next layer reads them, so that plain stores would only add a read of every
 /// line. Measured there on a chain of 4 x 64 -> 64 convolutions at 256 px (67 MB outputs,
-/// an Ours-C4 inference's KPAL level 0), each output the next one's input, two alternating
-/// rounds of each in one process: 305-351 GFLOP/s plain, 334-382 streaming.
+/// an Ours-C4 inference's KPAL level 0), each output the next one's input, three rounds in one
+/// process, each variant twice a round: 305-351 GFLOP/s plain, 334-382 streaming. (Streaming
+/// needs 64-byte aligned rows, which the allocator's blocks of this size have: elsewhere the
+/// stores fall back to plain ones.)
 const STREAM_BYTES: usize = 32 << 20;
 
 /// Writes block `c` (channels `i..i + 32`, positions `gb..gb + 32`) into image `(out, base)`'s
@@ -530,7 +533,7 @@ unsafe fn write_block(
     }
 }
 
-/// Grid positions a weight-gradient task sums per pass over its taps (both operands' chunk,
+/// [`Positions`] a weight-gradient task sums per pass over its taps (both operands' chunk,
 /// 32 channels of each, stays in L2 for the nine taps).
 const WEIGHT_CHUNK: usize = 512;
 
@@ -569,7 +572,8 @@ pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32
         .map(|&((i, q), part)| {
             let mut acc = vec![0f32; kk * 32 * 32];
             // SAFETY: A steps read 32 channel rows of image b at 32 grid positions from
-            // on_grid(p) (inside one grid row), below g + offset < len; B steps 16 position
+            // on_grid(p) (inside one output row where the positions are compact, else
+            // consecutive grid positions), below g + offset < len; B steps 16 position
             // pairs of 32 channels of dy2; `acc` holds the kk blocks.
             unsafe {
                 let tiles = Tiles::configure();

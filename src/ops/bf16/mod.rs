@@ -207,6 +207,38 @@ mod tests {
         (0..n).map(|_| rng.range(-1.0, 1.0)).collect()
     }
 
+    /// An output past the streaming threshold (33.5 MB: 128 channels at 256 x 256; streaming
+    /// stores on AVX512-BF16, plain ones elsewhere) equals the f32 pass on the same bf16-rounded
+    /// operands, ReLU included.
+    #[test]
+    fn a_streamed_output_matches_the_f32_pass() {
+        if !tiles::available() {
+            eprintln!("DECOMPDN_NO_BF16 is set: the bf16 convolution is not run");
+            return;
+        }
+        let s = ConvShape {
+            batch: 1,
+            cin: 32,
+            cout: 128,
+            h: 256,
+            w: 256,
+            kernel: 1,
+            stride: 1,
+            pad: 0,
+        };
+        assert!(s.output_len() * 4 >= 32 << 20, "the output must cross the streaming threshold");
+        let round = |v: Vec<f32>| -> Vec<f32> { v.iter().map(|&x| from_bf16(to_bf16(x))).collect() };
+        let (x, wt, bias) = (round(pseudo(s.input_len(), 1)), round(pseudo(s.weight_len(), 2)), pseudo(s.cout, 3));
+        let got = forward(&x, &wt, Some(&bias), true, &s);
+        let want = conv::forward(&x, &wt, Some(&bias), true, &s);
+        let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
+        assert!(worst <= 1e-4 * want.iter().fold(1.0f32, |m, v| m.max(v.abs())), "max error {worst}");
+        assert!(
+            want.iter().any(|&v| v == 0.0) && want.iter().any(|&v| v > 0.0),
+            "the ReLU clips some outputs"
+        );
+    }
+
     /// The three passes against the f32 passes of `conv` (themselves tested against naive loops)
     /// and against the f32 passes on bf16-rounded inputs (where [`split`] runs the first input
     /// channels in f32, only the others rounded). The latter differ only in the order

@@ -223,7 +223,7 @@ mod tests {
             return;
         }
         let src = weights(40_000);
-        for (first, stride, cols) in [(0, 9, 64), (4, 9, 37), (5, 640, 40), (1, 1, 15)] {
+        for (first, stride, cols) in [(0, 9, 64), (4, 9, 37), (5, 640, 40), (1, 1, 31)] {
             let (mut want, mut got) = (vec![1u16; cols], vec![1u16; cols]);
             copy_row(&src, first, stride, &mut want);
             // SAFETY: AVX-512F is present (checked); the last element read lies inside `src`.

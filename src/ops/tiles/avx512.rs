@@ -62,16 +62,19 @@ pub(super) unsafe fn block_sum(
                 }
             }
         }
-        // max(x, -inf) is x: one form for both (a separate ReLU pass over `acc` measured 2.5x
-        // slower: the accumulators were spilled).
-        let floor = if store.relu {
-            _mm512_setzero_ps()
-        } else {
-            _mm512_set1_ps(f32::NEG_INFINITY)
+        // The ReLU at the store (a separate pass over `acc` measured 2.5x slower: the
+        // accumulators were spilled). `max(x, 0)` gives 0 for a NaN, as `f32::max` on the
+        // other units; without the ReLU a NaN is stored as it is.
+        let relu = |v: __m512| {
+            if store.relu {
+                _mm512_max_ps(v, _mm512_setzero_ps())
+            } else {
+                v
+            }
         };
         for (j, row) in acc.iter().enumerate() {
             let dst = c.add((g + j) * ldc);
-            let (lo, hi) = (_mm512_max_ps(row[0], floor), _mm512_max_ps(row[1], floor));
+            let (lo, hi) = (relu(row[0]), relu(row[1]));
             if streaming {
                 _mm512_stream_ps(dst, lo);
                 _mm512_stream_ps(dst.add(16), hi);
@@ -114,7 +117,10 @@ mod tests {
     fn block_sum_matches_the_emulation() {
         let Some((pa, pb)) = hardware_operands() else { return };
         let step = steps(&pa, &pb);
-        let c0: Vec<f32> = (0..32 * 33).map(|i| (i % 7) as f32 - 3.0).collect();
+        // One NaN in the initial block: kept without the ReLU, 0 after it (as `f32::max`).
+        let c0: Vec<f32> = (0..32 * 33)
+            .map(|i| if i == 40 { f32::NAN } else { (i % 7) as f32 - 3.0 })
+            .collect();
         let mut clipped = 0;
         for (rows, relu) in [(32, false), (16, false), (32, true), (16, true)] {
             for case in ["zero", "init", "in place"] {
@@ -138,14 +144,15 @@ mod tests {
                 for (i, (g, w)) in got.iter().zip(&want).enumerate() {
                     let (m, n) = (i / 33, i % 33);
                     if m < rows && n < 32 {
-                        if relu && *w < 0.0 {
-                            assert_eq!(*g, 0.0, "rows {rows} {case} relu [{m},{n}]: {g} for {w}");
+                        let tol = 1e-5 * (1.0 + w.abs());
+                        if w.is_nan() {
+                            let kept = if relu { *g == 0.0 } else { g.is_nan() };
+                            assert!(kept, "rows {rows} {case} relu {relu} [{m},{n}]: {g} for a NaN");
+                        } else if relu && *w < 0.0 {
+                            assert!((0.0..=tol).contains(g), "rows {rows} {case} relu [{m},{n}]: {g} for {w}");
                             clipped += 1;
                         } else {
-                            assert!(
-                                (g - w).abs() <= 1e-5 * (1.0 + w.abs()),
-                                "rows {rows} {case} relu {relu} [{m},{n}]: {g} vs {w}"
-                            );
+                            assert!((g - w).abs() <= tol, "rows {rows} {case} relu {relu} [{m},{n}]: {g} vs {w}");
                         }
                     } else {
                         assert!(
