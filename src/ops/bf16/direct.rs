@@ -263,9 +263,10 @@ impl Positions {
 /// those `u32`s (channels x pairs to pairs x channels), in L1.
 fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, at: &Positions, coutp: usize) -> Vec<u32> {
     // Pairs per image in the result, and between channel planes of the bf16 planes.
-    let (cout, half, stride) = (s.cout, at.len / 2, at.placement(grid).len / 2);
+    let placement = at.placement(grid);
+    let (cout, half, stride) = (s.cout, at.len / 2, placement.len / 2);
     let n = grid.out_h * grid.out_w;
-    let planes = pack_planes(|p| &dy[p * n..][..n], s.batch * cout, at.placement(grid));
+    let planes = pack_planes(|p| &dy[p * n..][..n], s.batch * cout, placement);
     let mut out: Vec<u32> = Vec::with_capacity(s.batch * half * coutp);
     out.spare_capacity_mut()[..s.batch * half * coutp]
         .par_chunks_mut(PAIR_BLOCK * coutp)
@@ -336,16 +337,7 @@ impl PairRows<'_> {
             self.cout == 0 || self.base.iter().all(|&o| o + (self.cout - 1) * self.stride < pairs),
             "internal: pair gather past the planes"
         );
-        // Lane offsets up to 15 plane strides, as 32-bit indices.
-        assert!(
-            15 * self.stride <= i32::MAX as usize,
-            "internal: planes too long for a 32-bit gather"
-        );
-        let stride = self.stride as i32;
-        let index = _mm512_mullo_epi32(
-            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-            _mm512_set1_epi32(stride),
-        );
+        let index = super::lane_offsets(self.stride);
         for (k, &o) in self.base.iter().enumerate() {
             let row = &mut dst[k * self.coutp..][..self.coutp];
             for (c, out) in row.chunks_exact_mut(16).enumerate() {

@@ -50,6 +50,21 @@ macro_rules! avx512_where_present {
     };
 }
 
+/// The lane offsets `0, stride, ..., 15 stride` of a 16-lane AVX-512 gather, as 32-bit indices
+/// (the tap matrices' and the weight gradient's strided gathers).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[target_feature(enable = "avx512f")]
+unsafe fn lane_offsets(stride: usize) -> std::arch::x86_64::__m512i {
+    use std::arch::x86_64::*;
+    assert!(15 * stride <= i32::MAX as usize, "internal: a stride too long for a 32-bit gather");
+    _mm512_mullo_epi32(
+        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+        _mm512_set1_epi32(stride as i32),
+    )
+}
+
 mod direct;
 mod down;
 mod im2col;

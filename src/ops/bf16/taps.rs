@@ -61,14 +61,15 @@ impl Rows {
     fn gather(&self, src: &[f32], start: impl Fn(usize, usize) -> usize + Sync) -> Vec<u16> {
         let mut out = vec![0u16; self.taps * self.padded * self.cols];
         let last = |first: usize| first + (self.cols - 1) * self.stride;
-        rearrange_rows(&mut out, self.cols.max(1), src.len(), |(row, dst)| {
+        let wide = wide_gather(self.stride);
+        rearrange_rows(&mut out, self.cols, src.len(), |(row, dst)| {
             let (t, r) = (row / self.padded, row % self.padded);
-            if r >= self.rows || self.cols == 0 {
+            if r >= self.rows {
                 return;
             }
             let first = start(t, r);
             assert!(last(first) < src.len(), "internal: tap rows past the weights");
-            if wide_gather(self.stride) {
+            if wide {
                 // SAFETY: the CPU has AVX-512F (just checked); the row's elements lie inside
                 // `src` (asserted above).
                 unsafe { gather_row(src, first, self.stride, dst) }
@@ -100,10 +101,7 @@ fn copy_row(src: &[f32], first: usize, stride: usize, dst: &mut [u16]) {
 #[target_feature(enable = "avx512f")]
 unsafe fn gather_row(src: &[f32], first: usize, stride: usize, dst: &mut [u16]) {
     use std::arch::x86_64::*;
-    let index = _mm512_mullo_epi32(
-        _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
-        _mm512_set1_epi32(stride as i32),
-    );
+    let index = super::lane_offsets(stride);
     let whole = dst.len() / 16 * 16;
     for (c, out) in dst[..whole].chunks_exact_mut(16).enumerate() {
         let from = src.as_ptr().add(first + 16 * c * stride) as *const i32;
