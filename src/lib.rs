@@ -43,8 +43,8 @@ pub fn keep_freed_memory() {
     if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
         return;
     }
-    /// `mi_option_purge_delay` in mimalloc v2's `mi_option_e` (libmimalloc-sys names only
-    /// some of the options).
+    /// `mi_option_purge_delay` in mimalloc's `mi_option_e` (the same index in v2 and in v3,
+    /// which libmimalloc-sys builds by default, as here; it names only some of the options).
     const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
     // SAFETY: sets one global option; called before the program starts its worker threads.
     unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, -1) }

@@ -53,6 +53,38 @@ impl<'a> Channels<'a> {
     }
 }
 
+/// The input of these passes, read a row at a time as it is packed: `s.cin` channels of
+/// `s.h x s.w` per image, `s` the pass's shape. [`Channels`] reads them in place;
+/// [`super::down`] reads a 2x2 stride-2 convolution's input as the channels of a 1x1 one.
+pub(super) trait Input: Sync {
+    /// Row `iy` of channels `2 pair` and `2 pair + 1` of image `b`, as VNNI pairs (`s.w`
+    /// elements; the forward pass's `B`).
+    fn write_pairs(&self, s: &ConvShape, b: usize, pair: usize, iy: usize, dst: &mut [MaybeUninit<u32>]);
+
+    /// Row `iy` of channel `c` of image `b` in bf16 (`s.w` elements; the weight gradient's `A`).
+    fn write_bf16(&self, s: &ConvShape, b: usize, c: usize, iy: usize, dst: &mut [MaybeUninit<u16>]);
+}
+
+impl Input for Channels<'_> {
+    fn write_pairs(&self, s: &ConvShape, b: usize, pair: usize, iy: usize, dst: &mut [MaybeUninit<u32>]) {
+        let row = |c: usize| &self.plane(s, b, c)[iy * s.w..][..s.w];
+        pair_row(dst, row(2 * pair), row(2 * pair + 1));
+    }
+
+    fn write_bf16(&self, s: &ConvShape, b: usize, c: usize, iy: usize, dst: &mut [MaybeUninit<u16>]) {
+        bf16_row(dst, &self.plane(s, b, c)[iy * s.w..][..s.w]);
+    }
+}
+
+/// Where a forward pass's sums start.
+pub(super) enum Start<'a> {
+    /// Each output channel's bias, or zero.
+    Bias(Option<&'a [f32]>),
+    /// Partial sums of the output (`batch x cout x out_h x out_w`: another convolution's, as in
+    /// [`super::split`]), which the pass adds to and returns, overwritten in place.
+    Sums(Vec<f32>),
+}
+
 /// Whether these passes compute `s`.
 pub(super) fn applies(s: &ConvShape) -> bool {
     s.stride == 1 && s.cin % 32 == 0
@@ -122,7 +154,7 @@ fn pair_row_body(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) {
 
 avx512_where_present! {
     /// `dst[i] = bf16(src[i])`.
-    fn bf16_row(dst: &mut [MaybeUninit<u16>], src: &[f32]) => bf16_row_body
+    pub(super) fn bf16_row(dst: &mut [MaybeUninit<u16>], src: &[f32]) => bf16_row_body
 }
 
 #[inline(always)]
@@ -187,13 +219,10 @@ fn placed_planes<T: ZeroBytes + Send>(planes: usize, at: Placement, row: impl Fn
 }
 
 /// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels: `[batch][cin / 2][len]`.
-fn pack_channel_pairs(x: Channels, s: &ConvShape, grid: &Grid) -> Vec<u32> {
-    let (w, pairs) = (s.w, s.cin / 2);
+fn pack_channel_pairs(x: &impl Input, s: &ConvShape, grid: &Grid) -> Vec<u32> {
+    let pairs = s.cin / 2;
     placed_planes(s.batch * pairs, Placement::input(s, grid, grid.len32), |plane, iy, dst| {
-        let (b, cp) = (plane / pairs, plane % pairs);
-        let x0 = &x.plane(s, b, 2 * cp)[iy * w..][..w];
-        let x1 = &x.plane(s, b, 2 * cp + 1)[iy * w..][..w];
-        pair_row(dst, x0, x1);
+        x.write_pairs(s, plane / pairs, plane % pairs, iy, dst)
     })
 }
 
@@ -360,8 +389,9 @@ impl PairRows<'_> {
 const FORWARD_CHUNK: usize = 128;
 
 /// `y = conv(x, W) + bias`, then `max(y, 0)` with `relu`, `W` given as its tap matrices `wt`
-/// ([`super::taps`]: `[kk][coutp][cin]`, `coutp` = `cout` rounded up to 32).
-pub(super) fn forward(x: Channels, wt: &[u16], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+/// ([`super::taps`]: `[kk][coutp][cin]`, `coutp` = `cout` rounded up to 32), the sums starting
+/// from `start`.
+pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len) = (s.cin, s.cout, grid.len32);
     let coutp = round_up(cout, 32);
@@ -374,8 +404,12 @@ pub(super) fn forward(x: Channels, wt: &[u16], bias: Option<&[f32]>, relu: bool,
     let ohw = grid.out_h * grid.out_w;
     let x_of = |b: usize| xp[b * cin / 2 * len..].as_ptr();
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
-        return forward_rows(s, &grid, (wt, &steps, x_of), bias, relu);
+        return forward_rows(s, &grid, (wt, &steps, x_of), start, relu);
     }
+    let (bias, in_place) = match &start {
+        Start::Bias(bias) => (*bias, false),
+        Start::Sums(_) => (None, true),
+    };
     let tasks: Vec<(usize, usize)> = (0..s.batch)
         .flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0)))
         .collect();
@@ -403,13 +437,29 @@ pub(super) fn forward(x: Channels, wt: &[u16], bias: Option<&[f32]>, relu: bool,
                         None,
                         Store::PLAIN,
                     );
-                    write_block(&c, (dst, b * cout * ohw), (i, cout), gb, &grid, bias, relu);
+                    write_block(&c, (dst, b * cout * ohw), (i, cout), gb, &grid, (bias, in_place), relu);
                 }
             }
         }
     };
     // SAFETY: the tasks cover positions [0, grid.g) of every image, which hold every output pixel.
-    unsafe { written_vec(s.output_len(), |dst| tasks.into_par_iter().for_each(|t| task(dst, t))) }
+    unsafe { into_output(start, s, |dst| tasks.into_par_iter().for_each(|t| task(dst, t))) }
+}
+
+/// The output of a forward pass that `fill` writes whole: a new buffer, or the partial sums
+/// `start` holds (which `fill` then reads before it overwrites them).
+///
+/// # Safety
+/// `fill` writes every element of the `batch x cout x out_h x out_w` output.
+unsafe fn into_output(start: Start, s: &ConvShape, fill: impl FnOnce(SharedMut)) -> Vec<f32> {
+    match start {
+        Start::Bias(_) => written_vec(s.output_len(), fill),
+        Start::Sums(mut sums) => {
+            assert_eq!(sums.len(), s.output_len(), "internal: partial sums do not match {s:?}");
+            fill(SharedMut(sums.as_mut_ptr()));
+            sums
+        }
+    }
 }
 
 /// [`forward`] where output rows are whole blocks of 32 pixels and the channels whole blocks of
@@ -422,11 +472,16 @@ fn forward_rows(
     s: &ConvShape,
     grid: &Grid,
     (wt, steps, x_of): (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
-    bias: Option<&[f32]>,
+    start: Start,
     relu: bool,
 ) -> Vec<f32> {
     let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
-    // Each channel's bias repeated over a row of 32: the tiles' starting value.
+    // Each channel's bias repeated over a row of 32: the tiles' starting value (else the
+    // output's own partial sums, or zero).
+    let (bias, in_place) = match &start {
+        Start::Bias(bias) => (*bias, false),
+        Start::Sums(_) => (None, true),
+    };
     let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
     let store = Store {
         relu,
@@ -450,7 +505,11 @@ fn forward_rows(
                         (wt.as_ptr().add(a + i * cin), x_b.add(bo + gb) as *const u16)
                     };
                     let out = dst.0.add((b * cout + i) * ohw + oy * ow + ox0);
-                    let init = bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32));
+                    let init = if in_place {
+                        Some((out as *const f32, ohw))
+                    } else {
+                        bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32))
+                    };
                     block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (out, ohw), init, store);
                 }
             }
@@ -460,8 +519,9 @@ fn forward_rows(
         }
     };
     let rows: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..grid.out_h).map(move |oy| (b, oy))).collect();
-    // SAFETY: the rows cover every output pixel of every channel once.
-    unsafe { written_vec(s.output_len(), |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
+    // SAFETY: the rows cover every output pixel of every channel once (a block's partial sums
+    // are read by the task that overwrites them, before it does).
+    unsafe { into_output(start, s, |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
 }
 
 /// Outputs from this size on are written with streaming stores ([`Store::streaming`]): the
@@ -475,8 +535,8 @@ fn forward_rows(
 const STREAM_BYTES: usize = 32 << 20;
 
 /// Writes block `c` (channels `i..i + 32`, positions `gb..gb + 32`) into image `(out, base)`'s
-/// output pixels, adding the bias and applying the ReLU; dropped positions and channels past
-/// `cout` are skipped.
+/// output pixels, adding the bias (or, `in_place`, the pixels' partial sums there) and applying
+/// the ReLU; dropped positions and channels past `cout` are skipped.
 ///
 /// # Safety
 /// `out + base` is the image's `cout x out_h x out_w` output, and no other thread writes these pixels.
@@ -486,7 +546,7 @@ unsafe fn write_block(
     (i, cout): (usize, usize),
     gb: usize,
     grid: &Grid,
-    bias: Option<&[f32]>,
+    (bias, in_place): (Option<&[f32]>, bool),
     relu: bool,
 ) {
     let ohw = grid.out_h * grid.out_w;
@@ -516,10 +576,11 @@ unsafe fn write_block(
         for &(j, count, px) in &runs[..n] {
             let dst = std::slice::from_raw_parts_mut(plane.add(px), count);
             let src = &c[r * 32 + j..][..count];
-            if relu {
-                dst.iter_mut().zip(src).for_each(|(d, &v)| *d = (v + add).max(0.0));
-            } else {
-                dst.iter_mut().zip(src).for_each(|(d, &v)| *d = v + add);
+            match (relu, in_place) {
+                (true, false) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d = (v + add).max(0.0)),
+                (false, false) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d = v + add),
+                (true, true) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d = (v + *d).max(0.0)),
+                (false, true) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d += v),
             }
         }
     }
@@ -535,15 +596,13 @@ const WEIGHT_CHUNK: usize = 512;
 const WEIGHT_TASKS: usize = 16;
 
 /// The gradient of the weight: `cout x cin x k x k`.
-pub(super) fn backward_weight(x: Channels, dy: &[f32], s: &ConvShape) -> Vec<f32> {
+pub(super) fn backward_weight(x: &impl Input, dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len, kk) = (s.cin, s.cout, grid.len16, grid.kk);
     let coutp = round_up(cout, 32);
-    let x1 = pack_planes(
-        |p| x.plane(s, p / cin, p % cin),
-        s.batch * cin,
-        Placement::input(s, &grid, grid.len16),
-    );
+    let x1 = placed_planes(s.batch * cin, Placement::input(s, &grid, grid.len16), |p, iy, dst| {
+        x.write_bf16(s, p / cin, p % cin, iy, dst)
+    });
     let at = Positions::new(&grid);
     let dy2 = pack_position_pairs(dy, s, &grid, &at, coutp);
     let blocks: Vec<(usize, usize)> = (0..cin / 32).flat_map(|i| (0..coutp / 32).map(move |q| (i, q))).collect();

@@ -10,8 +10,8 @@
 //! 3 + 64: the few in f32, the rest direct); and [`im2col`] for every other shape (the f32
 //! passes' tiles and im2col, packed in cache). The input gradient of a stride-1 convolution is
 //! the forward pass on the flipped kernel, as in f32 (split by its input channels where the
-//! convolution splits); the strided one (the 2x2 down-sampling, a few percent of a step) stays
-//! f32.
+//! convolution splits). The 2x2 stride-2 down-sampling runs all three passes as 1x1
+//! convolutions on the direct passes ([`down`]); other strided input gradients stay f32.
 //!
 //! Not every pass pays in bf16: on narrow layers (the cpu width's 12 and 24 channels, 1x1
 //! heads with under 32 outputs) the packing costs more than the tiles save, and those passes
@@ -19,16 +19,16 @@
 //!
 //! Callers check [`super::tiles::available`] first (the units, or their emulation).
 
-/// Defines `fn NAME(args)` (or `unsafe fn`) running `BODY`, an `#[inline(always)]` function of
+/// Defines `fn NAME(args)` (or `unsafe fn`, either with a visibility) running `BODY`, an `#[inline(always)]` function of
 /// the same arguments, compiled for AVX-512F where the CPU has it, so that the packing loops
 /// vectorise 16 wide as before (every AMX or AVX512-BF16 CPU has AVX-512F), and as plain code elsewhere (the
 /// emulated tile units, `super::tiles::emulated`, run on any CPU).
 macro_rules! avx512_where_present {
-    (@emit [$($unsafe:tt)?] $(#[$m:meta])* $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
+    (@emit [$($unsafe:tt)?] $(#[$m:meta])* [$vis:vis] $name:ident($($arg:ident: $ty:ty),* $(,)?) => $body:ident) => {
         $(#[$m])*
         // For a safe `BODY` the second `unsafe` block below has nothing unsafe in it.
         #[allow(unused_unsafe)]
-        $($unsafe)? fn $name($($arg: $ty),*) {
+        $vis $($unsafe)? fn $name($($arg: $ty),*) {
             #[target_feature(enable = "avx512f")]
             unsafe fn wide($($arg: $ty),*) {
                 $body($($arg),*)
@@ -42,11 +42,11 @@ macro_rules! avx512_where_present {
             }
         }
     };
-    ($(#[$m:meta])* fn $($rest:tt)*) => {
-        avx512_where_present!(@emit [] $(#[$m])* $($rest)*);
+    ($(#[$m:meta])* $vis:vis fn $($rest:tt)*) => {
+        avx512_where_present!(@emit [] $(#[$m])* [$vis] $($rest)*);
     };
-    ($(#[$m:meta])* unsafe fn $($rest:tt)*) => {
-        avx512_where_present!(@emit [unsafe] $(#[$m])* $($rest)*);
+    ($(#[$m:meta])* $vis:vis unsafe fn $($rest:tt)*) => {
+        avx512_where_present!(@emit [unsafe] $(#[$m])* [$vis] $($rest)*);
     };
 }
 
@@ -73,6 +73,7 @@ mod taps;
 
 use super::conv::{self, ConvShape};
 use super::tiles::Unit;
+use direct::{Channels, Start};
 
 /// A pass of a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -98,9 +99,11 @@ pub enum Pass {
 /// (72 -> 24: forward 112 against 83 GFLOP/s in f32's favour; the input gradient of 10 -> 64,
 /// 77 against 59; 1x1 64 -> 25, 93 against 80; but S-LD's per-sample 1x1 64 -> 64, forward 91-105
 /// against 122-137 and input gradient 122-135 against 130-161 in bf16's favour);
-/// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
-/// favour). In a whole Ours-C4 step, 36 -> 12's input and weight gradients were 11-25% slower
-/// in bf16.
+/// the weight gradient when the output side fills, or the input side does and there are at
+/// least 16 outputs (12 -> 12 at 32 px: 68 against 54 in f32's favour; the 1x1 heads of one to
+/// four outputs, padded to a block of 16 or 32, 64 -> 1 for 4 images at 128 px 0.59 ms in f32
+/// against 1.98 ms, 64 -> 4 for 8 images 1.47 against 4.71; `examples/conv_passes`). In a whole
+/// Ours-C4 step, 36 -> 12's input and weight gradients were 11-25% slower in bf16.
 ///
 /// A convolution that [`split`] divides is judged by its bf16 part.
 pub fn pays(pass: Pass, s: &ConvShape) -> bool {
@@ -118,7 +121,7 @@ fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
     match (unit, pass) {
         (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
         (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && (s.kernel > 1 || fills(s.cout)),
-        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cin) || fills(s.cout),
+        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
     }
@@ -135,8 +138,10 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
     check(s, x.len(), weight.len(), (s.input_len(), s.weight_len()));
     if let Some(r) = split::split(s) {
         split::forward(x, weight, bias, relu, s, r)
+    } else if down::applies(Pass::Forward, s) {
+        down::forward(x, weight, bias, relu, s)
     } else if direct::applies(s) {
-        direct::forward(direct::Channels::all(x, s), &taps::forward(weight, s), bias, relu, s)
+        direct::forward(&Channels::all(x, s), &taps::forward(weight, s), Start::Bias(bias), relu, s)
     } else {
         im2col::forward(x, weight, bias, relu, s)
     }
@@ -146,7 +151,7 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
 /// stride-2 down-sampling ([`down`]), f32 otherwise.
 pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     check(s, dy.len(), weight.len(), (s.output_len(), s.weight_len()));
-    if down::applies(s) {
+    if down::applies(Pass::InputGradient, s) {
         return down::backward_input(dy, weight, s);
     }
     if s.stride != 1 {
@@ -158,7 +163,13 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     let t = conv::transposed(s);
     if direct::applies(&t) {
         // The flipped kernel's tap matrices straight from the weights.
-        return direct::forward(direct::Channels::all(dy, &t), &taps::input_gradient(weight, s), None, false, &t);
+        return direct::forward(
+            &Channels::all(dy, &t),
+            &taps::input_gradient(weight, s),
+            Start::Bias(None),
+            false,
+            &t,
+        );
     }
     let (flipped, t) = conv::flipped_transposed(weight, s);
     forward(dy, &flipped, None, false, &t)
@@ -169,8 +180,10 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     check(s, x.len(), dy.len(), (s.input_len(), s.output_len()));
     if let Some(r) = split::split(s) {
         split::backward_weight(x, dy, s, r)
+    } else if down::applies(Pass::WeightGradient, s) {
+        down::backward_weight(x, dy, s)
     } else if direct::applies(s) {
-        direct::backward_weight(direct::Channels::all(x, s), dy, s)
+        direct::backward_weight(&Channels::all(x, s), dy, s)
     } else {
         im2col::backward_weight(x, dy, s)
     }
@@ -208,6 +221,8 @@ mod tests {
             ((72, 24, 3), [true; 3], [false, true, true]),
             ((36, 12, 3), [true; 3], [false; 3]),
             ((24, 40, 3), [true; 3], [false; 3]),
+            ((64, 1, 1), [true, true, false], [false; 3]),
+            ((64, 4, 1), [true, true, false], [false; 3]),
         ];
         for ((cin, cout, kernel), amx, avx512) in table {
             let s = shape(cin, cout, kernel);
@@ -256,14 +271,16 @@ mod tests {
 
     /// The three passes against the f32 passes of `conv` (themselves tested against naive loops)
     /// and against the f32 passes on bf16-rounded inputs (where [`split`] runs the first input
-    /// channels in f32, only the others rounded). The latter differ only in the order
+    /// channels of the forward pass and the input gradient in f32, only the others rounded).
+    /// The latter differ only in the order
     /// of the f32 sums: within 1e-4 of the largest output. Against f32 inputs, bf16 keeps 8 bits
     /// of mantissa: within 2e-2 of the largest output on these uniform inputs (the errors of
     /// hundreds of products partly cancel). Shapes cover the three paths (direct: 32 and 64 input
     /// channels, rows of 32 output pixels stored straight from the tiles or not, weight
     /// gradients over several chunks of positions and parts per block; split: 35, 36 and 67
     /// input channels; im2col: the rest), odd sizes, 12, 33 and 64 output channels (16- and
-    /// 32-row blocks, padded columns), strides, 1x1, 2x2, 5x5 and padding.
+    /// 32-row blocks, padded columns), strides, 1x1, 2x2 (the down-sampling, on the direct
+    /// passes with whole rows of 32 and without, and on im2col), 5x5 and padding.
     #[test]
     fn matches_f32_passes() {
         // The CPU's units where it has them, else the emulated ones (`tiles::emulated`), so
@@ -286,6 +303,7 @@ mod tests {
             (2, 7, 33, 10, 10, 2, 2, 0),
             (1, 64, 32, 8, 8, 2, 2, 0),
             (2, 24, 64, 6, 10, 2, 2, 0),
+            (1, 32, 64, 4, 64, 2, 2, 0),
             (1, 80, 3, 8, 13, 1, 1, 0),
             (1, 3, 40, 12, 12, 5, 1, 2),
             (1, 6, 20, 11, 9, 3, 2, 1),
@@ -342,6 +360,9 @@ mod tests {
             };
             let ohw = s.out_h() * s.out_w();
             let (dx_exact, dw_exact) = (conv::backward_input(&dy, &wt, &s), conv::backward_weight(&x, &dy, &s));
+            // The weight gradient of the first `r` channels runs bf16 too where it pays
+            // (`split`).
+            let dw_rounded = conv::backward_weight(&round(&x), &round(&dy), &s);
             let dx_rounded = conv::backward_input(&round_from(&dy, (ohw, cout, r_out)), &round_from(&wt, (cin * kk, cout, r_out)), &s);
             let cases: [(&str, Vec<f32>, Vec<f32>, Vec<f32>); 3] = [
                 (
@@ -365,14 +386,18 @@ mod tests {
                 (
                     "weight gradient",
                     backward_weight(&x, &dy, &s),
-                    exact_below_r(conv::backward_weight(&round(&x), &round(&dy), &s), &dw_exact, kk),
+                    if r > 0 && !pays(Pass::WeightGradient, &split::shapes(&s, r).0) {
+                        exact_below_r(dw_rounded, &dw_exact, kk)
+                    } else {
+                        dw_rounded
+                    },
                     dw_exact.clone(),
                 ),
             ];
             for (name, got, rounded, exact) in cases {
                 // The strided input gradient is f32 by design (but the down-sampling's): it
                 // must equal the f32 pass.
-                let f32_by_design = name == "input gradient" && stride != 1 && !down::applies(&s);
+                let f32_by_design = name == "input gradient" && stride != 1 && !down::applies(Pass::InputGradient, &s);
                 let (tol, want): (f32, &Vec<f32>) = if f32_by_design { (1e-6, &exact) } else { (1e-4, &rounded) };
                 let scale = exact.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
                 for (tol, reference) in [(tol, want), (2e-2, &exact)] {

@@ -6,18 +6,19 @@
 //! (the 64) on the direct bf16 passes ([`super::direct`]), read in place:
 //!
 //! - forward: `y = conv(x[r..], w[:, r..]) + conv(x[..r], w[:, ..r]) + bias`, the ReLU after
-//!   the sum;
+//!   the sum: the f32 part's output (with the bias) is where the bf16 part's sums start;
 //! - input gradient: `dx[..r]` and `dx[r..]` each from its own part of the kernel;
-//! - weight gradient: `dw[:, ..r]` and `dw[:, r..]` each from its own input channels.
+//! - weight gradient: `dw[:, ..r]` and `dw[:, r..]` each from its own input channels, the first
+//!   `r` on the bf16 im2col passes where they pay ([`super::pays`]: 3 -> 64 at 128 px, 0.9 ms
+//!   against 2.3 ms in f32, whose long sums over few rows run badly).
 //!
 //! The input gradient of a convolution with a few output channels past a multiple of 32 splits
 //! the same way, as the forward pass of the flipped kernel from those channels.
 
-use super::direct::{self, Channels};
-use super::taps;
+use super::direct::{self, Channels, Start};
+use super::{pays, taps, Pass};
 use crate::ops::conv::{self, ConvShape};
 use crate::ops::{chunks_written, write_copy};
-use rayon::prelude::*;
 
 /// The most input channels split off into f32.
 const MAX_SPLIT: usize = 8;
@@ -65,14 +66,8 @@ fn first_channels(x: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape, r: usize) -> Vec<f32> {
     let (lo, hi) = shapes(s, r);
     let (w_lo, w_hi) = split_weight(weight, s, r);
-    let mut y = direct::forward(rest(x, s, r), &taps::forward(&w_hi, &hi), bias, false, &hi);
-    let y_lo = conv::forward(&first_channels(x, s, r), &w_lo, None, false, &lo);
-    y.par_chunks_mut(1 << 14).zip(y_lo.par_chunks(1 << 14)).for_each(|(y, part)| {
-        for (v, &p) in y.iter_mut().zip(part) {
-            *v = if relu { (*v + p).max(0.0) } else { *v + p };
-        }
-    });
-    y
+    let y_lo = conv::forward(&first_channels(x, s, r), &w_lo, bias, false, &lo);
+    direct::forward(&rest(x, s, r), &taps::forward(&w_hi, &hi), Start::Sums(y_lo), relu, &hi)
 }
 
 /// The gradient of the input: the bf16 part's channels from [`super::backward_input`], the
@@ -95,11 +90,16 @@ pub(super) fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape, r: usize
 }
 
 /// The gradient of the weight: `cout x cin x k x k`, the first `r` input channels' from
-/// [`conv::backward_weight`].
+/// [`super::backward_weight`] where that pays, else from [`conv::backward_weight`].
 pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
     let (lo, hi) = shapes(s, r);
-    let dw_hi = direct::backward_weight(rest(x, s, r), dy, &hi);
-    let dw_lo = conv::backward_weight(&first_channels(x, s, r), dy, &lo);
+    let dw_hi = direct::backward_weight(&rest(x, s, r), dy, &hi);
+    let x_lo = first_channels(x, s, r);
+    let dw_lo = if pays(Pass::WeightGradient, &lo) {
+        super::backward_weight(&x_lo, dy, &lo)
+    } else {
+        conv::backward_weight(&x_lo, dy, &lo)
+    };
     let kk = s.kernel * s.kernel;
     let mut dw = Vec::with_capacity(s.weight_len());
     for (part_lo, part_hi) in dw_lo.chunks_exact(r * kk).zip(dw_hi.chunks_exact((s.cin - r) * kk)) {
