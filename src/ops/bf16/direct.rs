@@ -450,7 +450,8 @@ pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &
 /// `start` holds (which `fill` then reads before it overwrites them).
 ///
 /// # Safety
-/// `fill` writes every element of the `batch x cout x out_h x out_w` output.
+/// `fill` writes every element of the `batch x cout x out_h x out_w` output, once: with
+/// partial sums, each is read by the one write that replaces it (a second would add twice).
 unsafe fn into_output(start: Start, s: &ConvShape, fill: impl FnOnce(SharedMut)) -> Vec<f32> {
     match start {
         Start::Bias(_) => written_vec(s.output_len(), fill),
@@ -483,9 +484,11 @@ fn forward_rows(
         Start::Sums(_) => (None, true),
     };
     let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
+    // Partial sums are read in line by line before they are replaced, so stores that skip
+    // the cache would only evict lines that are there.
     let store = Store {
         relu,
-        streaming: s.output_len() * 4 >= STREAM_BYTES,
+        streaming: !in_place && s.output_len() * 4 >= STREAM_BYTES,
     };
     let task = |dst: SharedMut, (b, oy): (usize, usize)| {
         let x_b = x_of(b);

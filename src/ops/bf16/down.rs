@@ -22,10 +22,9 @@ use std::mem::MaybeUninit;
 /// Whether `pass` of `s` runs here: 2x2, stride 2, no padding, even sides, and the 1x1
 /// convolution's input channels a multiple of 32 (for the direct passes): `4 cin` for the
 /// forward pass and the weight gradient, `cout` for the input gradient. Against the im2col
-/// passes on the Zen 4, the two alternating in one process, best of 21, twice (a slow stretch
-/// of the machine): forward 1 x 64 -> 128 at 128 px 2.46-2.90 ms against 3.40-4.00, weight
-/// gradient 3.09-3.72 against 4.18-4.83; 4 x 128 -> 256 at 64 px 8.4-8.6 against 9.1-10.7,
-/// and 10.7-12.0 against 12.6-13.5 (docs/benchmarks.md).
+/// passes on the Zen 4 (docs/benchmarks.md, "The fourth Zen 4 session"), the direct ones were
+/// faster at every paper-width shape, and at the cpu width's 8 x 24 -> 48 at 16 px for the
+/// forward pass, but not for its weight gradient.
 pub(super) fn applies(pass: Pass, s: &ConvShape) -> bool {
     let down = s.kernel == 2 && s.stride == 2 && s.pad == 0 && s.h % 2 == 0 && s.w % 2 == 0;
     down && match pass {

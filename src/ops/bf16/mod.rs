@@ -10,8 +10,10 @@
 //! 3 + 64: the few in f32, the rest direct); and [`im2col`] for every other shape (the f32
 //! passes' tiles and im2col, packed in cache). The input gradient of a stride-1 convolution is
 //! the forward pass on the flipped kernel, as in f32 (split by its input channels where the
-//! convolution splits). The 2x2 stride-2 down-sampling runs all three passes as 1x1
-//! convolutions on the direct passes ([`down`]); other strided input gradients stay f32.
+//! convolution splits). The 2x2 stride-2 down-sampling runs its passes as 1x1 convolutions on
+//! the direct passes where their channels allow ([`down::applies`]), else on im2col (the
+//! forward pass and the weight gradient) or in f32 (the input gradient, as for every other
+//! strided convolution).
 //!
 //! Not every pass pays in bf16: on narrow layers (the cpu width's 12 and 24 channels, 1x1
 //! heads with under 32 outputs) the packing costs more than the tiles save, and those passes
@@ -99,11 +101,11 @@ pub enum Pass {
 /// (72 -> 24: forward 112 against 83 GFLOP/s in f32's favour; the input gradient of 10 -> 64,
 /// 77 against 59; 1x1 64 -> 25, 93 against 80; but S-LD's per-sample 1x1 64 -> 64, forward 91-105
 /// against 122-137 and input gradient 122-135 against 130-161 in bf16's favour);
-/// the weight gradient when the output side fills, or the input side does and there are at
-/// least 16 outputs (12 -> 12 at 32 px: 68 against 54 in f32's favour; the 1x1 heads of one to
-/// four outputs, padded to a block of 16 or 32, 64 -> 1 for 4 images at 128 px 0.59 ms in f32
-/// against 1.98 ms, 64 -> 4 for 8 images 1.47 against 4.71; `examples/conv_passes`). In a whole
-/// Ours-C4 step, 36 -> 12's input and weight gradients were 11-25% slower in bf16.
+/// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
+/// favour), but for a 1x1 kernel with under 16 outputs only when the output side does (the
+/// heads of one to four outputs, padded to a block of 16 or 32: 64 -> 1 for 4 images at 128 px
+/// 11 GFLOP/s in f32 against 2, 64 -> 4 for 8 images 48 against 8). In a whole Ours-C4 step,
+/// 36 -> 12's input and weight gradients were 11-25% slower in bf16.
 ///
 /// A convolution that [`split`] divides is judged by its bf16 part.
 pub fn pays(pass: Pass, s: &ConvShape) -> bool {
@@ -121,7 +123,7 @@ fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
     match (unit, pass) {
         (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
         (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && (s.kernel > 1 || fills(s.cout)),
-        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
+        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && (s.kernel > 1 || s.cout >= 16)),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
     }
@@ -304,6 +306,9 @@ mod tests {
             (1, 64, 32, 8, 8, 2, 2, 0),
             (2, 24, 64, 6, 10, 2, 2, 0),
             (1, 32, 64, 4, 64, 2, 2, 0),
+            (2, 8, 32, 4, 64, 2, 2, 0),
+            (1, 16, 32, 40, 64, 2, 2, 0),
+            (1, 32, 67, 4, 32, 3, 1, 1),
             (1, 80, 3, 8, 13, 1, 1, 0),
             (1, 3, 40, 12, 12, 5, 1, 2),
             (1, 6, 20, 11, 9, 3, 2, 1),
