@@ -85,6 +85,16 @@ pub(super) enum Start<'a> {
     Sums(Vec<f32>),
 }
 
+impl<'a> Start<'a> {
+    /// The bias to start from, and whether the sums start from the output's partial sums.
+    fn bias_or_in_place(&self) -> (Option<&'a [f32]>, bool) {
+        match self {
+            Start::Bias(bias) => (*bias, false),
+            Start::Sums(_) => (None, true),
+        }
+    }
+}
+
 /// Whether these passes compute `s`.
 pub(super) fn applies(s: &ConvShape) -> bool {
     s.stride == 1 && s.cin % 32 == 0
@@ -406,10 +416,7 @@ pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
         return forward_rows(s, &grid, (wt, &steps, x_of), start, relu);
     }
-    let (bias, in_place) = match &start {
-        Start::Bias(bias) => (*bias, false),
-        Start::Sums(_) => (None, true),
-    };
+    let (bias, in_place) = start.bias_or_in_place();
     let tasks: Vec<(usize, usize)> = (0..s.batch)
         .flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0)))
         .collect();
@@ -479,10 +486,7 @@ fn forward_rows(
     let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
     // Each channel's bias repeated over a row of 32: the tiles' starting value (else the
     // output's own partial sums, or zero).
-    let (bias, in_place) = match &start {
-        Start::Bias(bias) => (*bias, false),
-        Start::Sums(_) => (None, true),
-    };
+    let (bias, in_place) = start.bias_or_in_place();
     let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
     // Partial sums are read in line by line before they are replaced, so stores that skip
     // the cache would only evict lines that are there.
@@ -579,11 +583,9 @@ unsafe fn write_block(
         for &(j, count, px) in &runs[..n] {
             let dst = std::slice::from_raw_parts_mut(plane.add(px), count);
             let src = &c[r * 32 + j..][..count];
-            match (relu, in_place) {
-                (true, false) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d = (v + add).max(0.0)),
-                (false, false) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d = v + add),
-                (true, true) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d = (v + *d).max(0.0)),
-                (false, true) => dst.iter_mut().zip(src).for_each(|(d, &v)| *d += v),
+            for (d, &v) in dst.iter_mut().zip(src) {
+                let sum = v + if in_place { *d } else { add };
+                *d = if relu { sum.max(0.0) } else { sum };
             }
         }
     }

@@ -15,7 +15,7 @@
 use super::direct::{self, bf16_row, Channels, Input, Start};
 use super::{taps, Pass};
 use crate::ops::conv::ConvShape;
-use crate::ops::tiles::bf16_high;
+use crate::ops::tiles::to_bf16;
 use crate::ops::{chunks_written, write_copy};
 use std::mem::MaybeUninit;
 
@@ -101,7 +101,7 @@ fn every_other_bf16<const FIRST: usize>(dst: &mut [MaybeUninit<u16>], src: &[f32
     #[inline(always)]
     fn body<const FIRST: usize>(dst: &mut [MaybeUninit<u16>], src: &[f32]) {
         for (d, pair) in dst.iter_mut().zip(src.chunks_exact(2)) {
-            d.write((bf16_high(pair[FIRST]) >> 16) as u16);
+            d.write(to_bf16(pair[FIRST]));
         }
     }
     if std::arch::is_x86_feature_detected!("avx512f") {

@@ -65,6 +65,7 @@ impl Unit {
 }
 
 /// f32 to bf16, round to nearest even (NaN stays NaN).
+#[inline(always)]
 pub fn to_bf16(x: f32) -> u16 {
     (bf16_high(x) >> 16) as u16
 }
