@@ -102,15 +102,23 @@ pub enum Pass {
 /// 77 against 59; 1x1 64 -> 25, 93 against 80; but S-LD's per-sample 1x1 64 -> 64, forward 91-105
 /// against 122-137 and input gradient 122-135 against 130-161 in bf16's favour);
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
-/// favour), but for a 1x1 kernel with under 16 outputs only when the output side does (the
-/// heads of one to four outputs, padded to a block of 16 or 32: 64 -> 1 for 4 images at 128 px
-/// 11 GFLOP/s in f32 against 2, 64 -> 4 for 8 images 48 against 8). In a whole Ours-C4 step,
-/// 36 -> 12's input and weight gradients were 11-25% slower in bf16.
+/// favour), but with under 16 outputs only when the output side does (the heads of one to
+/// four outputs, padded to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in
+/// f32 against 2, 64 -> 4 for 8 images 48 against 8). The input gradient too needs 16 outputs
+/// of the convolution or more, unless they fill.
 ///
-/// A convolution that [`split`] divides is judged by its bf16 part.
+/// A convolution that [`split`] divides is judged by its bf16 part: the U-Nets' 67 -> 64 as
+/// 64 -> 64, the cpu width's 36 -> 12 as 32 -> 12, whose input and weight gradients lose in
+/// bf16 (in a cpu-width Ours-C4 `bench`, the fastest call of each, 8 images at 32 px: input
+/// gradient 0.417 ms in f32 against 0.551 in bf16, weight gradient 0.826 against 0.855; 2
+/// images, 0.134 against 0.172 and 0.225 against 0.238).
 pub fn pays(pass: Pass, s: &ConvShape) -> bool {
-    let s = split::split(s).map_or(*s, |r| split::shapes(s, r).1);
-    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, &s))
+    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, &judged(s)))
+}
+
+/// The shape [`pays`] judges `s` by: its bf16 part where [`split`] divides it.
+fn judged(s: &ConvShape) -> ConvShape {
+    split::split(s).map_or(*s, |r| split::shapes(s, r).1)
 }
 
 /// Whether `channels` is at least one block of 32 and fills its blocks to 75% or more.
@@ -122,8 +130,8 @@ fn fills(channels: usize) -> bool {
 fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
     match (unit, pass) {
         (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
-        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && (s.kernel > 1 || fills(s.cout)),
-        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && (s.kernel > 1 || s.cout >= 16)),
+        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && (fills(s.cout) || (s.kernel > 1 && s.cout >= 16)),
+        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
     }
@@ -210,7 +218,7 @@ mod tests {
             stride: if kernel == 2 { 2 } else { 1 },
             pad: kernel / 2 * usize::from(kernel != 2),
         };
-        let all = |unit, s: &ConvShape| [Pass::Forward, Pass::InputGradient, Pass::WeightGradient].map(|p| pays_on(unit, p, s));
+        let all = |unit, s: &ConvShape| [Pass::Forward, Pass::InputGradient, Pass::WeightGradient].map(|p| pays_on(unit, p, &judged(s)));
         // (cin, cout, kernel), AMX tiles, AVX512-BF16: forward, input gradient, weight gradient.
         let table = [
             ((64, 64, 3), [true; 3], [true; 3]),
@@ -222,6 +230,8 @@ mod tests {
             ((48, 48, 3), [true; 3], [true; 3]),
             ((72, 24, 3), [true; 3], [false, true, true]),
             ((36, 12, 3), [true; 3], [false; 3]),
+            ((67, 64, 3), [true; 3], [true; 3]),
+            ((32, 12, 3), [true; 3], [false; 3]),
             ((24, 40, 3), [true; 3], [false; 3]),
             ((64, 1, 1), [true, true, false], [false; 3]),
             ((64, 4, 1), [true, true, false], [false; 3]),

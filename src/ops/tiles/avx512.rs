@@ -3,8 +3,9 @@
 //! tile (16 columns of VNNI pairs, 64 bytes) is one register, and `VDPBF16PS` multiplies it
 //! lane by lane with one `A` pair broadcast to every lane, adding both products to the 16 f32
 //! accumulators of a row of `C`. A 32 x 32 block is computed in groups of 8 rows: 16
-//! accumulators (8 rows by 2 halves of 16 columns) and the 2 registers of a `B` row, fed by 8
-//! broadcasts per 16 products; each group re-reads the steps' `B` from cache.
+//! accumulators (8 rows by 2 halves of 16 columns) and the 2 registers of a `B` row, the 8
+//! `A` pairs broadcast by the products themselves ([`group_products`]); each group re-reads
+//! the steps' `B` from cache.
 
 use std::arch::x86_64::*;
 
@@ -50,16 +51,11 @@ pub(super) unsafe fn block_sum(
             } else {
                 a.add(a_half + (g - 16) * a_row)
             };
+            let rows: [*const u16; GROUP] = std::array::from_fn(|j| a_g.add(j * a_row));
             for r in 0..16 {
-                let b_r = b.add(r * b_row);
-                let b_lo: __m512bh = std::mem::transmute(_mm512_loadu_si512(b_r as *const __m512i));
-                let b_hi: __m512bh = std::mem::transmute(_mm512_loadu_si512(b_r.add(32) as *const __m512i));
-                for (j, row) in acc.iter_mut().enumerate() {
-                    let pair = (a_g.add(j * a_row + 2 * r) as *const i32).read_unaligned();
-                    let a_pair: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair));
-                    row[0] = _mm512_dpbf16_ps(row[0], a_pair, b_lo);
-                    row[1] = _mm512_dpbf16_ps(row[1], a_pair, b_hi);
-                }
+                let b_r = b.add(r * b_row) as *const f32;
+                let halves = (_mm512_loadu_ps(b_r), _mm512_loadu_ps(b_r.add(16)));
+                group_products(&mut acc, halves, &rows, 4 * r);
             }
         }
         // The ReLU at the store (a separate pass over `acc` measured 2.5x slower: the
@@ -84,6 +80,57 @@ pub(super) unsafe fn block_sum(
             }
         }
     }
+}
+
+/// `acc[j] += A pair of row j * b` for the group's 8 rows: the pair at byte `offset` of
+/// `rows[j]`, broadcast to every lane of both halves of the `B` row `b` (16 `VDPBF16PS`).
+///
+/// The broadcasts are the instruction's own memory operand (`{1to16}`), each pair read twice,
+/// in inline assembly because the compiler emits a separate `VBROADCASTSS` per pair for the
+/// intrinsics. On the Zen 4 EPYC that form was 1-11% faster on every pass (a paper level 0
+/// forward 298 against 268 GFLOP/s, the two alternating call by call in one process:
+/// docs/benchmarks.md), the broadcast instructions taking slots from the products.
+///
+/// # Safety
+/// The CPU must have AVX512-BF16 (the caller's target features), and each `rows[j] + offset`
+/// must point at 4 readable bytes.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn group_products(acc: &mut [[__m512; 2]; GROUP], (lo, hi): (__m512, __m512), rows: &[*const u16; GROUP], offset: usize) {
+    let [[c00, c01], [c10, c11], [c20, c21], [c30, c31], [c40, c41], [c50, c51], [c60, c61], [c70, c71]] = acc;
+    // SAFETY: `VDPBF16PS` reads 4 bytes at each `rows[j] + offset` (the caller's contract) and
+    // writes only the accumulators; it touches no flags and no stack.
+    std::arch::asm!(
+        "vdpbf16ps {c00}, {lo}, dword ptr [{p0} + {off}]{{1to16}}",
+        "vdpbf16ps {c01}, {hi}, dword ptr [{p0} + {off}]{{1to16}}",
+        "vdpbf16ps {c10}, {lo}, dword ptr [{p1} + {off}]{{1to16}}",
+        "vdpbf16ps {c11}, {hi}, dword ptr [{p1} + {off}]{{1to16}}",
+        "vdpbf16ps {c20}, {lo}, dword ptr [{p2} + {off}]{{1to16}}",
+        "vdpbf16ps {c21}, {hi}, dword ptr [{p2} + {off}]{{1to16}}",
+        "vdpbf16ps {c30}, {lo}, dword ptr [{p3} + {off}]{{1to16}}",
+        "vdpbf16ps {c31}, {hi}, dword ptr [{p3} + {off}]{{1to16}}",
+        "vdpbf16ps {c40}, {lo}, dword ptr [{p4} + {off}]{{1to16}}",
+        "vdpbf16ps {c41}, {hi}, dword ptr [{p4} + {off}]{{1to16}}",
+        "vdpbf16ps {c50}, {lo}, dword ptr [{p5} + {off}]{{1to16}}",
+        "vdpbf16ps {c51}, {hi}, dword ptr [{p5} + {off}]{{1to16}}",
+        "vdpbf16ps {c60}, {lo}, dword ptr [{p6} + {off}]{{1to16}}",
+        "vdpbf16ps {c61}, {hi}, dword ptr [{p6} + {off}]{{1to16}}",
+        "vdpbf16ps {c70}, {lo}, dword ptr [{p7} + {off}]{{1to16}}",
+        "vdpbf16ps {c71}, {hi}, dword ptr [{p7} + {off}]{{1to16}}",
+        c00 = inout(zmm_reg) *c00, c01 = inout(zmm_reg) *c01,
+        c10 = inout(zmm_reg) *c10, c11 = inout(zmm_reg) *c11,
+        c20 = inout(zmm_reg) *c20, c21 = inout(zmm_reg) *c21,
+        c30 = inout(zmm_reg) *c30, c31 = inout(zmm_reg) *c31,
+        c40 = inout(zmm_reg) *c40, c41 = inout(zmm_reg) *c41,
+        c50 = inout(zmm_reg) *c50, c51 = inout(zmm_reg) *c51,
+        c60 = inout(zmm_reg) *c60, c61 = inout(zmm_reg) *c61,
+        c70 = inout(zmm_reg) *c70, c71 = inout(zmm_reg) *c71,
+        lo = in(zmm_reg) lo, hi = in(zmm_reg) hi,
+        p0 = in(reg) rows[0], p1 = in(reg) rows[1], p2 = in(reg) rows[2], p3 = in(reg) rows[3],
+        p4 = in(reg) rows[4], p5 = in(reg) rows[5], p6 = in(reg) rows[6], p7 = in(reg) rows[7],
+        off = in(reg) offset,
+        options(nostack, pure, readonly, preserves_flags),
+    );
 }
 
 #[cfg(test)]
