@@ -102,10 +102,10 @@ pub enum Pass {
 /// 77 against 59; 1x1 64 -> 25, 93 against 80; but S-LD's per-sample 1x1 64 -> 64, forward 91-105
 /// against 122-137 and input gradient 122-135 against 130-161 in bf16's favour);
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
-/// favour), but with under 16 outputs only when the output side does (the heads of one to
-/// four outputs, padded to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in
-/// f32 against 2, 64 -> 4 for 8 images 48 against 8). The input gradient too needs 16 outputs
-/// of the convolution or more, unless they fill.
+/// favour), but never with under 16 output channels (the heads of one to four outputs, padded
+/// to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4
+/// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the
+/// layer's 16 output channels (`cout`, the side it sums over) or more.
 ///
 /// A convolution that [`split`] divides is judged by its bf16 part: the U-Nets' 67 -> 64 as
 /// 64 -> 64, the cpu width's 36 -> 12 as 32 -> 12, whose input and weight gradients lose in
@@ -130,7 +130,7 @@ fn fills(channels: usize) -> bool {
 fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
     match (unit, pass) {
         (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
-        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && (fills(s.cout) || (s.kernel > 1 && s.cout >= 16)),
+        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && if s.kernel > 1 { s.cout >= 16 } else { fills(s.cout) },
         (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,

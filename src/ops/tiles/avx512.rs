@@ -51,11 +51,11 @@ pub(super) unsafe fn block_sum(
             } else {
                 a.add(a_half + (g - 16) * a_row)
             };
-            let rows: [*const u16; GROUP] = std::array::from_fn(|j| a_g.add(j * a_row));
+            let a_rows: [*const u16; GROUP] = std::array::from_fn(|j| a_g.add(j * a_row));
             for r in 0..16 {
                 let b_r = b.add(r * b_row) as *const f32;
                 let halves = (_mm512_loadu_ps(b_r), _mm512_loadu_ps(b_r.add(16)));
-                group_products(&mut acc, halves, &rows, 4 * r);
+                group_products(&mut acc, halves, &a_rows, 4 * r);
             }
         }
         // The ReLU at the store (a separate pass over `acc` measured 2.5x slower: the
@@ -92,8 +92,8 @@ pub(super) unsafe fn block_sum(
 /// docs/benchmarks.md), the broadcast instructions taking slots from the products.
 ///
 /// # Safety
-/// The CPU must have AVX512-BF16 (the caller's target features), and each `rows[j] + offset`
-/// must point at 4 readable bytes.
+/// The CPU must have AVX-512F and AVX512-BF16 (the caller's target features), and each
+/// `rows[j] + offset` must point at 4 readable bytes.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bf16")]
 unsafe fn group_products(acc: &mut [[__m512; 2]; GROUP], (lo, hi): (__m512, __m512), rows: &[*const u16; GROUP], offset: usize) {
