@@ -205,6 +205,11 @@ fn bench_precision(args: &[String]) -> anyhow::Result<()> {
 
 fn main() -> anyhow::Result<()> {
     decompdn::keep_freed_memory();
+    // As `decompdn` itself runs its commands.
+    decompdn::run_on_pool(bench)
+}
+
+fn bench() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     bench_precision(&args)?;
     if args.iter().any(|a| a == "--unet") {

@@ -601,9 +601,12 @@ impl WeightGradPlan {
     }
 
     /// One accumulator per chunk (`len(chunk)` floats, zeroed), `add_tile(acc, chunk, tile)`
-    /// summed into it over every tile. A single chunk folds over the tiles with rayon's work
-    /// stealing; several run as (chunk, group of tiles) tasks, each accumulator staying in
-    /// cache, summed per chunk afterwards.
+    /// summed into it over every tile: (chunk, group of tiles) tasks, each accumulator staying in
+    /// cache, the groups' sums added per chunk afterwards in their order. The groups are fixed,
+    /// so the sums are the same bits on any number of threads and under any scheduling (a
+    /// `fold` over the tiles, as a single chunk had before, groups the tiles as rayon's work
+    /// stealing splits them, which made training runs differ in the last bits from run to run
+    /// once the caller itself was a thread of the pool: `run_on_pool`).
     pub(super) fn accumulate(
         &self,
         len: impl Fn((usize, usize)) -> usize + Sync,
@@ -615,19 +618,6 @@ impl WeightGradPlan {
             a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
             a
         };
-        if chunks.len() == 1 {
-            let block = tiles
-                .par_iter()
-                .fold(
-                    || zeros(0),
-                    |mut acc, &tile| {
-                        add_tile(&mut acc, chunks[0], tile);
-                        acc
-                    },
-                )
-                .reduce(|| zeros(0), add);
-            return vec![block];
-        }
         let groups = DW_MIN_TASKS.div_ceil(chunks.len()).min(tiles.len());
         let per_group = tiles.len().div_ceil(groups);
         let tasks: Vec<(usize, usize)> = (0..chunks.len()).flat_map(|c| (0..groups).map(move |g| (c, g))).collect();
@@ -850,10 +840,14 @@ mod tests {
             let (dx, dw, db) = naive_backward(&x, &wt, &g, s);
             assert_close("dx", &backward_input(&g, &wt, s), &dx, s);
             assert_close("dw", &backward_weight(&x, &g, s), &dw, s);
-            // On one thread every tile adds into the same accumulator (on several, rayon may
-            // give each tile its own).
-            let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-            assert_close("dw, one thread", &one.install(|| backward_weight(&x, &g, s)), &dw, s);
+            // The same bits on one thread and on several, in whichever order the tasks run.
+            let bits = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let dw = pool.install(|| backward_weight(&x, &g, s));
+                dw.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            };
+            let one = bits(1);
+            assert!(bits(2) == one && bits(3) == one, "dw differs between thread counts for {s:?}");
             assert_close("db", &backward_bias(&g, s), &db, s);
             // Through a ReLU: the mask of its output, and the bias gradient of the masked dy.
             let relu_y: Vec<f32> = y.iter().map(|v| v.max(0.0)).collect();
