@@ -58,9 +58,10 @@ pub fn keep_freed_memory() {
 /// to sleep until they are done, then wakes it: two hand-offs between threads per pass, which
 /// a training step at the cpu width (thousands of passes of 10-100 microseconds) pays every
 /// time. Split from a thread of the pool, the caller runs its own part and takes back the rest
-/// while it waits. On a 2-core AMD EPYC (Zen 3) that made cpu-width training steps 7-30%
-/// faster, the README's first command 70-77 s against 77-118 s (docs/benchmarks.md). A panic
-/// in `job` resumes on the caller's thread.
+/// while it waits. On a 2-core AMD EPYC (Zen 3) that made cpu-width training steps 4-29%
+/// faster (the means of four to six rounds in turn), the README's first command 19% (73 s
+/// against 90 s on average; docs/benchmarks.md). Called from a thread of a rayon pool already,
+/// it runs `job` in place. A panic in `job` resumes on the caller's thread.
 pub fn run_on_pool<R: Send>(job: impl FnOnce() -> R + Send) -> R {
     /// The pool's threads get the main thread's usual stack (8 MiB on Linux, where a spawned
     /// thread's default is 2 MiB), as the command that ran on the main thread now runs on one.
