@@ -78,8 +78,9 @@ pub fn run_on_pool<R: Send>(job: impl FnOnce() -> R + Send) -> R {
 mod tests {
     use rayon::prelude::*;
 
-    /// The job runs on a thread of the global pool (not the caller's), its parallel passes use
-    /// every thread of that pool, and its result and panics come back to the caller.
+    /// The job runs on a thread of the global pool (not the caller's), a parallel pass inside
+    /// it gives the right sum, a nested call runs in place, and the job's result and panics
+    /// come back to the caller.
     #[test]
     fn run_on_pool_runs_the_job_on_a_pool_thread() {
         let caller = std::thread::current().id();
