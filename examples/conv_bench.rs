@@ -34,6 +34,11 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, dev: &Device) -> Conv2
 
 fn main() {
     decompdn::keep_freed_memory();
+    // From a thread of rayon's pool, as the commands run (`decompdn::run_on_pool`).
+    decompdn::run_on_pool(passes);
+}
+
+fn passes() {
     let cases: [(&str, usize, usize, usize, usize, usize, usize); 10] = [
         ("cpu level 0", 8, 12, 12, 32, 3, 1),
         ("cpu level 1", 8, 24, 24, 16, 3, 1),

@@ -35,6 +35,11 @@ pub const SHAPES: [(usize, usize, usize, usize, usize, usize); 10] = [
 
 fn main() {
     decompdn::keep_freed_memory();
+    // From a thread of rayon's pool, as the commands run (`decompdn::run_on_pool`).
+    decompdn::run_on_pool(passes);
+}
+
+fn passes() {
     // `conv_passes N`: only shape N of SHAPES (for a profiler).
     let only: Option<usize> = std::env::args().nth(1).and_then(|v| v.parse().ok());
     println!(

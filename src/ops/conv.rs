@@ -1,13 +1,14 @@
 //! 2-D convolution on plain `f32` slices (NCHW, one group, no dilation, square kernel, stride
 //! and padding): forward, input gradient, weight gradient and bias gradient.
 //!
-//! Every pass is im2col on a tile of output rows plus one gemm (the `gemm` crate, which also
-//! serves burn-flex); the weight gradient does it per chunk of input channels. The tile is sized
-//! to stay in L2, so the im2col copy costs one cache-resident write and read per element instead
+//! Every pass is im2col on a tile of output pixels (whole rows, or ranges within rows where one
+//! row's patches overrun the budget) plus one gemm (the `gemm` crate, which also serves
+//! burn-flex); the weight gradient does it per chunk of input channels. The tile is sized to
+//! stay in L2, so the im2col copy costs one cache-resident write and read per element instead
 //! of a trip to memory. The forward gemm's vectorised dimension is the tile's pixels (hundreds),
 //! not the output channels (12 at cpu widths), so narrow layers keep the microkernel full. Tiles
 //! run in parallel on rayon's pool; in the forward and input-gradient passes each tile owns its
-//! output rows, in the weight gradient each task its accumulator.
+//! output pixels, in the weight gradient each task its accumulator.
 
 use super::SharedMut;
 use rayon::prelude::*;
@@ -82,24 +83,70 @@ impl ConvShape {
         self.kernel == 1 && self.stride == 1 && self.pad == 0
     }
 
-    /// `(batch, first output row, rows)` for every tile.
-    pub(super) fn tiles(&self) -> Vec<(usize, usize, usize)> {
+    /// Whether the output rows are as wide as the input's at stride 1 ("same" padding, or a
+    /// pointwise conv): then a tile's patches are the input planes shifted by one offset per
+    /// tap, for any range of output pixels, and a tile may end inside a row.
+    fn tiles_split_rows(&self) -> bool {
+        self.stride == 1 && self.out_w() == self.w
+    }
+
+    /// Every tile of the output.
+    pub(super) fn tiles(&self) -> Vec<Tile> {
         self.tiles_for_rows(self.patch_len())
     }
 
-    /// [`tiles`](Self::tiles) for patch matrices of `rows` rows (a chunk of the input channels).
-    pub(super) fn tiles_for_rows(&self, rows: usize) -> Vec<(usize, usize, usize)> {
+    /// [`tiles`](Self::tiles) for patch matrices of `rows` rows (a chunk of the input channels):
+    /// whole output rows, or, where one row's patches overrun the L2 budget twice over and
+    /// [`tiles_split_rows`](Self::tiles_split_rows) allows, ranges of pixels across and within
+    /// rows. (Whole rows only, a 256 px row of a 192-channel 3x3 layer was a 1.7 MiB tile, and
+    /// that layer's forward fell from 113 GFLOP/s at 128 px to 97 at 256 px and 66 at 512 px on
+    /// a Zen 3 with 512 KiB of L2: docs/benchmarks.md. Rows up to twice the budget stay whole,
+    /// as the paper-width layers at 128 px, where shorter tiles measured no faster.)
+    pub(super) fn tiles_for_rows(&self, rows: usize) -> Vec<Tile> {
         let (oh, ow) = (self.out_h(), self.out_w());
         let pixels = (TILE_FLOATS / rows).max(MIN_TILE_PIXELS);
         let per_batch = MIN_TILES.div_ceil(self.batch);
-        let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
         // Tiles of a whole multiple of 16 pixels where the width allows: gemm-common then reads
         // a column-major im2col tile in place for narrow layers instead of packing it first.
-        let align = 16 / gcd(ow, 16);
-        let rows = oh.div_ceil(count).next_multiple_of(align).min(oh);
+        let len = if 2 * pixels <= ow && self.tiles_split_rows() {
+            let count = (oh * ow).div_ceil(pixels).max(per_batch);
+            (oh * ow).div_ceil(count).next_multiple_of(16)
+        } else {
+            let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
+            let align = 16 / gcd(ow, 16);
+            oh.div_ceil(count).next_multiple_of(align) * ow
+        }
+        .min(oh * ow);
         (0..self.batch)
-            .flat_map(|b| (0..oh).step_by(rows).map(move |y| (b, y, rows.min(oh - y))))
+            .flat_map(|b| {
+                (0..oh * ow).step_by(len).map(move |p0| Tile {
+                    b,
+                    p0,
+                    n: len.min(oh * ow - p0),
+                })
+            })
             .collect()
+    }
+}
+
+/// One tile of a convolution's output: pixels `[p0, p0 + n)` of image `b`, in the order `oy *
+/// out_w + ox`, of every output channel. Whole rows, unless the shape
+/// [splits rows](ConvShape::tiles_split_rows).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct Tile {
+    pub b: usize,
+    pub p0: usize,
+    pub n: usize,
+}
+
+impl Tile {
+    /// `(first output row, rows)` of a tile of whole rows `ow` pixels wide.
+    fn rows(&self, ow: usize) -> (usize, usize) {
+        debug_assert!(
+            self.p0 % ow == 0 && self.n % ow == 0,
+            "internal: {self:?} is not whole rows of {ow}"
+        );
+        (self.p0 / ow, self.n / ow)
     }
 }
 
@@ -152,13 +199,14 @@ fn valid_columns(s: &ConvShape, kx: usize) -> (usize, usize) {
     (lo.min(ow), hi.min(ow).max(lo.min(ow)))
 }
 
-/// Fills `col` (`patch_len x rows*ow`, pixel index fastest) with the input patches of output
-/// rows `[oy0, oy0 + rows)` of one image `x` (`cin x h x w`).
-fn im2col(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
-    if s.stride == 1 && s.out_w() == s.w {
-        return im2col_same(x, s, oy0, rows, col);
+/// Fills `col` (`patch_len x tile.n`, pixel index fastest) with the input patches of the tile's
+/// output pixels in one image `x` (`cin x h x w`).
+fn im2col(x: &[f32], s: &ConvShape, tile: Tile, col: &mut [f32]) {
+    if s.tiles_split_rows() {
+        return im2col_same(x, s, tile.p0, tile.n, col);
     }
     let (k, ow) = (s.kernel, s.out_w());
+    let (oy0, rows) = tile.rows(ow);
     let n = rows * ow;
     for ci in 0..s.cin {
         let plane = &x[ci * s.h * s.w..(ci + 1) * s.h * s.w];
@@ -193,42 +241,41 @@ fn im2col(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
     }
 }
 
-/// `im2col` for stride 1 with "same" padding (output rows as wide as input rows): the patch row
-/// of tap (ky, kx) is then the input plane shifted by one offset, so each is one block copy of
-/// all the tile's rows, after which the few columns that wrapped around a row edge are zeroed.
+/// `im2col` for stride 1 with rows as wide as the input's: the patch row of tap (ky, kx) is
+/// then the input plane shifted by one offset, so each is one block copy for all of the tile's
+/// pixels [p0, p0 + n), after which the few columns that wrapped around a row edge are zeroed.
 /// (Row by row, the copies of 8- to 32-pixel rows cost more in calls than in bytes.)
-fn im2col_same(x: &[f32], s: &ConvShape, oy0: usize, rows: usize, col: &mut [f32]) {
-    let (k, w, h, p) = (s.kernel, s.w, s.h, s.pad);
-    let n = rows * w;
+fn im2col_same(x: &[f32], s: &ConvShape, p0: usize, n: usize, col: &mut [f32]) {
+    let (k, w, hw, p) = (s.kernel, s.w, s.h * s.w, s.pad);
+    // The tile's output rows: the wrapped columns are zeroed in each.
+    let (row0, row1) = (p0 / w, (p0 + n).div_ceil(w));
     for ci in 0..s.cin {
-        let plane = &x[ci * h * w..(ci + 1) * h * w];
+        let plane = &x[ci * hw..(ci + 1) * hw];
         for ky in 0..k {
-            // Tile rows whose input row oy + ky - p exists.
-            let r_lo = (p.saturating_sub(ky)).saturating_sub(oy0).min(rows);
-            let r_hi = (h + p).saturating_sub(ky).saturating_sub(oy0).clamp(r_lo, rows);
             for kx in 0..k {
                 let dst = &mut col[((ci * k + ky) * k + kx) * n..][..n];
-                dst[..r_lo * w].fill(0.0);
-                dst[r_hi * w..].fill(0.0);
-                if r_hi == r_lo {
-                    continue;
+                // dst[j] reads plane[p0 + j + d]: input row oy + ky - p, column ox + kx - p.
+                // Where that index leaves the plane, the input row does (or the column wraps,
+                // zeroed below): zeros.
+                let d = (ky as isize - p as isize) * w as isize + kx as isize - p as isize;
+                let lo = (-(p0 as isize + d)).clamp(0, n as isize) as usize;
+                let hi = (hw as isize - p0 as isize - d).clamp(lo as isize, n as isize) as usize;
+                dst[..lo].fill(0.0);
+                dst[hi..].fill(0.0);
+                if hi > lo {
+                    let src0 = (p0 as isize + lo as isize + d) as usize;
+                    dst[lo..hi].copy_from_slice(&plane[src0..src0 + (hi - lo)]);
                 }
-                // Destination [r_lo*w, r_hi*w) reads plane[start + j], start possibly below 0 or
-                // the block running past the plane's end by under a row: those elements are all
-                // in wrapped columns, zeroed below.
-                let start = ((oy0 + r_lo + ky - p) * w + kx) as isize - p as isize;
-                let (d0, d1) = (r_lo * w, r_hi * w);
-                let skip = (-start).max(0) as usize;
-                let end = (start + (d1 - d0) as isize).min(plane.len() as isize);
-                let src0 = start + skip as isize;
-                if end > src0 {
-                    let (src0, end) = (src0 as usize, end as usize);
-                    dst[d0 + skip..d0 + skip + (end - src0)].copy_from_slice(&plane[src0..end]);
-                }
-                let (lo, hi) = valid_columns(s, kx);
-                for r in r_lo..r_hi {
-                    zero_few(&mut dst[r * w..r * w + lo]);
-                    zero_few(&mut dst[r * w + hi..(r + 1) * w]);
+                let (c_lo, c_hi) = valid_columns(s, kx);
+                for oy in row0..row1 {
+                    // The tile's part of row oy's columns [0, c_lo) and [c_hi, w).
+                    let (r0, r1) = (oy * w, (oy + 1) * w);
+                    for (a, b) in [(r0, r0 + c_lo), (r0 + c_hi, r1)] {
+                        let (a, b) = (a.max(p0), b.min(p0 + n));
+                        if a < b {
+                            zero_few(&mut dst[a - p0..b - p0]);
+                        }
+                    }
                 }
             }
         }
@@ -247,8 +294,9 @@ fn zero_few(dst: &mut [f32]) {
 }
 
 /// Adds `col` (laid out as `im2col` writes it) back into the image gradient `dx` (`cin x h x w`).
-fn col2im_add(col: &[f32], s: &ConvShape, oy0: usize, rows: usize, dx: &mut [f32]) {
+fn col2im_add(col: &[f32], s: &ConvShape, tile: Tile, dx: &mut [f32]) {
     let (k, ow) = (s.kernel, s.out_w());
+    let (oy0, rows) = tile.rows(ow);
     let n = rows * ow;
     for ci in 0..s.cin {
         let plane = &mut dx[ci * s.h * s.w..(ci + 1) * s.h * s.w];
@@ -287,32 +335,25 @@ fn read_tiles_in_place() {
 /// The input patches of one tile as a matrix of `patch_len` rows of the tile's pixels (pixel
 /// stride 1): the tile of `x` itself for a pointwise conv, else its im2col in `col`. Returns the
 /// pointer and the row (patch) stride. The pointer stays valid while `x` and `col` are untouched.
-pub(super) fn patches(x: &[f32], s: &ConvShape, tile: (usize, usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
+pub(super) fn patches(x: &[f32], s: &ConvShape, tile: Tile, col: &mut Vec<f32>) -> (*const f32, usize) {
     patches_of(x, s, tile, (0, s.cin), col)
 }
 
 /// [`patches`] of input channels `[c0, c1)` only: rows `c0 * k * k..c1 * k * k` of the matrix.
-pub(super) fn patches_of(
-    x: &[f32],
-    s: &ConvShape,
-    (b, oy0, rows): (usize, usize, usize),
-    (c0, c1): (usize, usize),
-    col: &mut Vec<f32>,
-) -> (*const f32, usize) {
+pub(super) fn patches_of(x: &[f32], s: &ConvShape, tile: Tile, (c0, c1): (usize, usize), col: &mut Vec<f32>) -> (*const f32, usize) {
     let hw = s.h * s.w;
-    let xb = &x[(b * s.cin + c0) * hw..(b * s.cin + c1) * hw];
+    let xb = &x[(tile.b * s.cin + c0) * hw..(tile.b * s.cin + c1) * hw];
     if s.is_pointwise() {
-        (xb[oy0 * s.w..].as_ptr(), hw)
+        (xb[tile.p0..].as_ptr(), hw)
     } else {
         let sub = ConvShape { cin: c1 - c0, ..*s };
-        let n = rows * s.out_w();
-        let len = sub.patch_len() * n;
+        let len = sub.patch_len() * tile.n;
         if col.len() < len {
             col.resize(len, 0.0);
         }
         // im2col writes every element of the tile.
-        im2col(xb, &sub, oy0, rows, &mut col[..len]);
-        (col.as_ptr(), n)
+        im2col(xb, &sub, tile, &mut col[..len]);
+        (col.as_ptr(), tile.n)
     }
 }
 
@@ -365,15 +406,15 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
         "conv buffers do not match {s:?}"
     );
     let (ohw, kl) = (s.out_h() * s.out_w(), s.patch_len());
-    let tile_pass = |dst: SharedMut, (b, oy0, rows): (usize, usize, usize)| {
+    let tile_pass = |dst: SharedMut, tile: Tile| {
         with_scratch(|col| {
-            let n = rows * s.out_w();
-            let (lhs, patch_stride) = patches(x, s, (b, oy0, rows), col);
-            // SAFETY: tile (b, oy0, rows) writes only rows [oy0, oy0+rows) of every output channel
-            // of image b (the bias, or the gemm without reading dst); tiles are disjoint, and
-            // every pointer stays inside its buffer.
+            let n = tile.n;
+            let (lhs, patch_stride) = patches(x, s, tile, col);
+            // SAFETY: the tile writes only its pixels [p0, p0 + n) of every output channel of
+            // image b (the bias, or the gemm without reading dst); tiles are disjoint, and every
+            // pointer stays inside its buffer.
             unsafe {
-                let out_tile = dst.0.add(b * s.cout * ohw + oy0 * s.out_w());
+                let out_tile = dst.0.add(tile.b * s.cout * ohw + tile.p0);
                 if let Some(bias) = bias {
                     for (co, &v) in bias.iter().enumerate() {
                         std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n).fill(v);
@@ -401,8 +442,8 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
             }
         })
     };
-    // SAFETY: the tiles cover every output row of every image once (`tiles`), and each tile
-    // writes all of its rows of every output channel.
+    // SAFETY: the tiles cover every output pixel of every image once (`tiles`), and each tile
+    // writes all of its pixels of every output channel.
     unsafe {
         written_vec(s.output_len(), |dst| {
             s.tiles().into_par_iter().for_each(|tile| tile_pass(dst, tile))
@@ -463,14 +504,14 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     // images do.
     let (ohw, kl, chw) = (s.out_h() * s.out_w(), s.patch_len(), s.cin * s.h * s.w);
     let mut dx = vec![0.0f32; s.input_len()];
-    let tile_pass = |dx_b: &mut [f32], col: &mut Vec<f32>, (b, oy0, rows): (usize, usize, usize)| {
-        let n = rows * s.out_w();
+    let tile_pass = |dx_b: &mut [f32], col: &mut Vec<f32>, tile: Tile| {
+        let n = tile.n;
         if col.len() < kl * n {
             col.resize(kl * n, 0.0);
         }
         // SAFETY: col holds kl x n; the gemm overwrites it; dy and weight are read inside their lengths.
         unsafe {
-            let dy_tile = dy.as_ptr().add(b * s.cout * ohw + oy0 * s.out_w());
+            let dy_tile = dy.as_ptr().add(tile.b * s.cout * ohw + tile.p0);
             gemm(
                 n,
                 kl,
@@ -484,22 +525,23 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
                 (kl, 1),
             );
         }
-        col2im_add(col, s, oy0, rows, dx_b);
+        col2im_add(col, s, tile, dx_b);
     };
     if s.stride >= s.kernel {
         let dst = SharedMut(dx.as_mut_ptr());
         s.tiles().into_par_iter().for_each(|tile| {
             let dst = dst;
-            // SAFETY: with stride >= kernel, tile rows [oy0, oy0+rows) read and write only input
-            // rows [oy0*stride - pad, (oy0+rows)*stride - pad) of image b: disjoint across tiles.
-            let dx_b = unsafe { std::slice::from_raw_parts_mut(dst.0.add(tile.0 * chw), chw) };
+            // SAFETY: a strided conv's tiles are whole rows (`tiles_split_rows`); with stride >=
+            // kernel, tile rows [oy0, oy0+rows) read and write only input rows [oy0*stride - pad,
+            // (oy0+rows)*stride - pad) of image b: disjoint across tiles.
+            let dx_b = unsafe { std::slice::from_raw_parts_mut(dst.0.add(tile.b * chw), chw) };
             with_scratch(|col| tile_pass(dx_b, col, tile));
         });
     } else {
         let tiles = s.tiles();
         dx.par_chunks_mut(chw).enumerate().for_each(|(b, dx_b)| {
             with_scratch(|col| {
-                for &tile in tiles.iter().filter(|t| t.0 == b) {
+                for &tile in tiles.iter().filter(|t| t.b == b) {
                     tile_pass(dx_b, col, tile);
                 }
             })
@@ -542,16 +584,16 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let by_output_rows = cout <= DW_BY_OUTPUT_ROWS;
     let plan = WeightGradPlan::new(s);
     // acc += the gradient block of channels [c0, c1) from one tile.
-    let add_tile = |acc: &mut Vec<f32>, (c0, c1): (usize, usize), (b, oy0, tile_rows)| {
+    let add_tile = |acc: &mut Vec<f32>, (c0, c1): (usize, usize), tile: Tile| {
         with_scratch(|col| {
-            let (n, rows) = (tile_rows * s.out_w(), (c1 - c0) * kk);
-            let (patches, patch_stride) = patches_of(x, s, (b, oy0, tile_rows), (c0, c1), col);
+            let (n, rows) = (tile.n, (c1 - c0) * kk);
+            let (patches, patch_stride) = patches_of(x, s, tile, (c0, c1), col);
             // SAFETY: acc (cout x rows, column-major) += dy_tile (cout x n) * patches^T (n x rows),
             // or acc (rows x cout, column-major) += patches * dy_tile^T; all pointers stay in their
             // buffers. Either way the accumulator has unit row stride: gemm-common's microkernel
             // writes other layouts element by element.
             unsafe {
-                let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * s.out_w());
+                let dy_tile = dy.as_ptr().add(tile.b * cout * ohw + tile.p0);
                 if by_output_rows {
                     let ps = (1, patch_stride);
                     gemm(cout, rows, n, acc.as_mut_ptr(), (1, cout), true, dy_tile, (ohw, 1), patches, ps);
@@ -582,7 +624,7 @@ pub(super) struct WeightGradPlan {
     /// Input channels `[c0, c1)` of each block.
     pub(super) chunks: Vec<(usize, usize)>,
     /// The tiles every block is summed over (sized for one chunk's patch rows).
-    pub(super) tiles: Vec<(usize, usize, usize)>,
+    pub(super) tiles: Vec<Tile>,
 }
 
 impl WeightGradPlan {
@@ -610,22 +652,21 @@ impl WeightGradPlan {
     pub(super) fn accumulate(
         &self,
         len: impl Fn((usize, usize)) -> usize + Sync,
-        add_tile: impl Fn(&mut Vec<f32>, (usize, usize), (usize, usize, usize)) + Sync,
+        add_tile: impl Fn(&mut Vec<f32>, (usize, usize), Tile) + Sync,
     ) -> Vec<Vec<f32>> {
-        let (chunks, tiles) = (&self.chunks, &self.tiles);
+        let chunks = &self.chunks;
         let zeros = |c: usize| vec![0.0f32; len(chunks[c])];
         let add = |mut a: Vec<f32>, b: Vec<f32>| {
             a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
             a
         };
-        let groups = DW_MIN_TASKS.div_ceil(chunks.len()).min(tiles.len());
-        let per_group = tiles.len().div_ceil(groups);
-        let tasks: Vec<(usize, usize)> = (0..chunks.len()).flat_map(|c| (0..groups).map(move |g| (c, g))).collect();
+        let groups = self.tile_groups();
+        let tasks: Vec<(usize, usize)> = (0..chunks.len()).flat_map(|c| (0..groups.len()).map(move |g| (c, g))).collect();
         let partial: Vec<Vec<f32>> = tasks
             .par_iter()
             .map(|&(c, g)| {
                 let mut acc = zeros(c);
-                for &tile in tiles.iter().skip(g * per_group).take(per_group) {
+                for &tile in groups[g] {
                     add_tile(&mut acc, chunks[c], tile);
                 }
                 acc
@@ -633,8 +674,17 @@ impl WeightGradPlan {
             .collect();
         let mut partial = partial.into_iter();
         (0..chunks.len())
-            .map(|_| partial.by_ref().take(groups).reduce(add).expect("groups >= 1"))
+            .map(|_| partial.by_ref().take(groups.len()).reduce(add).expect("groups >= 1"))
             .collect()
+    }
+
+    /// The tiles in consecutive groups, each summed by one task per chunk: enough groups for
+    /// `DW_MIN_TASKS` tasks in all (at most one per tile), none empty and none more than one tile
+    /// longer than another (a ceiling split left 9 tiles as 3 + 3 + 3 + 0: three tasks for two
+    /// cores).
+    fn tile_groups(&self) -> Vec<&[Tile]> {
+        let (n, groups) = (self.tiles.len(), DW_MIN_TASKS.div_ceil(self.chunks.len()).min(self.tiles.len()));
+        (0..groups).map(|g| &self.tiles[g * n / groups..(g + 1) * n / groups]).collect()
     }
 
     /// The weight gradient (`cout x cin x k x k`) from the chunks' sums: `at(sum, rows, j, co)`
@@ -823,6 +873,11 @@ mod tests {
             // More patch rows than DW_CHUNK_ROWS: the weight gradient in channel chunks (64 + 6).
             shape(2, 70, 5, 6, 7, 3, 1, 1),
             shape(1, 66, 65, 5, 4, 3, 1, 1),
+            // Rows over twice a tile's budget: tiles of pixels within rows, in the forward and the
+            // weight gradient (630 and 576 patch rows), the input gradient, and a 5x5 kernel.
+            shape(1, 70, 5, 3, 352, 3, 1, 1),
+            shape(2, 3, 70, 3, 352, 3, 1, 1),
+            shape(1, 30, 3, 4, 288, 5, 1, 2),
         ];
         for (i, s) in cases.iter().enumerate() {
             assert!(s.is_valid(), "{s:?}");
@@ -859,32 +914,86 @@ mod tests {
         }
     }
 
-    /// Every output row in exactly one tile; tiles near the L2 budget (one row or one
-    /// 16-alignment step over), 16-pixel aligned where the width allows.
+    /// The weight gradient's groups of tiles: every tile once and in order, none empty, sizes
+    /// within one of each other, at least `DW_MIN_TASKS` tasks where there are tiles enough.
     #[test]
-    fn tiles_cover_every_output_row_once() {
-        for (w, align_rows) in [(97, 16), (128, 1), (8, 2)] {
+    fn weight_gradient_groups_are_balanced() {
+        for (cin, h, chunks) in [
+            (64, 128, 1),
+            (128, 64, 2),
+            (48, 32, 1),
+            (24, 64, 1),
+            (67, 128, 2),
+            (256, 32, 4),
+            (8, 2, 1),
+        ] {
             let s = ConvShape {
-                batch: 3,
-                cin: 64,
-                cout: 64,
-                h: 130,
-                w,
+                batch: 1,
+                cin,
+                cout: 256,
+                h,
+                w: h,
                 kernel: 3,
                 stride: 1,
                 pad: 1,
             };
+            let plan = WeightGradPlan::new(&s);
+            assert_eq!(plan.chunks.len(), chunks, "{s:?}");
+            let groups = plan.tile_groups();
+            let flat: Vec<_> = groups.iter().flat_map(|g| g.iter().copied()).collect();
+            assert_eq!(flat, plan.tiles, "{s:?}");
+            let sizes: Vec<usize> = groups.iter().map(|g| g.len()).collect();
+            let (lo, hi) = (sizes.iter().min().unwrap(), sizes.iter().max().unwrap());
+            assert!(*lo >= 1 && hi - lo <= 1, "{s:?}: {sizes:?}");
+            assert!(
+                groups.len() * chunks >= DW_MIN_TASKS.min(plan.tiles.len() * chunks),
+                "{s:?}: {sizes:?}"
+            );
+        }
+    }
+
+    /// Every output pixel in exactly one tile; tiles near the L2 budget (one row or one
+    /// 16-alignment step over), 16-pixel aligned where the width allows; whole rows unless a
+    /// row's patches overrun the budget twice at stride 1 with rows as wide as the input's, then
+    /// ranges of pixels within the budget; whole rows always for a strided conv.
+    #[test]
+    fn tiles_cover_every_output_pixel_once() {
+        let shape = |cin, w, kernel, stride, pad| ConvShape {
+            batch: 3,
+            cin,
+            cout: 64,
+            h: 130,
+            w,
+            kernel,
+            stride,
+            pad,
+        };
+        // (shape, whole rows, rows the budget may be overrun by)
+        for (s, whole_rows, over) in [
+            (shape(64, 97, 3, 1, 1), true, 16),
+            (shape(64, 128, 3, 1, 1), true, 1),
+            (shape(64, 8, 3, 1, 1), true, 2),
+            (shape(192, 256, 3, 1, 1), false, 0),
+            (shape(192, 200, 3, 1, 1), false, 0),
+            (shape(192, 128, 3, 1, 1), true, 1),
+            (shape(64, 600, 2, 2, 0), true, 4),
+            (shape(96, 400, 3, 1, 0), true, 8),
+        ] {
+            let (ohw, ow) = (s.out_h() * s.out_w(), s.out_w());
             let tiles = s.tiles();
             assert!(tiles.len() >= MIN_TILES);
             for b in 0..s.batch {
-                let mut rows: Vec<usize> = tiles.iter().filter(|t| t.0 == b).flat_map(|t| t.1..t.1 + t.2).collect();
-                rows.sort();
-                assert_eq!(rows, (0..s.out_h()).collect::<Vec<_>>(), "width {w}");
+                let mut pixels: Vec<usize> = tiles.iter().filter(|t| t.b == b).flat_map(|t| t.p0..t.p0 + t.n).collect();
+                pixels.sort();
+                assert_eq!(pixels, (0..ohw).collect::<Vec<_>>(), "{s:?}");
             }
             let budget = (TILE_FLOATS / s.patch_len()).max(MIN_TILE_PIXELS);
-            for &(_, y, rows) in &tiles {
-                assert!(rows * w <= budget + align_rows * w, "width {w}: {rows} rows");
-                assert!(y + rows == s.out_h() || (rows * w) % 16 == 0, "width {w}: {rows} rows unaligned");
+            for t in &tiles {
+                let rows_whole = t.p0 % ow == 0 && t.n % ow == 0;
+                assert_eq!(rows_whole, whole_rows || t.n == ohw, "{s:?}: {t:?}");
+                let slack = if whole_rows { over * ow } else { 15 };
+                assert!(t.n <= budget + slack, "{s:?}: {t:?} over the budget of {budget}");
+                assert!(t.p0 + t.n == ohw || t.n % 16 == 0, "{s:?}: {t:?} unaligned");
             }
         }
     }

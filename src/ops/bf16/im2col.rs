@@ -9,7 +9,7 @@
 //!   (patch x pixels) * dy^T (pixels x cout)`, the patches as `A` rows (pixels along K), `dy`
 //!   as VNNI pairs of neighbouring pixels.
 
-use crate::ops::conv::{patches, patches_of, with_scratch, written_vec, ConvShape, WeightGradPlan};
+use crate::ops::conv::{patches, patches_of, with_scratch, written_vec, ConvShape, Tile, WeightGradPlan};
 use crate::ops::tiles::{bf16_high, block, block16, pair, round_up, Tiles};
 use crate::ops::SharedMut;
 use rayon::prelude::*;
@@ -126,22 +126,22 @@ unsafe fn pack_pairs_transposed(src: *const f32, (cout, n, ld): (usize, usize, u
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
-    let (ohw, kl, ow, cout) = (s.out_h() * s.out_w(), s.patch_len(), s.out_w(), s.cout);
+    let (ohw, kl, cout) = (s.out_h() * s.out_w(), s.patch_len(), s.cout);
     let (kp, mp) = (round_up(kl, 32), round_up(cout, 16));
     let mut wa = Vec::new();
     // SAFETY: the weight holds cout rows of kl.
     unsafe { pack_rows(weight.as_ptr(), (cout, kl, kl), (mp, kp), &mut wa) };
-    let tile_pass = |dst: SharedMut, (b, oy0, rows): (usize, usize, usize)| {
+    let tile_pass = |dst: SharedMut, tile: Tile| {
         with_scratch(|col| {
             with_buffers(|buf| {
-                let n = rows * ow;
+                let n = tile.n;
                 let np = round_up(n, 32);
-                let (src, stride) = patches(x, s, (b, oy0, rows), col);
+                let (src, stride) = patches(x, s, tile, col);
                 buf.c.resize(mp * np, 0.0);
                 // SAFETY: `src` holds kl rows of the tile's n pixels (row stride `stride`); each
                 // block reads 32 (or 16) rows of `wa` and one panel of `buf.b`, and writes its own
-                // block of `buf.c` (mp x np). The tile then writes only rows [oy0, oy0+rows) of
-                // every output channel of image b, disjoint from every other tile's.
+                // block of `buf.c` (mp x np). The tile then writes only its pixels [p0, p0 + n)
+                // of every output channel of image b, disjoint from every other tile's.
                 unsafe {
                     pack_pairs(src, (kl, n, stride), (kp, np), &mut buf.b);
                     let tiles = Tiles::configure();
@@ -172,7 +172,7 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
                         }
                     }
                     drop(tiles);
-                    let out_tile = dst.0.add(b * cout * ohw + oy0 * ow);
+                    let out_tile = dst.0.add(tile.b * cout * ohw + tile.p0);
                     for co in 0..cout {
                         let out = std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n);
                         let add = bias.map_or(0.0, |bias| bias[co]);
@@ -198,21 +198,21 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
 
 /// The gradient of the weight: `cout x cin x k x k`.
 pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
-    let (ohw, ow, cout, kk) = (s.out_h() * s.out_w(), s.out_w(), s.cout, s.kernel * s.kernel);
+    let (ohw, cout, kk) = (s.out_h() * s.out_w(), s.cout, s.kernel * s.kernel);
     let cp = round_up(cout, 32);
     let plan = WeightGradPlan::new(s);
     // acc (rp x cp, row-major) += patches (rp x np) * dy_tile^T (np x cp).
-    let add_tile = |acc: &mut Vec<f32>, (c0, c1): (usize, usize), (b, oy0, tile_rows): (usize, usize, usize)| {
+    let add_tile = |acc: &mut Vec<f32>, (c0, c1): (usize, usize), tile: Tile| {
         with_scratch(|col| {
             with_buffers(|buf| {
-                let (n, rows) = (tile_rows * ow, (c1 - c0) * kk);
+                let (n, rows) = (tile.n, (c1 - c0) * kk);
                 let (np, rp) = (round_up(n, 32), round_up(rows, 32));
-                let (src, stride) = patches_of(x, s, (b, oy0, tile_rows), (c0, c1), col);
+                let (src, stride) = patches_of(x, s, tile, (c0, c1), col);
                 // SAFETY: `src` holds the chunk's rows of the tile's n pixels, dy_tile cout rows
                 // of n (channel stride ohw); acc is rp x cp (`accumulate`'s length below); every
                 // block reads 32 rows of `buf.a`, one panel of `buf.b`, and updates its own block.
                 unsafe {
-                    let dy_tile = dy.as_ptr().add(b * cout * ohw + oy0 * ow);
+                    let dy_tile = dy.as_ptr().add(tile.b * cout * ohw + tile.p0);
                     pack_rows(src, (rows, n, stride), (rp, np), &mut buf.a);
                     pack_pairs_transposed(dy_tile, (cout, n, ohw), (np, cp), &mut buf.b);
                     let tiles = Tiles::configure();
