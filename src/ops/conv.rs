@@ -96,12 +96,13 @@ impl ConvShape {
     }
 
     /// [`tiles`](Self::tiles) for patch matrices of `rows` rows (a chunk of the input channels):
-    /// whole output rows, or, where one row's patches overrun the L2 budget twice over and
+    /// whole output rows, or, where one row is at least twice the tile's pixel budget (the L2
+    /// budget over `rows`, at least [`MIN_TILE_PIXELS`]) and
     /// [`tiles_split_rows`](Self::tiles_split_rows) allows, ranges of pixels across and within
     /// rows. (Whole rows only, a 256 px row of a 192-channel 3x3 layer was a 1.7 MiB tile, and
     /// that layer's forward fell from 113 GFLOP/s at 128 px to 97 at 256 px and 66 at 512 px on
-    /// a Zen 3 with 512 KiB of L2: docs/benchmarks.md. Rows up to twice the budget stay whole,
-    /// as the paper-width layers at 128 px, where shorter tiles measured no faster.)
+    /// a Zen 3 with 512 KiB of L2: docs/benchmarks.md. Rows under twice the budget stay whole,
+    /// as the paper-width layers' at 128 px, where shorter tiles measured no faster.)
     pub(super) fn tiles_for_rows(&self, rows: usize) -> Vec<Tile> {
         let (oh, ow) = (self.out_h(), self.out_w());
         let pixels = (TILE_FLOATS / rows).max(MIN_TILE_PIXELS);
@@ -142,7 +143,7 @@ pub(super) struct Tile {
 impl Tile {
     /// `(first output row, rows)` of a tile of whole rows `ow` pixels wide.
     fn rows(&self, ow: usize) -> (usize, usize) {
-        debug_assert!(
+        assert!(
             self.p0 % ow == 0 && self.n % ow == 0,
             "internal: {self:?} is not whole rows of {ow}"
         );
@@ -873,11 +874,12 @@ mod tests {
             // More patch rows than DW_CHUNK_ROWS: the weight gradient in channel chunks (64 + 6).
             shape(2, 70, 5, 6, 7, 3, 1, 1),
             shape(1, 66, 65, 5, 4, 3, 1, 1),
-            // Rows over twice a tile's budget: tiles of pixels within rows, in the forward and the
-            // weight gradient (630 and 576 patch rows), the input gradient, and a 5x5 kernel.
+            // Rows of twice a tile's pixel budget and more: tiles of pixels within rows, in the
+            // forward and the weight gradient (630 and 576 patch rows), the input gradient, and
+            // the forward and weight gradient of a 5x5 kernel (750 and 575 patch rows).
             shape(1, 70, 5, 3, 352, 3, 1, 1),
             shape(2, 3, 70, 3, 352, 3, 1, 1),
-            shape(1, 30, 3, 4, 288, 5, 1, 2),
+            shape(1, 30, 3, 4, 352, 5, 1, 2),
         ];
         for (i, s) in cases.iter().enumerate() {
             assert!(s.is_valid(), "{s:?}");
@@ -954,7 +956,7 @@ mod tests {
 
     /// Every output pixel in exactly one tile; tiles near the L2 budget (one row or one
     /// 16-alignment step over), 16-pixel aligned where the width allows; whole rows unless a
-    /// row's patches overrun the budget twice at stride 1 with rows as wide as the input's, then
+    /// row is twice the pixel budget at stride 1 with rows as wide as the input's, then
     /// ranges of pixels within the budget; whole rows always for a strided conv.
     #[test]
     fn tiles_cover_every_output_pixel_once() {
@@ -976,7 +978,7 @@ mod tests {
             (shape(192, 256, 3, 1, 1), false, 0),
             (shape(192, 200, 3, 1, 1), false, 0),
             (shape(192, 128, 3, 1, 1), true, 1),
-            (shape(64, 600, 2, 2, 0), true, 4),
+            (shape(192, 600, 2, 2, 0), true, 4),
             (shape(96, 400, 3, 1, 0), true, 8),
         ] {
             let (ohw, ow) = (s.out_h() * s.out_w(), s.out_w());

@@ -187,8 +187,8 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
             })
         })
     };
-    // SAFETY: the tiles cover every output row of every image once, and each tile writes all
-    // of its rows of every output channel.
+    // SAFETY: the tiles cover every output pixel of every image once, and each tile writes all
+    // of its pixels of every output channel.
     unsafe {
         written_vec(s.output_len(), |dst| {
             s.tiles().into_par_iter().for_each(|tile| tile_pass(dst, tile))
