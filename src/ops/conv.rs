@@ -109,13 +109,12 @@ impl ConvShape {
         let per_batch = MIN_TILES.div_ceil(self.batch);
         // Tiles of a whole multiple of 16 pixels where the width allows: gemm-common then reads
         // a column-major im2col tile in place for narrow layers instead of packing it first.
+        let count = (oh * ow).div_ceil(pixels).max(per_batch);
         let len = if 2 * pixels <= ow && self.tiles_split_rows() {
-            let count = (oh * ow).div_ceil(pixels).max(per_batch);
             (oh * ow).div_ceil(count).next_multiple_of(16)
         } else {
-            let count = (oh * ow).div_ceil(pixels).max(per_batch).min(oh);
             let align = 16 / gcd(ow, 16);
-            oh.div_ceil(count).next_multiple_of(align) * ow
+            oh.div_ceil(count.min(oh)).next_multiple_of(align) * ow
         }
         .min(oh * ow);
         (0..self.batch)
