@@ -278,7 +278,6 @@ fn tiled_equals_untiled() {
     use decompdn::infer::{denoise_frame, Tiling};
     use decompdn::io::channels::Buffer;
     let dev = decompdn::backend::cpu();
-    dev.seed(3);
     let cfg = ModelConfig {
         method: MethodKind::Kpal,
         components: 1,
@@ -286,7 +285,7 @@ fn tiled_equals_untiled() {
         kernel_size: 3,
         ..Default::default()
     };
-    let model = decompdn::model::Denoiser::new(&cfg, &dev).unwrap();
+    let model = decompdn::model::Denoiser::new_seeded(&cfg, &dev, 3).unwrap();
     let (w, h) = (150, 98);
     let mut f = decompdn::io::frame::Frame::new(w, h);
     let mut rng = decompdn::rng::Rng::new(5);

@@ -183,9 +183,8 @@ mod tests {
     #[test]
     fn ensemble_is_the_median_of_the_unaugmented_outputs() {
         let dev = crate::backend::cpu();
-        dev.seed(3);
         let cfg = crate::model::tests_support::cfg(MethodKind::Ours, 2, UserDecomposition::None);
-        let model = Denoiser::new(&cfg, &dev).unwrap();
+        let model = Denoiser::new_seeded(&cfg, &dev, 3).unwrap();
         let render = Render::pixels_only(frame(12, 8, 2));
         let one = denoise_ensemble(&model, &render, &dev, None, Ensemble::NONE).unwrap();
         assert_eq!(one.image, denoise_frame(&model, &render, &dev, None).unwrap().image);

@@ -226,8 +226,7 @@ mod tests {
             },
         ];
         for cfg in cases {
-            dev.seed(4);
-            let model = Denoiser::new(&cfg, &dev).unwrap();
+            let model = Denoiser::new_seeded(&cfg, &dev, 4).unwrap();
             let overlap = crate::model::receptive::default_overlap(&cfg);
             let tile = 2 * overlap + 24;
             let (w, h) = (tile + 40, tile / 2 + 30);

@@ -11,8 +11,9 @@ use crate::config::{MethodKind, UserDecomposition};
 #[test]
 fn forced_mask_one_gives_the_denoiser_on_the_whole_colour() {
     let dev = cpu();
-    dev.seed(3);
-    let mut m = PixelModel::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap();
+    let mut m = crate::model::seeded(&dev, 3, || {
+        PixelModel::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap()
+    });
     m.decomposers[0].force_mask_logit(40.0); // sigmoid(40) = 1 in f32
     let b = batch(1, 8, 8, &dev, false);
     let out = m.forward(&b);
@@ -34,7 +35,9 @@ fn forced_mask_one_gives_the_denoiser_on_the_whole_colour() {
 #[test]
 fn new_masks_are_uniform() {
     let dev = cpu();
-    let m = PixelModel::new(&cfg(MethodKind::Ours, 4, UserDecomposition::None), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 26, || {
+        PixelModel::new(&cfg(MethodKind::Ours, 4, UserDecomposition::None), &dev).unwrap()
+    });
     let out = m.forward(&batch(1, 8, 8, &dev, false));
     for l in &out.leaves {
         assert!(v(l.mask.clone().unwrap()).iter().all(|x| (*x - 0.25).abs() < 1e-7));
@@ -48,8 +51,9 @@ fn new_masks_are_uniform() {
 #[test]
 fn penalty_gradient_stops_at_the_mask_heads() {
     let dev = cpu().autodiff();
-    dev.seed(5);
-    let mut m = PixelModel::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap();
+    let mut m = crate::model::seeded(&dev, 5, || {
+        PixelModel::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap()
+    });
     // A non-uniform mask, so that the penalty has a gradient.
     m.decomposers[0].force_mask_logit(0.7);
     let b = batch(1, 8, 8, &dev, false);
@@ -69,8 +73,9 @@ fn penalty_gradient_stops_at_the_mask_heads() {
 #[test]
 fn mask_head_learns_from_the_loss_at_init() {
     let dev = cpu().autodiff();
-    dev.seed(9);
-    let m = PixelModel::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 9, || {
+        PixelModel::new(&cfg(MethodKind::Ours, 2, UserDecomposition::None), &dev).unwrap()
+    });
     let b = batch(1, 8, 8, &dev, false);
     let out = m.forward(&b);
     let grads = smape_loss(out.image, b.color.clone().mul_scalar(0.5)).backward();
@@ -91,10 +96,9 @@ fn mask_head_learns_from_the_loss_at_init() {
 #[test]
 fn feature_skip_keeps_the_feature_path() {
     let dev = cpu().autodiff();
-    dev.seed(2);
     let mut c = cfg(MethodKind::Ours, 3, UserDecomposition::None);
     c.feature_skip = true;
-    let m = PixelModel::new(&c, &dev).unwrap();
+    let m = crate::model::seeded(&dev, 2, || PixelModel::new(&c, &dev).unwrap());
     let b = batch(1, 8, 8, &dev, false);
     let out = m.forward(&b);
     assert_eq!(out.leaves.len(), 3);
@@ -131,7 +135,7 @@ fn mask_gain_scales_the_logits() {
     for gain in [1.0f64, 3.0] {
         let mut c = cfg(MethodKind::Ours, 2, UserDecomposition::None);
         c.mask_gain = gain;
-        let mut m = PixelModel::new(&c, &dev).unwrap();
+        let mut m = crate::model::seeded(&dev, 27, || PixelModel::new(&c, &dev).unwrap());
         m.decomposers[0].force_mask_logit(0.5);
         let out = m.forward(&batch(1, 8, 8, &dev, false));
         let want = 1.0 / (1.0 + (-(gain as f32) * 0.5).exp());

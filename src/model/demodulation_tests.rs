@@ -24,8 +24,7 @@ fn worst_relative(x: &[f32], y: &[f32]) -> f32 {
 #[test]
 fn texture_under_constant_light_comes_back_exactly() {
     let dev = cpu();
-    dev.seed(11);
-    let m = PixelModel::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 11, || PixelModel::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap());
     let (h, w) = (12, 16);
     let mut b = batch(2, h, w, &dev, false);
     let light = [0.7f32, 1.3, 2.0];
@@ -54,8 +53,7 @@ fn texture_under_constant_light_comes_back_exactly() {
 fn a_uniform_albedo_changes_nothing() {
     let dev = cpu();
     for (method, k) in [(MethodKind::Kpal, 1), (MethodKind::Ours, 2)] {
-        dev.seed(12);
-        let m = PixelModel::new(&demodulated(method, k), &dev).unwrap();
+        let m = crate::model::seeded(&dev, 12, || PixelModel::new(&demodulated(method, k), &dev).unwrap());
         let mut b = batch(1, 8, 12, &dev, false);
         b.albedo = Tensor::ones([1, 3, 8, 12], &dev).mul_scalar(0.4);
         let x = v(m.forward(&b).image);
@@ -79,8 +77,7 @@ fn a_uniform_albedo_changes_nothing() {
 #[test]
 fn zero_and_negative_albedo_stay_finite() {
     let dev = cpu();
-    dev.seed(13);
-    let m = PixelModel::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 13, || PixelModel::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap());
     let plain = PixelModel {
         demodulate: false,
         ..m.clone()
@@ -98,8 +95,7 @@ fn zero_and_negative_albedo_stay_finite() {
 #[test]
 fn gradients_flow_through_demodulation() {
     let dev = cpu().autodiff();
-    dev.seed(14);
-    let m = PixelModel::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 14, || PixelModel::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap());
     let mut b = batch(1, 8, 8, &dev, false);
     b.color = b.color.require_grad();
     let grads = m.forward(&b).image.abs().mean().backward();
@@ -124,8 +120,7 @@ fn blended() -> ModelConfig {
 #[test]
 fn the_blend_weighs_demodulated_against_plain() {
     let dev = cpu();
-    dev.seed(15);
-    let m = PixelModel::new(&blended(), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 15, || PixelModel::new(&blended(), &dev).unwrap());
     let b = batch(1, 8, 12, &dev, false);
     let mut bare = m.denoiser.clone();
     bare.take_blend_head();
@@ -158,8 +153,7 @@ fn the_blend_weighs_demodulated_against_plain() {
 #[test]
 fn gradients_reach_the_blend_head() {
     let dev = cpu().autodiff();
-    dev.seed(16);
-    let m = PixelModel::new(&blended(), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 16, || PixelModel::new(&blended(), &dev).unwrap());
     let head = m.denoiser.clone().take_blend_head();
     let bias = head.expect("a blend head").bias.expect("a bias").val();
     assert_eq!(v(bias.reshape([1, 1, 1, 1])), vec![0.0]);
@@ -187,14 +181,12 @@ fn gradients_reach_the_blend_head() {
 #[test]
 fn weights_without_a_blend_head_load_into_a_blended_model() {
     let dev = cpu();
-    dev.seed(17);
-    let source = Denoiser::new(&demodulated(MethodKind::Kpal, 1), &dev).unwrap();
+    let source = Denoiser::new_seeded(&demodulated(MethodKind::Kpal, 1), &dev, 17).unwrap();
     let dir = std::env::temp_dir().join(format!("decompdn-blend-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("model.bpk");
     source.save_weights(&path).unwrap();
-    dev.seed(18);
-    let fresh = Denoiser::new(&blended(), &dev).unwrap();
+    let fresh = Denoiser::new_seeded(&blended(), &dev, 18).unwrap();
     let new = NewParts {
         blend_head: true,
         ..NewParts::NONE

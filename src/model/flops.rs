@@ -29,10 +29,7 @@ fn scale(side: usize) -> f64 {
 /// pixels.
 pub fn unet(cin: usize, w: usize, side: usize, batch: usize) -> f64 {
     let device = crate::backend::cpu();
-    let net = {
-        let _init = super::init_lock();
-        UNet::new(cin, w, &device)
-    };
+    let net = super::built(|| UNet::new(cin, w, &device));
     let x: Tensor<4> = Tensor::zeros([1, cin, 4, 4], &device);
     count_conv_flops(|| net.forward(x)).1 * scale(side) * batch as f64
 }
@@ -104,10 +101,7 @@ mod tests {
         // The 4x4 count scaled to 12x12 equals a count of the network run at 12x12, and a side
         // of 10 costs what its padded 12 does.
         let device = crate::backend::cpu();
-        let net = {
-            let _init = super::super::init_lock();
-            UNet::new(3, 2, &device)
-        };
+        let net = crate::model::built(|| UNet::new(3, 2, &device));
         let x: Tensor<4> = Tensor::zeros([2, 3, 12, 12], &device);
         let full = count_conv_flops(|| net.forward(x)).1;
         assert_eq!(unet(3, 2, 12, 2), full);

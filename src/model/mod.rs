@@ -376,10 +376,40 @@ impl PixelModel {
 /// Serialises weight initialisation (see [`Denoiser::new_seeded`]).
 static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-/// Hold while building modules outside [`Denoiser::new`] (their weights are drawn from the
-/// device's shared generator, which a seeded build on another thread must not see move).
-pub(crate) fn init_lock() -> std::sync::MutexGuard<'static, ()> {
+fn init_lock() -> std::sync::MutexGuard<'static, ()> {
     INIT.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A module made by `build` outside [`Denoiser::new`], with every weight drawn under the
+/// initialisation lock: its draws from the backend's shared generator (one per process) cannot
+/// fall between the seeding and the draws of a seeded build on another thread.
+pub(crate) fn built<M: Module>(build: impl FnOnce() -> M) -> M {
+    let _init = init_lock();
+    let module = build();
+    draw_weights(&module);
+    module
+}
+
+/// A module made by `build` whose initial weights depend only on `seed`: the device's
+/// generator seeded and every weight drawn under the initialisation lock (the module-level twin
+/// of [`Denoiser::new_seeded`], for parts built alone in tests).
+#[cfg(test)]
+pub(crate) fn seeded<M: Module>(device: &Device, seed: u64, build: impl FnOnce() -> M) -> M {
+    built(|| {
+        device.seed(seed);
+        build()
+    })
+}
+
+/// Burn initialises parameters lazily, on first use: draw them all now (under the lock).
+fn draw_weights(module: &impl Module) {
+    struct Touch;
+    impl burn::module::ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            let _ = p.val();
+        }
+    }
+    module.visit(&mut Touch);
 }
 
 /// Any method: a pixel model or the sample-based S-LD.
@@ -391,7 +421,7 @@ pub enum Denoiser {
 
 impl Denoiser {
     pub fn new(cfg: &ModelConfig, device: &Device) -> Result<Denoiser> {
-        let _init = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        let _init = init_lock();
         Self::build(cfg, device)
     }
 
@@ -399,7 +429,7 @@ impl Denoiser {
     /// seeded and the weights drawn under one lock, so models made at the same time on other
     /// threads (tests, several runs in one process) cannot take numbers from between.
     pub fn new_seeded(cfg: &ModelConfig, device: &Device, seed: u64) -> Result<Denoiser> {
-        let _init = INIT.lock().unwrap_or_else(|e| e.into_inner());
+        let _init = init_lock();
         device.seed(seed);
         Self::build(cfg, device)
     }
@@ -409,14 +439,7 @@ impl Denoiser {
             MethodKind::Sld => Denoiser::Sample(sld::SldModel::new(cfg, device)),
             _ => Denoiser::Pixel(PixelModel::new(cfg, device)?),
         };
-        // Burn initialises parameters lazily, on first use: draw them all now, under the lock.
-        struct Touch;
-        impl burn::module::ModuleVisitor for Touch {
-            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-                let _ = p.val();
-            }
-        }
-        model.visit(&mut Touch);
+        draw_weights(&model);
         Ok(model)
     }
 

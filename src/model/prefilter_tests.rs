@@ -29,8 +29,9 @@ fn with_prefilter(method: MethodKind, k: usize) -> ModelConfig {
 fn constant_features_pass_unchanged() {
     let dev = cpu();
     for (scales, start) in (1..=3).flat_map(|s| [(s, (START_CENTRE, START_ALPHA)), (s, (0.0, 0.0))]) {
-        dev.seed(scales as u64);
-        let p = FeaturePrefilter::starting_at(&prefilter_cfg(scales), start.0, start.1, &dev);
+        let p = crate::model::seeded(&dev, scales as u64, || {
+            FeaturePrefilter::starting_at(&prefilter_cfg(scales), start.0, start.1, &dev)
+        });
         let mut b = batch(2, 8, 12, &dev, false);
         let plane = |v: [f32; 3]| {
             let data: Vec<f32> = (0..2).flat_map(|_| v.iter().flat_map(|x| std::iter::repeat_n(*x, 96))).collect();
@@ -55,8 +56,7 @@ fn constant_features_pass_unchanged() {
 #[test]
 fn a_new_prefilter_starts_near_the_identity() {
     let dev = cpu();
-    dev.seed(3);
-    let p = FeaturePrefilter::new(&prefilter_cfg(2), &dev);
+    let p = crate::model::seeded(&dev, 3, || FeaturePrefilter::new(&prefilter_cfg(2), &dev));
     let b = batch(1, 16, 16, &dev, false);
     let stack = Tensor::cat(vec![b.albedo.clone(), b.normal.clone()], 1);
     let uniform = apply_kernels(stack.clone(), Tensor::ones([1, 9, 16, 16], &dev).div_scalar(9.0), 3);
@@ -75,8 +75,7 @@ fn a_new_prefilter_starts_near_the_identity() {
 fn the_model_reads_the_prefiltered_features() {
     let dev = cpu();
     for (method, k) in [(MethodKind::Kpal, 1), (MethodKind::Ours, 2)] {
-        dev.seed(5);
-        let m = PixelModel::new(&with_prefilter(method, k), &dev).unwrap();
+        let m = crate::model::seeded(&dev, 5, || PixelModel::new(&with_prefilter(method, k), &dev).unwrap());
         let b = batch(2, 8, 8, &dev, false);
         let out = m.forward(&b);
         let f = out.prefiltered.clone().expect("a model with a prefilter gives its output");
@@ -101,8 +100,7 @@ fn the_model_reads_the_prefiltered_features() {
 #[test]
 fn gradients_reach_the_prefilter_from_both_losses() {
     let dev = cpu().autodiff();
-    dev.seed(9);
-    let m = PixelModel::new(&with_prefilter(MethodKind::Kpal, 1), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 9, || PixelModel::new(&with_prefilter(MethodKind::Kpal, 1), &dev).unwrap());
     let b = batch(1, 8, 8, &dev, false);
     let mass = |grads: &burn::tensor::Gradients, module: &dyn Fn(&mut GradMass)| {
         let mut gm = GradMass::new(grads);
@@ -126,8 +124,7 @@ fn gradients_reach_the_prefilter_from_both_losses() {
 fn the_feature_loss_trains_the_prefilter_to_denoise() {
     use burn::optim::{AdamConfig, GradientsParams};
     let dev = cpu().autodiff();
-    dev.seed(2);
-    let mut p = FeaturePrefilter::new(&prefilter_cfg(1), &dev);
+    let mut p = crate::model::seeded(&dev, 2, || FeaturePrefilter::new(&prefilter_cfg(1), &dev));
     let mut optim = AdamConfig::new().init();
     let clean = batch(2, 16, 16, &dev, false);
     // Smooth clean features (a ramp per channel), noisy ones = clean + noise.

@@ -160,8 +160,7 @@ mod tests {
             },
         ];
         for cfg in cases {
-            dev.seed(11);
-            let model = Denoiser::new(&cfg, &dev).unwrap();
+            let model = Denoiser::new_seeded(&cfg, &dev, 11).unwrap();
             let r = radius(&cfg);
             let n = (2 * r + 24).div_ceil(4) * 4;
             let (c, s) = (n / 2, 2);

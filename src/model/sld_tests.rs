@@ -119,7 +119,7 @@ fn batch(b: usize, s: usize, h: usize, w: usize, dev: &Device, seed: u64) -> Sam
 fn layer_weights_of_every_sample_sum_to_one() {
     let dev = cpu();
     for variant in [SldVariant::Original, SldVariant::Improved] {
-        let m = SldModel::new(&cfg(variant, 3), &dev);
+        let m = crate::model::seeded(&dev, 28, || SldModel::new(&cfg(variant, 3), &dev));
         let (w, _, _) = m.partition(&batch(2, 4, 8, 8, &dev, 5));
         let sums = crate::backend::to_vec(w.sum_dim(2).reshape([2 * 4, 1, 8, 8]).mul_scalar(4.0));
         assert!(sums.iter().all(|s| (s - 1.0).abs() < 1e-5), "{variant:?}");
@@ -154,7 +154,7 @@ fn one_layer_with_delta_kernel_is_the_sample_mean() {
 fn sample_order_does_not_matter() {
     let dev = cpu();
     for variant in [SldVariant::Original, SldVariant::Improved] {
-        let m = SldModel::new(&cfg(variant, 2), &dev);
+        let m = crate::model::seeded(&dev, 29, || SldModel::new(&cfg(variant, 2), &dev));
         let b = batch(1, 4, 8, 8, &dev, 11);
         let perm = |x: Tensor<5>| {
             let parts: Vec<Tensor<5>> = [2usize, 0, 3, 1].iter().map(|&i| x.clone().narrow(1, i, 1)).collect();
@@ -184,15 +184,16 @@ fn backward_reaches_every_parameter() {
     }
     use burn::module::Module;
     let dev = cpu().autodiff();
-    dev.seed(1);
-    for variant in [SldVariant::Original, SldVariant::Improved] {
-        let m = SldModel::new(
-            &ModelConfig {
-                width: 16,
-                ..cfg(variant, 2)
-            },
-            &dev,
-        );
+    for (seed, variant) in [SldVariant::Original, SldVariant::Improved].into_iter().enumerate() {
+        let m = crate::model::seeded(&dev, 1 + seed as u64, || {
+            SldModel::new(
+                &ModelConfig {
+                    width: 16,
+                    ..cfg(variant, 2)
+                },
+                &dev,
+            )
+        });
         let b = batch(1, 4, 8, 8, &dev, 3);
         let target = b.radiance.clone().mean_dim(1).squeeze_dim::<4>(1).mul_scalar(0.5);
         let loss = crate::model::smape_loss(m.forward(&b).image, target);

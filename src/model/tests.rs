@@ -64,7 +64,7 @@ fn delta_kernel_returns_input_and_softmax_kernels_sum_to_one() {
     ));
     assert!(got.iter().zip(&img).all(|(a, b)| (a - b).abs() < 1e-6));
     // The denoiser's kernels: softmax over taps sums to 1 at every pixel (tolerance 1e-5).
-    let den = kpal::KpalDenoiser::new(4, 4, k, 3, &dev);
+    let den = crate::model::seeded(&dev, 21, || kpal::KpalDenoiser::new(4, 4, k, 3, &dev));
     let out = den.forward(t4(img, [1, 3, h, w], &dev), t4(pseudo(4 * h * w, 6), [1, 4, h, w], &dev));
     assert_eq!(out.kernels.len(), 3);
     for kern in out.kernels {
@@ -97,7 +97,7 @@ fn shapes_for_every_k() {
         } else {
             cfg(MethodKind::Ours, k, UserDecomposition::None)
         };
-        let m = PixelModel::new(&c, &dev).unwrap();
+        let m = crate::model::seeded(&dev, 22, || PixelModel::new(&c, &dev).unwrap());
         let out = m.forward(&batch(2, 12, 8, &dev, false));
         assert_eq!(out.image.dims(), [2, 3, 12, 8], "K={k}");
         assert_eq!(out.leaves.len(), k);
@@ -105,7 +105,9 @@ fn shapes_for_every_k() {
             assert_eq!(l.denoised.dims(), [2, 3, 12, 8]);
         }
     }
-    let m = PixelModel::new(&cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 23, || {
+        PixelModel::new(&cfg(MethodKind::Kpal, 2, UserDecomposition::DiffuseSpecular), &dev).unwrap()
+    });
     assert_eq!(m.forward(&batch(1, 8, 8, &dev, true)).leaves.len(), 2);
 }
 
@@ -128,7 +130,9 @@ fn odd_sizes_are_padded_and_cropped() {
 fn components_sum_to_input() {
     let dev = cpu();
     for k in [2, 3, 4, 6] {
-        let m = PixelModel::new(&cfg(MethodKind::Ours, k, UserDecomposition::None), &dev).unwrap();
+        let m = crate::model::seeded(&dev, 24, || {
+            PixelModel::new(&cfg(MethodKind::Ours, k, UserDecomposition::None), &dev).unwrap()
+        });
         let b = batch(1, 8, 8, &dev, false);
         let out = m.forward(&b);
         let sum = out.leaves.iter().map(|l| l.noisy.clone()).reduce(|a, b| a + b).unwrap();
@@ -173,15 +177,16 @@ fn variance_penalty_by_hand() {
 #[test]
 fn gradients_reach_every_module() {
     let dev = cpu().autodiff();
-    dev.seed(7);
-    let m = PixelModel::new(
-        &ModelConfig {
-            width: 8,
-            ..cfg(MethodKind::Ours, 4, UserDecomposition::None)
-        },
-        &dev,
-    )
-    .unwrap();
+    let m = crate::model::seeded(&dev, 7, || {
+        PixelModel::new(
+            &ModelConfig {
+                width: 8,
+                ..cfg(MethodKind::Ours, 4, UserDecomposition::None)
+            },
+            &dev,
+        )
+        .unwrap()
+    });
     let b = batch(1, 8, 8, &dev, false);
     let out = m.forward(&b);
     let target = b.color.clone().mul_scalar(0.5);
@@ -222,7 +227,9 @@ fn ours_on_user_components_splits_each_component() {
     // Ours-DS-C3: the tree runs on diffuse and on specular; 6 leaves, 3 per user component,
     // whose noisy components sum to that user component and together to the colour.
     let dev = cpu();
-    let m = PixelModel::new(&cfg(MethodKind::Ours, 3, UserDecomposition::DiffuseSpecular), &dev).unwrap();
+    let m = crate::model::seeded(&dev, 25, || {
+        PixelModel::new(&cfg(MethodKind::Ours, 3, UserDecomposition::DiffuseSpecular), &dev).unwrap()
+    });
     let b = batch(1, 8, 8, &dev, true);
     let out = m.forward(&b);
     assert_eq!(out.leaves.len(), 6);
@@ -265,16 +272,17 @@ impl burn::module::ModuleVisitor for GradCollect<'_> {
 #[test]
 fn wgpu_matches_cpu_forward_and_backward() {
     let cpu_dev = cpu().autodiff();
-    cpu_dev.seed(3);
     let gpu_dev = crate::backend::device(crate::backend::BackendChoice::Wgpu).unwrap().autodiff();
-    let m = PixelModel::new(
-        &ModelConfig {
-            width: 4,
-            ..cfg(MethodKind::Ours, 2, UserDecomposition::None)
-        },
-        &cpu_dev,
-    )
-    .unwrap();
+    let m = crate::model::seeded(&cpu_dev, 3, || {
+        PixelModel::new(
+            &ModelConfig {
+                width: 4,
+                ..cfg(MethodKind::Ours, 2, UserDecomposition::None)
+            },
+            &cpu_dev,
+        )
+        .unwrap()
+    });
     let run = |m: &PixelModel, dev: &Device| -> (Vec<f32>, Vec<f32>) {
         let b = batch(2, 16, 16, dev, false);
         let out = m.forward(&b);
@@ -355,4 +363,50 @@ fn normalised_exposure_makes_the_models_scale_equivariant() {
             }
         }
     }
+}
+
+/// A seeded build gives the same weights while another thread builds models and counts a
+/// U-Net's FLOPs: the backend's random generator is one per process, so every draw of the
+/// crate's constructors is made under the initialisation lock.
+#[test]
+fn seeded_builds_repeat_while_other_threads_draw() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    struct Values(Vec<f32>);
+    impl burn::module::ModuleVisitor for Values {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            self.0.extend(p.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+        }
+    }
+    let dev = cpu();
+    let c = ModelConfig {
+        width: 4,
+        ..cfg(MethodKind::Ours, 2, UserDecomposition::None)
+    };
+    let weights = || {
+        let mut w = Values(Vec::new());
+        Denoiser::new_seeded(&c, &dev, 41).unwrap().visit(&mut w);
+        w.0
+    };
+    let first = weights();
+    /// Stops the other thread however the loop below ends (a failed assertion included).
+    struct Stop<'a>(&'a AtomicBool);
+    impl Drop for Stop<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::Relaxed);
+        }
+    }
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            while !stop.load(Ordering::Relaxed) {
+                Denoiser::new(&c, &dev).unwrap();
+                crate::model::flops::unet(3, 2, 8, 1);
+                crate::model::built(|| kpal::KpalDenoiser::new(4, 4, 3, 2, &dev));
+            }
+        });
+        let _stop = Stop(&stop);
+        for round in 0..30 {
+            assert!(weights() == first, "round {round}: a seeded build's weights moved");
+        }
+    });
 }

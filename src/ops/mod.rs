@@ -554,6 +554,7 @@ mod tests {
     use super::flex::conv_case;
     use super::*;
     use crate::model::blocks::{conv1, conv3, down2};
+    use crate::model::seeded;
     use burn::tensor::TensorData;
 
     fn pseudo(dims: [usize; 4], seed: u64, dev: &Device) -> Tensor<4> {
@@ -573,7 +574,9 @@ mod tests {
     #[test]
     fn matches_burn_conv2d_with_gradients() {
         let dev = Device::flex().autodiff();
-        let kinds = [(conv3(5, 7, &dev), 5, 12), (conv1(6, 3, &dev), 6, 8), (down2(4, 8, &dev), 4, 10)];
+        let kinds = seeded(&dev, 30, || {
+            [(conv3(5, 7, &dev), 5, 12), (conv1(6, 3, &dev), 6, 8), (down2(4, 8, &dev), 4, 10)]
+        });
         for (i, ((conv, cin, h), relu)) in kinds.into_iter().flat_map(|k| [(k.clone(), false), (k, true)]).enumerate() {
             assert!(conv_case(&conv, &pseudo([1, cin, h, h], 0, &dev)).is_some());
             let x = pseudo([2, cin, h, h + 2], i as u64, &dev).require_grad();
@@ -604,14 +607,18 @@ mod tests {
     fn other_cases_fall_back_to_burn() {
         let dev = Device::flex();
         let x = pseudo([1, 2, 6, 6], 1, &dev);
-        let no_bias = burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_bias(false).init(&dev);
+        let no_bias = seeded(&dev, 31, || {
+            burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_bias(false).init(&dev)
+        });
         assert!(conv_case(&no_bias, &x).is_none());
-        let dilated = burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_dilation([2, 2]).init(&dev);
+        let dilated = seeded(&dev, 32, || {
+            burn::nn::conv::Conv2dConfig::new([2, 3], [3, 3]).with_dilation([2, 2]).init(&dev)
+        });
         assert!(conv_case(&dilated, &x).is_none());
-        let conv = conv3(2, 3, &dev);
+        let conv = seeded(&dev, 33, || conv3(2, 3, &dev));
         assert!(conv_case(&conv, &x).is_some());
         assert!(conv_case(&conv, &pseudo([1, 4, 6, 6], 2, &dev)).is_none(), "channel mismatch");
-        let big = burn::nn::conv::Conv2dConfig::new([2, 3], [9, 9]).init(&dev);
+        let big = seeded(&dev, 34, || burn::nn::conv::Conv2dConfig::new([2, 3], [9, 9]).init(&dev));
         assert!(conv_case(&big, &x).is_none(), "kernel larger than the input");
         assert!(max_rel(no_bias.forward_fast(x.clone()), no_bias.forward(x)) == 0.0);
     }

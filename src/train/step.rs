@@ -335,16 +335,20 @@ mod tests {
             }
         }
         let dev = crate::backend::cpu().autodiff();
-        let pf = "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 1 }";
-        let step_at = |w: &str| {
-            let cfg = config(&[
+        let cfg_at = |w: &str| {
+            config(&[
                 "model.method=\"kpal\"",
                 "model.components=1",
-                pf,
+                "model.feature_prefilter={ width = 4, kernel_size = 3, kernel_scales = 1 }",
                 &format!("train.prefilter_loss_weight={w}"),
-            ]);
-            dev.seed(3);
-            let model = Denoiser::new(&cfg.model, &dev).unwrap();
+            ])
+        };
+        // One model for both steps: two builds, even from one seed, could differ when another
+        // test draws from the backend's shared generator in between.
+        let start = Denoiser::new_seeded(&cfg_at("1").model, &dev, 3).unwrap();
+        let step_at = |w: &str| {
+            let cfg = cfg_at(w);
+            let model = start.clone();
             let mut f = crate::io::frame::Frame::new(8, 8);
             for b in crate::io::channels::Buffer::ALL {
                 f.buffers
