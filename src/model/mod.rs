@@ -401,7 +401,8 @@ pub(crate) fn seeded<M: Module>(device: &Device, seed: u64, build: impl FnOnce()
     })
 }
 
-/// Burn initialises parameters lazily, on first use: draw them all now (under the lock).
+/// Burn initialises parameters lazily, on first use: draw them all now (the callers hold the
+/// initialisation lock).
 fn draw_weights(module: &impl Module) {
     struct Touch;
     impl burn::module::ModuleVisitor for Touch {

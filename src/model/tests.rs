@@ -365,16 +365,16 @@ fn normalised_exposure_makes_the_models_scale_equivariant() {
     }
 }
 
-/// A seeded build gives the same weights while another thread builds models and counts a
-/// U-Net's FLOPs: the backend's random generator is one per process, so every draw of the
-/// crate's constructors is made under the initialisation lock.
+/// A seeded build gives the same weights while another thread builds models, counts a U-Net's
+/// FLOPs and builds a part alone: the backend's random generator is one per process, and these
+/// paths draw under the initialisation lock (`flops::unet` once drew at its forward, outside).
 #[test]
 fn seeded_builds_repeat_while_other_threads_draw() {
     use std::sync::atomic::{AtomicBool, Ordering};
     struct Values(Vec<f32>);
     impl burn::module::ModuleVisitor for Values {
         fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-            self.0.extend(p.val().into_data().convert::<f32>().try_to_vec::<f32>().unwrap());
+            self.0.extend(p.val().into_data().convert::<f32>().try_into_vec::<f32>().unwrap());
         }
     }
     let dev = cpu();

@@ -343,8 +343,8 @@ mod tests {
                 &format!("train.prefilter_loss_weight={w}"),
             ])
         };
-        // One model for both steps: two builds, even from one seed, could differ when another
-        // test draws from the backend's shared generator in between.
+        // One model for both steps, so that the comparison rests on the step alone and not also
+        // on two builds from one seed drawing the same weights.
         let start = Denoiser::new_seeded(&cfg_at("1").model, &dev, 3).unwrap();
         let step_at = |w: &str| {
             let cfg = cfg_at(w);
