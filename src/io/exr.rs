@@ -106,6 +106,13 @@ pub fn read_exr(path: &Path) -> Result<ExrChannels> {
     Ok(out)
 }
 
+/// Frames of at least this many pixels are compressed on several threads (a 1 MP frame's ZIP
+/// compression took 4% of a `denoise` on one thread). The exr crate builds a thread pool for
+/// each parallel write, so the small files of a dataset, written from parallel tasks, stay on
+/// their own thread. Scan lines are written in increasing order either way
+/// (`Encoding::SMALL_LOSSLESS`), so the bytes are the same.
+const PARALLEL_PIXELS: usize = 1 << 18;
+
 /// Write `channels` (name, row-major plane) as one single-part float EXR, ZIP compressed.
 /// The output is a deterministic function of the input (same channels, same bytes).
 pub fn write_exr(path: &Path, width: usize, height: usize, channels: &[(String, &[f32])]) -> Result<()> {
@@ -114,6 +121,11 @@ pub fn write_exr(path: &Path, width: usize, height: usize, channels: &[(String, 
 
 /// [`write_exr`] with the data window at `origin` (kept from an input with an offset window).
 pub fn write_exr_at(path: &Path, width: usize, height: usize, origin: (i32, i32), channels: &[(String, &[f32])]) -> Result<()> {
+    write_layer(path, width, height, origin, channels, width * height >= PARALLEL_PIXELS)
+}
+
+/// [`write_exr_at`], compressed on several threads or on this one.
+fn write_layer(path: &Path, width: usize, height: usize, origin: (i32, i32), channels: &[(String, &[f32])], parallel: bool) -> Result<()> {
     use exr::prelude::*;
     for (name, data) in channels {
         if data.len() != width * height {
@@ -134,11 +146,41 @@ pub fn write_exr_at(path: &Path, width: usize, height: usize, origin: (i32, i32)
     }
     // Write to a temporary name and rename, so an interrupted write never leaves a partial file.
     let tmp = path.with_extension("exr.tmp");
-    Image::from_layer(layer)
-        .write()
-        .non_parallel()
-        .to_file(&tmp)
-        .map_err(|e| anyhow::anyhow!("writing {}: {e}", tmp.display()))?;
+    let image = Image::from_layer(layer);
+    let written = if parallel {
+        image.write().to_file(&tmp)
+    } else {
+        image.write().non_parallel().to_file(&tmp)
+    };
+    written.map_err(|e| anyhow::anyhow!("writing {}: {e}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The parallel compression writes the same bytes as the sequential one, and they read back.
+    #[test]
+    fn parallel_writes_match_sequential_ones() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (640, 512);
+        let mut rng = crate::rng::Rng::new(7);
+        let planes: Vec<Vec<f32>> = (0..3).map(|_| (0..w * h).map(|_| rng.f32() * 4.0).collect()).collect();
+        let channels: Vec<(String, &[f32])> = ["B", "G", "R"]
+            .iter()
+            .zip(&planes)
+            .map(|(n, p)| (n.to_string(), p.as_slice()))
+            .collect();
+        assert!(w * h >= PARALLEL_PIXELS, "the frame must take the parallel path");
+        let (a, b) = (dir.path().join("parallel.exr"), dir.path().join("sequential.exr"));
+        write_exr(&a, w, h, &channels).unwrap();
+        write_layer(&b, w, h, (0, 0), &channels, false).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "the two writes differ");
+        let back = read_exr(&a).unwrap();
+        for (name, plane) in &channels {
+            assert_eq!(back.channels[name.as_str()], *plane, "channel {name} read back differs");
+        }
+    }
 }

@@ -433,11 +433,16 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
                     (1, kl),
                 );
                 if relu {
-                    for co in 0..s.cout {
-                        for v in std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n) {
-                            *v = v.max(0.0);
-                        }
-                    }
+                    super::wide::avx2(
+                        #[inline(always)]
+                        || {
+                            for co in 0..s.cout {
+                                for v in std::slice::from_raw_parts_mut(out_tile.add(co * ohw), n) {
+                                    *v = v.max(0.0);
+                                }
+                            }
+                        },
+                    )
                 }
             }
         })

@@ -42,6 +42,7 @@ fn src_row(y: usize, dy: usize, r: usize, h: usize) -> usize {
 }
 
 /// `acc[x] += a[x] * src[clamp(x + d)]` over one row.
+#[inline(always)]
 fn shifted_fma(acc: &mut [f32], a: &[f32], src: &[f32], d: isize) {
     let w = acc.len();
     let (lo, hi) = interior(w, d);
@@ -59,10 +60,16 @@ fn shifted_fma(acc: &mut [f32], a: &[f32], src: &[f32], d: isize) {
     }
 }
 
-/// The skeleton of the passes that build each output row from taps: for every (image,
-/// channel) plane (in parallel), output row `y` and tap `(dy, dx)`, calls
-/// `f(out_row, plane, tap, y, dy, dx)`, where `plane` is that plane of `planes` and `tap` the
-/// image's `h x w` weight plane for the tap.
+/// Output rows per task of [`gather_rows`].
+const GATHER_ROWS: usize = 4;
+
+/// The skeleton of the passes that build each output row from taps: for every image and block
+/// of [`GATHER_ROWS`] output rows (in parallel), output row `y`, tap `(dy, dx)` and channel,
+/// calls `f(out_row, plane, tap, y, dy, dx)`, where `plane` is that channel's plane of `planes`
+/// and `tap` the image's `h x w` weight plane for the tap. The channels are innermost, so each
+/// weight row is read once for all of them (3 at a time for the radiance, 6 for the blended
+/// reconstruction's stack) while it is in L1; with the planes outermost, every channel read
+/// the weights again from memory. Each output pixel still sums its taps in the same order.
 fn gather_rows(
     planes: &[f32],
     weights: &[f32],
@@ -71,18 +78,31 @@ fn gather_rows(
 ) -> Vec<f32> {
     let (hw, kk) = (s.h * s.w, s.k * s.k);
     let mut out = vec![0.0f32; s.image_len()];
-    out.par_chunks_mut(hw).enumerate().for_each(|(bc, plane_out)| {
-        let plane = &planes[bc * hw..(bc + 1) * hw];
-        let wb = &weights[(bc / s.channels) * kk * hw..][..kk * hw];
-        for y in 0..s.h {
-            let acc = &mut plane_out[y * s.w..(y + 1) * s.w];
-            for dy in 0..s.k {
-                for dx in 0..s.k {
-                    let t = dy * s.k + dx;
-                    f(acc, plane, &wb[t * hw..(t + 1) * hw], y, dy, dx);
+    let blocks = s.h.div_ceil(GATHER_ROWS);
+    let dst = SharedMut(out.as_mut_ptr());
+    (0..s.batch * blocks).into_par_iter().for_each(|task| {
+        let dst = dst;
+        let (b, y0) = (task / blocks, (task % blocks) * GATHER_ROWS);
+        let wb = &weights[b * kk * hw..][..kk * hw];
+        super::wide::avx2(
+            #[inline(always)]
+            || {
+                for y in y0..(y0 + GATHER_ROWS).min(s.h) {
+                    for dy in 0..s.k {
+                        for dx in 0..s.k {
+                            let tap = &wb[(dy * s.k + dx) * hw..][..hw];
+                            for c in 0..s.channels {
+                                let bc = b * s.channels + c;
+                                // SAFETY: task (b, y0) writes only rows [y0, y0 + GATHER_ROWS)
+                                // of image b's planes.
+                                let acc = unsafe { std::slice::from_raw_parts_mut(dst.0.add(bc * hw + y * s.w), s.w) };
+                                f(acc, &planes[bc * hw..][..hw], tap, y, dy, dx);
+                            }
+                        }
+                    }
                 }
-            }
-        }
+            },
+        )
     });
     out
 }
@@ -94,10 +114,16 @@ pub fn forward(img: &[f32], weights: &[f32], s: &KpaShape) -> Vec<f32> {
         "kernel buffers do not match {s:?}"
     );
     let r = s.k / 2;
-    gather_rows(img, weights, s, |acc, plane, tap, y, dy, dx| {
-        let src = &plane[src_row(y, dy, r, s.h) * s.w..][..s.w];
-        shifted_fma(acc, &tap[y * s.w..][..s.w], src, dx as isize - r as isize);
-    })
+    gather_rows(
+        img,
+        weights,
+        s,
+        #[inline(always)]
+        |acc, plane, tap, y, dy, dx| {
+            let src = &plane[src_row(y, dy, r, s.h) * s.w..][..s.w];
+            shifted_fma(acc, &tap[y * s.w..][..s.w], src, dx as isize - r as isize);
+        },
+    )
 }
 
 /// The gradient of the weights: `dw[b,t,y,x] = sum_c g[b,c,y,x] * img[b,c,shifted]`.
@@ -171,6 +197,7 @@ pub fn backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32> {
 }
 
 /// `acc[x] += a[x + d] * b[x + d]` where `x + d` lies in the row (zero outside).
+#[inline(always)]
 fn shifted_product_add(acc: &mut [f32], a: &[f32], b: &[f32], d: isize) {
     let (lo, hi) = interior(acc.len(), d);
     if hi > lo {
@@ -182,6 +209,7 @@ fn shifted_product_add(acc: &mut [f32], a: &[f32], b: &[f32], d: isize) {
 }
 
 /// `acc[x] += a[x] * b[x + d]` where `x + d` lies in the row (zero outside).
+#[inline(always)]
 fn product_shifted_add(acc: &mut [f32], a: &[f32], b: &[f32], d: isize) {
     let (lo, hi) = interior(acc.len(), d);
     if hi > lo {
@@ -202,13 +230,19 @@ pub fn splat_forward(img: &[f32], weights: &[f32], s: &KpaShape) -> Vec<f32> {
         "splat buffers do not match {s:?}"
     );
     let r = s.k as isize / 2;
-    gather_rows(img, weights, s, |acc, plane, tap, y, dy, dx| {
-        let sy = y as isize + r - dy as isize;
-        if (0..s.h as isize).contains(&sy) {
-            let sy = sy as usize;
-            shifted_product_add(acc, &tap[sy * s.w..][..s.w], &plane[sy * s.w..][..s.w], r - dx as isize);
-        }
-    })
+    gather_rows(
+        img,
+        weights,
+        s,
+        #[inline(always)]
+        |acc, plane, tap, y, dy, dx| {
+            let sy = y as isize + r - dy as isize;
+            if (0..s.h as isize).contains(&sy) {
+                let sy = sy as usize;
+                shifted_product_add(acc, &tap[sy * s.w..][..s.w], &plane[sy * s.w..][..s.w], r - dx as isize);
+            }
+        },
+    )
 }
 
 /// The image gradient of [`splat_forward`]: `d img[c,q] = sum_t w[t,q] * g[c, q + d(t)]`.
@@ -219,12 +253,18 @@ pub fn splat_backward_image(weights: &[f32], g: &[f32], s: &KpaShape) -> Vec<f32
         "splat buffers do not match {s:?}"
     );
     let r = s.k as isize / 2;
-    gather_rows(g, weights, s, |acc, gp, tap, q, dy, dx| {
-        let y = q as isize + dy as isize - r;
-        if (0..s.h as isize).contains(&y) {
-            product_shifted_add(acc, &tap[q * s.w..][..s.w], &gp[y as usize * s.w..][..s.w], dx as isize - r);
-        }
-    })
+    gather_rows(
+        g,
+        weights,
+        s,
+        #[inline(always)]
+        |acc, gp, tap, q, dy, dx| {
+            let y = q as isize + dy as isize - r;
+            if (0..s.h as isize).contains(&y) {
+                product_shifted_add(acc, &tap[q * s.w..][..s.w], &gp[y as usize * s.w..][..s.w], dx as isize - r);
+            }
+        },
+    )
 }
 
 /// The weight gradient of [`splat_forward`]: `dw[t,q] = sum_c img[c,q] * g[c, q + d(t)]`.
@@ -269,11 +309,16 @@ pub(crate) fn exp_nonpositive(x: f32) -> f32 {
     const LN2_LO: f32 = -2.121_944_4e-4;
     const ROUND: f32 = 12_582_912.0; // 1.5 * 2^23
     let x = x.clamp(-87.3, 0.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    let rounded = x * LOG2E + ROUND;
+    let n = rounded - ROUND;
     let r = x - n * LN2_HI - n * LN2_LO;
     let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 0.166_666_65) * r + 0.5;
     let e = p * r * r + r + 1.0;
-    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // The integer n from the rounded value's bits (its unit in the last place is 1, so its bits
+    // count n up from ROUND's): `n as i32`, a saturating conversion, compiled to four scalar
+    // conversions with NaN and range checks per vector, 7% of a KPAL-C inference in `perf`.
+    let n_int = (rounded.to_bits() as i32).wrapping_sub(ROUND.to_bits() as i32);
+    e * f32::from_bits(((n_int + 127) as u32) << 23)
 }
 
 /// Pixels per softmax task: a few rows of the planes, so each task's taps stay in L1/L2.
@@ -289,34 +334,42 @@ pub fn softmax_taps(x: &[f32], batch: usize, taps: usize, hw: usize) -> Vec<f32>
     let dst = SharedMut(y.as_mut_ptr());
     (0..batch * chunks).into_par_iter().for_each(|task| {
         let dst = dst;
-        let (b, p0) = (task / chunks, (task % chunks) * SOFTMAX_CHUNK);
-        let n = SOFTMAX_CHUNK.min(hw - p0);
-        let at = |t: usize| (b * taps + t) * hw + p0;
-        let mut max = x[at(0)..at(0) + n].to_vec();
-        for t in 1..taps {
-            for (m, &v) in max.iter_mut().zip(&x[at(t)..at(t) + n]) {
-                *m = m.max(v);
-            }
-        }
-        let mut sum = vec![0.0f32; n];
-        // SAFETY: task (b, p0) writes only pixels [p0, p0 + n) of every tap plane of image b.
-        let out = |t: usize| unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
-        for t in 0..taps {
-            for (((o, &v), &m), s) in out(t).iter_mut().zip(&x[at(t)..at(t) + n]).zip(&max).zip(sum.iter_mut()) {
-                *o = exp_nonpositive(v - m);
-                *s += *o;
-            }
-        }
-        for s in sum.iter_mut() {
-            *s = 1.0 / *s;
-        }
-        for t in 0..taps {
-            for (o, &r) in out(t).iter_mut().zip(&sum) {
-                *o *= r;
-            }
-        }
+        super::wide::avx2(
+            #[inline(always)]
+            || softmax_chunk(x, dst, taps, hw, task / chunks, (task % chunks) * SOFTMAX_CHUNK),
+        )
     });
     y
+}
+
+/// [`softmax_taps`] on pixels `[p0, p0 + SOFTMAX_CHUNK)` of image `b`, written through `dst`.
+#[inline(always)]
+fn softmax_chunk(x: &[f32], dst: SharedMut, taps: usize, hw: usize, b: usize, p0: usize) {
+    let n = SOFTMAX_CHUNK.min(hw - p0);
+    let at = |t: usize| (b * taps + t) * hw + p0;
+    let mut max = x[at(0)..at(0) + n].to_vec();
+    for t in 1..taps {
+        for (m, &v) in max.iter_mut().zip(&x[at(t)..at(t) + n]) {
+            *m = m.max(v);
+        }
+    }
+    let mut sum = vec![0.0f32; n];
+    // SAFETY: task (b, p0) writes only pixels [p0, p0 + n) of every tap plane of image b.
+    let out = |t: usize| unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
+    for t in 0..taps {
+        for (((o, &v), &m), s) in out(t).iter_mut().zip(&x[at(t)..at(t) + n]).zip(&max).zip(sum.iter_mut()) {
+            *o = exp_nonpositive(v - m);
+            *s += *o;
+        }
+    }
+    for s in sum.iter_mut() {
+        *s = 1.0 / *s;
+    }
+    for t in 0..taps {
+        for (o, &r) in out(t).iter_mut().zip(&sum) {
+            *o *= r;
+        }
+    }
 }
 
 /// The gradient of [`softmax_taps`] from its output `y`: `dx = y * (g - sum_t g*y)`.
@@ -334,19 +387,24 @@ pub fn softmax_taps_backward(y: &[f32], g: &[f32], batch: usize, taps: usize, hw
         let (b, p0) = (task / chunks, (task % chunks) * SOFTMAX_CHUNK);
         let n = SOFTMAX_CHUNK.min(hw - p0);
         let at = |t: usize| (b * taps + t) * hw + p0;
-        let mut dot = vec![0.0f32; n];
-        for t in 0..taps {
-            for ((d, &a), &b) in dot.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]) {
-                *d += a * b;
-            }
-        }
-        for t in 0..taps {
-            // SAFETY: as in softmax_taps, each task owns its pixels.
-            let out = unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
-            for (((o, &a), &b), &d) in out.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]).zip(&dot) {
-                *o = a * (b - d);
-            }
-        }
+        super::wide::avx2(
+            #[inline(always)]
+            || {
+                let mut dot = vec![0.0f32; n];
+                for t in 0..taps {
+                    for ((d, &a), &b) in dot.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]) {
+                        *d += a * b;
+                    }
+                }
+                for t in 0..taps {
+                    // SAFETY: as in softmax_taps, each task owns its pixels.
+                    let out = unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
+                    for (((o, &a), &b), &d) in out.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]).zip(&dot) {
+                        *o = a * (b - d);
+                    }
+                }
+            },
+        )
     });
     dx
 }

@@ -19,6 +19,7 @@ pub mod precision;
 pub mod resample;
 #[cfg(target_arch = "x86_64")]
 pub mod tiles;
+mod wide;
 
 use burn::nn::conv::Conv2d;
 use burn::prelude::*;

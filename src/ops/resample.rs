@@ -47,14 +47,21 @@ pub fn up2_cat(coarse: &[f32], skip: &[f32], s: &UpCatShape) -> Vec<f32> {
             let (b, c) = (plane / channels, plane % channels);
             if c < s.coarse {
                 let src = &coarse[(b * s.coarse + c) * hw..][..hw];
-                for (row, pairs) in src.chunks_exact(s.w).zip(dst.chunks_exact_mut(4 * s.w)) {
-                    let (top, bottom) = pairs.split_at_mut(2 * s.w);
-                    for ((t, d), &v) in top.chunks_exact_mut(2).zip(bottom.chunks_exact_mut(2)).zip(row) {
-                        for e in t.iter_mut().chain(d) {
-                            e.write(v);
+                super::wide::avx2(
+                    #[inline(always)]
+                    || {
+                        for (row, pairs) in src.chunks_exact(s.w).zip(dst.chunks_exact_mut(4 * s.w)) {
+                            let (top, bottom) = pairs.split_at_mut(2 * s.w);
+                            for (t, &v) in top.chunks_exact_mut(2).zip(row) {
+                                t[0].write(v);
+                                t[1].write(v);
+                            }
+                            // SAFETY: every element of `top` was written just above.
+                            let top = &*(top as *const [std::mem::MaybeUninit<f32>] as *const [f32]);
+                            write_copy(bottom, top);
                         }
-                    }
-                }
+                    },
+                )
             } else {
                 write_copy(dst, &skip[(b * s.skip + c - s.coarse) * fine..][..fine]);
             }
@@ -73,12 +80,17 @@ pub fn up2_cat_backward(g: &[f32], s: &UpCatShape) -> (Vec<f32>, Vec<f32>) {
     let d_coarse = unsafe {
         chunks_written(s.batch * s.coarse * hw, hw, |p, dst| {
             let src = plane(p / s.coarse, p % s.coarse);
-            for (row, fine_rows) in dst.chunks_exact_mut(s.w).zip(src.chunks_exact(4 * s.w)) {
-                let (top, bottom) = fine_rows.split_at(2 * s.w);
-                for ((d, t), b) in row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
-                    d.write((t[0] + t[1]) + (b[0] + b[1]));
-                }
-            }
+            super::wide::avx2(
+                #[inline(always)]
+                || {
+                    for (row, fine_rows) in dst.chunks_exact_mut(s.w).zip(src.chunks_exact(4 * s.w)) {
+                        let (top, bottom) = fine_rows.split_at(2 * s.w);
+                        for ((d, t), b) in row.iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
+                            d.write((t[0] + t[1]) + (b[0] + b[1]));
+                        }
+                    }
+                },
+            )
         })
     };
     // SAFETY: each skip plane is copied whole.
