@@ -47,9 +47,11 @@ pub struct DenoiseCmd {
     /// Write a PNG: noisy | denoised.
     #[arg(long)]
     preview: Option<PathBuf>,
-    /// Tile side for large frames (multiple of 4).
-    #[arg(long, default_value_t = 512)]
-    tile: usize,
+    /// Tile side for large frames (multiple of 4); default: 1024, or 512 for a sample-based
+    /// model (S-LD). Each tile's `--overlap` px of context are computed again by its neighbours,
+    /// so smaller tiles take longer and larger ones more memory.
+    #[arg(long)]
+    tile: Option<usize>,
     /// Pixels of context on each side of a tile (multiple of 4); default: the model's
     /// receptive radius, with which tiled output equals whole-frame output.
     #[arg(long)]

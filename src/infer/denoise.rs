@@ -26,8 +26,9 @@ pub struct DenoiseArgs {
     pub samples: Option<PathBuf>,
     pub components: Option<PathBuf>,
     pub preview: Option<PathBuf>,
-    /// Tile side for large frames, and context per side (None: the model's receptive radius).
-    pub tile: usize,
+    /// Tile side for large frames (None: [`Tiling::default_tile`]), and context per side
+    /// (None: the model's receptive radius).
+    pub tile: Option<usize>,
     pub overlap: Option<usize>,
     /// Denoise with Open Image Denoise instead of a run: (prefilter the auxiliaries, library).
     pub oidn: Option<(bool, Option<PathBuf>)>,
@@ -280,7 +281,7 @@ pub fn denoise(a: &DenoiseArgs) -> Result<(usize, usize)> {
         );
     }
     let tiling = Tiling {
-        tile: a.tile,
+        tile: a.tile.unwrap_or_else(|| Tiling::default_tile(&run.model)),
         overlap: a
             .overlap
             .unwrap_or_else(|| crate::model::receptive::default_overlap(&run.config.model)),

@@ -44,6 +44,20 @@ pub struct Tiling {
 }
 
 impl Tiling {
+    /// The default tile side for a model (`denoise --tile`). Each tile's context is computed
+    /// again by its neighbours, so larger tiles cost less time and more memory: on a 1024x1024
+    /// frame the shipped pixel models took 1.2-1.9x as long in 512 px tiles as whole, at 1.0-2.5
+    /// GiB whole (docs/benchmarks.md, 2026-12-22). Sample-based models keep 512: their per-sample
+    /// activations doubled the peak (5.9 against 3.0 GiB for S-LD-C4 at 8 spp) for no gain in
+    /// time.
+    pub fn default_tile(model: &Denoiser) -> usize {
+        if model.is_sample_based() {
+            512
+        } else {
+            1024
+        }
+    }
+
     /// Checked for every frame, whether or not it is larger than a tile.
     pub fn check(&self) -> Result<()> {
         if self.tile % SIZE_MULTIPLE != 0 || self.overlap % SIZE_MULTIPLE != 0 || self.tile <= 2 * self.overlap {
@@ -227,7 +241,17 @@ mod tests {
         ];
         for cfg in cases {
             let model = Denoiser::new_seeded(&cfg, &dev, 4).unwrap();
+            // The default tile: 512 for the sample-based S-LD, whose activations per sample
+            // double its memory at 1024, else 1024; larger than twice any default overlap.
+            let default_tile = Tiling::default_tile(&model);
+            assert_eq!(default_tile, if cfg.method == MethodKind::Sld { 512 } else { 1024 }, "{cfg:?}");
             let overlap = crate::model::receptive::default_overlap(&cfg);
+            Tiling {
+                tile: default_tile,
+                overlap,
+            }
+            .check()
+            .unwrap();
             let tile = 2 * overlap + 24;
             let (w, h) = (tile + 40, tile / 2 + 30);
             let samples = model.is_sample_based().then(|| (0..2).map(|s| frame(w, h, 10 + s)).collect());

@@ -1,9 +1,10 @@
 //! The element-wise passes of the kernels at the CPU's vector width. The crate is compiled for
 //! the baseline x86-64 (SSE2: 4 floats a vector), so that it runs on any x86-64 CPU; the loops of
-//! the kernel application, the softmax over taps and the up-sampling run 8 floats a vector
-//! where the CPU has AVX2, through [`avx2`]. Each pass does the same operations in the same
-//! order either way (no fused multiply-add, no reordered sums), so both widths give the same
-//! bits (the tests of `kpa` and `resample` compare them).
+//! the kernel application, the softmax over taps and its gradient, the skip join and its
+//! gradient, and the convolution's ReLU run 8 floats a vector where the CPU has AVX2, through
+//! [`avx2`]. Each pass does the same operations in the same order either way (no fused
+//! multiply-add, no reordered sums), so both widths give the same bits (this module's test
+//! compares them). `ops::bf16` dispatches its AVX-512 passes the same way, by hand.
 
 /// Runs `f`, compiled with AVX2 enabled when this CPU has it (detected at run time; std caches
 /// the answer), else as it is. `f` and what it calls must be `#[inline(always)]` for the wider
@@ -25,17 +26,20 @@ pub(crate) fn avx2<R>(f: impl FnOnce() -> R) -> R {
 }
 
 /// 0: not read yet; 1: the wide code where the CPU has it; 2: the baseline code only.
+#[cfg(target_arch = "x86_64")]
 static MODE: std::sync::atomic::AtomicU8 = std::sync::atomic::AtomicU8::new(0);
 
 /// `DECOMPDN_BASELINE_SIMD=1` in the environment (read once): every [`avx2`] pass runs its
 /// baseline code, for timing the difference in one binary.
+#[cfg(target_arch = "x86_64")]
 fn baseline_forced() -> bool {
     use std::sync::atomic::Ordering::Relaxed;
     match MODE.load(Relaxed) {
         0 => {
             let forced = std::env::var_os("DECOMPDN_BASELINE_SIMD").is_some_and(|v| v == "1");
-            MODE.store(if forced { 2 } else { 1 }, Relaxed);
-            forced
+            // Only the first reader sets it, so a mode set meanwhile (`force_baseline`) stays.
+            let _ = MODE.compare_exchange(0, if forced { 2 } else { 1 }, Relaxed, Relaxed);
+            MODE.load(Relaxed) == 2
         }
         mode => mode == 2,
     }
@@ -44,12 +48,12 @@ fn baseline_forced() -> bool {
 /// For the tests that hold the two widths equal: the baseline code only (`true`) or the wide
 /// code where the CPU has it. Both give the same bits, so other tests running meanwhile are
 /// unaffected.
-#[cfg(test)]
+#[cfg(all(test, target_arch = "x86_64"))]
 pub(crate) fn force_baseline(on: bool) {
     MODE.store(if on { 2 } else { 1 }, std::sync::atomic::Ordering::Relaxed);
 }
 
-#[cfg(test)]
+#[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::super::conv::{self, ConvShape};
     use super::super::kpa::{self, KpaShape};
