@@ -46,9 +46,10 @@ pub struct Tiling {
 impl Tiling {
     /// The default tile side for a model (`denoise --tile`). Each tile's context is computed
     /// again by its neighbours, so larger tiles cost less time and more memory: on a 1024x1024
-    /// frame the shipped pixel models took 1.2-1.9x as long in 512 px tiles as whole, at 1.0-2.5
-    /// GiB whole (docs/benchmarks.md, 2026-12-22). Sample-based models keep 512: their per-sample
-    /// activations doubled the peak (5.9 against 3.0 GiB for S-LD-C4 at 8 spp) for no gain in
+    /// frame the shipped pixel models took up to 1.9x as long in 512 px tiles as whole
+    /// (`kpal-c-dropout`, with the smallest overlap, about even), at 1.0-2.5 GiB whole
+    /// (docs/benchmarks.md, 2026-12-22). Sample-based models keep 512: their per-sample
+    /// activations doubled the peak (5.8 against 2.9 GiB for S-LD-C4 at 8 spp) for no gain in
     /// time.
     pub fn default_tile(model: &Denoiser) -> usize {
         if model.is_sample_based() {
