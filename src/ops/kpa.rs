@@ -384,29 +384,33 @@ pub fn softmax_taps_backward(y: &[f32], g: &[f32], batch: usize, taps: usize, hw
     let dst = SharedMut(dx.as_mut_ptr());
     (0..batch * chunks).into_par_iter().for_each(|task| {
         let dst = dst;
-        let (b, p0) = (task / chunks, (task % chunks) * SOFTMAX_CHUNK);
-        let n = SOFTMAX_CHUNK.min(hw - p0);
-        let at = |t: usize| (b * taps + t) * hw + p0;
         super::wide::avx2(
             #[inline(always)]
-            || {
-                let mut dot = vec![0.0f32; n];
-                for t in 0..taps {
-                    for ((d, &a), &b) in dot.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]) {
-                        *d += a * b;
-                    }
-                }
-                for t in 0..taps {
-                    // SAFETY: as in softmax_taps, each task owns its pixels.
-                    let out = unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
-                    for (((o, &a), &b), &d) in out.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]).zip(&dot) {
-                        *o = a * (b - d);
-                    }
-                }
-            },
+            || softmax_chunk_backward(y, g, dst, taps, hw, task / chunks, (task % chunks) * SOFTMAX_CHUNK),
         )
     });
     dx
+}
+
+/// [`softmax_taps_backward`] on pixels `[p0, p0 + SOFTMAX_CHUNK)` of image `b`, written
+/// through `dst`.
+#[inline(always)]
+fn softmax_chunk_backward(y: &[f32], g: &[f32], dst: SharedMut, taps: usize, hw: usize, b: usize, p0: usize) {
+    let n = SOFTMAX_CHUNK.min(hw - p0);
+    let at = |t: usize| (b * taps + t) * hw + p0;
+    let mut dot = vec![0.0f32; n];
+    for t in 0..taps {
+        for ((d, &a), &b) in dot.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]) {
+            *d += a * b;
+        }
+    }
+    for t in 0..taps {
+        // SAFETY: as in softmax_taps, each task owns its pixels.
+        let out = unsafe { std::slice::from_raw_parts_mut(dst.0.add(at(t)), n) };
+        for (((o, &a), &b), &d) in out.iter_mut().zip(&y[at(t)..at(t) + n]).zip(&g[at(t)..at(t) + n]).zip(&dot) {
+            *o = a * (b - d);
+        }
+    }
 }
 
 #[cfg(test)]
