@@ -1,7 +1,8 @@
 //! Register-only throughput of one core's AVX-512 units: `VDPBF16PS` (AVX512-BF16, 2 bf16
-//! products per lane) against `VFMADD` f32, eight independent accumulators each, no loads. It
-//! says whether AVX512-BF16 can beat the f32 kernels on a CPU without AMX: on the project's
-//! Xeon it cannot (half the f32 rate), on an AMD Zen 4 it can (twice): docs/benchmarks.md.
+//! products per lane, sixteen independent accumulators) against `VFMADD` f32 (eight), no
+//! loads. It says whether AVX512-BF16 can beat the f32 kernels on a CPU without AMX: on the
+//! project's Xeon it cannot (half the f32 rate), on AMD Zen 4 and Zen 5 it can (twice):
+//! docs/benchmarks.md.
 //! `cargo run --release --example bf16_peak`.
 
 #[path = "shared/peak.rs"]

@@ -1,12 +1,20 @@
 //! Register-only throughput of the CPU's vector units, measured (`#[path]`-included by the
-//! benchmarks: not an example of its own): eight independent accumulators, no loads, so that
-//! the figure is the units' rate and not a formula's (an Intel Xeon has two 512-bit FMA units
-//! per core, an AMD Zen 4 the width of one, at clocks that /proc/cpuinfo does not report).
+//! benchmarks: not an example of its own): independent accumulators, no loads, so that the
+//! figure is the units' rate and not a formula's (an Intel Xeon has two 512-bit FMA units per
+//! core, an AMD Zen 4 the width of one, at clocks that /proc/cpuinfo does not report). Sixteen
+//! accumulators for `VDPBF16PS` (on the Zen 5 EPYC eight reached two thirds of sixteen's rate,
+//! 383 against 575 GFLOP/s a core, and 24 no more than sixteen), eight for the FMA (its peak on
+//! the CPUs measured: sixteen gave the same 288 GFLOP/s on the Zen 5). Until 2026-12-23 the
+//! `VDPBF16PS` loop ran eight too, as in the earlier figures of docs/benchmarks.md.
 // Each benchmark that includes this file uses part of it.
 #![allow(dead_code)]
 
+/// Independent `VDPBF16PS` accumulators of [`bf16_one_core`]'s loop.
+const DPBF16_ACCUMULATORS: usize = 16;
+
 #[cfg(target_arch = "x86_64")]
 mod loops {
+    use super::DPBF16_ACCUMULATORS;
     use std::arch::x86_64::*;
 
     #[target_feature(enable = "avx512f")]
@@ -41,7 +49,7 @@ mod loops {
 
     #[target_feature(enable = "avx512bf16,avx512f")]
     pub unsafe fn dpbf16(n: usize) -> f32 {
-        let mut acc = [_mm512_setzero_ps(); 8];
+        let mut acc = [_mm512_setzero_ps(); DPBF16_ACCUMULATORS];
         let a: __m512bh = std::mem::transmute(_mm512_set1_epi32(0x3F80_3F80));
         let b: __m512bh = std::mem::transmute(_mm512_set1_epi32(0x3C00_3C00));
         for _ in 0..n {
@@ -84,7 +92,7 @@ pub fn bf16_one_core(n: usize) -> Option<f64> {
     #[cfg(target_arch = "x86_64")]
     if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("avx512bf16") {
         // SAFETY: both features were just detected.
-        return Some(rate(n, 8 * 16 * 4, |n| unsafe { loops::dpbf16(n) }));
+        return Some(rate(n, DPBF16_ACCUMULATORS * 16 * 4, |n| unsafe { loops::dpbf16(n) }));
     }
     let _ = n;
     None

@@ -3,24 +3,120 @@
 //! tile (16 columns of VNNI pairs, 64 bytes) is one register, and `VDPBF16PS` multiplies it
 //! lane by lane with one `A` pair broadcast to every lane, adding both products to the 16 f32
 //! accumulators of a row of `C`. A 32 x 32 block is computed in groups of 8 rows: 16
-//! accumulators (8 rows by 2 halves of 16 columns) and the 2 registers of a `B` row, the 8
-//! `A` pairs broadcast by the products themselves ([`group_products`]); each group re-reads
-//! the steps' `B` from cache.
+//! accumulators (8 rows by 2 halves of 16 columns), the 2 registers of a `B` row and the group's
+//! 8 `A` pairs; each group re-reads the steps' `B` from cache.
+//!
+//! The pairs reach the products in one of two [`Broadcast`] forms, the same sums in the same
+//! order: as the products' own memory operand ([`group_products`]: faster on the Zen 4 EPYC),
+//! or broadcast once into a register that both halves' products read
+//! ([`group_products_from_registers`]: 12-18% faster paper-width steps on the Zen 5 EPYC).
+//! [`Broadcast::chosen`] picks one by the CPU's family (docs/benchmarks.md has the measurements).
 
 use std::arch::x86_64::*;
 
 /// Rows of `C` a group keeps in registers.
 const GROUP: usize = 8;
 
+/// How a group's `A` pairs are broadcast to the lanes of its products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Broadcast {
+    /// As the products' own memory operand (`{1to16}`), each pair read twice ([`group_products`]).
+    /// On the Zen 4 EPYC 1-11% faster than [`Broadcast::Register`] on every pass: the broadcast
+    /// instructions took slots from the products.
+    Operand,
+    /// One `VBROADCASTSS` per pair into a register, read by the products of both halves
+    /// ([`group_products_from_registers`]). On the Zen 5 EPYC 9-37% faster than
+    /// [`Broadcast::Operand`] on every pass, whose products with a memory operand reached 79%
+    /// of the register-only peak even on data in L1.
+    Register,
+}
+
+impl Broadcast {
+    /// The form for this CPU, decided once: `DECOMPDN_BF16_BROADCAST=operand|register` where the
+    /// environment sets it (to compare the two on one machine), else [`Broadcast::Operand`] on
+    /// AMD family 19h (Zen 4, where it was measured faster) and [`Broadcast::Register`] on every
+    /// other CPU: measured faster on AMD family 1Ah (Zen 5), and not measured on the others
+    /// (an Intel CPU with AVX512-BF16 runs the tile units where it has them).
+    pub(super) fn chosen() -> Broadcast {
+        static FORM: std::sync::OnceLock<Broadcast> = std::sync::OnceLock::new();
+        *FORM.get_or_init(|| {
+            let by_cpu = if amd_family() == Some(0x19) {
+                Broadcast::Operand
+            } else {
+                Broadcast::Register
+            };
+            match std::env::var("DECOMPDN_BF16_BROADCAST").as_deref() {
+                Err(_) | Ok("") => by_cpu,
+                Ok("operand") => Broadcast::Operand,
+                Ok("register") => Broadcast::Register,
+                Ok(other) => {
+                    eprintln!(
+                        "note: DECOMPDN_BF16_BROADCAST={other:?} is not \"operand\" or \"register\"; using {by_cpu:?} (this CPU's form)"
+                    );
+                    by_cpu
+                }
+            }
+        })
+    }
+}
+
+/// The CPU's family (CPUID leaf 1, the extended family added) where it is an AMD one.
+fn amd_family() -> Option<u32> {
+    let (vendor, leaf1) = (__cpuid(0), __cpuid(1));
+    let amd = (vendor.ebx, vendor.edx, vendor.ecx) == (0x6874_7541, 0x6974_6E65, 0x444D_4163);
+    let base = (leaf1.eax >> 8) & 0xF;
+    let family = if base == 0xF { base + ((leaf1.eax >> 20) & 0xFF) } else { base };
+    amd.then_some(family)
+}
+
 /// [`super::block_sum`]'s contract for `rows` (32, or 16 for [`super::block16`]) rows of `C` by
 /// 32 columns, the ReLU applied to the sums in registers and the stores streaming as `store`
-/// says.
+/// says, the pairs broadcast in this CPU's form ([`Broadcast::chosen`]).
 ///
 /// # Safety
 /// The CPU must have AVX-512F and AVX512-BF16 ([`super::unit`] chose this unit), and the memory
 /// described must lie inside its buffers, as for [`super::block_sum`].
-#[target_feature(enable = "avx512f,avx512bf16")]
 pub(super) unsafe fn block_sum(
+    rows: usize,
+    steps: usize,
+    step: impl Fn(usize) -> (*const u16, *const u16),
+    a_layout: (usize, usize),
+    sb: usize,
+    out: (*mut f32, usize),
+    init: Option<(*const f32, usize)>,
+    store: super::Store,
+) {
+    block_sum_as(Broadcast::chosen(), rows, steps, step, a_layout, sb, out, init, store)
+}
+
+/// [`block_sum`] in the broadcast form `form`.
+///
+/// # Safety
+/// As [`block_sum`].
+unsafe fn block_sum_as(
+    form: Broadcast,
+    rows: usize,
+    steps: usize,
+    step: impl Fn(usize) -> (*const u16, *const u16),
+    a_layout: (usize, usize),
+    sb: usize,
+    out: (*mut f32, usize),
+    init: Option<(*const f32, usize)>,
+    store: super::Store,
+) {
+    match form {
+        Broadcast::Operand => sums::<true>(rows, steps, step, a_layout, sb, out, init, store),
+        Broadcast::Register => sums::<false>(rows, steps, step, a_layout, sb, out, init, store),
+    }
+}
+
+/// [`block_sum`] with the pairs broadcast as the products' operand (`OPERAND`), else into
+/// registers.
+///
+/// # Safety
+/// As [`block_sum`].
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn sums<const OPERAND: bool>(
     rows: usize,
     steps: usize,
     step: impl Fn(usize) -> (*const u16, *const u16),
@@ -55,7 +151,11 @@ pub(super) unsafe fn block_sum(
             for r in 0..16 {
                 let b_r = b.add(r * b_row) as *const f32;
                 let halves = (_mm512_loadu_ps(b_r), _mm512_loadu_ps(b_r.add(16)));
-                group_products(&mut acc, halves, &a_rows, 4 * r);
+                if OPERAND {
+                    group_products(&mut acc, halves, &a_rows, 4 * r);
+                } else {
+                    group_products_from_registers(&mut acc, halves, &a_rows, 4 * r);
+                }
             }
         }
         // The ReLU at the store (a separate pass over `acc` measured 2.5x slower: the
@@ -133,6 +233,30 @@ unsafe fn group_products(acc: &mut [[__m512; 2]; GROUP], (lo, hi): (__m512, __m5
     );
 }
 
+/// [`group_products`] with each pair broadcast once into a register ([`Broadcast::Register`]):
+/// the intrinsics, which rustc 1.95 compiles to one `VBROADCASTSS` and two register-only
+/// `VDPBF16PS` per row, no spills (`objdump -d` of `sums::<false>`; a compiler that folded the
+/// broadcast into the products would make this the other form, with the same sums).
+///
+/// # Safety
+/// As [`group_products`].
+#[inline]
+#[target_feature(enable = "avx512f,avx512bf16")]
+unsafe fn group_products_from_registers(
+    acc: &mut [[__m512; 2]; GROUP],
+    (lo, hi): (__m512, __m512),
+    rows: &[*const u16; GROUP],
+    offset: usize,
+) {
+    let (lo, hi): (__m512bh, __m512bh) = (std::mem::transmute(lo), std::mem::transmute(hi));
+    for (row, &a) in acc.iter_mut().zip(rows) {
+        // `offset` counts bytes; the pair is read as the f32 with the same bits.
+        let pair: __m512bh = std::mem::transmute(_mm512_set1_ps((a.add(offset / 2) as *const f32).read_unaligned()));
+        row[0] = _mm512_dpbf16_ps(row[0], lo, pair);
+        row[1] = _mm512_dpbf16_ps(row[1], hi, pair);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::emulated;
@@ -157,11 +281,17 @@ mod tests {
 
     /// Against the emulation (itself tested against naive loops) on the same packed operands,
     /// padded strides and split `A`, from zero, from an initial block and accumulating in
-    /// place, for 32 and 16 rows, with and without the ReLU: equal within the f32 rounding of a
-    /// 64-term sum (after the ReLU, exactly 0 where the emulated sum is negative), and nothing
-    /// written outside the block.
+    /// place, for 32 and 16 rows, with and without the ReLU, in both broadcast forms: equal
+    /// within the f32 rounding of a 64-term sum (after the ReLU, exactly 0 where the emulated
+    /// sum is negative), and nothing written outside the block.
     #[test]
     fn block_sum_matches_the_emulation() {
+        for form in [Broadcast::Operand, Broadcast::Register] {
+            matches_the_emulation(form);
+        }
+    }
+
+    fn matches_the_emulation(form: Broadcast) {
         let Some((pa, pb)) = hardware_operands() else { return };
         let step = steps(&pa, &pb);
         // One NaN in the initial block: kept without the ReLU, 0 after it (as `f32::max`).
@@ -186,7 +316,7 @@ mod tests {
                 unsafe {
                     emulated::block_sum(rows, 2, &step, (80, 1000), 192, (want.as_mut_ptr(), 33), init(&want));
                     let store = super::super::Store { relu, streaming: false };
-                    block_sum(rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got), store);
+                    block_sum_as(form, rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got), store);
                 }
                 for (i, (g, w)) in got.iter().zip(&want).enumerate() {
                     let (m, n) = (i / 33, i % 33);
@@ -194,17 +324,20 @@ mod tests {
                         let tol = 1e-5 * (1.0 + w.abs());
                         if w.is_nan() {
                             let kept = if relu { *g == 0.0 } else { g.is_nan() };
-                            assert!(kept, "rows {rows} {case} relu {relu} [{m},{n}]: {g} for a NaN");
+                            assert!(kept, "{form:?} rows {rows} {case} relu {relu} [{m},{n}]: {g} for a NaN");
                         } else if relu && *w < 0.0 {
-                            assert!((0.0..=tol).contains(g), "rows {rows} {case} relu [{m},{n}]: {g} for {w}");
+                            assert!((0.0..=tol).contains(g), "{form:?} rows {rows} {case} relu [{m},{n}]: {g} for {w}");
                             clipped += 1;
                         } else {
-                            assert!((g - w).abs() <= tol, "rows {rows} {case} relu {relu} [{m},{n}]: {g} vs {w}");
+                            assert!(
+                                (g - w).abs() <= tol,
+                                "{form:?} rows {rows} {case} relu {relu} [{m},{n}]: {g} vs {w}"
+                            );
                         }
                     } else {
                         assert!(
                             g.to_bits() == w.to_bits(),
-                            "rows {rows} {case}: wrote outside the block at [{m},{n}]"
+                            "{form:?} rows {rows} {case}: wrote outside the block at [{m},{n}]"
                         );
                     }
                 }
@@ -250,6 +383,32 @@ mod tests {
             assert_eq!(plain, streamed, "relu {relu}");
             let untouched = plain.chunks(ldc).all(|row| row[32..].iter().all(|&b| b == f32::NAN.to_bits()));
             assert!(untouched, "wrote outside the block");
+        }
+    }
+
+    /// The two broadcast forms give the same bits: the same products summed in the same order,
+    /// so that which form a CPU runs changes no result. From an initial block and from zero,
+    /// 32 and 16 rows, with and without the ReLU.
+    #[test]
+    fn broadcast_forms_give_the_same_bits() {
+        let Some((pa, pb)) = hardware_operands() else { return };
+        let step = steps(&pa, &pb);
+        let c0: Vec<f32> = (0..32 * 33).map(|i| ((i * 37) % 11) as f32 * 0.37 - 2.0).collect();
+        for (rows, relu, from) in [(32, false, true), (32, true, false), (16, false, false), (16, true, true)] {
+            let run = |form: Broadcast| -> Vec<u32> {
+                let mut c = vec![f32::NAN; 32 * 33];
+                let init = from.then_some((c0.as_ptr(), 33));
+                let store = super::super::Store { relu, streaming: false };
+                // SAFETY: the CPU has the features (checked); `step` stays inside `pa`/`pb`; the
+                // block holds 32 rows of 33 floats.
+                unsafe { block_sum_as(form, rows, 2, step, (80, 1000), 192, (c.as_mut_ptr(), 33), init, store) };
+                c.iter().map(|v| v.to_bits()).collect()
+            };
+            assert_eq!(
+                run(Broadcast::Operand),
+                run(Broadcast::Register),
+                "rows {rows} relu {relu} init {from}"
+            );
         }
     }
 }

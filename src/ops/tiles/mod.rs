@@ -21,7 +21,8 @@
 //! (the fp32 fallback on any CPU); `DECOMPDN_EMULATE_AMX=1` selects the emulation (to check
 //! bf16 numerics on any machine); `DECOMPDN_NO_AMX=1` leaves out the tile units (AVX512-BF16 or
 //! fp32 then, to compare the two on a CPU that has both). Without any, callers keep their f32
-//! path.
+//! path. `DECOMPDN_BF16_BROADCAST=operand|register` picks the form of [`avx512`]'s broadcasts
+//! (else chosen by the CPU's family), to compare the two on one machine.
 //!
 //! Layout (one 32 x 32 block of `C`): on the tile units, four accumulator tiles (tmm0-3) fed
 //! by two `A` tiles (tmm4-5, 16 rows of 32 bf16 each) and two `B` tiles (tmm6-7, 16 rows of the
