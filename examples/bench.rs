@@ -209,8 +209,18 @@ fn main() -> anyhow::Result<()> {
     decompdn::run_on_pool(bench)
 }
 
+/// The command lines `bench` takes (the module doc has what each measures).
+const USAGE: &str = "usage: bench CONFIG [--set k=v ...] [--infer-size PX]
+       bench --unet WIDTH [--batch B --size PX --cin C]
+       bench --split-kpal WIDTH SIZE
+  any of them with --backend cpu|ndarray|wgpu|tch|cuda and --precision fp32|bf16";
+
 fn bench() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
+    if args.is_empty() || args.iter().any(|a| a == "--help" || a == "-h") {
+        println!("{USAGE}");
+        return Ok(());
+    }
     bench_precision(&args)?;
     if args.iter().any(|a| a == "--unet") {
         return bench_unet(&args);
@@ -218,12 +228,16 @@ fn bench() -> anyhow::Result<()> {
     if args.iter().any(|a| a == "--split-kpal") {
         return split_kpal(&args);
     }
-    let path = args.first().expect("usage: bench CONFIG [--set k=v ...] [--infer-size PX]");
+    let path = &args[0];
+    if path.starts_with("--") {
+        anyhow::bail!("the first argument is the config file, not {path}\n{USAGE}");
+    }
     let mut sets = Vec::new();
     let mut infer = 256;
     let mut i = 1;
     while i < args.len() {
         match args[i].as_str() {
+            "--set" | "--infer-size" if i + 1 == args.len() => anyhow::bail!("{} needs a value\n{USAGE}", args[i]),
             "--set" => sets.push(args[i + 1].clone()),
             "--infer-size" => infer = args[i + 1].parse()?,
             "--backend" | "--precision" => {}
