@@ -71,29 +71,13 @@ fn amd_family() -> Option<u32> {
 
 /// [`super::block_sum`]'s contract for `rows` (32, or 16 for [`super::block16`]) rows of `C` by
 /// 32 columns, the ReLU applied to the sums in registers and the stores streaming as `store`
-/// says, the pairs broadcast in this CPU's form ([`Broadcast::chosen`]).
+/// says, the pairs broadcast in the form `form` ([`super::block_sum`] and [`super::block16`] pass
+/// [`Broadcast::chosen`]; the tests pass each form).
 ///
 /// # Safety
 /// The CPU must have AVX-512F and AVX512-BF16 ([`super::unit`] chose this unit), and the memory
 /// described must lie inside its buffers, as for [`super::block_sum`].
 pub(super) unsafe fn block_sum(
-    rows: usize,
-    steps: usize,
-    step: impl Fn(usize) -> (*const u16, *const u16),
-    a_layout: (usize, usize),
-    sb: usize,
-    out: (*mut f32, usize),
-    init: Option<(*const f32, usize)>,
-    store: super::Store,
-) {
-    block_sum_as(Broadcast::chosen(), rows, steps, step, a_layout, sb, out, init, store)
-}
-
-/// [`block_sum`] in the broadcast form `form`.
-///
-/// # Safety
-/// As [`block_sum`].
-unsafe fn block_sum_as(
     form: Broadcast,
     rows: usize,
     steps: usize,
@@ -316,7 +300,7 @@ mod tests {
                 unsafe {
                     emulated::block_sum(rows, 2, &step, (80, 1000), 192, (want.as_mut_ptr(), 33), init(&want));
                     let store = super::super::Store { relu, streaming: false };
-                    block_sum_as(form, rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got), store);
+                    block_sum(form, rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got), store);
                 }
                 for (i, (g, w)) in got.iter().zip(&want).enumerate() {
                     let (m, n) = (i / 33, i % 33);
@@ -363,6 +347,7 @@ mod tests {
             // holds 32 rows of 48 floats.
             unsafe {
                 block_sum(
+                    Broadcast::chosen(),
                     32,
                     2,
                     step,
@@ -401,7 +386,7 @@ mod tests {
                 let store = super::super::Store { relu, streaming: false };
                 // SAFETY: the CPU has the features (checked); `step` stays inside `pa`/`pb`; the
                 // block holds 32 rows of 33 floats.
-                unsafe { block_sum_as(form, rows, 2, step, (80, 1000), 192, (c.as_mut_ptr(), 33), init, store) };
+                unsafe { block_sum(form, rows, 2, step, (80, 1000), 192, (c.as_mut_ptr(), 33), init, store) };
                 c.iter().map(|v| v.to_bits()).collect()
             };
             assert_eq!(

@@ -231,7 +231,7 @@ pub(super) unsafe fn block_sum(
 ) {
     match t.unit {
         Unit::Amx => amx::block_sum(steps, step, a_layout, sb, out, init),
-        Unit::Avx512Bf16 => return avx512::block_sum(32, steps, step, a_layout, sb, out, init, store),
+        Unit::Avx512Bf16 => return avx512::block_sum(avx512::Broadcast::chosen(), 32, steps, step, a_layout, sb, out, init, store),
         Unit::Emulated => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
     }
     if store.relu {
@@ -253,7 +253,17 @@ pub(super) unsafe fn block16(t: &Tiles, a: *const u16, b: *const u16, c: *mut f3
     let step = |s: usize| (a.add(32 * s), b.add(16 * 64 * s));
     match t.unit {
         Unit::Amx => amx::block16(a, b, c, kp, ldc),
-        Unit::Avx512Bf16 => avx512::block_sum(16, kp / 32, step, (kp * 2, 0), 128, (c, ldc), None, Store::PLAIN),
+        Unit::Avx512Bf16 => avx512::block_sum(
+            avx512::Broadcast::chosen(),
+            16,
+            kp / 32,
+            step,
+            (kp * 2, 0),
+            128,
+            (c, ldc),
+            None,
+            Store::PLAIN,
+        ),
         Unit::Emulated => emulated::block_sum(16, kp / 32, &step, (kp * 2, 0), 128, (c, ldc), None),
     }
 }
