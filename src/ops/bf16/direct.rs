@@ -28,7 +28,7 @@ use std::mem::MaybeUninit;
 
 /// The input of a pass here: `s.cin` consecutive channels, from channel `first`, of images of
 /// `total` channels each in `data` (all of them, or the channels past a few that
-/// [`super::split`] runs in f32, without a copy).
+/// [`super::split`] runs as their taps, without a copy).
 #[derive(Clone, Copy)]
 pub(super) struct Channels<'a> {
     pub data: &'a [f32],
@@ -95,6 +95,15 @@ impl<'a> Start<'a> {
     }
 }
 
+/// What a forward pass's output is to its caller: the pass's result, which outputs of
+/// [`stream_bytes`] or more leave with streaming stores, or an intermediate the caller reads
+/// right back (partial sums, patches to rearrange), kept in the caches with plain stores.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Output {
+    Result,
+    Intermediate,
+}
+
 /// Whether these passes compute `s`.
 pub(super) fn applies(s: &ConvShape) -> bool {
     s.stride == 1 && s.cin % 32 == 0
@@ -152,7 +161,7 @@ fn odd_lines(min: usize, per_line: usize) -> usize {
 
 avx512_where_present! {
     /// `dst[i] = pair(lo[i], hi[i])`.
-    fn pair_row(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) => pair_row_body
+    pub(super) fn pair_row(dst: &mut [MaybeUninit<u32>], lo: &[f32], hi: &[f32]) => pair_row_body
 }
 
 #[inline(always)]
@@ -299,8 +308,18 @@ impl Positions {
 /// neighbouring positions by `coutp` channels: `[batch][positions / 2][coutp]`, zero at dropped
 /// positions and past `cout`. Two passes: every channel converted to bf16 at its positions
 /// (where neighbouring positions are already pairs, one `u32` each), then a blocked transpose of
-/// those `u32`s (channels x pairs to pairs x channels), in L1.
+/// those `u32`s (channels x pairs to pairs x channels), in L1; or, where the positions are the
+/// output pixels and the CPU has AVX-512BW, one pass ([`super::pixel_pairs`]: the same bits).
 fn pack_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, at: &Positions, coutp: usize) -> Vec<u32> {
+    if at.compact.is_some() && super::pixel_pairs::applies() {
+        super::pixel_pairs::pack(dy, s.batch, s.cout, at.len, coutp)
+    } else {
+        gathered_position_pairs(dy, s, grid, at, coutp)
+    }
+}
+
+/// [`pack_position_pairs`] in two passes, on any positions.
+fn gathered_position_pairs(dy: &[f32], s: &ConvShape, grid: &Grid, at: &Positions, coutp: usize) -> Vec<u32> {
     // Pairs per image in the result, and between channel planes of the bf16 planes.
     let placement = at.placement(grid);
     let (cout, half, stride) = (s.cout, at.len / 2, placement.len / 2);
@@ -400,8 +419,8 @@ const FORWARD_CHUNK: usize = 128;
 
 /// `y = conv(x, W) + bias`, then `max(y, 0)` with `relu`, `W` given as its tap matrices `wt`
 /// ([`super::taps`]: `[kk][coutp][cin]`, `coutp` = `cout` rounded up to 32), the sums starting
-/// from `start`.
-pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &ConvShape) -> Vec<f32> {
+/// from `start`, the output stored as `output` says.
+pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &ConvShape, output: Output) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len) = (s.cin, s.cout, grid.len32);
     let coutp = round_up(cout, 32);
@@ -414,7 +433,7 @@ pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &
     let ohw = grid.out_h * grid.out_w;
     let x_of = |b: usize| xp[b * cin / 2 * len..].as_ptr();
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
-        return forward_rows(s, &grid, (wt, &steps, x_of), start, relu);
+        return forward_rows(s, &grid, (wt, &steps, x_of), start, relu, output);
     }
     let (bias, in_place) = start.bias_or_in_place();
     let tasks: Vec<(usize, usize)> = (0..s.batch)
@@ -482,6 +501,7 @@ fn forward_rows(
     (wt, steps, x_of): (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
     start: Start,
     relu: bool,
+    output: Output,
 ) -> Vec<f32> {
     let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
     // Each channel's bias repeated over a row of 32: the tiles' starting value (else the
@@ -492,7 +512,7 @@ fn forward_rows(
     // the cache would only evict lines that are there.
     let store = Store {
         relu,
-        streaming: !in_place && s.output_len() * 4 >= STREAM_BYTES,
+        streaming: output == Output::Result && !in_place && s.output_len() * 4 >= stream_bytes(),
     };
     let task = |dst: SharedMut, (b, oy): (usize, usize)| {
         let x_b = x_of(b);
@@ -531,15 +551,33 @@ fn forward_rows(
     unsafe { into_output(start, s, |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
 }
 
-/// Outputs from this size on are written with streaming stores ([`Store::streaming`]): the
-/// last-level cache of the machines measured (32 MiB on the Zen 4 EPYC), which could not hold
-/// them until the next layer reads them, so that plain stores would only add a read of every
-/// line. Measured there on a chain of 4 x 64 -> 64 convolutions at 256 px (67 MB outputs,
-/// an Ours-C4 inference's KPAL level 0), each output the next one's input, three rounds in one
-/// process, each variant twice a round: 305-351 GFLOP/s plain, 334-382 streaming. (Streaming
-/// needs 64-byte aligned rows, which the allocator's blocks of this size have: elsewhere the
-/// stores fall back to plain ones.)
-const STREAM_BYTES: usize = 32 << 20;
+/// The size from which outputs are written with streaming stores ([`Store::streaming`]): 1 MiB
+/// (a core's L2 on the EPYCs measured), but 32 MiB (the last-level cache) on AMD family 19h
+/// (Zen 4). A convolution's output is a new buffer, whose lines are in no cache: a plain store
+/// first reads each line from memory, and an output larger than the L2 leaves it before the
+/// next pass reads it. On the Zen 4 EPYC, a chain of 4 x 64 -> 64 convolutions at 256 px (67
+/// MB outputs, an Ours-C4 inference's KPAL level 0), each output the next one's input, three
+/// rounds in one process: 305-351 GFLOP/s plain, 334-382 streaming; whole networks with the
+/// line at 4 or 16 MiB there were no faster, or slower, than at 32. On the Zen 5 EPYC, whole
+/// networks (`bench configs/paper/NAME.toml --set train.batch_size=1 --precision bf16`, the
+/// lines alternating in one binary, four rounds), against streaming only from 32 MiB: KPAL-C
+/// steps 0.103-0.108 s against 0.105-0.113 s and inference 1.99-2.06 against 2.10-2.14 s/MP,
+/// Ours-C4 steps 0.66-0.71 against 0.69-0.72 s in a slow stretch of the machine (its forward
+/// phase 0.205-0.217 against 0.223-0.231 s); 2 and 4 MiB measured as 1 MiB (docs/benchmarks.md).
+/// Other CPUs take the Zen 5's line, unmeasured (the AMX tile units store plainly in any case).
+/// (Streaming needs 64-byte aligned rows, which mimalloc's blocks of this size have: every
+/// output of 1 MiB or more in an Ours-C4 training step was; elsewhere the stores fall back to
+/// plain ones.)
+pub(super) fn stream_bytes() -> usize {
+    static BYTES: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *BYTES.get_or_init(|| {
+        if crate::ops::tiles::amd_family() == Some(0x19) {
+            32 << 20
+        } else {
+            1 << 20
+        }
+    })
+}
 
 /// Writes block `c` (channels `i..i + 32`, positions `gb..gb + 32`) into image `(out, base)`'s
 /// output pixels, adding the bias (or, `in_place`, the pixels' partial sums there) and applying
@@ -681,6 +719,77 @@ pub(super) fn backward_weight(x: &impl Input, dy: &[f32], s: &ConvShape) -> Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The one-pass pixel pairs ([`super::super::pixel_pairs`]) equal the two passes, bit for
+    /// bit: channel counts that fill their blocks of 16 and that do not (zero lanes, a block
+    /// wholly past `cout`), two images, and the values where rounding differs: ties to even,
+    /// NaNs (made quiet), subnormals (kept), infinities and signed zeros.
+    #[test]
+    fn pixel_pairs_match_the_gathered_ones() {
+        if !super::super::pixel_pairs::applies() {
+            eprintln!("no AVX-512BW here: the one-pass pixel pairs are not run");
+            return;
+        }
+        let mut rng = crate::rng::Rng::new(9);
+        let specials = [
+            f32::from_bits(0x3F80_8000), // a tie, rounded down to even
+            f32::from_bits(0x3F81_8000), // a tie, rounded up to even
+            f32::from_bits(0x7F80_0001), // a signalling NaN
+            f32::from_bits(0xFFC1_2345), // a quiet NaN with a payload
+            f32::from_bits(0x0000_8001), // a subnormal
+            f32::from_bits(0x807F_FFFF), // the largest negative subnormal
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -0.0,
+            f32::MAX,
+        ];
+        // The last two: images of 144 and 192 pairs, in tasks of 128 pairs and the rest, none
+        // of which may cross into the next image.
+        for (cout, coutp, (oh, ow)) in [
+            (64, 64, (3, 32)),
+            (25, 32, (2, 64)),
+            (3, 32, (1, 32)),
+            (40, 64, (2, 32)),
+            (16, 32, (4, 32)),
+            (32, 32, (9, 32)),
+            (33, 64, (3, 128)),
+        ] {
+            let s = ConvShape {
+                batch: 2,
+                cin: 32,
+                cout,
+                h: oh,
+                w: ow,
+                kernel: 3,
+                stride: 1,
+                pad: 1,
+            };
+            let dy: Vec<f32> = (0..s.output_len())
+                .map(|i| {
+                    if i % 7 == 3 {
+                        specials[(i / 7) % specials.len()]
+                    } else {
+                        rng.range(-4.0, 4.0)
+                    }
+                })
+                .collect();
+            let grid = Grid::new(&s);
+            let at = Positions::new(&grid);
+            assert!(at.compact.is_some(), "rows of 32 pixels give compact positions");
+            let want = gathered_position_pairs(&dy, &s, &grid, &at, coutp);
+            let got = super::super::pixel_pairs::pack(&dy, s.batch, cout, at.len, coutp);
+            assert_eq!(got.len(), want.len(), "cout {cout}");
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                assert_eq!(
+                    g,
+                    w,
+                    "cout {cout}, coutp {coutp}, {oh} x {ow}: pair row {}, channel {}",
+                    i / coutp,
+                    i % coutp
+                );
+            }
+        }
+    }
 
     /// The gathered pair rows equal the element-wise copy (the path of CPUs without AVX-512F),
     /// for channel counts that fill their blocks of 16 and that do not (the zero lanes), rows

@@ -7,10 +7,11 @@
 //! Three ways to feed the tiles: [`direct`] for stride 1 and input channels a multiple of 32
 //! (the input packed once onto a bordered grid, every tap's tiles read from it at an offset: no
 //! im2col); [`split`] for stride 1 and up to 8 input channels past such a multiple (the U-Nets'
-//! 3 + 64: the few in f32, the rest direct); and [`im2col`] for every other shape (the f32
-//! passes' tiles and im2col, packed in cache). The input gradient of a stride-1 convolution is
-//! the forward pass on the flipped kernel, as in f32 (split by its input channels where the
-//! convolution splits). The 2x2 stride-2 down-sampling runs its passes as 1x1 convolutions on
+//! 3 + 64: the few as a 1x1 convolution of their taps, the rest direct, both on the direct
+//! passes); and [`im2col`] for every other shape (the f32 passes' tiles and im2col, packed in
+//! cache). The input gradient of a stride-1 convolution is the forward pass on the flipped
+//! kernel, as in f32 (where the convolution splits, that of its direct part, and for the few
+//! channels a 1x1 convolution of `dy` added back tap by tap). The 2x2 stride-2 down-sampling runs its passes as 1x1 convolutions on
 //! the direct passes where their channels allow ([`down::applies`]), else on im2col (the
 //! forward pass and the weight gradient) or in f32 (the input gradient, as for every other
 //! strided convolution).
@@ -70,12 +71,13 @@ unsafe fn lane_offsets(stride: usize) -> std::arch::x86_64::__m512i {
 mod direct;
 mod down;
 mod im2col;
+mod pixel_pairs;
 mod split;
 mod taps;
 
 use super::conv::{self, ConvShape};
 use super::tiles::Unit;
-use direct::{Channels, Start};
+use direct::{Channels, Output, Start};
 
 /// A pass of a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -151,7 +153,14 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
     } else if down::applies(Pass::Forward, s) {
         down::forward(x, weight, bias, relu, s)
     } else if direct::applies(s) {
-        direct::forward(&Channels::all(x, s), &taps::forward(weight, s), Start::Bias(bias), relu, s)
+        direct::forward(
+            &Channels::all(x, s),
+            &taps::forward(weight, s),
+            Start::Bias(bias),
+            relu,
+            s,
+            Output::Result,
+        )
     } else {
         im2col::forward(x, weight, bias, relu, s)
     }
@@ -179,6 +188,7 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
             Start::Bias(None),
             false,
             &t,
+            Output::Result,
         );
     }
     let (flipped, t) = conv::flipped_transposed(weight, s);
@@ -249,9 +259,9 @@ mod tests {
         (0..n).map(|_| rng.range(-1.0, 1.0)).collect()
     }
 
-    /// An output past the streaming threshold (33.5 MB: 128 channels at 256 x 256; streaming
-    /// stores on AVX512-BF16, plain ones elsewhere) equals the f32 pass on the same bf16-rounded
-    /// operands, ReLU included.
+    /// An output past the streaming threshold (`direct::stream_bytes`: 2 MiB, 128 channels at
+    /// 64 x 64, or 32 MiB at 64 x 1024 on a Zen 4; streaming stores on AVX512-BF16, plain ones
+    /// elsewhere) equals the f32 pass on the same bf16-rounded operands, ReLU included.
     #[test]
     fn a_streamed_output_matches_the_f32_pass() {
         if !tiles::available() {
@@ -262,13 +272,16 @@ mod tests {
             batch: 1,
             cin: 32,
             cout: 128,
-            h: 256,
-            w: 256,
+            h: 64,
+            w: (direct::stream_bytes() / (128 * 64 * 4)).max(64),
             kernel: 1,
             stride: 1,
             pad: 0,
         };
-        assert!(s.output_len() * 4 >= 32 << 20, "the output must cross the streaming threshold");
+        assert!(
+            s.output_len() * 4 >= direct::stream_bytes(),
+            "the output must cross the streaming threshold"
+        );
         let round = |v: Vec<f32>| -> Vec<f32> { v.iter().map(|&x| from_bf16(to_bf16(x))).collect() };
         let (x, wt, bias) = (round(pseudo(s.input_len(), 1)), round(pseudo(s.weight_len(), 2)), pseudo(s.cout, 3));
         let got = forward(&x, &wt, Some(&bias), true, &s);
@@ -283,14 +296,14 @@ mod tests {
 
     /// The three passes against the f32 passes of `conv` (themselves tested against naive loops)
     /// and against the f32 passes on bf16-rounded inputs (where [`split`] runs the first input
-    /// channels of the forward pass and the input gradient in f32, only the others rounded).
-    /// The latter differ only in the order
-    /// of the f32 sums: within 1e-4 of the largest output. Against f32 inputs, bf16 keeps 8 bits
+    /// channels' input gradient in f32, for `cout` not a multiple of 32, those unrounded). The
+    /// latter differ only in the order of the f32 sums: within 1e-4 of the largest output. Against f32 inputs, bf16 keeps 8 bits
     /// of mantissa: within 2e-2 of the largest output on these uniform inputs (the errors of
     /// hundreds of products partly cancel). Shapes cover the three paths (direct: 32 and 64 input
     /// channels, rows of 32 output pixels stored straight from the tiles or not, weight
-    /// gradients over several chunks of positions and parts per block; split: 35, 36 and 67
-    /// input channels; im2col: the rest), odd sizes, 12, 33 and 64 output channels (16- and
+    /// gradients over several chunks of positions and parts per block; split: 33, 35, 36, 40
+    /// and 67 input channels, with outputs the input's size, smaller (no padding) and of one
+    /// column (a 5x5 kernel's taps mostly outside), and 8 channels split off; im2col: the rest), odd sizes, 12, 33 and 64 output channels (16- and
     /// 32-row blocks, padded columns), strides, 1x1, 2x2 (the down-sampling, on the direct
     /// passes with whole rows of 32 and without, and on im2col), 5x5 and padding.
     #[test]
@@ -328,6 +341,10 @@ mod tests {
             (1, 67, 32, 6, 6, 3, 2, 1),
             (1, 32, 32, 32, 32, 3, 1, 1),
             (1, 64, 64, 40, 56, 3, 1, 1),
+            (2, 35, 32, 7, 9, 3, 1, 0),
+            (2, 40, 64, 6, 9, 5, 1, 1),
+            (1, 33, 32, 5, 1, 5, 1, 2),
+            (2, 40, 32, 6, 8, 3, 1, 1),
         ];
         for (batch, cin, cout, h, w, kernel, stride, pad) in shapes {
             let s = ConvShape {
@@ -344,52 +361,26 @@ mod tests {
             let wt = pseudo(s.weight_len(), 2);
             let bias = pseudo(cout, 3);
             let dy = pseudo(s.output_len(), 4);
-            // Input channels below `r` run f32 (`split`), and so do the output channels below
-            // `r_out` in the input gradient (the forward pass of the flipped kernel, from `cout`
-            // channels, splits too): left unrounded in the references.
-            let r = split::split(&s).unwrap_or(0);
-            let r_out = if stride == 1 {
-                split::split(&ConvShape { cin: cout, ..s }).unwrap_or(0)
-            } else {
-                0
-            };
-            let kk = kernel * kernel;
-            // Whether element i of a tensor of `channels` channels of `per` elements (cycling)
-            // lies in a channel below `first`.
-            let below = |i: usize, per: usize, channels: usize, first: usize| (i / per) % channels < first;
-            let round_from = |v: &[f32], (per, channels, first): (usize, usize, usize)| -> Vec<f32> {
-                let keep = |i| below(i, per, channels, first);
-                v.iter()
-                    .enumerate()
-                    .map(|(i, &x)| if keep(i) { x } else { from_bf16(to_bf16(x)) })
-                    .collect()
-            };
+            // The input gradient of the input channels below `r` (`split`) runs f32 where
+            // `cout` is not a multiple of 32: left unrounded in its reference.
+            let r = split::split(&s).filter(|_| cout % 32 != 0).unwrap_or(0);
             // `rounded`'s elements of an input channel below `r`, taken from `exact`.
             let exact_below_r = |rounded: Vec<f32>, exact: &[f32], per: usize| -> Vec<f32> {
                 rounded
                     .iter()
                     .zip(exact)
                     .enumerate()
-                    .map(|(i, (&a, &e))| if below(i, per, cin, r) { e } else { a })
+                    .map(|(i, (&a, &e))| if (i / per) % cin < r { e } else { a })
                     .collect()
             };
-            let ohw = s.out_h() * s.out_w();
             let (dx_exact, dw_exact) = (conv::backward_input(&dy, &wt, &s), conv::backward_weight(&x, &dy, &s));
-            // The weight gradient of the first `r` channels runs bf16 too where it pays
-            // (`split`).
             let dw_rounded = conv::backward_weight(&round(&x), &round(&dy), &s);
-            let dx_rounded = conv::backward_input(&round_from(&dy, (ohw, cout, r_out)), &round_from(&wt, (cin * kk, cout, r_out)), &s);
+            let dx_rounded = conv::backward_input(&round(&dy), &round(&wt), &s);
             let cases: [(&str, Vec<f32>, Vec<f32>, Vec<f32>); 3] = [
                 (
                     "forward",
                     forward(&x, &wt, Some(&bias), true, &s),
-                    conv::forward(
-                        &round_from(&x, (h * w, cin, r)),
-                        &round_from(&wt, (kk, cin, r)),
-                        Some(&bias),
-                        true,
-                        &s,
-                    ),
+                    conv::forward(&round(&x), &round(&wt), Some(&bias), true, &s),
                     conv::forward(&x, &wt, Some(&bias), true, &s),
                 ),
                 (
@@ -398,16 +389,7 @@ mod tests {
                     exact_below_r(dx_rounded, &dx_exact, h * w),
                     dx_exact.clone(),
                 ),
-                (
-                    "weight gradient",
-                    backward_weight(&x, &dy, &s),
-                    if r > 0 && !pays(Pass::WeightGradient, &split::shapes(&s, r).0) {
-                        exact_below_r(dw_rounded, &dw_exact, kk)
-                    } else {
-                        dw_rounded
-                    },
-                    dw_exact.clone(),
-                ),
+                ("weight gradient", backward_weight(&x, &dy, &s), dw_rounded, dw_exact.clone()),
             ];
             for (name, got, rounded, exact) in cases {
                 // The strided input gradient is f32 by design (but the down-sampling's): it

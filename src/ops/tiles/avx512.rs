@@ -61,7 +61,7 @@ impl Broadcast {
 }
 
 /// The CPU's family (CPUID leaf 1, the extended family added) where it is an AMD one.
-fn amd_family() -> Option<u32> {
+pub(super) fn amd_family() -> Option<u32> {
     let (vendor, leaf1) = (__cpuid(0), __cpuid(1));
     let amd = (vendor.ebx, vendor.edx, vendor.ecx) == (0x6874_7541, 0x6974_6E65, 0x444D_4163);
     let base = (leaf1.eax >> 8) & 0xF;

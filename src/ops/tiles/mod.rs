@@ -38,6 +38,12 @@ mod matmul;
 
 pub use matmul::{matmul, matmul_packed, pack, Packed};
 
+/// The CPU's family (CPUID) where it is an AMD one: for the bf16 kernels' choices measured per
+/// family (the broadcast form here, the streaming threshold of `bf16::direct`).
+pub(crate) fn amd_family() -> Option<u32> {
+    avx512::amd_family()
+}
+
 /// What runs the block products.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Unit {
