@@ -24,6 +24,7 @@ use crate::ops::conv::{written_vec, ConvShape};
 use crate::ops::tiles::{bf16_high, block_sum, fence, pair, round_up, Store, Tiles};
 use crate::ops::{chunks_written, write_zeros, SharedMut, ZeroBytes};
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::mem::MaybeUninit;
 
 /// The input of a pass here: `s.cin` consecutive channels, from channel `first`, of images of
@@ -76,28 +77,10 @@ impl Input for Channels<'_> {
     }
 }
 
-/// Where a forward pass's sums start.
-pub(super) enum Start<'a> {
-    /// Each output channel's bias, or zero.
-    Bias(Option<&'a [f32]>),
-    /// Partial sums of the output (`batch x cout x out_h x out_w`: another convolution's, as in
-    /// [`super::split`]), which the pass adds to and returns, overwritten in place.
-    Sums(Vec<f32>),
-}
-
-impl<'a> Start<'a> {
-    /// The bias to start from, and whether the sums start from the output's partial sums.
-    fn bias_or_in_place(&self) -> (Option<&'a [f32]>, bool) {
-        match self {
-            Start::Bias(bias) => (*bias, false),
-            Start::Sums(_) => (None, true),
-        }
-    }
-}
-
 /// What a forward pass's output is to its caller: the pass's result, which outputs of
 /// [`stream_bytes`] or more leave with streaming stores, or an intermediate the caller reads
-/// right back (partial sums, patches to rearrange), kept in the caches with plain stores.
+/// right back (the down-sampling's patches to rearrange, the split's tap channels' gradient to
+/// add back tap by tap), kept in the caches with plain stores.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Output {
     Result,
@@ -222,9 +205,21 @@ impl Placement {
 /// place, every other element (the border, the dropped columns, the tail) zero. Only those are
 /// zeroed: a zero-fill of the whole buffer first was a pass as long as the packing.
 fn placed_planes<T: ZeroBytes + Send>(planes: usize, at: Placement, row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync) -> Vec<T> {
+    placed_planes_by(planes, at.len, |_| at, row)
+}
+
+/// [`placed_planes`] with plane `p` placed by `at(p)`, every plane `len` elements long.
+fn placed_planes_by<T: ZeroBytes + Send>(
+    planes: usize,
+    len: usize,
+    at: impl Fn(usize) -> Placement + Sync,
+    row: impl Fn(usize, usize, &mut [MaybeUninit<T>]) + Sync,
+) -> Vec<T> {
     // SAFETY: every element of every plane is written: the rows at their place, zeros elsewhere.
     unsafe {
-        chunks_written(planes * at.len, at.len, |p, dst| {
+        chunks_written(planes * len, len, |p, dst| {
+            let at = at(p);
+            debug_assert_eq!(at.len, len);
             let mut end = 0;
             for iy in 0..at.rows {
                 let start = at.first + iy * at.wp;
@@ -237,12 +232,37 @@ fn placed_planes<T: ZeroBytes + Send>(planes: usize, at: Placement, row: impl Fn
     }
 }
 
-/// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels: `[batch][cin / 2][len]`.
-fn pack_channel_pairs(x: &impl Input, s: &ConvShape, grid: &Grid) -> Vec<u32> {
-    let pairs = s.cin / 2;
-    placed_planes(s.batch * pairs, Placement::input(s, grid, grid.len32), |plane, iy, dst| {
-        x.write_pairs(s, plane / pairs, plane % pairs, iy, dst)
+/// `x` (`batch x cin x h x w`) on the grid as VNNI pairs of channels, then the pointwise
+/// channels of `extra` at the output's pixels: `[batch][(cin + extra channels) / 2][len]`.
+fn pack_channel_pairs(x: &impl Input, extra: Option<&Pointwise>, s: &ConvShape, grid: &Grid) -> Vec<u32> {
+    let (pairs, more) = (s.cin / 2, extra.map_or(0, |e| e.shape.cin / 2));
+    let (input, output) = (Placement::input(s, grid, grid.len32), Placement::output(grid));
+    let at = |plane: usize| {
+        if plane % (pairs + more) < pairs {
+            input
+        } else {
+            Placement { len: grid.len32, ..output }
+        }
+    };
+    placed_planes_by(s.batch * (pairs + more), grid.len32, at, |plane, iy, dst| {
+        let (b, q) = (plane / (pairs + more), plane % (pairs + more));
+        match extra {
+            Some(e) if q >= pairs => e.input.write_pairs(&e.shape, b, q - pairs, iy, dst),
+            _ => x.write_pairs(s, b, q, iy, dst),
+        }
     })
+}
+
+/// Input channels of a forward pass that are already at the output's pixels, read at no tap
+/// offset: a 1x1 convolution at the output's size, summed with the pass's own
+/// ([`super::split`]'s tap channels, in one pass with the others).
+pub(super) struct Pointwise<'a> {
+    /// `shape.cin` channels (a multiple of 32) of `shape.h x shape.w`, the pass's output size.
+    pub input: &'a dyn Input,
+    /// The 1x1 convolution: `input`'s channels to the pass's `cout`, stride 1, no padding.
+    pub shape: ConvShape,
+    /// Its weights as [`super::taps::forward`] packs them: `[coutp][shape.cin]`.
+    pub weights: &'a [u16],
 }
 
 /// `planes` planes of `rows x row_len` floats, plane `p` being `src(p)`, as bf16 planes placed
@@ -419,23 +439,64 @@ const FORWARD_CHUNK: usize = 128;
 
 /// `y = conv(x, W) + bias`, then `max(y, 0)` with `relu`, `W` given as its tap matrices `wt`
 /// ([`super::taps`]: `[kk][coutp][cin]`, `coutp` = `cout` rounded up to 32), the sums starting
-/// from `start`, the output stored as `output` says.
-pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &ConvShape, output: Output) -> Vec<f32> {
+/// from each output channel's `bias` (or zero), the output stored as `output` says.
+pub(super) fn forward(x: &impl Input, wt: &[u16], bias: Option<&[f32]>, relu: bool, s: &ConvShape, output: Output) -> Vec<f32> {
+    forward_with(x, wt, None, bias, relu, s, output)
+}
+
+/// [`forward`] with the sums of `extra`'s pointwise channels added to every output block, as
+/// more steps of its sum.
+pub(super) fn forward_with(
+    x: &impl Input,
+    wt: &[u16],
+    extra: Option<&Pointwise>,
+    bias: Option<&[f32]>,
+    relu: bool,
+    s: &ConvShape,
+    output: Output,
+) -> Vec<f32> {
     let grid = Grid::new(s);
     let (cin, cout, len) = (s.cin, s.cout, grid.len32);
     let coutp = round_up(cout, 32);
     assert_eq!(wt.len(), grid.kk * coutp * cin, "internal: tap matrices do not match {s:?}");
-    let xp = pack_channel_pairs(x, s, &grid);
-    // The steps of one block's sum: (tap, block of 32 input channels) as (A, B) offsets.
+    let more = extra.map_or(0, |e| e.shape.cin);
+    if let Some(e) = extra {
+        let (p, want) = (e.shape, (s.batch, cout, grid.out_h, grid.out_w, 1, 1, 0));
+        let fits = (p.batch, p.cout, p.h, p.w, p.kernel, p.stride, p.pad) == want;
+        assert!(
+            fits && more % 32 == 0 && e.weights.len() == coutp * more,
+            "internal: pointwise channels do not match {s:?}"
+        );
+    }
+    let xp = pack_channel_pairs(x, extra, s, &grid);
+    // The steps of one block's sum: (tap, block of 32 input channels) as (A, B) offsets into
+    // `wt` and an image's planes, then the pointwise blocks (their weights appended to `wt`,
+    // laid out as one more tap matrix per `cin` of them, so that every step's A rows are `cin`
+    // apart; their planes follow the input's, read at no tap offset).
+    let wt: Cow<[u16]> = match extra {
+        None => wt.into(),
+        Some(e) => {
+            let mut all = wt.to_vec();
+            all.resize(wt.len() + more.div_ceil(cin) * coutp * cin, 0);
+            for c in 0..more / 32 {
+                let (tap, col) = (grid.kk + c * 32 / cin, c * 32 % cin);
+                for row in 0..coutp {
+                    all[(tap * coutp + row) * cin + col..][..32].copy_from_slice(&e.weights[row * more + c * 32..][..32]);
+                }
+            }
+            all.into()
+        }
+    };
     let steps: Vec<(usize, usize)> = (0..grid.kk)
         .flat_map(|t| (0..cin / 32).map(move |c| (t * coutp * cin + c * 32, c * 16 * len + grid.taps[t])))
+        .chain((0..more / 32).map(|c| ((grid.kk + c * 32 / cin) * coutp * cin + c * 32 % cin, (cin / 2 + c * 16) * len)))
         .collect();
+    let wt = &wt[..];
     let ohw = grid.out_h * grid.out_w;
-    let x_of = |b: usize| xp[b * cin / 2 * len..].as_ptr();
+    let x_of = |b: usize| xp[b * (cin + more) / 2 * len..].as_ptr();
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
-        return forward_rows(s, &grid, (wt, &steps, x_of), start, relu, output);
+        return forward_rows(s, &grid, (wt, &steps, x_of), bias, relu, output);
     }
-    let (bias, in_place) = start.bias_or_in_place();
     let tasks: Vec<(usize, usize)> = (0..s.batch)
         .flat_map(|b| (0..grid.g).step_by(FORWARD_CHUNK).map(move |g0| (b, g0)))
         .collect();
@@ -463,30 +524,13 @@ pub(super) fn forward(x: &impl Input, wt: &[u16], start: Start, relu: bool, s: &
                         None,
                         Store::PLAIN,
                     );
-                    write_block(&c, (dst, b * cout * ohw), (i, cout), gb, &grid, (bias, in_place), relu);
+                    write_block(&c, (dst, b * cout * ohw), (i, cout), gb, &grid, bias, relu);
                 }
             }
         }
     };
     // SAFETY: the tasks cover positions [0, grid.g) of every image, which hold every output pixel.
-    unsafe { into_output(start, s, |dst| tasks.into_par_iter().for_each(|t| task(dst, t))) }
-}
-
-/// The output of a forward pass that `fill` writes whole: a new buffer, or the partial sums
-/// `start` holds (which `fill` then reads before it overwrites them).
-///
-/// # Safety
-/// `fill` writes every element of the `batch x cout x out_h x out_w` output, once: with
-/// partial sums, each is read by the one write that replaces it (a second would add twice).
-unsafe fn into_output(start: Start, s: &ConvShape, fill: impl FnOnce(SharedMut)) -> Vec<f32> {
-    match start {
-        Start::Bias(_) => written_vec(s.output_len(), fill),
-        Start::Sums(mut sums) => {
-            assert_eq!(sums.len(), s.output_len(), "internal: partial sums do not match {s:?}");
-            fill(SharedMut(sums.as_mut_ptr()));
-            sums
-        }
-    }
+    unsafe { written_vec(s.output_len(), |dst| tasks.into_par_iter().for_each(|t| task(dst, t))) }
 }
 
 /// [`forward`] where output rows are whole blocks of 32 pixels and the channels whole blocks of
@@ -499,20 +543,16 @@ fn forward_rows(
     s: &ConvShape,
     grid: &Grid,
     (wt, steps, x_of): (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
-    start: Start,
+    bias: Option<&[f32]>,
     relu: bool,
     output: Output,
 ) -> Vec<f32> {
     let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
-    // Each channel's bias repeated over a row of 32: the tiles' starting value (else the
-    // output's own partial sums, or zero).
-    let (bias, in_place) = start.bias_or_in_place();
+    // Each channel's bias repeated over a row of 32: the tiles' starting value (else zero).
     let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
-    // Partial sums are read in line by line before they are replaced, so stores that skip
-    // the cache would only evict lines that are there.
     let store = Store {
         relu,
-        streaming: output == Output::Result && !in_place && s.output_len() * 4 >= stream_bytes(),
+        streaming: output == Output::Result && s.output_len() * 4 >= stream_bytes(),
     };
     let task = |dst: SharedMut, (b, oy): (usize, usize)| {
         let x_b = x_of(b);
@@ -532,11 +572,7 @@ fn forward_rows(
                         (wt.as_ptr().add(a + i * cin), x_b.add(bo + gb) as *const u16)
                     };
                     let out = dst.0.add((b * cout + i) * ohw + oy * ow + ox0);
-                    let init = if in_place {
-                        Some((out as *const f32, ohw))
-                    } else {
-                        bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32))
-                    };
+                    let init = bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32));
                     block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (out, ohw), init, store);
                 }
             }
@@ -546,9 +582,8 @@ fn forward_rows(
         }
     };
     let rows: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..grid.out_h).map(move |oy| (b, oy))).collect();
-    // SAFETY: the rows cover every output pixel of every channel once (a block's partial sums
-    // are read by the task that overwrites them, before it does).
-    unsafe { into_output(start, s, |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
+    // SAFETY: the rows cover every output pixel of every channel once.
+    unsafe { written_vec(s.output_len(), |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
 }
 
 /// The size from which outputs are written with streaming stores ([`Store::streaming`]): 1 MiB
@@ -580,8 +615,8 @@ pub(super) fn stream_bytes() -> usize {
 }
 
 /// Writes block `c` (channels `i..i + 32`, positions `gb..gb + 32`) into image `(out, base)`'s
-/// output pixels, adding the bias (or, `in_place`, the pixels' partial sums there) and applying
-/// the ReLU; dropped positions and channels past `cout` are skipped.
+/// output pixels, adding the bias and applying the ReLU; dropped positions and channels past
+/// `cout` are skipped.
 ///
 /// # Safety
 /// `out + base` is the image's `cout x out_h x out_w` output, and no other thread writes these pixels.
@@ -591,7 +626,7 @@ unsafe fn write_block(
     (i, cout): (usize, usize),
     gb: usize,
     grid: &Grid,
-    (bias, in_place): (Option<&[f32]>, bool),
+    bias: Option<&[f32]>,
     relu: bool,
 ) {
     let ohw = grid.out_h * grid.out_w;
@@ -622,7 +657,7 @@ unsafe fn write_block(
             let dst = std::slice::from_raw_parts_mut(plane.add(px), count);
             let src = &c[r * 32 + j..][..count];
             for (d, &v) in dst.iter_mut().zip(src) {
-                let sum = v + if in_place { *d } else { add };
+                let sum = v + add;
                 *d = if relu { sum.max(0.0) } else { sum };
             }
         }

@@ -12,7 +12,7 @@
 //!   the 2x2 patches (depth to space): `dx[ci][2 oy + ky][2 ox + kx] = sum over co of
 //!   w[co][ci][ky][kx] dy[co][oy][ox]`. (The f32 pass it replaces scattered a col2im.)
 
-use super::direct::{self, bf16_row, Channels, Input, Output, Start};
+use super::direct::{self, bf16_row, Channels, Input, Output};
 use super::{taps, Pass};
 use crate::ops::conv::ConvShape;
 use crate::ops::tiles::to_bf16;
@@ -116,14 +116,7 @@ fn every_other_bf16<const FIRST: usize>(dst: &mut [MaybeUninit<u16>], src: &[f32
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     assert!(applies(Pass::Forward, s), "internal: not a bf16 down-sampling forward pass: {s:?}");
     let t = pointwise_shape(s);
-    direct::forward(
-        &SpaceToDepth { x, s },
-        &taps::forward(weight, &t),
-        Start::Bias(bias),
-        relu,
-        &t,
-        Output::Result,
-    )
+    direct::forward(&SpaceToDepth { x, s }, &taps::forward(weight, &t), bias, relu, &t, Output::Result)
 }
 
 /// The gradient of the weight, `cout x cin x 2 x 2` (the 1x1 convolution's `cout x 4 cin`).
@@ -155,7 +148,7 @@ pub(super) fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f
     let patches = direct::forward(
         &Channels::all(dy, &t),
         &taps::down_input_gradient(weight, s),
-        Start::Bias(None),
+        None,
         false,
         &t,
         Output::Intermediate,

@@ -77,7 +77,7 @@ mod taps;
 
 use super::conv::{self, ConvShape};
 use super::tiles::Unit;
-use direct::{Channels, Output, Start};
+use direct::{Channels, Output};
 
 /// A pass of a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -153,14 +153,7 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
     } else if down::applies(Pass::Forward, s) {
         down::forward(x, weight, bias, relu, s)
     } else if direct::applies(s) {
-        direct::forward(
-            &Channels::all(x, s),
-            &taps::forward(weight, s),
-            Start::Bias(bias),
-            relu,
-            s,
-            Output::Result,
-        )
+        direct::forward(&Channels::all(x, s), &taps::forward(weight, s), bias, relu, s, Output::Result)
     } else {
         im2col::forward(x, weight, bias, relu, s)
     }
@@ -185,7 +178,7 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
         return direct::forward(
             &Channels::all(dy, &t),
             &taps::input_gradient(weight, s),
-            Start::Bias(None),
+            None,
             false,
             &t,
             Output::Result,
@@ -301,11 +294,13 @@ mod tests {
     /// of mantissa: within 2e-2 of the largest output on these uniform inputs (the errors of
     /// hundreds of products partly cancel). Shapes cover the three paths (direct: 32 and 64 input
     /// channels, rows of 32 output pixels stored straight from the tiles or not, weight
-    /// gradients over several chunks of positions and parts per block; split: 33, 35, 36, 40
-    /// and 67 input channels, with outputs the input's size, smaller (no padding) and of one
-    /// column (a 5x5 kernel's taps mostly outside), and 8 channels split off; im2col: the rest), odd sizes, 12, 33 and 64 output channels (16- and
-    /// 32-row blocks, padded columns), strides, 1x1, 2x2 (the down-sampling, on the direct
-    /// passes with whole rows of 32 and without, and on im2col), 5x5 and padding.
+    /// gradients over several chunks of positions and parts per block; split: 33, 35, 36, 40,
+    /// 67 and 69 input channels, with outputs the input's size, smaller (no padding) and of one
+    /// column (a 5x5 kernel's taps mostly outside), 8 channels split off (tap channels of three
+    /// and seven blocks of 32, more than the other channels), and 5 (two blocks, which share
+    /// one matrix of the pointwise weights); im2col: the rest), odd sizes, 12, 33 and 64 output
+    /// channels (16- and 32-row blocks, padded columns), strides, 1x1, 2x2 (the down-sampling,
+    /// on the direct passes with whole rows of 32 and without, and on im2col), 5x5 and padding.
     #[test]
     fn matches_f32_passes() {
         // The CPU's units where it has them, else the emulated ones (`tiles::emulated`), so
@@ -345,6 +340,8 @@ mod tests {
             (2, 40, 64, 6, 9, 5, 1, 1),
             (1, 33, 32, 5, 1, 5, 1, 2),
             (2, 40, 32, 6, 8, 3, 1, 1),
+            (1, 69, 32, 5, 32, 3, 1, 1),
+            (2, 67, 40, 5, 9, 3, 1, 1),
         ];
         for (batch, cin, cout, h, w, kernel, stride, pad) in shapes {
             let s = ConvShape {

@@ -9,7 +9,8 @@
 //! padded to a multiple of 32), on the same direct passes:
 //!
 //! - forward: `y = conv(x[r..], w[:, r..]) + conv1x1(taps(x[..r]), w[:, ..r]) + bias`, the
-//!   ReLU after the sum: the tap part's output (with the bias) is where the other's sums start;
+//!   ReLU after the sum: the tap channels' blocks are more steps of each output block's sum
+//!   ([`direct::Pointwise`], packed beside the other channels at the output's pixels);
 //! - input gradient: `dx[r..]` from its part of the kernel; `dx[..r]` the 1x1 convolution of
 //!   `dy` into the tap channels, each added back at its tap's offset (col2im, [`add_taps`]);
 //!   the f32 pass where `cout` is not a multiple of 32 (the direct passes' input channels);
@@ -18,14 +19,16 @@
 //!
 //! This replaced an f32 convolution of the first channels (and a bf16 im2col weight
 //! gradient), whose few long sums ran badly: on the Zen 5 EPYC, one 67 -> 64 image at 128 px,
-//! medians of 100 calls, three rounds alternating with the old code, forward 1.76-1.79 ms
-//! against 2.06-2.09, input gradient 1.98-2.01 against 2.23-2.26, weight gradient 2.05-2.06
-//! against 2.38-2.42 (64 -> 64 took 1.42-1.46, 1.41-1.48 and 1.70-1.73; docs/benchmarks.md).
+//! medians of 100 calls, three rounds alternating with the old code, input gradient 1.98-2.01
+//! ms against 2.23-2.26, weight gradient 2.05-2.06 against 2.38-2.42 (64 -> 64 took 1.41-1.48
+//! and 1.70-1.73), forward 1.76-1.79 against 2.06-2.09 with the tap channels as a 1x1 pass of
+//! their own, and 1.66-1.72 against that form's 1.82-1.90 as steps of the same sums (4 images:
+//! 6.07-6.81 against 7.77-8.22; docs/benchmarks.md).
 //!
 //! The input gradient of a convolution with a few output channels past a multiple of 32 splits
 //! the same way, as the forward pass of the flipped kernel from those channels.
 
-use super::direct::{self, bf16_row, pair_row, Channels, Input, Output, Start};
+use super::direct::{self, bf16_row, pair_row, Channels, Input, Output, Pointwise};
 use super::taps;
 use crate::ops::conv::{self, ConvShape};
 use crate::ops::tiles::round_up;
@@ -164,23 +167,15 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
     let hi = shapes(s, r).1;
     let (w_lo, w_hi) = split_weight(weight, s, r);
     let tail = TapRows { x, s, r };
-    let s1 = tail.shape();
-    let y_lo = direct::forward(
-        &tail,
-        &taps::forward(&tail.weight(&w_lo), &s1),
-        Start::Bias(bias),
-        false,
-        &s1,
-        Output::Intermediate,
-    );
-    direct::forward(
-        &rest(x, s, r),
-        &taps::forward(&w_hi, &hi),
-        Start::Sums(y_lo),
-        relu,
-        &hi,
-        Output::Result,
-    )
+    let shape = tail.shape();
+    let weights = taps::forward(&tail.weight(&w_lo), &shape);
+    let tap_channels = Pointwise {
+        input: &tail,
+        shape,
+        weights: &weights,
+    };
+    let wt = taps::forward(&w_hi, &hi);
+    direct::forward_with(&rest(x, s, r), &wt, Some(&tap_channels), bias, relu, &hi, Output::Result)
 }
 
 /// The gradient of the input: the bf16 part's channels from [`super::backward_input`], the
@@ -232,7 +227,7 @@ fn tap_input_gradient(dy: &[f32], w_lo: &[f32], s: &ConvShape, r: usize) -> Vec<
     let g = direct::forward(
         &Channels::all(dy, &t1),
         &taps::forward(&w1, &t1),
-        Start::Bias(None),
+        None,
         false,
         &t1,
         Output::Intermediate,
