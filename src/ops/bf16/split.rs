@@ -74,9 +74,9 @@ fn rest<'a>(x: &'a [f32], s: &ConvShape, r: usize) -> Channels<'a> {
 }
 
 /// The first `r` input channels of `s` as the input of a 1x1 convolution at the output's size
-/// ([`TapRows::shape`]): its channel `c k k + t` (tap `t = ky k + kx`) at output pixel `(oy,
+/// ([`tap_shape`]): its channel `c k k + t` (tap `t = ky k + kx`) at output pixel `(oy,
 /// ox)` of image `b` is `x[b][c][oy + ky - pad][ox + kx - pad]`, zero outside the image, and
-/// the channels from `r k k` up to [`TapRows::channels`] are zero.
+/// the channels from `r k k` up to [`tap_channels`] are zero.
 struct TapRows<'a> {
     x: &'a [f32],
     s: &'a ConvShape,
@@ -88,27 +88,28 @@ thread_local! {
     static ROWS: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
 }
 
+/// The tap channels of `s`'s first `r` input channels ([`TapRows`]): `r k k` rounded up to a
+/// multiple of 32 (the direct passes' blocks).
+fn tap_channels(s: &ConvShape, r: usize) -> usize {
+    round_up(r * s.kernel * s.kernel, 32)
+}
+
+/// The 1x1 convolution the tap channels are the input of: [`tap_channels`] to `cout` at the
+/// output's size.
+fn tap_shape(s: &ConvShape, r: usize) -> ConvShape {
+    ConvShape {
+        batch: s.batch,
+        cin: tap_channels(s, r),
+        cout: s.cout,
+        h: s.out_h(),
+        w: s.out_w(),
+        kernel: 1,
+        stride: 1,
+        pad: 0,
+    }
+}
+
 impl TapRows<'_> {
-    /// The tap channels, `r k k` rounded up to a multiple of 32 (the direct passes' blocks).
-    fn channels(&self) -> usize {
-        round_up(self.r * self.s.kernel * self.s.kernel, 32)
-    }
-
-    /// The 1x1 convolution they are the input of: [`Self::channels`] to `cout` at the
-    /// output's size.
-    fn shape(&self) -> ConvShape {
-        ConvShape {
-            batch: self.s.batch,
-            cin: self.channels(),
-            cout: self.s.cout,
-            h: self.s.out_h(),
-            w: self.s.out_w(),
-            kernel: 1,
-            stride: 1,
-            pad: 0,
-        }
-    }
-
     /// Output row `oy` of tap channel `k` of image `b` (`out_w` floats) into `dst`.
     fn row(&self, b: usize, k: usize, oy: usize, dst: &mut [f32]) {
         let s = self.s;
@@ -123,15 +124,15 @@ impl TapRows<'_> {
             dst[lo..hi].copy_from_slice(&src[lo + kx - s.pad..hi + kx - s.pad]);
         }
     }
+}
 
-    /// The first `r` channels' weights `w_lo` (`cout x r x k x k`) as the 1x1 convolution's,
-    /// `cout x channels`: the same order, zero past `r k k`.
-    fn weight(&self, w_lo: &[f32]) -> Vec<f32> {
-        let (n, channels) = (self.r * self.s.kernel * self.s.kernel, self.channels());
-        w_lo.chunks_exact(n)
-            .flat_map(|row| row.iter().copied().chain(std::iter::repeat_n(0.0, channels - n)))
-            .collect()
-    }
+/// The first `r` channels' weights `w_lo` (`cout x r x k x k`) as the 1x1 convolution's of
+/// [`tap_shape`], `cout x tap_channels`: the same order, zero past `r k k`.
+fn tap_weight(w_lo: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
+    let (n, channels) = (r * s.kernel * s.kernel, tap_channels(s, r));
+    w_lo.chunks_exact(n)
+        .flat_map(|row| row.iter().copied().chain(std::iter::repeat_n(0.0, channels - n)))
+        .collect()
 }
 
 impl Input for TapRows<'_> {
@@ -167,8 +168,8 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
     let hi = shapes(s, r).1;
     let (w_lo, w_hi) = split_weight(weight, s, r);
     let tail = TapRows { x, s, r };
-    let shape = tail.shape();
-    let weights = taps::forward(&tail.weight(&w_lo), &shape);
+    let shape = tap_shape(s, r);
+    let weights = taps::forward(&tap_weight(&w_lo, s, r), &shape);
     let tap_channels = Pointwise {
         input: &tail,
         shape,
@@ -210,12 +211,11 @@ pub(super) fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape, r: usize
 /// `dy` (`cout` channels, a multiple of 32) into the tap channels of [`TapRows`], `g[c k k + t] =
 /// sum over co of w_lo[co][c][t] dy[co]`, each added back where its tap read ([`add_taps`]).
 fn tap_input_gradient(dy: &[f32], w_lo: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
-    let tail = TapRows { x: &[], s, r };
-    let (n, channels) = (r * s.kernel * s.kernel, tail.channels());
+    let (n, channels) = (r * s.kernel * s.kernel, tap_channels(s, r));
     let t1 = ConvShape {
         cin: s.cout,
         cout: channels,
-        ..tail.shape()
+        ..tap_shape(s, r)
     };
     // The 1x1 weight, `channels x cout`: row k holds w_lo[co][k] over co, zero from r k k.
     let mut w1 = vec![0f32; channels * s.cout];
@@ -269,9 +269,8 @@ fn add_taps(g: &[f32], s: &ConvShape, r: usize, channels: usize) -> Vec<f32> {
 pub(super) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape, r: usize) -> Vec<f32> {
     let hi = shapes(s, r).1;
     let dw_hi = direct::backward_weight(&rest(x, s, r), dy, &hi);
-    let tail = TapRows { x, s, r };
-    let dw_lo = direct::backward_weight(&tail, dy, &tail.shape());
-    let (kk, channels) = (s.kernel * s.kernel, tail.channels());
+    let dw_lo = direct::backward_weight(&TapRows { x, s, r }, dy, &tap_shape(s, r));
+    let (kk, channels) = (s.kernel * s.kernel, tap_channels(s, r));
     let mut dw = Vec::with_capacity(s.weight_len());
     for (part_lo, part_hi) in dw_lo.chunks_exact(channels).zip(dw_hi.chunks_exact((s.cin - r) * kk)) {
         dw.extend_from_slice(&part_lo[..r * kk]);
