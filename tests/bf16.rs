@@ -4,7 +4,7 @@
 //! `DECOMPDN_NO_BF16` on a CPU that has them). Where the CPU has neither, the bf16 paths run on
 //! the emulation, so these tests check them on every machine. The kernels themselves are tested against the f32 passes in
 //! `src/ops/bf16`. This file's tests share one process-wide precision: each one that selects
-//! bf16 works only with the result it computes itself.
+//! it holds [`PRECISION`] while it runs in it (and selects fp32 again when it passes).
 
 mod common;
 use common::*;
@@ -14,6 +14,9 @@ use decompdn::io::channels::Buffer;
 use decompdn::io::frame::Frame;
 use decompdn::model::Denoiser;
 use decompdn::ops::precision;
+
+/// Held by each test while it selects a precision (the choice is one per process).
+static PRECISION: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn synthetic(w: usize, h: usize, seed: u64) -> Render {
     let mut rng = decompdn::rng::Rng::new(seed);
@@ -33,24 +36,7 @@ fn denoised_frame_in_bf16_is_close_to_fp32() {
     if precision::bf16_available() {
         compare_denoised_frames();
     }
-    if std::env::var_os("DECOMPDN_EMULATE_AMX").is_some() || std::env::var_os("DECOMPDN_NO_BF16").is_some() {
-        eprintln!("the emulation is this process's unit, or bf16 is turned off (DECOMPDN_NO_BF16): no child");
-        return;
-    }
-    let name = "denoised_frame_in_bf16_is_close_to_fp32";
-    let o = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", name, "--nocapture", "--test-threads=1"])
-        .env("DECOMPDN_EMULATE_AMX", "1")
-        .env_remove("DECOMPDN_NO_BF16")
-        .output()
-        .unwrap();
-    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(o.status.success(), "on the emulated units:\n{out}\n{err}");
-    assert!(out.contains("1 passed"), "the child ran no test:\n{out}");
-    assert!(
-        err.contains("compared on emulated tile units"),
-        "the child did not compare on the emulation:\n{err}"
-    );
+    in_an_emulation_child("denoised_frame_in_bf16_is_close_to_fp32", "compared on emulated tile units");
 }
 
 fn compare_denoised_frames() {
@@ -58,6 +44,7 @@ fn compare_denoised_frames() {
     let dev = decompdn::backend::cpu();
     let model = Denoiser::new_seeded(&cfg.model, &dev, 3).unwrap();
     let render = synthetic(64, 48, 1);
+    let _held = PRECISION.lock().unwrap_or_else(|e| e.into_inner());
     precision::select(Precision::Fp32);
     let fp32 = decompdn::infer::denoise_frame(&model, &render, &dev, None).unwrap().image;
     let (used, _) = precision::select(Precision::Bf16);
@@ -72,6 +59,84 @@ fn compare_denoised_frames() {
     assert!(worst > 0.0, "bf16 output identical to fp32: the bf16 passes were not used");
     let unit = precision::bf16_unit_name();
     eprintln!("compared on {unit}: max difference {worst:.3e} of {scale:.3e}");
+}
+
+/// Two convolutions in a row as one op in bf16 (`ops::conv_chain`: the first's output kept as
+/// bf16 pairs, the second's packed input; `src/ops/chain.rs`) give the bits of the two run as
+/// separate bf16 ops: the output and, through autodiff, the gradients of the input, both
+/// weights and both biases. A U-Net level's two (the second's ReLU) with a first convolution
+/// that splits (67 -> 64), and a residual block's (none), each where the chain applies. On the
+/// CPU's bf16 units where it has them, and in a child process on the emulated ones.
+#[cfg(all(feature = "flex", target_arch = "x86_64"))]
+#[test]
+fn chained_convolutions_give_the_separate_ones_bits_in_bf16() {
+    if precision::bf16_available() {
+        compare_chained_convolutions();
+    }
+    in_an_emulation_child(
+        "chained_convolutions_give_the_separate_ones_bits_in_bf16",
+        "chained on emulated tile units",
+    );
+}
+
+/// Runs test `name` again in a child process on the emulated tile units (`DECOMPDN_EMULATE_AMX`:
+/// the process-wide unit is chosen once, from the environment), which must pass and print
+/// `marker`; not from such a child, or where bf16 is turned off.
+fn in_an_emulation_child(name: &str, marker: &str) {
+    if std::env::var_os("DECOMPDN_EMULATE_AMX").is_some() || std::env::var_os("DECOMPDN_NO_BF16").is_some() {
+        eprintln!("the emulation is this process's unit, or bf16 is turned off (DECOMPDN_NO_BF16): no child");
+        return;
+    }
+    let o = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", name, "--nocapture", "--test-threads=1"])
+        .env("DECOMPDN_EMULATE_AMX", "1")
+        .env_remove("DECOMPDN_NO_BF16")
+        .output()
+        .unwrap();
+    let (out, err) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "on the emulated units:\n{out}\n{err}");
+    assert!(out.contains("1 passed"), "the child ran no test:\n{out}");
+    assert!(err.contains(marker), "the child did not run on the emulation:\n{err}");
+}
+
+#[cfg(all(feature = "flex", target_arch = "x86_64"))]
+fn compare_chained_convolutions() {
+    use burn::prelude::*;
+    use decompdn::model::blocks::conv3;
+    use decompdn::ops::{chain_shape, conv_chain, ConvForward};
+    let dev = Device::flex().autodiff();
+    let pseudo = |dims: [usize; 4], seed: u64| -> Tensor<4> {
+        let mut rng = decompdn::rng::Rng::new(seed);
+        let v: Vec<f32> = (0..dims.iter().product::<usize>()).map(|_| rng.range(-1.0, 1.0)).collect();
+        Tensor::from_data(burn::tensor::TensorData::new(v, dims), &dev)
+    };
+    fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+        t.into_data().try_into_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+    }
+    let _held = PRECISION.lock().unwrap_or_else(|e| e.into_inner());
+    let (used, _) = precision::select(Precision::Bf16);
+    assert_eq!(used, Precision::Bf16);
+    for (cin, relu_b) in [(67, true), (64, false)] {
+        let (a, b) = (conv3(cin, 64, &dev), conv3(64, 32, &dev));
+        let x = pseudo([2, cin, 4, 32], cin as u64).require_grad();
+        let s = chain_shape(&a, &b, &x, relu_b).expect("one op");
+        assert!(precision::chained(&s.a, &s.b), "{cin} -> 64 -> 32 chains in bf16");
+        let ours = conv_chain(&a, &b, x.clone(), relu_b);
+        let mid = a.forward_fast_relu(x.clone());
+        let two = if relu_b { b.forward_fast_relu(mid) } else { b.forward_fast(mid) };
+        assert_eq!(bits(ours.clone()), bits(two.clone()), "{cin}: output");
+        let g = pseudo(ours.dims(), 5);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (two * g).sum().backward());
+        assert_eq!(bits(x.grad(&ga).unwrap()), bits(x.grad(&gb).unwrap()), "{cin}: dx");
+        for (name, conv) in [("first", &a), ("second", &b)] {
+            let w = conv.weight.val();
+            assert_eq!(bits(w.grad(&ga).unwrap()), bits(w.grad(&gb).unwrap()), "{cin}: {name} weight");
+            let bias = conv.bias.as_ref().unwrap().val();
+            assert_eq!(bits(bias.grad(&ga).unwrap()), bits(bias.grad(&gb).unwrap()), "{cin}: {name} bias");
+        }
+    }
+    precision::select(Precision::Fp32);
+    eprintln!("chained on {}", precision::bf16_unit_name());
 }
 
 #[test]

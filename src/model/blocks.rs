@@ -2,7 +2,7 @@
 //! (supplemental 2.1: 64/128/256 channels, 2x2 stride-2 conv down, nearest up, concatenating
 //! skips, ReLU, 3x3 convs).
 
-use crate::ops::{up2_cat, ConvForward};
+use crate::ops::{conv_chain, up2_cat, ConvForward};
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::PaddingConfig2d;
 use burn::prelude::*;
@@ -52,7 +52,7 @@ impl ResBlock {
 
     /// The residual of `x` added onto `base` instead of `x`: `relu(base + conv(relu(conv(x))))`.
     pub fn forward_onto(&self, x: Tensor<4>, base: Tensor<4>) -> Tensor<4> {
-        let y = self.b.forward_fast(self.a.forward_fast_relu(x));
+        let y = conv_chain(&self.a, &self.b, x, false);
         relu(base + y)
     }
 }
@@ -72,7 +72,7 @@ impl DoubleConv {
         }
     }
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.b.forward_fast_relu(self.a.forward_fast_relu(x))
+        conv_chain(&self.a, &self.b, x, true)
     }
 }
 

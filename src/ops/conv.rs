@@ -743,22 +743,29 @@ pub fn backward_bias(dy: &[f32], s: &ConvShape) -> Vec<f32> {
 /// gradient of the convolution before the ReLU, in one pass over `dy`.
 pub fn relu_backward_with_bias(dy: &[f32], y: &[f32], s: &ConvShape) -> (Vec<f32>, Vec<f32>) {
     let ohw = s.out_h() * s.out_w();
-    assert_eq!(
-        (dy.len(), y.len()),
-        (s.output_len(), s.output_len()),
-        "relu buffers do not match {s:?}"
-    );
+    assert_eq!(y.len(), s.output_len(), "relu buffers do not match {s:?}");
+    relu_backward_by(dy, s, |p, g, out| {
+        for ((o, &g), &v) in out.iter_mut().zip(g).zip(&y[p * ohw..][..ohw]) {
+            *o = if v > 0.0 { g } else { 0.0 };
+        }
+    })
+}
+
+/// [`relu_backward_with_bias`] with the ReLU's output read by `mask(p, dy_p, out_p)`, which
+/// writes plane `p` (image, output channel) of `dy` into `out_p` where the output is positive,
+/// zero elsewhere (`super::bf16`'s outputs kept as bf16 pairs read it from there).
+pub(crate) fn relu_backward_by(dy: &[f32], s: &ConvShape, mask: impl Fn(usize, &[f32], &mut [f32]) + Sync) -> (Vec<f32>, Vec<f32>) {
+    let ohw = s.out_h() * s.out_w();
+    assert_eq!(dy.len(), s.output_len(), "relu buffers do not match {s:?}");
     let mut sums = vec![0.0f64; s.batch * s.cout];
-    // SAFETY: plane p writes only elements [p * ohw, (p + 1) * ohw), and the planes cover all.
+    // SAFETY: plane p writes only elements [p * ohw, (p + 1) * ohw), and the planes cover all
+    // (`mask` writes every element of its plane).
     let masked = unsafe {
         written_vec(dy.len(), |dst| {
             sums.par_iter_mut().enumerate().for_each(|(p, sum)| {
                 let dst = dst;
                 let out = std::slice::from_raw_parts_mut(dst.0.add(p * ohw), ohw);
-                let (g, y) = (&dy[p * ohw..][..ohw], &y[p * ohw..][..ohw]);
-                for ((o, &g), &v) in out.iter_mut().zip(g).zip(y) {
-                    *o = if v > 0.0 { g } else { 0.0 };
-                }
+                mask(p, &dy[p * ohw..][..ohw], out);
                 *sum = lane_sum(out);
             })
         })

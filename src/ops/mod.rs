@@ -6,13 +6,15 @@
 //! in the k*k shifted products of the kernel application. Both are written here on plain slices,
 //! forward and backward. This module wires them into Burn: the `FlexOps` extension (on `Flex`, and
 //! on `Autodiff<Flex>` with its own backward passes), [`ConvForward::forward_fast`] for
-//! `burn::nn::conv::Conv2d` and [`try_apply_kernels`]. They take the fast path on a flex device
+//! `burn::nn::conv::Conv2d`, [`conv_chain`] for two of them in a row (whose intermediate the
+//! bf16 mode keeps in bf16: [`chain`]) and [`try_apply_kernels`]. They take the fast path on a flex device
 //! and leave every other backend (wgpu, cuda, tch, ndarray) to Burn's own ops. Parameters and records
 //! are those of `Conv2d`, so checkpoints are unchanged. Every convolution through
 //! [`ConvForward`] can be tallied ([`count_conv_flops`]; `model::flops` counts the networks so).
 
 #[cfg(target_arch = "x86_64")]
 pub mod bf16;
+pub mod chain;
 pub mod conv;
 pub mod kpa;
 pub mod precision;
@@ -73,6 +75,7 @@ fn write_zeros<T: ZeroBytes>(dst: &mut [std::mem::MaybeUninit<T>]) {
 
 #[cfg(feature = "flex")]
 mod flex {
+    use super::chain::{self, Between, ChainShape, Wanted};
     use super::conv::{self, ConvShape};
     use super::kpa::{self, KpaShape};
     use super::precision;
@@ -112,6 +115,17 @@ mod flex {
 
         /// `cat([up2(coarse), skip], 1)` with nearest 2x up-sampling (`resample::up2_cat`).
         fn fast_up2_cat(coarse: FloatTensor<Self>, skip: FloatTensor<Self>) -> FloatTensor<Self>;
+
+        /// `conv2d(relu(conv2d(x, wa) + ba), wb) + bb`, then a ReLU with `s.relu_b`: two
+        /// convolutions in a row as one op (`chain::forward`), their shapes `s`.
+        fn fast_conv_chain(
+            x: FloatTensor<Self>,
+            wa: FloatTensor<Self>,
+            ba: FloatTensor<Self>,
+            wb: FloatTensor<Self>,
+            bb: FloatTensor<Self>,
+            s: ChainShape,
+        ) -> FloatTensor<Self>;
     }
 
     /// A contiguous f32 tensor (a copy only when the layout is strided).
@@ -190,6 +204,20 @@ mod flex {
         from_vec(y, [s.batch, s.coarse + s.skip, 2 * s.h, 2 * s.w])
     }
 
+    fn chain_forward(
+        x: FlexTensor,
+        wa: &FlexTensor,
+        ba: FlexTensor,
+        wb: &FlexTensor,
+        bb: FlexTensor,
+        s: &ChainShape,
+    ) -> (FlexTensor, Between) {
+        let (x, ba, bb) = (contiguous(x), contiguous(ba), contiguous(bb));
+        let (y, mid) = chain::forward(values(&x), (values(wa), values(&ba)), (values(wb), values(&bb)), s);
+        let b = &s.b;
+        (from_vec(y, [b.batch, b.cout, b.out_h(), b.out_w()]), mid)
+    }
+
     impl FlexOps for Flex {
         fn fast_conv2d(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, stride: usize, pad: usize, relu: bool) -> FlexTensor {
             conv_forward(x, weight, bias, stride, pad, relu)
@@ -202,6 +230,63 @@ mod flex {
         }
         fn fast_up2_cat(coarse: FlexTensor, skip: FlexTensor) -> FlexTensor {
             up_cat_forward(coarse, skip)
+        }
+        fn fast_conv_chain(x: FlexTensor, wa: FlexTensor, ba: FlexTensor, wb: FlexTensor, bb: FlexTensor, s: ChainShape) -> FlexTensor {
+            chain_forward(x, &contiguous(wa), ba, &contiguous(wb), bb, &s).0
+        }
+    }
+
+    #[derive(Debug)]
+    struct ConvChainBackward;
+
+    /// What [`ConvChainBackward`] keeps: the input and both weights (contiguous), the
+    /// intermediate, the output where a ReLU followed, and the shapes.
+    #[derive(Debug, Clone)]
+    struct ChainState {
+        x: FlexTensor,
+        wa: FlexTensor,
+        wb: FlexTensor,
+        mid: std::sync::Arc<Between>,
+        y: Option<FlexTensor>,
+        s: ChainShape,
+    }
+
+    impl Backward<Flex, 5> for ConvChainBackward {
+        type State = ChainState;
+
+        fn backward(self, ops: Ops<Self::State, 5>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let [node_x, node_wa, node_ba, node_wb, node_bb] = ops.parents;
+            let dy = contiguous(grads.consume::<Flex>(&ops.node));
+            let ChainState { x, wa, wb, mid, y, s } = ops.state;
+            let want = Wanted {
+                x: node_x.is_some(),
+                wa: node_wa.is_some(),
+                ba: node_ba.is_some(),
+                wb: node_wb.is_some(),
+                bb: node_bb.is_some(),
+            };
+            let g = chain::backward(
+                values(&dy),
+                values(&x),
+                (values(&wa), values(&wb)),
+                &mid,
+                y.as_ref().map(values),
+                &s,
+                want,
+            );
+            let (a, b) = (&s.a, &s.b);
+            let found = [
+                (node_x, g.x, vec![a.batch, a.cin, a.h, a.w]),
+                (node_wa, g.wa, vec![a.cout, a.cin, a.kernel, a.kernel]),
+                (node_ba, g.ba, vec![a.cout]),
+                (node_wb, g.wb, vec![b.cout, b.cin, b.kernel, b.kernel]),
+                (node_bb, g.bb, vec![b.cout]),
+            ];
+            for (node, grad, shape) in found {
+                if let (Some(node), Some(grad)) = (node, grad) {
+                    grads.register::<Flex>(node.id, FlexTensor::from_data(TensorData::new(grad, shape)));
+                }
+            }
         }
     }
 
@@ -356,6 +441,39 @@ mod flex {
             }
         }
 
+        fn fast_conv_chain(
+            x: FloatTensor<Self>,
+            wa: FloatTensor<Self>,
+            ba: FloatTensor<Self>,
+            wb: FloatTensor<Self>,
+            bb: FloatTensor<Self>,
+            s: ChainShape,
+        ) -> FloatTensor<Self> {
+            let nodes = [x.node(), wa.node(), ba.node(), wb.node(), bb.node()];
+            let (x, wa, wb) = (
+                contiguous(x.into_primitive()),
+                contiguous(wa.into_primitive()),
+                contiguous(wb.into_primitive()),
+            );
+            let (ba, bb) = (ba.into_primitive(), bb.into_primitive());
+            match ConvChainBackward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => {
+                    let (y, mid) = chain_forward(x.clone(), &wa, ba, &wb, bb, &s);
+                    let kept = s.relu_b.then(|| y.clone());
+                    let state = ChainState {
+                        x,
+                        wa,
+                        wb,
+                        mid: std::sync::Arc::new(mid),
+                        y: kept,
+                        s,
+                    };
+                    prep.finish(state, y)
+                }
+                OpsKind::UnTracked(prep) => prep.finish(chain_forward(x, &wa, ba, &wb, bb, &s).0),
+            }
+        }
+
         fn fast_softmax_dim1(x: FloatTensor<Self>) -> FloatTensor<Self> {
             let nodes = [x.node()];
             let y = softmax_forward(x.into_primitive());
@@ -372,6 +490,21 @@ mod flex {
 
     /// `(stride, padding)` when `conv` is a case the kernels cover, on a flex device.
     pub(super) fn conv_case(conv: &Conv2d, x: &Tensor<4>) -> Option<(usize, usize)> {
+        let s = case_shape(conv, x.dims())?;
+        on_flex(x).then_some((s.stride, s.pad))
+    }
+
+    /// The shapes of `a`, its ReLU, then `b` (and a ReLU with `relu_b`) as one op, when both are
+    /// cases the kernels cover and `b` reads `a`'s output, on a flex device.
+    pub(super) fn chain_case(a: &Conv2d, b: &Conv2d, x: &Tensor<4>, relu_b: bool) -> Option<ChainShape> {
+        let sa = case_shape(a, x.dims())?;
+        let sb = case_shape(b, [sa.batch, sa.cout, sa.out_h(), sa.out_w()])?;
+        on_flex(x).then_some(ChainShape { a: sa, b: sb, relu_b })
+    }
+
+    /// The shape of `conv` on an input of `dims` when the kernels cover it: a square kernel and
+    /// stride, the same padding on every side, one group, no dilation, a bias.
+    fn case_shape(conv: &Conv2d, [batch, cin, h, w]: [usize; 4]) -> Option<ConvShape> {
         let square = conv.kernel_size[0] == conv.kernel_size[1] && conv.stride[0] == conv.stride[1];
         let pad = match &conv.padding {
             PaddingConfig2d::Valid => 0,
@@ -379,7 +512,6 @@ mod flex {
             _ => return None,
         };
         let plain = conv.groups == 1 && conv.dilation == [1, 1] && conv.bias.is_some();
-        let [batch, cin, h, w] = x.dims();
         let [cout, wcin, kernel, _] = conv.weight.dims();
         let shape = ConvShape {
             batch,
@@ -394,7 +526,20 @@ mod flex {
         // Shapes the kernels do not cover (an input smaller than the kernel, a channel
         // mismatch) go to Burn, which reports them in its own terms.
         let fits = shape.is_valid() && wcin == cin;
-        (on_flex(x) && square && plain && fits).then_some((conv.stride[0], pad))
+        (square && plain && fits).then_some(shape)
+    }
+
+    pub(super) fn conv_chain(a: &Conv2d, b: &Conv2d, x: Tensor<4>, s: ChainShape) -> Tensor<4> {
+        let bias = |c: &Conv2d| c.bias.as_ref().expect("chain_case checked the bias").val().into_dispatch();
+        let y = <Dispatch as FlexOps>::fast_conv_chain(
+            x.into_dispatch(),
+            a.weight.val().into_dispatch(),
+            bias(a),
+            b.weight.val().into_dispatch(),
+            bias(b),
+            s,
+        );
+        Tensor::from_dispatch(y)
     }
 
     pub(super) fn conv2d(conv: &Conv2d, x: Tensor<4>, stride: usize, pad: usize, relu: bool) -> Tensor<4> {
@@ -475,14 +620,45 @@ pub trait ConvForward {
 impl ConvForward for Conv2d {
     fn forward_fast(&self, x: Tensor<4>) -> Tensor<4> {
         let out = conv_fast(self, x, false);
-        tally_conv(self, &out);
+        tally_conv(self, out.dims());
         out
     }
 
     fn forward_fast_relu(&self, x: Tensor<4>) -> Tensor<4> {
         let out = conv_fast(self, x, true);
-        tally_conv(self, &out);
+        tally_conv(self, out.dims());
         out
+    }
+}
+
+/// `relu(a(x))` read only by `b`, then a ReLU with `relu_b`: two convolutions in a row (a U-Net
+/// level's two, a residual block's) as one op on flex, whose intermediate the bf16 mode keeps
+/// as bf16 ([`chain`]); elsewhere the two convolutions as [`ConvForward`] runs them.
+pub fn conv_chain(a: &Conv2d, b: &Conv2d, x: Tensor<4>, relu_b: bool) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if let Some(s) = chain_shape(a, b, &x, relu_b) {
+        let y = flex::conv_chain(a, b, x, s);
+        tally_conv(a, [s.a.batch, s.a.cout, s.a.out_h(), s.a.out_w()]);
+        tally_conv(b, y.dims());
+        return y;
+    }
+    let mid = a.forward_fast_relu(x);
+    if relu_b {
+        b.forward_fast_relu(mid)
+    } else {
+        b.forward_fast(mid)
+    }
+}
+
+/// The shapes [`conv_chain`] runs as one op on `x`, where it does: on a flex device, both
+/// convolutions cases the kernels cover, `b` reading `a`'s output.
+pub fn chain_shape(a: &Conv2d, b: &Conv2d, x: &Tensor<4>, relu_b: bool) -> Option<chain::ChainShape> {
+    #[cfg(feature = "flex")]
+    return flex::chain_case(a, b, x, relu_b);
+    #[cfg(not(feature = "flex"))]
+    {
+        let _ = (a, b, x, relu_b);
+        None
     }
 }
 
@@ -504,12 +680,11 @@ thread_local! {
     static CONV_FLOPS: std::cell::Cell<Option<f64>> = const { std::cell::Cell::new(None) };
 }
 
-/// 2 FLOPs per multiply-add of `conv` for the outputs in `out`, when counting.
-fn tally_conv(conv: &Conv2d, out: &Tensor<4>) {
+/// 2 FLOPs per multiply-add of `conv` for an output of `dims`, when counting.
+fn tally_conv(conv: &Conv2d, [b, oc, oh, ow]: [usize; 4]) {
     CONV_FLOPS.with(|c| {
         if let Some(n) = c.get() {
             let [cout, cin_per_group, kh, kw] = conv.weight.dims();
-            let [b, oc, oh, ow] = out.dims();
             debug_assert_eq!(oc, cout);
             let macs = (cout * cin_per_group * kh * kw) as f64 * (b * oh * ow) as f64;
             c.set(Some(n + 2.0 * macs));
@@ -602,6 +777,52 @@ mod tests {
             let scale = bb.clone().abs().max().into_scalar::<f32>();
             assert!((ba - bb).abs().max().into_scalar::<f32>() <= 1e-5 * scale, "db, case {i}");
         }
+    }
+
+    /// Two convolutions as one op ([`conv_chain`]) give the bits of the two as separate ops, the
+    /// output and the gradients of the input, both weights and both biases, with and without
+    /// the second ReLU and with an input that needs no gradient (a network's own input), in this
+    /// process's precision (f32: the lib tests select no other; the bf16 chain is compared in
+    /// `tests/bf16.rs`); without autodiff too. A second convolution that does not read the
+    /// first's output is left to Burn (which reports the mismatch).
+    #[test]
+    fn a_chain_of_two_convolutions_matches_the_two() {
+        let dev = Device::flex().autodiff();
+        let (a, b) = seeded(&dev, 40, || (conv3(5, 8, &dev), conv3(8, 6, &dev)));
+        let bits = |t: Tensor<4>| -> Vec<u32> { t.into_data().try_into_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect() };
+        let bits1 = |t: Tensor<1>| -> Vec<u32> { t.into_data().try_into_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect() };
+        for (relu_b, x_grad) in [(false, true), (true, true), (true, false)] {
+            let case = format!("relu_b {relu_b}, dx {x_grad}");
+            let x = pseudo([2, 5, 9, 11], 7, &dev);
+            let x = if x_grad { x.require_grad() } else { x };
+            assert!(chain_shape(&a, &b, &x, relu_b).is_some(), "{case}: one op");
+            let ours = conv_chain(&a, &b, x.clone(), relu_b);
+            let mid = a.forward_fast_relu(x.clone());
+            let two = if relu_b { b.forward_fast_relu(mid) } else { b.forward_fast(mid) };
+            assert_eq!(bits(ours.clone()), bits(two.clone()), "{case}: output");
+            let g = pseudo(ours.dims(), 8, &dev);
+            let (ga, gb) = ((ours * g.clone()).sum().backward(), (two * g).sum().backward());
+            match (x.grad(&ga), x.grad(&gb)) {
+                (Some(ours), Some(theirs)) => assert_eq!(bits(ours), bits(theirs), "{case}: dx"),
+                (None, None) => assert!(!x_grad, "{case}: no dx"),
+                _ => panic!("{case}: dx from one side only"),
+            }
+            for (name, conv) in [("a", &a), ("b", &b)] {
+                let w = conv.weight.val();
+                assert_eq!(bits(w.grad(&ga).unwrap()), bits(w.grad(&gb).unwrap()), "{case}: dw {name}");
+                let bias = conv.bias.as_ref().unwrap().val();
+                assert_eq!(bits1(bias.grad(&ga).unwrap()), bits1(bias.grad(&gb).unwrap()), "{case}: db {name}");
+            }
+        }
+        let plain = Device::flex();
+        let (a, b) = seeded(&plain, 41, || (conv3(5, 8, &plain), conv3(8, 6, &plain)));
+        let x = pseudo([1, 5, 6, 7], 9, &plain);
+        assert_eq!(
+            bits(conv_chain(&a, &b, x.clone(), true)),
+            bits(b.forward_fast_relu(a.forward_fast_relu(x.clone())))
+        );
+        let other = seeded(&plain, 42, || conv3(7, 6, &plain));
+        assert!(chain_shape(&a, &other, &x, true).is_none(), "7 input channels after 8 outputs");
     }
 
     #[test]

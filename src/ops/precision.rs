@@ -130,3 +130,10 @@ pub fn conv_backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     }
     conv::backward_weight(x, dy, s)
 }
+
+/// Whether `a`, with its ReLU, and then `b` run with `a`'s output kept in bf16 as `b`'s packed
+/// input ([`super::chain`]): the bf16 mode is on and [`super::bf16::chains`] says so.
+#[cfg(target_arch = "x86_64")]
+pub fn chained(a: &ConvShape, b: &ConvShape) -> bool {
+    BF16.load(Ordering::Relaxed) && low::chains(a, b)
+}

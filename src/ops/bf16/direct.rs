@@ -11,7 +11,9 @@
 //!
 //! - forward: `C (cout x g) = sum over taps of W_tap (cout x cin) * X (cin x g + offset)`, the
 //!   input packed as VNNI pairs of channels (`B` tiles read 16 channel pairs by 16 grid
-//!   positions straight from it), the weights as one `A` matrix per tap;
+//!   positions straight from it), the weights as one `A` matrix per tap; the output stored in
+//!   f32, or, for a convolution that [`super::chain`]s into the next, rounded and stored as
+//!   that one's packed input ([`forward_to_grid`], read by [`forward_from_grid`]);
 //! - weight gradient: `dW_tap^T (cin x cout) = X (cin x g + offset) * dy^T (g x cout)`, the input
 //!   as plain bf16 rows (`A` tiles read 16 channels by 32 positions at any offset), `dy` as VNNI
 //!   pairs of neighbouring positions: the output pixels where rows are whole blocks of 32, else
@@ -74,6 +76,67 @@ impl Input for Channels<'_> {
 
     fn write_bf16(&self, s: &ConvShape, b: usize, c: usize, iy: usize, dst: &mut [MaybeUninit<u16>]) {
         bf16_row(dst, &self.plane(s, b, c)[iy * s.w..][..s.w]);
+    }
+}
+
+/// The packed input of convolution `shape` (`shape.cin` channels of `shape.h x shape.w` per
+/// image): per image, `shape.cin / 2` planes of `len` VNNI pairs of channels, the bordered
+/// rows `wp` pairs apart, pixel `(iy, ix)` at `(iy + pad) wp + pad + ix`, zero elsewhere.
+pub struct PairGrid {
+    data: Vec<u32>,
+    pub shape: ConvShape,
+    wp: usize,
+    len: usize,
+}
+
+impl std::fmt::Debug for PairGrid {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PairGrid")
+            .field("shape", &self.shape)
+            .field("wp", &self.wp)
+            .field("len", &self.len)
+            .finish()
+    }
+}
+
+impl PairGrid {
+    /// `data` laid out as the type says.
+    pub(super) fn new(data: Vec<u32>, shape: ConvShape, wp: usize, len: usize) -> Self {
+        assert!(
+            shape.cin % 2 == 0 && wp == shape.w + 2 * shape.pad && data.len() == shape.batch * shape.cin / 2 * len,
+            "internal: a pair grid that does not match {shape:?}"
+        );
+        PairGrid { data, shape, wp, len }
+    }
+
+    /// Every plane, image-major (the direct forward pass's packed input).
+    pub(super) fn pairs(&self) -> &[u32] {
+        &self.data
+    }
+
+    /// Row `iy` of the plane of channels `2 pair`, `2 pair + 1` of image `b`: `shape.w` pairs.
+    pub(super) fn row(&self, b: usize, pair: usize, iy: usize) -> &[u32] {
+        let s = &self.shape;
+        let plane = &self.data[(b * s.cin / 2 + pair) * self.len..][..self.len];
+        &plane[(iy + s.pad) * self.wp + s.pad..][..s.w]
+    }
+}
+
+impl Input for PairGrid {
+    // Copies of the kept rows: [`forward_from_grid`] reads the planes in place instead.
+    fn write_pairs(&self, s: &ConvShape, b: usize, pair: usize, iy: usize, dst: &mut [MaybeUninit<u32>]) {
+        debug_assert_eq!((s.cin, s.h, s.w), (self.shape.cin, self.shape.h, self.shape.w));
+        for (d, &p) in dst.iter_mut().zip(self.row(b, pair, iy)) {
+            d.write(p);
+        }
+    }
+
+    fn write_bf16(&self, s: &ConvShape, b: usize, c: usize, iy: usize, dst: &mut [MaybeUninit<u16>]) {
+        debug_assert_eq!((s.cin, s.h, s.w), (self.shape.cin, self.shape.h, self.shape.w));
+        let shift = 16 * (c % 2);
+        for (d, &p) in dst.iter_mut().zip(self.row(b, c / 2, iy)) {
+            d.write((p >> shift) as u16);
+        }
     }
 }
 
@@ -456,42 +519,97 @@ pub(super) fn forward_with(
     output: Output,
 ) -> Vec<f32> {
     let grid = Grid::new(s);
-    let (cin, cout, len) = (s.cin, s.cout, grid.len32);
+    let wt = with_pointwise(wt, extra, s, &grid);
+    let xp = pack_channel_pairs(x, extra, s, &grid);
+    forward_packed(&xp, &wt, extra.map_or(0, |e| e.shape.cin), bias, relu, s, output)
+}
+
+/// [`forward_with`] with the ReLU, its output stored as the packed input of `next`, the
+/// convolution that reads it ([`PairGrid`]): for output rows and channels of whole blocks of 32
+/// ([`to_grid_applies`]).
+pub(super) fn forward_to_grid(
+    x: &impl Input,
+    wt: &[u16],
+    extra: Option<&Pointwise>,
+    bias: Option<&[f32]>,
+    s: &ConvShape,
+    next: &ConvShape,
+) -> PairGrid {
+    assert!(
+        to_grid_applies(s, next),
+        "internal: {s:?} cannot store the packed input of {next:?}"
+    );
+    let grid = Grid::new(s);
+    let wt = with_pointwise(wt, extra, s, &grid);
+    let more = extra.map_or(0, |e| e.shape.cin);
+    let xp = pack_channel_pairs(x, extra, s, &grid);
+    let steps = sum_steps(s, &grid, more);
+    let x_of = |b: usize| xp[b * (s.cin + more) / 2 * grid.len32..].as_ptr();
+    rows_to_grid(s, &grid, (&wt, &steps, x_of), bias, next)
+}
+
+/// [`forward`] of `s` on its input already packed ([`forward_to_grid`]'s output for `s`).
+pub(super) fn forward_from_grid(x: &PairGrid, wt: &[u16], bias: Option<&[f32]>, relu: bool, s: &ConvShape, output: Output) -> Vec<f32> {
+    assert_eq!(x.shape, *s, "internal: a packed input of another convolution");
+    forward_packed(x.pairs(), wt, 0, bias, relu, s, output)
+}
+
+/// Whether [`forward_to_grid`] runs `s` into the packed input of `next`: `s`'s output rows and
+/// channels are whole blocks of 32, and `next` is a pass here reading that output.
+pub(super) fn to_grid_applies(s: &ConvShape, next: &ConvShape) -> bool {
+    let reads = (next.batch, next.cin, next.h, next.w) == (s.batch, s.cout, s.out_h(), s.out_w());
+    reads && applies(next) && applies(s) && s.out_w() % 32 == 0 && s.cout % 32 == 0
+}
+
+/// `wt` with `extra`'s pointwise weights appended as more tap matrices, one per `cin` of them,
+/// so that every step's A rows are `cin` apart (the steps of [`sum_steps`]).
+fn with_pointwise<'a>(wt: &'a [u16], extra: Option<&Pointwise>, s: &ConvShape, grid: &Grid) -> Cow<'a, [u16]> {
+    let (cin, cout) = (s.cin, s.cout);
     let coutp = round_up(cout, 32);
     assert_eq!(wt.len(), grid.kk * coutp * cin, "internal: tap matrices do not match {s:?}");
-    let more = extra.map_or(0, |e| e.shape.cin);
-    if let Some(e) = extra {
-        let (p, want) = (e.shape, (s.batch, cout, grid.out_h, grid.out_w, 1, 1, 0));
-        let fits = (p.batch, p.cout, p.h, p.w, p.kernel, p.stride, p.pad) == want;
-        assert!(
-            fits && more % 32 == 0 && e.weights.len() == coutp * more,
-            "internal: pointwise channels do not match {s:?}"
-        );
-    }
-    let xp = pack_channel_pairs(x, extra, s, &grid);
-    // The steps of one block's sum: (tap, block of 32 input channels) as (A, B) offsets into
-    // `wt` and an image's planes, then the pointwise blocks (their weights appended to `wt`,
-    // laid out as one more tap matrix per `cin` of them, so that every step's A rows are `cin`
-    // apart; their planes follow the input's, read at no tap offset).
-    let wt: Cow<[u16]> = match extra {
-        None => wt.into(),
-        Some(e) => {
-            let mut all = wt.to_vec();
-            all.resize(wt.len() + more.div_ceil(cin) * coutp * cin, 0);
-            for c in 0..more / 32 {
-                let (tap, col) = (grid.kk + c * 32 / cin, c * 32 % cin);
-                for row in 0..coutp {
-                    all[(tap * coutp + row) * cin + col..][..32].copy_from_slice(&e.weights[row * more + c * 32..][..32]);
-                }
-            }
-            all.into()
+    let Some(e) = extra else { return wt.into() };
+    let more = e.shape.cin;
+    let (p, want) = (e.shape, (s.batch, cout, grid.out_h, grid.out_w, 1, 1, 0));
+    let fits = (p.batch, p.cout, p.h, p.w, p.kernel, p.stride, p.pad) == want;
+    assert!(
+        fits && more % 32 == 0 && e.weights.len() == coutp * more,
+        "internal: pointwise channels do not match {s:?}"
+    );
+    let mut all = wt.to_vec();
+    all.resize(wt.len() + more.div_ceil(cin) * coutp * cin, 0);
+    for c in 0..more / 32 {
+        let (tap, col) = (grid.kk + c * 32 / cin, c * 32 % cin);
+        for row in 0..coutp {
+            all[(tap * coutp + row) * cin + col..][..32].copy_from_slice(&e.weights[row * more + c * 32..][..32]);
         }
-    };
-    let steps: Vec<(usize, usize)> = (0..grid.kk)
+    }
+    all.into()
+}
+
+/// The steps of one block's sum: (tap, block of 32 input channels) as (A, B) offsets into the
+/// tap matrices and an image's planes, then the `more` pointwise channels' blocks (their
+/// weights appended by [`with_pointwise`]; their planes follow the input's, read at no tap
+/// offset).
+fn sum_steps(s: &ConvShape, grid: &Grid, more: usize) -> Vec<(usize, usize)> {
+    let (cin, len, coutp) = (s.cin, grid.len32, round_up(s.cout, 32));
+    (0..grid.kk)
         .flat_map(|t| (0..cin / 32).map(move |c| (t * coutp * cin + c * 32, c * 16 * len + grid.taps[t])))
         .chain((0..more / 32).map(|c| ((grid.kk + c * 32 / cin) * coutp * cin + c * 32 % cin, (cin / 2 + c * 16) * len)))
-        .collect();
-    let wt = &wt[..];
+        .collect()
+}
+
+/// The forward pass from its packed input `xp` (`more` pointwise channels after the input's,
+/// their weights appended to `wt`).
+fn forward_packed(xp: &[u32], wt: &[u16], more: usize, bias: Option<&[f32]>, relu: bool, s: &ConvShape, output: Output) -> Vec<f32> {
+    let grid = Grid::new(s);
+    let (cin, cout, len) = (s.cin, s.cout, grid.len32);
+    let coutp = round_up(cout, 32);
+    assert_eq!(
+        xp.len(),
+        s.batch * (cin + more) / 2 * len,
+        "internal: packed input does not match {s:?}"
+    );
+    let steps = sum_steps(s, &grid, more);
     let ohw = grid.out_h * grid.out_w;
     let x_of = |b: usize| xp[b * (cin + more) / 2 * len..].as_ptr();
     if grid.out_w % 32 == 0 && cout % 32 == 0 {
@@ -542,23 +660,103 @@ pub(super) fn forward_with(
 fn forward_rows(
     s: &ConvShape,
     grid: &Grid,
-    (wt, steps, x_of): (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
+    sums: (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
     bias: Option<&[f32]>,
     relu: bool,
     output: Output,
 ) -> Vec<f32> {
-    let (cin, cout, len, ohw, ow) = (s.cin, s.cout, grid.len32, grid.out_h * grid.out_w, grid.out_w);
-    // Each channel's bias repeated over a row of 32: the tiles' starting value (else zero).
-    let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
+    let (cout, ohw, ow) = (s.cout, grid.out_h * grid.out_w, grid.out_w);
     let store = Store {
         relu,
         streaming: output == Output::Result && s.output_len() * 4 >= stream_bytes(),
+        pairs: false,
     };
-    let task = |dst: SharedMut, (b, oy): (usize, usize)| {
-        let x_b = x_of(b);
-        // SAFETY: as in `forward`; the block of channels [i, i + 32) x pixels [ox0, ox0 + 32)
-        // of row oy lies inside image b's output (cout and out_w are multiples of 32), and only
-        // this task writes row oy of image b.
+    // SAFETY: the rows cover every output pixel of every channel once; the block of channels
+    // [i, i + 32) x pixels [ox0, ox0 + 32) of row oy lies inside image b's output (cout and
+    // out_w are multiples of 32).
+    unsafe {
+        written_vec(s.output_len(), |dst| {
+            let at = |b: usize, i: usize, oy: usize, ox0: usize| ((b * cout + i) * ohw + oy * ow + ox0, ohw);
+            in_rows(s, grid, sums, bias, store, (dst, at), |_, _| ())
+        })
+    }
+}
+
+/// [`forward_rows`] with the ReLU, the output stored as `next`'s packed input: VNNI pairs of
+/// channels on `next`'s bordered grid ([`PairGrid`]), its border zero.
+fn rows_to_grid(
+    s: &ConvShape,
+    grid: &Grid,
+    sums: (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
+    bias: Option<&[f32]>,
+    next: &ConvShape,
+) -> PairGrid {
+    let (layout, oh, ow, planes) = (Grid::new(next), grid.out_h, grid.out_w, s.cout / 2);
+    let (wp, len, pad) = (layout.wp, layout.len32, next.pad);
+    let store = Store {
+        relu: true,
+        streaming: false,
+        pairs: true,
+    };
+    let total = s.batch * planes * len;
+    let mut data: Vec<u32> = Vec::with_capacity(total);
+    let dst = data.as_mut_ptr();
+    // Where pixel (oy, 0) of a plane sits; the zeros of the border follow each row: the gap to
+    // the next row's first pixel, or after the last row the rest of the plane.
+    let first = |oy: usize| (oy + pad) * wp + pad;
+    let shared = SharedMut(dst as *mut f32);
+    // Pairs of channels i and i + 1 from pixel (oy, ox0): in plane b * planes + i / 2.
+    let at = |b: usize, i: usize, oy: usize, ox0: usize| ((b * planes + i / 2) * len + first(oy) + ox0, len);
+    let border = |b: usize, oy: usize| {
+        let shared = shared;
+        for q in 0..planes {
+            let plane = (shared.0 as *mut u32).wrapping_add((b * planes + q) * len);
+            let end = if oy + 1 < oh { first(oy + 1) } else { len };
+            // SAFETY: [first(oy) + ow, end) lies inside the plane (`first(oh - 1) + ow <= len`,
+            // Grid::len32 holding every position a tap reads); for the first row also the
+            // head [0, first(0)); no other task writes these.
+            unsafe {
+                std::ptr::write_bytes(plane.add(first(oy) + ow), 0, end - first(oy) - ow);
+                if oy == 0 {
+                    std::ptr::write_bytes(plane, 0, first(0));
+                }
+            }
+        }
+    };
+    // SAFETY: each task (b, oy) writes row oy of every plane of image b, and the zeros after it
+    // (and before it for row 0): together every element of `data` once.
+    unsafe {
+        in_rows(s, grid, sums, bias, store, (shared, at), border);
+        data.set_len(total);
+    }
+    PairGrid::new(data, *next, wp, len)
+}
+
+/// The forward pass's blocks by output rows, for [`forward_rows`] and [`rows_to_grid`]: tasks
+/// of one output row `oy` of image `b`, each block of channels `[i, i + 32)` x pixels `[ox0,
+/// ox0 + 32)` stored as `store` says at `dst + at(b, i, oy, ox0)` (an offset in elements of
+/// `dst`, f32s or pairs, and the `ldc`), then `after(b, oy)`.
+///
+/// # Safety
+/// `at` must give blocks inside the output, no two tasks' alike, and `after` write only what no
+/// other task writes.
+unsafe fn in_rows(
+    s: &ConvShape,
+    grid: &Grid,
+    (wt, steps, x_of): (&[u16], &[(usize, usize)], impl Fn(usize) -> *const u32 + Sync),
+    bias: Option<&[f32]>,
+    store: Store,
+    (dst, at): (SharedMut, impl Fn(usize, usize, usize, usize) -> (usize, usize) + Sync),
+    after: impl Fn(usize, usize) + Sync,
+) {
+    let (cin, cout, len, ow) = (s.cin, s.cout, grid.len32, grid.out_w);
+    // Each channel's bias repeated over a row of 32: the tiles' starting value (else zero).
+    let bias32: Option<Vec<f32>> = bias.map(|b| b.iter().flat_map(|&v| [v; 32]).collect());
+    let task = |(b, oy): (usize, usize)| {
+        let (dst, x_b) = (dst, x_of(b));
+        // SAFETY: every step reads 32 rows of a tap's weights and 16 channel pairs of 32
+        // positions of image b's planes at g + offset < len (Grid::len32); the caller's `at`
+        // gives the block's place.
         unsafe {
             let tiles = Tiles::configure();
             // Channel blocks outside: one block's weights (9 taps x 32 x cin) stay in L1 over
@@ -571,19 +769,29 @@ fn forward_rows(
                         let (a, bo) = steps[k];
                         (wt.as_ptr().add(a + i * cin), x_b.add(bo + gb) as *const u16)
                     };
-                    let out = dst.0.add((b * cout + i) * ohw + oy * ow + ox0);
                     let init = bias32.as_ref().map(|v| (v.as_ptr().add(i * 32), 32));
-                    block_sum(&tiles, steps.len(), step, (cin * 2, 16 * cin), len * 4, (out, ohw), init, store);
+                    // An offset in f32s or in pairs: both 4 bytes.
+                    let (offset, ldc) = at(b, i, oy, ox0);
+                    block_sum(
+                        &tiles,
+                        steps.len(),
+                        step,
+                        (cin * 2, 16 * cin),
+                        len * 4,
+                        (dst.0.add(offset), ldc),
+                        init,
+                        store,
+                    );
                 }
             }
             if store.streaming {
                 fence();
             }
         }
+        after(b, oy);
     };
     let rows: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..grid.out_h).map(move |oy| (b, oy))).collect();
-    // SAFETY: the rows cover every output pixel of every channel once.
-    unsafe { written_vec(s.output_len(), |dst| rows.into_par_iter().for_each(|t| task(dst, t))) }
+    rows.into_par_iter().for_each(task);
 }
 
 /// The size from which outputs are written with streaming stores ([`Store::streaming`]): 1 MiB
@@ -823,6 +1031,48 @@ mod tests {
                     i % coutp
                 );
             }
+        }
+    }
+
+    /// A pass stored as the next one's packed input ([`forward_to_grid`]) holds exactly what
+    /// packing its f32 output gives, border and tail zeros included: the same padding as the
+    /// next convolution's and others (its 1x1 without a border, 5x5 with two rows), one and two
+    /// images; and packed again as an [`Input`], it gives itself.
+    #[test]
+    fn a_grid_output_is_the_packed_output() {
+        if !crate::ops::tiles::available() {
+            eprintln!("DECOMPDN_NO_BF16 is set: the bf16 convolution is not run");
+            return;
+        }
+        let mut rng = crate::rng::Rng::new(3);
+        let mut pseudo = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.range(-1.0, 1.0)).collect() };
+        for (batch, cin, cout, (h, w), next_kernel) in [(2, 32, 64, (3, 32), 3), (1, 64, 32, (2, 64), 1), (1, 32, 32, (4, 32), 5)] {
+            let s = ConvShape {
+                batch,
+                cin,
+                cout,
+                h,
+                w,
+                kernel: 3,
+                stride: 1,
+                pad: 1,
+            };
+            let next = ConvShape {
+                cin: cout,
+                cout: 32,
+                kernel: next_kernel,
+                pad: next_kernel / 2,
+                ..s
+            };
+            assert!(to_grid_applies(&s, &next));
+            let (x, bias) = (pseudo(s.input_len()), pseudo(cout));
+            let wt = super::super::taps::forward(&pseudo(s.weight_len()), &s);
+            let y = forward(&Channels::all(&x, &s), &wt, Some(&bias), true, &s, Output::Result);
+            let want = pack_channel_pairs(&Channels::all(&y, &next), None, &next, &Grid::new(&next));
+            let got = forward_to_grid(&Channels::all(&x, &s), &wt, None, Some(&bias), &s, &next);
+            assert_eq!(got.pairs(), &want[..], "{s:?} into {next:?}");
+            // And read as an input (its rows copied), it packs into itself.
+            assert_eq!(pack_channel_pairs(&got, None, &next, &Grid::new(&next)), want, "{next:?} repacked");
         }
     }
 

@@ -16,6 +16,11 @@
 //! forward pass and the weight gradient) or in f32 (the input gradient, as for every other
 //! strided convolution).
 //!
+//! Two convolutions in a row whose first has its ReLU (a U-Net level's two, a residual block's:
+//! `super::chain`) can keep the intermediate in bf16 ([`chain`], where [`chains`]): the first
+//! pass stores its rounded sums as the second's packed input, which the second reads with no
+//! packing pass, and the backward passes read it from there too.
+//!
 //! Not every pass pays in bf16: on narrow layers (the cpu width's 12 and 24 channels, 1x1
 //! heads with under 32 outputs) the packing costs more than the tiles save, and those passes
 //! stay f32 in the bf16 mode ([`pays`]; measured with `examples/bf16_conv`, docs/benchmarks.md).
@@ -68,6 +73,7 @@ unsafe fn lane_offsets(stride: usize) -> std::arch::x86_64::__m512i {
     )
 }
 
+mod chain;
 mod direct;
 mod down;
 mod im2col;
@@ -77,6 +83,8 @@ mod taps;
 
 use super::conv::{self, ConvShape};
 use super::tiles::Unit;
+pub use chain::{backward_weight_from_kept, chains, forward_from_kept, forward_kept, relu_backward_kept};
+pub use direct::PairGrid;
 use direct::{Channels, Output};
 
 /// A pass of a convolution.
@@ -250,6 +258,87 @@ mod tests {
     fn pseudo(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = crate::rng::Rng::new(seed);
         (0..n).map(|_| rng.range(-1.0, 1.0)).collect()
+    }
+
+    /// Two convolutions chained ([`chains`]: the first's output kept as the second's packed
+    /// input) give the bits of the two run one after the other: the second's output, its
+    /// weight gradient from the kept input, and the first's ReLU mask and bias gradient. The
+    /// first convolution direct or split (3 and 8 channels split off), with the same padding
+    /// as the second and another (5x5 into 3x3, 3x3 into 5x5: other bordered rows), one or two
+    /// images, the second with and without its own ReLU. And the shapes that do not chain.
+    #[test]
+    fn chained_passes_give_the_separate_passes_bits() {
+        if !tiles::available() {
+            eprintln!("DECOMPDN_NO_BF16 is set: the bf16 convolution is not run");
+            return;
+        }
+        let conv = |batch, cin, cout, h, w, kernel| ConvShape {
+            batch,
+            cin,
+            cout,
+            h,
+            w,
+            kernel,
+            stride: 1,
+            pad: kernel / 2,
+        };
+        let cases = [
+            (conv(2, 64, 64, 5, 32, 3), 3, true),
+            (conv(1, 67, 64, 4, 32, 3), 3, false),
+            (conv(2, 40, 32, 3, 64, 3), 3, true),
+            (conv(1, 32, 96, 3, 32, 5), 3, false),
+            (conv(1, 96, 32, 4, 32, 3), 5, true),
+        ];
+        let bits = |v: &[f32]| -> Vec<u32> { v.iter().map(|x| x.to_bits()).collect() };
+        for (i, (a, kb, relu_b)) in cases.into_iter().enumerate() {
+            let b = conv(a.batch, a.cout, 64, a.out_h(), a.out_w(), kb);
+            assert!(chains(&a, &b), "case {i}: {a:?} chains into {b:?}");
+            let seed = 10 * i as u64;
+            let (x, wa, ba) = (
+                pseudo(a.input_len(), seed),
+                pseudo(a.weight_len(), seed + 1),
+                pseudo(a.cout, seed + 2),
+            );
+            let (wb, bb, dy) = (
+                pseudo(b.weight_len(), seed + 3),
+                pseudo(b.cout, seed + 4),
+                pseudo(b.output_len(), seed + 5),
+            );
+            let mid = forward(&x, &wa, Some(&ba), true, &a);
+            let kept = forward_kept(&x, &wa, Some(&ba), &a, &b);
+            let y = forward_from_kept(&kept, &wb, Some(&bb), relu_b, &b);
+            assert_eq!(bits(&y), bits(&forward(&mid, &wb, Some(&bb), relu_b, &b)), "case {i}: output");
+            let dw = backward_weight_from_kept(&kept, &dy, &b);
+            assert_eq!(bits(&dw), bits(&backward_weight(&mid, &dy, &b)), "case {i}: weight gradient");
+            let d_mid = pseudo(a.output_len(), seed + 6);
+            let (masked, db) = relu_backward_kept(&d_mid, &kept, &a);
+            let (want_masked, want_db) = conv::relu_backward_with_bias(&d_mid, &mid, &a);
+            assert_eq!(bits(&masked), bits(&want_masked), "case {i}: ReLU mask");
+            assert_eq!(bits(&db), bits(&want_db), "case {i}: bias gradient");
+            assert!(
+                mid.iter().any(|&v| v == 0.0) && mid.iter().any(|&v| v > 0.0),
+                "case {i}: the ReLU clips some"
+            );
+        }
+        let next = |a: &ConvShape| conv(a.batch, a.cout, 64, a.out_h(), a.out_w(), 3);
+        for a in [conv(1, 64, 64, 4, 48, 3), conv(1, 64, 48, 4, 32, 3), conv(1, 12, 12, 4, 32, 3)] {
+            assert!(
+                !chains(&a, &next(&a)),
+                "{a:?}: rows or channels not whole blocks, or a narrow layer"
+            );
+        }
+        let a = conv(1, 64, 64, 4, 32, 3);
+        assert!(
+            !chains(&a, &conv(1, 64, 64, 4, 64, 3)),
+            "a second convolution that reads another size"
+        );
+        let strided = ConvShape {
+            stride: 2,
+            pad: 0,
+            kernel: 2,
+            ..a
+        };
+        assert!(!chains(&strided, &next(&strided)), "the down-sampling does not chain");
     }
 
     /// An output past the streaming threshold (`direct::stream_bytes`: 2 MiB, 128 channels at

@@ -11,6 +11,7 @@
 //! the pairs across the planes: twice the memory traffic, and `PairRows::gather`'s AVX-512
 //! gathers took 8% of a 64 -> 64 weight gradient at 128 px (`perf`).
 
+use crate::ops::tiles::rounded;
 use rayon::prelude::*;
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
@@ -82,21 +83,6 @@ unsafe fn block(image: &[f32], (cout, n): (usize, usize), x0: usize, rows: &mut 
     for (r, reg) in v.iter().enumerate() {
         _mm512_storeu_si512(rows.as_mut_ptr().add(r * coutp + c0) as *mut __m512i, *reg);
     }
-}
-
-/// [`bf16_high`](crate::ops::tiles::bf16_high) on 16 lanes: each float rounded to bf16 (nearest
-/// even) in the upper half of its lane, the lower half zero; a NaN made quiet.
-#[inline]
-#[target_feature(enable = "avx512f")]
-unsafe fn rounded(x: __m512) -> __m512i {
-    let b = _mm512_castps_si512(x);
-    let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(b), _mm512_set1_epi32(1));
-    let up = _mm512_add_epi32(b, _mm512_add_epi32(_mm512_set1_epi32(0x7FFF), odd));
-    let high = _mm512_set1_epi32(0xFFFF_0000u32 as i32);
-    // |x| above infinity's bits: a NaN (both sides non-negative, so the signed compare holds).
-    let nan = _mm512_cmpgt_epi32_mask(_mm512_and_si512(b, _mm512_set1_epi32(0x7FFF_FFFF)), _mm512_set1_epi32(0x7F80_0000));
-    let quiet = _mm512_or_si512(b, _mm512_set1_epi32(0x0040_0000));
-    _mm512_and_si512(_mm512_mask_mov_epi32(up, nan, quiet), high)
 }
 
 /// The 16 pairs of 32 consecutive pixels, `lo` holding pixels 0-15 and `hi` 16-31 as

@@ -28,7 +28,7 @@
 //! The input gradient of a convolution with a few output channels past a multiple of 32 splits
 //! the same way, as the forward pass of the flipped kernel from those channels.
 
-use super::direct::{self, bf16_row, pair_row, Channels, Input, Output, Pointwise};
+use super::direct::{self, bf16_row, pair_row, Channels, Input, Output, PairGrid, Pointwise};
 use super::taps;
 use crate::ops::conv::{self, ConvShape};
 use crate::ops::tiles::round_up;
@@ -165,6 +165,29 @@ fn inside(s: &ConvShape, kx: usize) -> (usize, usize) {
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`.
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape, r: usize) -> Vec<f32> {
+    with_parts(x, weight, s, r, |rest, wt, taps, hi| {
+        direct::forward_with(rest, wt, Some(taps), bias, relu, hi, Output::Result)
+    })
+}
+
+/// [`forward`] with the ReLU, its output stored as the packed input of `next`
+/// ([`direct::forward_to_grid`]).
+pub(super) fn forward_to_grid(x: &[f32], weight: &[f32], bias: Option<&[f32]>, s: &ConvShape, r: usize, next: &ConvShape) -> PairGrid {
+    with_parts(x, weight, s, r, |rest, wt, taps, hi| {
+        direct::forward_to_grid(rest, wt, Some(taps), bias, hi, next)
+    })
+}
+
+/// `run(rest, wt, taps, hi)` on the forward pass's two parts: the channels past the first `r`
+/// with their tap matrices `wt` (the direct pass of shape `hi`), and the tap channels of the
+/// first `r` as its pointwise channels.
+fn with_parts<T>(
+    x: &[f32],
+    weight: &[f32],
+    s: &ConvShape,
+    r: usize,
+    run: impl FnOnce(&Channels, &[u16], &Pointwise, &ConvShape) -> T,
+) -> T {
     let hi = shapes(s, r).1;
     let (w_lo, w_hi) = split_weight(weight, s, r);
     let tail = TapRows { x, s, r };
@@ -175,8 +198,7 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
         shape,
         weights: &weights,
     };
-    let wt = taps::forward(&w_hi, &hi);
-    direct::forward_with(&rest(x, s, r), &wt, Some(&tap_channels), bias, relu, &hi, Output::Result)
+    run(&rest(x, s, r), &taps::forward(&w_hi, &hi), &tap_channels, &hi)
 }
 
 /// The gradient of the input: the bf16 part's channels from [`super::backward_input`], the

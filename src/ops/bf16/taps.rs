@@ -12,7 +12,7 @@
 //! rows are gathered 16 at a time.
 
 use crate::ops::conv::{rearrange_rows, ConvShape};
-use crate::ops::tiles::{bf16_high, round_up};
+use crate::ops::tiles::{bf16_high, round_up, rounded};
 
 /// The weights as one `coutp x cin` matrix per tap, `[kk][coutp][cin]` (`coutp` = `cout`
 /// rounded up to 32, zero rows past `cout`): `y = sum over taps of W_t x_t`.
@@ -106,13 +106,7 @@ unsafe fn gather_row(src: &[f32], first: usize, stride: usize, dst: &mut [u16]) 
     for (c, out) in dst[..whole].chunks_exact_mut(16).enumerate() {
         let from = src.as_ptr().add(first + 16 * c * stride) as *const i32;
         let b = _mm512_i32gather_epi32::<4>(index, from);
-        // bf16_high, lane by lane: round to nearest even; a NaN stays a (quiet) NaN.
-        let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(b), _mm512_set1_epi32(1));
-        let rounded = _mm512_add_epi32(b, _mm512_add_epi32(_mm512_set1_epi32(0x7FFF), odd));
-        let magnitude = _mm512_and_si512(b, _mm512_set1_epi32(0x7FFF_FFFF));
-        let nan = _mm512_cmpgt_epu32_mask(magnitude, _mm512_set1_epi32(0x7F80_0000));
-        let quiet = _mm512_or_si512(b, _mm512_set1_epi32(0x0040_0000));
-        let high = _mm512_srli_epi32::<16>(_mm512_mask_blend_epi32(nan, rounded, quiet));
+        let high = _mm512_srli_epi32::<16>(rounded(_mm512_castsi512_ps(b)));
         _mm256_storeu_si256(out.as_mut_ptr() as *mut __m256i, _mm512_cvtepi32_epi16(high));
     }
     copy_row(src, first + whole * stride, stride, &mut dst[whole..]);

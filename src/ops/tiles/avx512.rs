@@ -70,8 +70,8 @@ pub(super) fn amd_family() -> Option<u32> {
 }
 
 /// [`super::block_sum`]'s contract for `rows` (32, or 16 for [`super::block16`]) rows of `C` by
-/// 32 columns, the ReLU applied to the sums in registers and the stores streaming as `store`
-/// says, the pairs broadcast in the form `form` ([`super::block_sum`] and [`super::block16`] pass
+/// 32 columns, the ReLU applied to the sums in registers and the stores streaming, or of bf16
+/// pairs of rows, as `store` says, the pairs broadcast in the form `form` ([`super::block_sum`] and [`super::block16`] pass
 /// [`Broadcast::chosen`]; the tests pass each form).
 ///
 /// # Safety
@@ -152,6 +152,18 @@ unsafe fn sums<const OPERAND: bool>(
                 v
             }
         };
+        if store.pairs {
+            // Rows g + j and g + j + 1 as the pairs of plane (g + j) / 2 (a group starts on an
+            // even row).
+            for j in (0..GROUP).step_by(2) {
+                let dst = (c as *mut u32).add((g + j) / 2 * ldc) as *mut __m512i;
+                for h in 0..2 {
+                    let (lo, hi) = (rounded(relu(acc[j][h])), rounded(relu(acc[j + 1][h])));
+                    _mm512_storeu_si512(dst.add(h), _mm512_or_si512(hi, _mm512_srli_epi32::<16>(lo)));
+                }
+            }
+            continue;
+        }
         for (j, row) in acc.iter().enumerate() {
             let dst = c.add((g + j) * ldc);
             let (lo, hi) = (relu(row[0]), relu(row[1]));
@@ -164,6 +176,44 @@ unsafe fn sums<const OPERAND: bool>(
             }
         }
     }
+}
+
+/// [`super::store_pairs`] with AVX-512: 16 lanes of a row pair at a time.
+///
+/// # Safety
+/// The CPU must have AVX-512F, and `dst` hold 16 rows of 32 pairs, `ldp` apart.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn store_pairs(c: &[f32; 1024], (dst, ldp): (*mut u32, usize), relu: bool) {
+    let clip = |v: __m512| if relu { _mm512_max_ps(v, _mm512_setzero_ps()) } else { v };
+    for j in 0..16 {
+        for h in 0..2 {
+            let lo = rounded(clip(_mm512_loadu_ps(c.as_ptr().add(2 * j * 32 + 16 * h))));
+            let hi = rounded(clip(_mm512_loadu_ps(c.as_ptr().add((2 * j + 1) * 32 + 16 * h))));
+            _mm512_storeu_si512(
+                dst.add(j * ldp + 16 * h) as *mut __m512i,
+                _mm512_or_si512(hi, _mm512_srli_epi32::<16>(lo)),
+            );
+        }
+    }
+}
+
+/// [`bf16_high`](super::bf16_high) on 16 lanes: each float rounded to bf16 (nearest even) in
+/// the upper half of its lane, the lower half zero; a NaN made quiet; subnormals kept (not
+/// `VCVTNE2PS2BF16`, which flushes them).
+///
+/// # Safety
+/// The CPU must have AVX-512F.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn rounded(x: __m512) -> __m512i {
+    let b = _mm512_castps_si512(x);
+    let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(b), _mm512_set1_epi32(1));
+    let up = _mm512_add_epi32(b, _mm512_add_epi32(_mm512_set1_epi32(0x7FFF), odd));
+    let high = _mm512_set1_epi32(0xFFFF_0000u32 as i32);
+    // |x| above infinity's bits: a NaN (both sides non-negative, so the signed compare holds).
+    let nan = _mm512_cmpgt_epi32_mask(_mm512_and_si512(b, _mm512_set1_epi32(0x7FFF_FFFF)), _mm512_set1_epi32(0x7F80_0000));
+    let quiet = _mm512_or_si512(b, _mm512_set1_epi32(0x0040_0000));
+    _mm512_and_si512(_mm512_mask_mov_epi32(up, nan, quiet), high)
 }
 
 /// `acc[j] += A pair of row j * b` for the group's 8 rows: the pair at byte `offset` of
@@ -299,7 +349,10 @@ mod tests {
                 // blocks hold 32 rows of 33 floats.
                 unsafe {
                     emulated::block_sum(rows, 2, &step, (80, 1000), 192, (want.as_mut_ptr(), 33), init(&want));
-                    let store = super::super::Store { relu, streaming: false };
+                    let store = super::super::Store {
+                        relu,
+                        ..super::super::Store::PLAIN
+                    };
                     block_sum(form, rows, 2, step, (80, 1000), 192, (got.as_mut_ptr(), 33), init(&got), store);
                 }
                 for (i, (g, w)) in got.iter().zip(&want).enumerate() {
@@ -355,7 +408,11 @@ mod tests {
                     192,
                     (c.as_mut_ptr(), ldc),
                     None,
-                    super::super::Store { relu, streaming },
+                    super::super::Store {
+                        relu,
+                        streaming,
+                        pairs: false,
+                    },
                 );
                 if streaming {
                     super::super::fence();
@@ -383,7 +440,10 @@ mod tests {
             let run = |form: Broadcast| -> Vec<u32> {
                 let mut c = vec![f32::NAN; 32 * 33];
                 let init = from.then_some((c0.as_ptr(), 33));
-                let store = super::super::Store { relu, streaming: false };
+                let store = super::super::Store {
+                    relu,
+                    ..super::super::Store::PLAIN
+                };
                 // SAFETY: the CPU has the features (checked); `step` stays inside `pa`/`pb`; the
                 // block holds 32 rows of 33 floats.
                 unsafe { block_sum(form, rows, 2, step, (80, 1000), 192, (c.as_mut_ptr(), 33), init, store) };

@@ -36,6 +36,7 @@ mod avx512;
 mod emulated;
 mod matmul;
 
+pub(crate) use avx512::rounded;
 pub use matmul::{matmul, matmul_packed, pack, Packed};
 
 /// The CPU's family (CPUID) where it is an AMD one: for the bf16 kernels' choices measured per
@@ -189,13 +190,18 @@ pub(super) unsafe fn block(t: &Tiles, a: *const u16, b: *const u16, c: *mut f32,
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub(super) struct Store {
     /// `C = max(C, 0)`: on AVX512-BF16 in registers before the store, on the other units over
-    /// the stored block.
+    /// the stored block (with `pairs`, before the rounding).
     pub relu: bool,
     /// Non-temporal stores, past the caches (AVX512-BF16 only, where `C`'s rows are 64-byte
     /// aligned; elsewhere plain stores): for outputs too large to stay in the cache until
     /// they are read, whose plain stores would first read every line in. A caller that
     /// streams must [`fence`] before another thread reads the output.
     pub streaming: bool,
+    /// The sums rounded to bf16 (as [`bf16_high`]) and stored as VNNI pairs of rows: rows `2 j`
+    /// and `2 j + 1` of the block as the 32 `u32` pairs at `C + j ldc` (`C` read as `*mut
+    /// u32`, the even row in the low halves), the layout the next convolution's packed input
+    /// has ([`super::bf16`]'s pair grid). Plain stores; `streaming` does not apply.
+    pub pairs: bool,
 }
 
 impl Store {
@@ -203,6 +209,7 @@ impl Store {
     pub const PLAIN: Store = Store {
         relu: false,
         streaming: false,
+        pairs: false,
     };
 }
 
@@ -236,11 +243,69 @@ pub(super) unsafe fn block_sum(
     store: Store,
 ) {
     match t.unit {
-        Unit::Amx => amx::block_sum(steps, step, a_layout, sb, out, init),
-        Unit::Avx512Bf16 => return avx512::block_sum(avx512::Broadcast::chosen(), 32, steps, step, a_layout, sb, out, init, store),
-        Unit::Emulated => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
+        Unit::Avx512Bf16 => avx512::block_sum(avx512::Broadcast::chosen(), 32, steps, step, a_layout, sb, out, init, store),
+        Unit::Amx | Unit::Emulated if store.pairs => {
+            // These units store f32 sums: into a block here, then paired.
+            let mut c = [0f32; 32 * 32];
+            stored_sums(t, steps, step, a_layout, sb, (c.as_mut_ptr(), 32), init, false);
+            let (dst, ldp) = out;
+            store_pairs(&c, (dst as *mut u32, ldp), store.relu);
+        }
+        Unit::Amx | Unit::Emulated => stored_sums(t, steps, step, a_layout, sb, out, init, store.relu),
     }
-    if store.relu {
+}
+
+/// Block `c` (32 rows of 32 floats) stored as [`Store::pairs`] says at `dst`, rows `ldp` pairs
+/// apart, the ReLU applied first with `relu`: with AVX-512 where the CPU has it (every CPU with
+/// the tile units does), else one pair at a time.
+///
+/// # Safety
+/// `dst` must hold 16 rows of 32 pairs, `ldp` apart.
+unsafe fn store_pairs(c: &[f32; 1024], (dst, ldp): (*mut u32, usize), relu: bool) {
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        avx512::store_pairs(c, (dst, ldp), relu)
+    } else {
+        pairs_one_by_one(c, (dst, ldp), relu)
+    }
+}
+
+/// [`store_pairs`] one pair at a time.
+///
+/// # Safety
+/// As [`store_pairs`].
+unsafe fn pairs_one_by_one(c: &[f32; 1024], (dst, ldp): (*mut u32, usize), relu: bool) {
+    let clip = |v: f32| if relu { v.max(0.0) } else { v };
+    for j in 0..16 {
+        for n in 0..32 {
+            // Written, not assigned: `dst` may be memory not yet initialised.
+            dst.add(j * ldp + n)
+                .write(pair(clip(c[2 * j * 32 + n]), clip(c[(2 * j + 1) * 32 + n])));
+        }
+    }
+}
+
+/// [`block_sum`] on the units that store f32 sums as they are (the tile units, the emulation),
+/// the ReLU applied over the stored block.
+///
+/// # Safety
+/// As [`block_sum`].
+#[inline(always)]
+unsafe fn stored_sums(
+    t: &Tiles,
+    steps: usize,
+    step: impl Fn(usize) -> (*const u16, *const u16),
+    a_layout: (usize, usize),
+    sb: usize,
+    out: (*mut f32, usize),
+    init: Option<(*const f32, usize)>,
+    relu: bool,
+) {
+    match t.unit {
+        Unit::Amx => amx::block_sum(steps, step, a_layout, sb, out, init),
+        Unit::Emulated => emulated::block_sum(32, steps, &step, a_layout, sb, out, init),
+        Unit::Avx512Bf16 => unreachable!("internal: AVX512-BF16 stores its own sums"),
+    }
+    if relu {
         let (c, ldc) = out;
         for r in 0..32 {
             for v in std::slice::from_raw_parts_mut(c.add(r * ldc), 32) {
@@ -298,6 +363,101 @@ pub(super) fn pair(lo: f32, hi: f32) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The two forms of [`store_pairs`] give the same bits, with and without the ReLU, on a
+    /// block with NaNs, infinities, subnormals, ties to even and signed zeros.
+    #[test]
+    fn pair_forms_give_the_same_bits() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("no AVX-512F here: the AVX-512 pairs are not run");
+            return;
+        }
+        let specials = [
+            f32::NAN,
+            f32::INFINITY,
+            -f32::INFINITY,
+            1e-40,
+            -1e-40,
+            f32::from_bits(0x3F80_8000),
+            -0.0,
+            0.0,
+        ];
+        let mut rng = crate::rng::Rng::new(4);
+        let c: [f32; 1024] = std::array::from_fn(|i| if i % 5 == 0 { specials[i / 5 % 8] } else { rng.range(-3.0, 3.0) });
+        for relu in [false, true] {
+            let (mut one, mut wide) = (vec![0u32; 16 * 33], vec![0u32; 16 * 33]);
+            // SAFETY: both hold 16 rows of 33 pairs; the CPU has AVX-512F (checked above).
+            unsafe {
+                pairs_one_by_one(&c, (one.as_mut_ptr(), 33), relu);
+                avx512::store_pairs(&c, (wide.as_mut_ptr(), 33), relu);
+            }
+            assert_eq!(one, wide, "relu {relu}");
+        }
+    }
+
+    /// Pair stores ([`Store::pairs`]) hold the plain stores' sums paired as [`pair`] pairs them,
+    /// row `2 j` low and `2 j + 1` high, on each unit this CPU runs (the emulation always), with
+    /// and without the ReLU, from an initial block with a NaN in it; nothing is written past
+    /// the block's 32 pairs of each row.
+    #[test]
+    fn pair_stores_pair_the_plain_sums() {
+        let (_, _, pa, pb) = emulated::tests::operands();
+        // SAFETY: both offsets lie inside the buffers built by `operands`.
+        let step = |s: usize| unsafe { (pa.as_ptr().add(s * 2000), pb.as_ptr().add(s * 1600)) };
+        let mut c0: Vec<f32> = (0..32 * 32).map(|i| ((i * 37) % 11) as f32 * 0.37 - 2.0).collect();
+        c0[5 * 32 + 7] = f32::NAN;
+        let units = [Some(Unit::Emulated), unit().filter(|u| u.is_hardware())];
+        for unit in units.into_iter().flatten() {
+            for relu in [false, true] {
+                // SAFETY: `configure` sets up the unit's state where it needs any (the tile
+                // units; `unit()` chose them here); the operands cover two steps, and the blocks
+                // below 32 rows of 32 floats and 16 rows of 40 pairs.
+                let (plain, paired) = unsafe {
+                    let t = if unit == Unit::Emulated {
+                        Tiles { unit }
+                    } else {
+                        Tiles::configure()
+                    };
+                    let init = Some((c0.as_ptr(), 32));
+                    let mut c = vec![0f32; 32 * 32];
+                    block_sum(
+                        &t,
+                        2,
+                        step,
+                        (80, 1000),
+                        192,
+                        (c.as_mut_ptr(), 32),
+                        init,
+                        Store { relu, ..Store::PLAIN },
+                    );
+                    let mut p = vec![u32::MAX; 16 * 40];
+                    let store = Store {
+                        relu,
+                        pairs: true,
+                        ..Store::PLAIN
+                    };
+                    block_sum(&t, 2, step, (80, 1000), 192, (p.as_mut_ptr() as *mut f32, 40), init, store);
+                    (c, p)
+                };
+                for j in 0..16 {
+                    for n in 0..40 {
+                        let want = if n < 32 {
+                            pair(plain[2 * j * 32 + n], plain[(2 * j + 1) * 32 + n])
+                        } else {
+                            u32::MAX
+                        };
+                        assert_eq!(paired[j * 40 + n], want, "{unit:?} relu {relu}: pair row {j}, column {n}");
+                    }
+                }
+                // Row 5, the NaN's, is the high half of pair row 2: a quiet NaN, or 0 after the ReLU.
+                let high = (paired[2 * 40 + 7] >> 16) as u16;
+                assert!(
+                    if relu { high == 0 } else { from_bf16(high).is_nan() },
+                    "{unit:?} relu {relu}: {high:#x}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn bf16_rounding_is_to_nearest_even() {

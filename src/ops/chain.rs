@@ -1,0 +1,131 @@
+//! Two convolutions in a row as one op: `relu(conv(x, Wa) + ba)`, read only by `conv(., Wb) +
+//! bb` (then a ReLU with `relu_b`): the two 3x3 convolutions of a U-Net level, and of a residual
+//! block. Where the bf16 mode runs both on its direct passes (`super::bf16::chains`, on
+//! x86_64), the intermediate is kept as bf16 pairs on the second convolution's packed grid
+//! (`super::bf16::PairGrid`): the first pass stores it there, the second reads it with no
+//! packing pass, and the backward passes read it from there (the second's weight gradient, the
+//! first's ReLU mask); it is never written in f32. Otherwise (fp32, narrow layers, other shapes)
+//! it is kept in f32 between the two passes of the current precision: the same arithmetic as
+//! the two convolutions run as separate ops, bit for bit (and in bf16 too, but for outputs of
+//! the first at most 2^-134, which only the emulated units give: `super::bf16::chain`).
+
+#[cfg(target_arch = "x86_64")]
+use super::bf16;
+use super::conv::{self, ConvShape};
+use super::precision;
+use std::borrow::Cow;
+
+/// The two convolutions: `b` reads `a`'s output, after `a`'s ReLU.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChainShape {
+    pub a: ConvShape,
+    pub b: ConvShape,
+    /// Whether `b` is followed by a ReLU too.
+    pub relu_b: bool,
+}
+
+impl ChainShape {
+    /// Whether `b` reads `a`'s output.
+    pub fn is_valid(&self) -> bool {
+        let (a, b) = (&self.a, &self.b);
+        a.is_valid() && b.is_valid() && (b.batch, b.cin, b.h, b.w) == (a.batch, a.cout, a.out_h(), a.out_w())
+    }
+}
+
+/// The intermediate `relu(conv(x, Wa) + ba)`, as the second convolution reads it.
+#[derive(Debug)]
+pub enum Between {
+    /// f32, `a`'s output as it is.
+    F32(Vec<f32>),
+    /// bf16 pairs on `b`'s packed grid.
+    #[cfg(target_arch = "x86_64")]
+    Pairs(bf16::PairGrid),
+}
+
+/// The output of `b` (`s.b.output_len()` floats) and the intermediate the backward pass needs.
+pub fn forward(x: &[f32], (wa, ba): (&[f32], &[f32]), (wb, bb): (&[f32], &[f32]), s: &ChainShape) -> (Vec<f32>, Between) {
+    assert!(s.is_valid(), "internal: convolutions that do not follow each other: {s:?}");
+    #[cfg(target_arch = "x86_64")]
+    if precision::chained(&s.a, &s.b) {
+        let mid = bf16::forward_kept(x, wa, Some(ba), &s.a, &s.b);
+        let y = bf16::forward_from_kept(&mid, wb, Some(bb), s.relu_b, &s.b);
+        return (y, Between::Pairs(mid));
+    }
+    let mid = precision::conv_forward(x, wa, Some(ba), true, &s.a);
+    let y = precision::conv_forward(&mid, wb, Some(bb), s.relu_b, &s.b);
+    (y, Between::F32(mid))
+}
+
+/// The gradients [`backward`] computes, each where it was asked for.
+#[derive(Debug, Default)]
+pub struct ChainGrads {
+    pub x: Option<Vec<f32>>,
+    pub wa: Option<Vec<f32>>,
+    pub ba: Option<Vec<f32>>,
+    pub wb: Option<Vec<f32>>,
+    pub bb: Option<Vec<f32>>,
+}
+
+/// Which gradients to compute, in [`ChainGrads`]' order.
+#[derive(Clone, Copy, Debug)]
+pub struct Wanted {
+    pub x: bool,
+    pub wa: bool,
+    pub ba: bool,
+    pub wb: bool,
+    pub bb: bool,
+}
+
+/// The gradients of [`forward`] from that of its output, `dy`: `x` and the weights as they
+/// were, `mid` the intermediate it returned, `y` its output where `s.relu_b` (the ReLU's mask).
+pub fn backward(
+    dy: &[f32],
+    x: &[f32],
+    (wa, wb): (&[f32], &[f32]),
+    mid: &Between,
+    y: Option<&[f32]>,
+    s: &ChainShape,
+    want: Wanted,
+) -> ChainGrads {
+    assert_eq!(
+        y.is_some(),
+        s.relu_b,
+        "internal: the second ReLU's output is needed exactly when there is one"
+    );
+    let mut g = ChainGrads::default();
+    let (dy_b, db_b): (Cow<[f32]>, Option<Vec<f32>>) = match y {
+        Some(y) => {
+            let (masked, bias) = conv::relu_backward_with_bias(dy, y, &s.b);
+            (masked.into(), Some(bias))
+        }
+        None => (dy.into(), None),
+    };
+    if want.bb {
+        g.bb = Some(db_b.unwrap_or_else(|| conv::backward_bias(&dy_b, &s.b)));
+    }
+    if want.wb {
+        g.wb = Some(match mid {
+            Between::F32(m) => precision::conv_backward_weight(m, &dy_b, &s.b),
+            #[cfg(target_arch = "x86_64")]
+            Between::Pairs(m) => bf16::backward_weight_from_kept(m, &dy_b, &s.b),
+        });
+    }
+    if !(want.x || want.wa || want.ba) {
+        return g;
+    }
+    let d_mid = precision::conv_backward_input(&dy_b, wb, &s.b);
+    let (dy_a, db_a) = match mid {
+        Between::F32(m) => conv::relu_backward_with_bias(&d_mid, m, &s.a),
+        #[cfg(target_arch = "x86_64")]
+        Between::Pairs(m) => bf16::relu_backward_kept(&d_mid, m, &s.a),
+    };
+    drop(d_mid);
+    g.ba = want.ba.then_some(db_a);
+    if want.x {
+        g.x = Some(precision::conv_backward_input(&dy_a, wa, &s.a));
+    }
+    if want.wa {
+        g.wa = Some(precision::conv_backward_weight(x, &dy_a, &s.a));
+    }
+    g
+}
