@@ -76,23 +76,28 @@ pub struct Wanted {
     pub bb: bool,
 }
 
-/// The gradients of [`forward`] from that of its output, `dy`: `x` and the weights as they
-/// were, `mid` the intermediate it returned, `y` its output where `s.relu_b` (the ReLU's mask).
-pub fn backward(
+/// The second convolution's gradients (`g.wb`, `g.bb`) from that of the output, `dy`, `mid`
+/// the intermediate [`forward`] returned and `y` its output where `s.relu_b` (the ReLU's mask);
+/// returns the intermediate's gradient where the first convolution's are wanted, for
+/// [`backward_first`]. In two steps so that the caller can let `dy` go between them, as the
+/// two convolutions' own backward steps would: a first form, one step holding every buffer to
+/// its end, peaked at 880 MiB against 786 for the two separate ops (`bench
+/// configs/paper/ours-c4.toml --set train.batch_size=1 --infer-size 32 --precision fp32`); in
+/// two steps, 812-820 against 790-812, and in bf16 766-776 against 824-826.
+pub fn backward_second(
     dy: &[f32],
-    x: &[f32],
-    (wa, wb): (&[f32], &[f32]),
+    wb: &[f32],
     mid: &Between,
     y: Option<&[f32]>,
     s: &ChainShape,
     want: Wanted,
-) -> ChainGrads {
+    g: &mut ChainGrads,
+) -> Option<Vec<f32>> {
     assert_eq!(
         y.is_some(),
         s.relu_b,
         "internal: the second ReLU's output is needed exactly when there is one"
     );
-    let mut g = ChainGrads::default();
     let (dy_b, db_b): (Cow<[f32]>, Option<Vec<f32>>) = match y {
         Some(y) => {
             let (masked, bias) = conv::relu_backward_with_bias(dy, y, &s.b);
@@ -110,10 +115,12 @@ pub fn backward(
             Between::Pairs(m) => bf16::backward_weight_from_kept(m, &dy_b, &s.b),
         });
     }
-    if !(want.x || want.wa || want.ba) {
-        return g;
-    }
-    let d_mid = precision::conv_backward_input(&dy_b, wb, &s.b);
+    (want.x || want.wa || want.ba).then(|| precision::conv_backward_input(&dy_b, wb, &s.b))
+}
+
+/// The first convolution's gradients (`g.x`, `g.wa`, `g.ba`) from the intermediate's, `d_mid`
+/// ([`backward_second`]), `x` and `wa` as they were.
+pub fn backward_first(d_mid: Vec<f32>, x: &[f32], wa: &[f32], mid: &Between, s: &ChainShape, want: Wanted, g: &mut ChainGrads) {
     let (dy_a, db_a) = match mid {
         Between::F32(m) => conv::relu_backward_with_bias(&d_mid, m, &s.a),
         #[cfg(target_arch = "x86_64")]
@@ -127,5 +134,4 @@ pub fn backward(
     if want.wa {
         g.wa = Some(precision::conv_backward_weight(x, &dy_a, &s.a));
     }
-    g
 }

@@ -75,7 +75,7 @@ fn write_zeros<T: ZeroBytes>(dst: &mut [std::mem::MaybeUninit<T>]) {
 
 #[cfg(feature = "flex")]
 mod flex {
-    use super::chain::{self, Between, ChainShape, Wanted};
+    use super::chain::{self, Between, ChainGrads, ChainShape, Wanted};
     use super::conv::{self, ConvShape};
     use super::kpa::{self, KpaShape};
     use super::precision;
@@ -265,15 +265,13 @@ mod flex {
                 wb: node_wb.is_some(),
                 bb: node_bb.is_some(),
             };
-            let g = chain::backward(
-                values(&dy),
-                values(&x),
-                (values(&wa), values(&wb)),
-                &mid,
-                y.as_ref().map(values),
-                &s,
-                want,
-            );
+            let mut g = ChainGrads::default();
+            let d_mid = chain::backward_second(values(&dy), values(&wb), &mid, y.as_ref().map(values), &s, want, &mut g);
+            // Let go of the output's gradient (and the output) before the first convolution's.
+            drop((dy, y));
+            if let Some(d_mid) = d_mid {
+                chain::backward_first(d_mid, values(&x), values(&wa), &mid, &s, want, &mut g);
+            }
             let (a, b) = (&s.a, &s.b);
             let found = [
                 (node_x, g.x, vec![a.batch, a.cin, a.h, a.w]),
