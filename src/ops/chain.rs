@@ -13,7 +13,6 @@
 use super::bf16;
 use super::conv::{self, ConvShape};
 use super::precision;
-use std::borrow::Cow;
 
 /// The two convolutions: `b` reads `a`'s output, after `a`'s ReLU.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -33,13 +32,23 @@ impl ChainShape {
 }
 
 /// The intermediate `relu(conv(x, Wa) + ba)`, as the second convolution reads it.
-#[derive(Debug)]
 pub enum Between {
     /// f32, `a`'s output as it is.
     F32(Vec<f32>),
     /// bf16 pairs on `b`'s packed grid.
     #[cfg(target_arch = "x86_64")]
     Pairs(bf16::PairGrid),
+}
+
+impl std::fmt::Debug for Between {
+    /// The form and size, not the values.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Between::F32(m) => write!(f, "Between::F32({} floats)", m.len()),
+            #[cfg(target_arch = "x86_64")]
+            Between::Pairs(m) => write!(f, "Between::Pairs({m:?})"),
+        }
+    }
 }
 
 /// The output of `b` (`s.b.output_len()` floats) and the intermediate the backward pass needs.
@@ -76,46 +85,35 @@ pub struct Wanted {
     pub bb: bool,
 }
 
-/// The second convolution's gradients (`g.wb`, `g.bb`) from that of the output, `dy`, `mid`
-/// the intermediate [`forward`] returned and `y` its output where `s.relu_b` (the ReLU's mask);
-/// returns the intermediate's gradient where the first convolution's are wanted, for
-/// [`backward_first`]. In two steps so that the caller can let `dy` go between them, as the
-/// two convolutions' own backward steps would: a first form, one step holding every buffer to
-/// its end, peaked at 880 MiB against 786 for the two separate ops (`bench
-/// configs/paper/ours-c4.toml --set train.batch_size=1 --infer-size 32 --precision fp32`); in
-/// two steps, 812-820 against 790-812, and in bf16 766-776 against 824-826.
+/// The second convolution's gradients (`g.wb`, `g.bb`) from `dy_b`, the gradient at its output
+/// before its ReLU (the op's output gradient where `!s.relu_b`, else that masked by
+/// [`conv::relu_backward_with_bias`], which gives the bias gradient `db_b` with it), and `mid`
+/// the intermediate [`forward`] returned; returns the intermediate's gradient where the first
+/// convolution's are wanted, for [`backward_first`]. In steps so that the caller can let each
+/// gradient go when the separate ops would (the output's once masked, `dy_b` before the first
+/// convolution's passes): a first form, one step holding every buffer to its end, peaked at
+/// 880 MiB against 786 for the two separate ops (`bench configs/paper/ours-c4.toml --set
+/// train.batch_size=1 --infer-size 32 --precision fp32`).
 pub fn backward_second(
-    dy: &[f32],
+    dy_b: &[f32],
+    db_b: Option<Vec<f32>>,
     wb: &[f32],
     mid: &Between,
-    y: Option<&[f32]>,
     s: &ChainShape,
     want: Wanted,
     g: &mut ChainGrads,
 ) -> Option<Vec<f32>> {
-    assert_eq!(
-        y.is_some(),
-        s.relu_b,
-        "internal: the second ReLU's output is needed exactly when there is one"
-    );
-    let (dy_b, db_b): (Cow<[f32]>, Option<Vec<f32>>) = match y {
-        Some(y) => {
-            let (masked, bias) = conv::relu_backward_with_bias(dy, y, &s.b);
-            (masked.into(), Some(bias))
-        }
-        None => (dy.into(), None),
-    };
     if want.bb {
-        g.bb = Some(db_b.unwrap_or_else(|| conv::backward_bias(&dy_b, &s.b)));
+        g.bb = Some(db_b.unwrap_or_else(|| conv::backward_bias(dy_b, &s.b)));
     }
     if want.wb {
         g.wb = Some(match mid {
-            Between::F32(m) => precision::conv_backward_weight(m, &dy_b, &s.b),
+            Between::F32(m) => precision::conv_backward_weight(m, dy_b, &s.b),
             #[cfg(target_arch = "x86_64")]
-            Between::Pairs(m) => bf16::backward_weight_from_kept(m, &dy_b, &s.b),
+            Between::Pairs(m) => bf16::backward_weight_from_kept(m, dy_b, &s.b),
         });
     }
-    (want.x || want.wa || want.ba).then(|| precision::conv_backward_input(&dy_b, wb, &s.b))
+    (want.x || want.wa || want.ba).then(|| precision::conv_backward_input(dy_b, wb, &s.b))
 }
 
 /// The first convolution's gradients (`g.x`, `g.wa`, `g.ba`) from the intermediate's, `d_mid`

@@ -744,32 +744,42 @@ pub fn backward_bias(dy: &[f32], s: &ConvShape) -> Vec<f32> {
 pub fn relu_backward_with_bias(dy: &[f32], y: &[f32], s: &ConvShape) -> (Vec<f32>, Vec<f32>) {
     let ohw = s.out_h() * s.out_w();
     assert_eq!(y.len(), s.output_len(), "relu buffers do not match {s:?}");
-    relu_backward_by(dy, s, |p, g, out| {
-        for ((o, &g), &v) in out.iter_mut().zip(g).zip(&y[p * ohw..][..ohw]) {
-            *o = if v > 0.0 { g } else { 0.0 };
-        }
-    })
+    // SAFETY: the mask writes every element of its plane (`out`, `g` and `y`'s plane are all
+    // `ohw` long).
+    unsafe {
+        relu_backward_by(dy, s, |p, g, out| {
+            for ((o, &g), &v) in out.iter_mut().zip(g).zip(&y[p * ohw..][..ohw]) {
+                o.write(if v > 0.0 { g } else { 0.0 });
+            }
+        })
+    }
 }
 
 /// [`relu_backward_with_bias`] with the ReLU's output read by `mask(p, dy_p, out_p)`, which
-/// writes plane `p` (image, output channel) of `dy` into `out_p` where the output is positive,
+/// writes into `out_p` plane `p` (image, output channel) of `dy` where the output is positive,
 /// zero elsewhere (`super::bf16`'s outputs kept as bf16 pairs read it from there).
-pub(crate) fn relu_backward_by(dy: &[f32], s: &ConvShape, mask: impl Fn(usize, &[f32], &mut [f32]) + Sync) -> (Vec<f32>, Vec<f32>) {
+///
+/// # Safety
+/// `mask` must write every element of the plane it is given.
+pub(crate) unsafe fn relu_backward_by(
+    dy: &[f32],
+    s: &ConvShape,
+    mask: impl Fn(usize, &[f32], &mut [std::mem::MaybeUninit<f32>]) + Sync,
+) -> (Vec<f32>, Vec<f32>) {
     let ohw = s.out_h() * s.out_w();
     assert_eq!(dy.len(), s.output_len(), "relu buffers do not match {s:?}");
-    let mut sums = vec![0.0f64; s.batch * s.cout];
-    // SAFETY: plane p writes only elements [p * ohw, (p + 1) * ohw), and the planes cover all
-    // (`mask` writes every element of its plane).
-    let masked = unsafe {
-        written_vec(dy.len(), |dst| {
-            sums.par_iter_mut().enumerate().for_each(|(p, sum)| {
-                let dst = dst;
-                let out = std::slice::from_raw_parts_mut(dst.0.add(p * ohw), ohw);
-                mask(p, &dy[p * ohw..][..ohw], out);
-                *sum = lane_sum(out);
-            })
+    let mut masked: Vec<f32> = Vec::with_capacity(dy.len());
+    let sums: Vec<f64> = masked.spare_capacity_mut()[..dy.len()]
+        .par_chunks_mut(ohw.max(1))
+        .enumerate()
+        .map(|(p, out)| {
+            mask(p, &dy[p * ohw..][..ohw], out);
+            // SAFETY: `mask` writes every element of its plane (its contract, above).
+            lane_sum(unsafe { &*(out as *const [std::mem::MaybeUninit<f32>] as *const [f32]) })
         })
-    };
+        .collect();
+    // SAFETY: every plane was written by `mask`, and the planes cover all `dy.len()` elements.
+    unsafe { masked.set_len(dy.len()) };
     (masked, bias_from_planes(&sums, s))
 }
 

@@ -266,9 +266,17 @@ mod flex {
                 bb: node_bb.is_some(),
             };
             let mut g = ChainGrads::default();
-            let d_mid = chain::backward_second(values(&dy), values(&wb), &mid, y.as_ref().map(values), &s, want, &mut g);
-            // Let go of the output's gradient (and the output) before the first convolution's.
-            drop((dy, y));
+            // Through the second ReLU, the output's gradient let go once masked (as
+            // `Conv2dBackward` does).
+            let (dy_b, db_b) = match y {
+                Some(y) => {
+                    let (masked, bias) = conv::relu_backward_with_bias(values(&dy), values(&y), &s.b);
+                    (from_vec(masked, y.shape().dims::<4>()), Some(bias))
+                }
+                None => (dy, None),
+            };
+            let d_mid = chain::backward_second(values(&dy_b), db_b, values(&wb), &mid, &s, want, &mut g);
+            drop(dy_b);
             if let Some(d_mid) = d_mid {
                 chain::backward_first(d_mid, values(&x), values(&wa), &mid, &s, want, &mut g);
             }
@@ -779,7 +787,8 @@ mod tests {
 
     /// Two convolutions as one op ([`conv_chain`]) give the bits of the two as separate ops, the
     /// output and the gradients of the input, both weights and both biases, with and without
-    /// the second ReLU and with an input that needs no gradient (a network's own input), in this
+    /// the second ReLU, with an input that needs no gradient (a network's own input), a first
+    /// convolution whose parameters need none, and only the second's parameters tracked, in this
     /// process's precision (f32: the lib tests select no other; the bf16 chain is compared in
     /// `tests/bf16.rs`); without autodiff too. A second convolution that does not read the
     /// first's output is left to Burn (which reports the mismatch).
@@ -789,10 +798,18 @@ mod tests {
         let (a, b) = seeded(&dev, 40, || (conv3(5, 8, &dev), conv3(8, 6, &dev)));
         let bits = |t: Tensor<4>| -> Vec<u32> { t.into_data().try_into_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect() };
         let bits1 = |t: Tensor<1>| -> Vec<u32> { t.into_data().try_into_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect() };
-        for (relu_b, x_grad) in [(false, true), (true, true), (true, false)] {
-            let case = format!("relu_b {relu_b}, dx {x_grad}");
+        // (second ReLU, the input needs a gradient, the first convolution's parameters do).
+        for (relu_b, x_grad, a_grad) in [
+            (false, true, true),
+            (true, true, true),
+            (true, false, true),
+            (true, true, false),
+            (false, false, false),
+        ] {
+            let case = format!("relu_b {relu_b}, dx {x_grad}, first {a_grad}");
             let x = pseudo([2, 5, 9, 11], 7, &dev);
             let x = if x_grad { x.require_grad() } else { x };
+            let a = if a_grad { a.clone() } else { a.clone().no_grad() };
             assert!(chain_shape(&a, &b, &x, relu_b).is_some(), "{case}: one op");
             let ours = conv_chain(&a, &b, x.clone(), relu_b);
             let mid = a.forward_fast_relu(x.clone());
@@ -805,10 +822,13 @@ mod tests {
                 (None, None) => assert!(!x_grad, "{case}: no dx"),
                 _ => panic!("{case}: dx from one side only"),
             }
-            for (name, conv) in [("a", &a), ("b", &b)] {
-                let w = conv.weight.val();
+            for (name, conv, tracked) in [("a", &a, a_grad), ("b", &b, true)] {
+                let (w, bias) = (conv.weight.val(), conv.bias.as_ref().unwrap().val());
+                if !tracked {
+                    assert!(w.grad(&ga).is_none() && bias.grad(&ga).is_none(), "{case}: no gradient of {name}");
+                    continue;
+                }
                 assert_eq!(bits(w.grad(&ga).unwrap()), bits(w.grad(&gb).unwrap()), "{case}: dw {name}");
-                let bias = conv.bias.as_ref().unwrap().val();
                 assert_eq!(bits1(bias.grad(&ga).unwrap()), bits1(bias.grad(&gb).unwrap()), "{case}: db {name}");
             }
         }

@@ -63,13 +63,17 @@ pub fn relu_backward_kept(dy: &[f32], y: &PairGrid, s: &ConvShape) -> (Vec<f32>,
         "internal: a pair grid of another output than {s:?}'s"
     );
     let ow = s.out_w();
-    conv::relu_backward_by(dy, s, |p, g, out| {
-        let (b, co) = (p / s.cout, p % s.cout);
-        let shift = 16 * (co % 2);
-        for (oy, (out, g)) in out.chunks_exact_mut(ow).zip(g.chunks_exact(ow)).enumerate() {
-            for ((o, &g), &v) in out.iter_mut().zip(g).zip(y.row(b, co / 2, oy)) {
-                *o = if ((v >> shift) as u16 as i16) > 0 { g } else { 0.0 };
+    // SAFETY: the mask writes every element of its plane: `ow` for each of the `out_h` rows
+    // (`row` gives `s.w = ow` pairs, `g` and `out` are rows of `ow`).
+    unsafe {
+        conv::relu_backward_by(dy, s, |p, g, out| {
+            let (b, co) = (p / s.cout, p % s.cout);
+            let shift = 16 * (co % 2);
+            for (oy, (out, g)) in out.chunks_exact_mut(ow).zip(g.chunks_exact(ow)).enumerate() {
+                for ((o, &g), &v) in out.iter_mut().zip(g).zip(y.row(b, co / 2, oy)) {
+                    o.write(if ((v >> shift) as u16 as i16) > 0 { g } else { 0.0 });
+                }
             }
-        }
-    })
+        })
+    }
 }
