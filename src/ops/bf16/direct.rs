@@ -700,11 +700,10 @@ fn rows_to_grid(
     };
     let total = s.batch * planes * len;
     let mut data: Vec<u32> = Vec::with_capacity(total);
-    let dst = data.as_mut_ptr();
     // Where pixel (oy, 0) of a plane sits; the zeros of the border follow each row: the gap to
     // the next row's first pixel, or after the last row the rest of the plane.
     let first = |oy: usize| (oy + pad) * wp + pad;
-    let shared = SharedMut(dst as *mut f32);
+    let shared = SharedMut(data.as_mut_ptr() as *mut f32);
     // Pairs of channels i and i + 1 from pixel (oy, ox0): in plane b * planes + i / 2.
     let at = |b: usize, i: usize, oy: usize, ox0: usize| ((b * planes + i / 2) * len + first(oy) + ox0, len);
     let border = |b: usize, oy: usize| {
