@@ -89,11 +89,14 @@ pub struct Wanted {
 /// before its ReLU (the op's output gradient where `!s.relu_b`, else that masked by
 /// [`conv::relu_backward_with_bias`], which gives the bias gradient `db_b` with it), and `mid`
 /// the intermediate [`forward`] returned; returns the intermediate's gradient where the first
-/// convolution's are wanted, for [`backward_first`]. In steps so that the caller can let each
+/// convolution's are wanted, for [`relu_backward_first`]. In steps so that the caller can let each
 /// gradient go when the separate ops would (the output's once masked, `dy_b` before the first
-/// convolution's passes): a first form, one step holding every buffer to its end, peaked at
-/// 880 MiB against 786 for the two separate ops (`bench configs/paper/ours-c4.toml --set
-/// train.batch_size=1 --infer-size 32 --precision fp32`).
+/// convolution's passes, the intermediate before them: [`relu_backward_first`]). A first form,
+/// one step holding every buffer to its end, peaked at 880 MiB of RSS against 786 for the two
+/// separate ops (`bench configs/paper/ours-c4.toml --set train.batch_size=1 --infer-size 32
+/// --precision fp32`). Holding the output's gradient and the intermediate through the first
+/// convolution's passes still cost 26 MiB more live bytes than the two ops at the peak (649
+/// against 623 MiB, counted by a throwaway counting allocator); letting them go gives 624.
 pub fn backward_second(
     dy_b: &[f32],
     db_b: Option<Vec<f32>>,
@@ -116,15 +119,20 @@ pub fn backward_second(
     (want.x || want.wa || want.ba).then(|| precision::conv_backward_input(dy_b, wb, &s.b))
 }
 
-/// The first convolution's gradients (`g.x`, `g.wa`, `g.ba`) from the intermediate's, `d_mid`
-/// ([`backward_second`]), `x` and `wa` as they were.
-pub fn backward_first(d_mid: Vec<f32>, x: &[f32], wa: &[f32], mid: &Between, s: &ChainShape, want: Wanted, g: &mut ChainGrads) {
-    let (dy_a, db_a) = match mid {
+/// The gradient at the first convolution's output before its ReLU, and its bias gradient, from
+/// the intermediate's, `d_mid` ([`backward_second`]), masked by `mid`, the intermediate
+/// [`forward`] returned; `d_mid` is let go here, and `mid` can be after it.
+pub fn relu_backward_first(d_mid: Vec<f32>, mid: &Between, s: &ChainShape) -> (Vec<f32>, Vec<f32>) {
+    match mid {
         Between::F32(m) => conv::relu_backward_with_bias(&d_mid, m, &s.a),
         #[cfg(target_arch = "x86_64")]
         Between::Pairs(m) => bf16::relu_backward_kept(&d_mid, m, &s.a),
-    };
-    drop(d_mid);
+    }
+}
+
+/// The first convolution's gradients (`g.x`, `g.wa`, `g.ba`) from `dy_a` and `db_a`
+/// ([`relu_backward_first`]), `x` and `wa` as they were.
+pub fn backward_first(dy_a: Vec<f32>, db_a: Vec<f32>, x: &[f32], wa: &[f32], s: &ChainShape, want: Wanted, g: &mut ChainGrads) {
     g.ba = want.ba.then_some(db_a);
     if want.x {
         g.x = Some(precision::conv_backward_input(&dy_a, wa, &s.a));

@@ -266,19 +266,23 @@ mod flex {
                 bb: node_bb.is_some(),
             };
             let mut g = ChainGrads::default();
-            // Through the second ReLU, the output's gradient let go once masked (as
-            // `Conv2dBackward` does).
-            let (dy_b, db_b) = match y {
-                Some(y) => {
-                    let (masked, bias) = conv::relu_backward_with_bias(values(&dy), values(&y), &s.b);
-                    (from_vec(masked, y.shape().dims::<4>()), Some(bias))
-                }
-                None => (dy, None),
-            };
+            // Each buffer let go as soon as the two separate ops would let it go: the output's
+            // gradient once masked by the second ReLU (reassigned, as `Conv2dBackward` does),
+            // the intermediate once the first ReLU's mask is applied, before the first
+            // convolution's passes.
+            let mut dy_b = dy;
+            let mut db_b = None;
+            if let Some(y) = y {
+                let (masked, bias) = conv::relu_backward_with_bias(values(&dy_b), values(&y), &s.b);
+                dy_b = from_vec(masked, y.shape().dims::<4>());
+                db_b = Some(bias);
+            }
             let d_mid = chain::backward_second(values(&dy_b), db_b, values(&wb), &mid, &s, want, &mut g);
             drop(dy_b);
             if let Some(d_mid) = d_mid {
-                chain::backward_first(d_mid, values(&x), values(&wa), &mid, &s, want, &mut g);
+                let (dy_a, db_a) = chain::relu_backward_first(d_mid, &mid, &s);
+                drop(mid);
+                chain::backward_first(dy_a, db_a, values(&x), values(&wa), &s, want, &mut g);
             }
             let (a, b) = (&s.a, &s.b);
             let found = [
