@@ -27,7 +27,7 @@ pub struct ConvShape {
 }
 
 /// Weights from which a kernel's rearrangement (flip, bf16 packing) runs in parallel.
-const PARALLEL_WEIGHTS: usize = 1 << 16;
+pub(super) const PARALLEL_WEIGHTS: usize = 1 << 16;
 
 /// `fill((i, row))` for every row `i` of `row_len` elements of `out`, a rearrangement of a
 /// kernel of `weights` weights: in parallel from [`PARALLEL_WEIGHTS`] (590K at 256 channels, a

@@ -11,8 +11,9 @@
 //! forward's time (0.7-1.2 ms for 256 -> 256 beside 3.5-4 ms of products); on AVX-512 the
 //! rows are gathered 16 at a time.
 
-use crate::ops::conv::{rearrange_rows, ConvShape};
+use crate::ops::conv::{ConvShape, PARALLEL_WEIGHTS};
 use crate::ops::tiles::{bf16_high, round_up, rounded};
+use rayon::prelude::*;
 
 /// The weights as one `coutp x cin` matrix per tap, `[kk][coutp][cin]` (`coutp` = `cout`
 /// rounded up to 32, zero rows past `cout`): `y = sum over taps of W_t x_t`.
@@ -58,28 +59,56 @@ impl Rows {
         }
     }
 
+    /// Row `r` of every tap in turn: the rows of one `r` read the same few lines of `src` (one
+    /// output channel's weights in the forward matrices, one input channel's in the input
+    /// gradient's), which stay in L1 from the first tap to the last. Tap by tap, as until
+    /// 2026-12-24, every tap swept all the weights, which after the optimiser's update come
+    /// from memory: 256 -> 256 took 0.39 ms (forward) and 0.40 ms (input gradient) that way,
+    /// 0.20 and 0.25 ms this way, 384 -> 128 0.26 and 0.32 against 0.16 and 0.17 (a throwaway
+    /// timing, the two alternating over copies of the weights larger than the L3).
     fn gather(&self, src: &[f32], start: impl Fn(usize, usize) -> usize + Sync) -> Vec<u16> {
         let mut out = vec![0u16; self.taps * self.padded * self.cols];
+        if self.cols == 0 {
+            return out;
+        }
         let last = |first: usize| first + (self.cols - 1) * self.stride;
         let wide = wide_gather(self.stride);
-        rearrange_rows(&mut out, self.cols, src.len(), |(row, dst)| {
-            let (t, r) = (row / self.padded, row % self.padded);
-            if r >= self.rows {
-                return;
+        let fill = |r0: usize, mut taps: Vec<&mut [u16]>| {
+            for (i, r) in (r0..(r0 + TASK_ROWS).min(self.rows)).enumerate() {
+                for (t, tap) in taps.iter_mut().enumerate() {
+                    let dst = &mut tap[i * self.cols..(i + 1) * self.cols];
+                    let first = start(t, r);
+                    assert!(last(first) < src.len(), "internal: tap rows past the weights");
+                    if wide {
+                        // SAFETY: the CPU has AVX-512F (just checked); the row's elements lie
+                        // inside `src` (asserted above).
+                        unsafe { gather_row(src, first, self.stride, dst) }
+                    } else {
+                        copy_row(src, first, self.stride, dst);
+                    }
+                }
             }
-            let first = start(t, r);
-            assert!(last(first) < src.len(), "internal: tap rows past the weights");
-            if wide {
-                // SAFETY: the CPU has AVX-512F (just checked); the row's elements lie inside
-                // `src` (asserted above).
-                unsafe { gather_row(src, first, self.stride, dst) }
-            } else {
-                copy_row(src, first, self.stride, dst);
+        };
+        // Task `j` holds rows `j * TASK_ROWS ..` of every tap (the zero rows past `rows` left).
+        let mut tasks: Vec<Vec<&mut [u16]>> = (0..self.rows.div_ceil(TASK_ROWS)).map(|_| Vec::with_capacity(self.taps)).collect();
+        for tap in out.chunks_mut(self.padded * self.cols) {
+            for (task, rows) in tasks.iter_mut().zip(tap[..self.rows * self.cols].chunks_mut(TASK_ROWS * self.cols)) {
+                task.push(rows);
             }
-        });
+        }
+        let tasks = tasks.into_iter().enumerate().map(|(j, taps)| (j * TASK_ROWS, taps));
+        if src.len() >= PARALLEL_WEIGHTS {
+            tasks.collect::<Vec<_>>().into_par_iter().for_each(|(r0, taps)| fill(r0, taps));
+        } else {
+            tasks.for_each(|(r0, taps)| fill(r0, taps));
+        }
         out
     }
 }
+
+/// Rows of every tap per parallel task: 4 tasks for the paper width's 64 output channels, 24
+/// for the 384 input channels of its widest decoder.
+const TASK_ROWS: usize = 16;
 
 /// Whether [`gather_row`] can run: AVX-512F, and lane offsets up to 15 strides in 32 bits.
 fn wide_gather(stride: usize) -> bool {
@@ -166,7 +195,8 @@ mod tests {
     /// matrices are the forward ones of `conv::flipped_transposed`.
     #[test]
     fn tap_matrices_follow_their_definitions() {
-        for (cin, cout, kernel) in [(64, 64, 3), (35, 40, 3), (7, 33, 3), (96, 25, 1), (32, 12, 5)] {
+        // (100, 75, 3) has enough weights to run in parallel, and rows past whole tasks.
+        for (cin, cout, kernel) in [(64, 64, 3), (35, 40, 3), (7, 33, 3), (96, 25, 1), (32, 12, 5), (100, 75, 3)] {
             let s = shape(cin, cout, kernel, 1, kernel / 2);
             let kk = kernel * kernel;
             let w = weights(s.weight_len());
