@@ -395,9 +395,10 @@ unsafe fn gemm(
     )
 }
 
-/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu` (on the tile while it is in
-/// cache). `x`: `batch x cin x h x w`; `weight`: `cout x cin x k x k`; `bias`: `cout`. Returns
-/// `batch x cout x out_h x out_w`.
+/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`. `x`: `batch x cin x h x w`;
+/// `weight`: `cout x cin x k x k`; `bias`: `cout`. Returns `batch x cout x out_h x out_w`. The
+/// cpu width's 3x3 layers run without im2col where the CPU has AVX-512F (`super::narrow`), the
+/// rest on [`forward_im2col`].
 pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
     assert_eq!(
@@ -405,6 +406,15 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
         (s.input_len(), s.weight_len()),
         "conv buffers do not match {s:?}"
     );
+    #[cfg(target_arch = "x86_64")]
+    if super::narrow::applies(s) {
+        return super::narrow::forward(x, weight, bias, relu, s);
+    }
+    forward_im2col(x, weight, bias, relu, s)
+}
+
+/// [`forward`] as tiles of im2col and a gemm each (the ReLU on the tile while it is in cache).
+pub(super) fn forward_im2col(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     let (ohw, kl) = (s.out_h() * s.out_w(), s.patch_len());
     let tile_pass = |dst: SharedMut, tile: Tile| {
         with_scratch(|col| {

@@ -1,0 +1,335 @@
+//! The f32 forward pass of a 3x3, stride-1, size-preserving convolution whose output channels
+//! come in blocks of 12 (the cpu width's layers: 12, 24 and 48 channels), without im2col, on
+//! CPUs with AVX-512F.
+//!
+//! At these widths im2col is a large share of [`conv::forward_im2col`]: a patch element of a
+//! 12 -> 12 layer feeds only 12 multiply-adds, so copying each input pixel into its nine patch
+//! rows costs as much as the gemm that reads them (in `perf` of a cpu-width Ours-C4 `bench`
+//! inference at 512 px, the copies took 25% and the gemm 37%). Here one task copies its band
+//! of input rows, with their zero border, into a scratch buffer that stays in the L2, and a
+//! kernel keeps 12 output channels x 32 pixels of one row in 24 registers while it runs over
+//! every input channel and tap: two loads of the input row and twelve weight broadcasts per 24
+//! fused multiply-adds. The input gradient of such a layer is a convolution of the same kind
+//! ([`conv::backward_input`]), so it runs here too where its input channels come in blocks of 12.
+//!
+//! Each output is summed in its own fixed order (the bias, then the input channels, then the
+//! taps), on any thread count; the order differs from the gemm's, so the two paths agree to
+//! rounding (tested against the naive loops and the im2col path).
+
+use super::conv::{self, ConvShape};
+use super::SharedMut;
+use rayon::prelude::*;
+
+/// Output channels of one block of accumulators.
+const BLOCK: usize = 12;
+/// Output pixels of one block, along a row: two AVX-512 vectors.
+const PIXELS: usize = 32;
+/// Output rows of one task; it copies their input rows and the one above and below each band.
+const BAND: usize = 4;
+/// Floats between the end of one channel's rows and the start of the next one's in a task's
+/// copy: 21 cache lines, an odd count, so that the rows of different channels that the kernel
+/// reads together fall into different L1 sets. Channels a whole number of pages apart (planes
+/// rounded to 1024 floats) made 12 -> 12 at 512 px 1.96 ms where this gap gives 1.58-1.69 ms
+/// (a throwaway timing).
+const CHANNEL_GAP: usize = 336;
+
+/// Whether [`forward`] runs `s`: a 3x3 kernel, stride 1, padding 1, output channels in whole
+/// blocks of 12, rows of at least one block of 32 pixels that leave little of their last block
+/// empty, at least 4096 output pixels, and AVX-512F. Measured against the im2col path (a
+/// throwaway timing, the two alternating): 12 -> 12 at 512 px 1.53-1.92 against 2.07-2.62 ms,
+/// 24 -> 24 at 256 px 1.31-1.83 against 1.58-1.71, 48 -> 48 at 128 px 1.26-1.55 against
+/// 1.44-1.53, 8 images 12 -> 12 at 32 px 0.049-0.052 against 0.076-0.080; slower where a row is
+/// shorter than a block (8 x 24 -> 24 at 16 px: 0.099 against 0.073 ms), a block is half empty
+/// (2 x 12 -> 12 at 33 px: 0.026 against 0.022) or the call is small (2 x 12 -> 12 at 32 px:
+/// 0.028 against 0.022).
+pub(super) fn applies(s: &ConvShape) -> bool {
+    let shape = s.kernel == 3 && s.stride == 1 && s.pad == 1 && s.cout % BLOCK == 0;
+    let rows = s.w % PIXELS == 0 || s.w >= 3 * PIXELS;
+    shape && rows && s.w >= PIXELS && s.batch * s.h * s.w >= 4096 && std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`, as [`conv::forward`] (whose
+/// arguments these are), for a shape of [`applies`].
+pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+    assert!(applies(s), "internal: a convolution the narrow pass does not cover: {s:?}");
+    assert_eq!(
+        (x.len(), weight.len()),
+        (s.input_len(), s.weight_len()),
+        "conv buffers do not match {s:?}"
+    );
+    let zeros = vec![0.0; s.cout];
+    let bias = bias.unwrap_or(&zeros);
+    assert_eq!(bias.len(), s.cout, "conv bias does not match {s:?}");
+    let band = Band::new(s);
+    let weights = packed(weight, s);
+    let tasks: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..s.h).step_by(BAND).map(move |oy0| (b, oy0))).collect();
+    // SAFETY: the tasks' bands cover every output row of every image once, and each writes all
+    // columns of every output channel of its rows (`band_pass`).
+    unsafe {
+        conv::written_vec(s.output_len(), |dst| {
+            tasks.into_par_iter().for_each(|(b, oy0)| {
+                conv::with_scratch(|grid| {
+                    band.copy_rows(x, b, oy0, grid);
+                    band_pass(&band, grid, &weights, bias, relu, b, oy0, dst);
+                })
+            })
+        })
+    }
+}
+
+/// The weights as the kernel reads them, `[cout / 12][cin][9 taps][12]`: the twelve output
+/// channels of one block at one input channel and tap side by side.
+fn packed(weight: &[f32], s: &ConvShape) -> Vec<f32> {
+    let mut out = vec![0.0; weight.len()];
+    for (i, v) in out.iter_mut().enumerate() {
+        let (c, t, ci, cb) = (i % BLOCK, i / BLOCK % 9, i / (BLOCK * 9) % s.cin, i / (BLOCK * 9 * s.cin));
+        *v = weight[((cb * BLOCK + c) * s.cin + ci) * 9 + t];
+    }
+    out
+}
+
+/// A task's copy of its input rows: for every input channel, `BAND + 2` rows of `row` floats
+/// (a zero column, the input row, zeros to a whole number of blocks and one more), the rows
+/// above the image and below it zero, channels `plane` floats apart.
+struct Band {
+    s: ConvShape,
+    row: usize,
+    plane: usize,
+}
+
+impl Band {
+    fn new(s: &ConvShape) -> Self {
+        let row = s.w.next_multiple_of(PIXELS) + 2;
+        Band {
+            s: *s,
+            row,
+            plane: (BAND + 2) * row + CHANNEL_GAP,
+        }
+    }
+
+    /// Fills `grid` with the rows `oy0 - 1 ..= oy0 + BAND` of image `b` of `x`.
+    fn copy_rows(&self, x: &[f32], b: usize, oy0: usize, grid: &mut Vec<f32>) {
+        let (s, row) = (&self.s, self.row);
+        grid.resize(s.cin * self.plane, 0.0);
+        for ci in 0..s.cin {
+            let channel = &x[(b * s.cin + ci) * s.h * s.w..][..s.h * s.w];
+            for r in 0..BAND + 2 {
+                let dst = &mut grid[ci * self.plane + r * row..][..row];
+                match (oy0 + r).checked_sub(1).filter(|&iy| iy < s.h) {
+                    Some(iy) => {
+                        dst[0] = 0.0;
+                        dst[1..1 + s.w].copy_from_slice(&channel[iy * s.w..][..s.w]);
+                        dst[1 + s.w..].fill(0.0);
+                    }
+                    None => dst.fill(0.0),
+                }
+            }
+        }
+    }
+}
+
+/// The output rows `oy0..` of image `b` (up to `BAND`), every block of output channels and
+/// pixels, from the task's `grid` ([`Band::copy_rows`]) into `dst`.
+#[allow(clippy::too_many_arguments)]
+fn band_pass(band: &Band, grid: &[f32], weights: &[f32], bias: &[f32], relu: bool, b: usize, oy0: usize, dst: SharedMut) {
+    let s = &band.s;
+    let hw = s.h * s.w;
+    for oy in oy0..(oy0 + BAND).min(s.h) {
+        for cb in 0..s.cout / BLOCK {
+            let block_weights = &weights[cb * s.cin * 9 * BLOCK..][..s.cin * 9 * BLOCK];
+            let block_bias: &[f32; BLOCK] = bias[cb * BLOCK..][..BLOCK].try_into().expect("a block of bias");
+            for ox0 in (0..s.w).step_by(PIXELS) {
+                // SAFETY: AVX-512F is present (`applies`). The kernel reads rows `oy - oy0 ..=
+                // oy - oy0 + 2 < BAND + 2` of every channel of `grid`, columns `ox0 .. ox0 + 34
+                // <= row`; it writes columns `ox0 .. ox0 + n` (n <= w - ox0) of row `oy` of the
+                // block's 12 output planes of image `b`, inside the output, which no other task
+                // writes (the tasks' bands are disjoint).
+                unsafe {
+                    block(
+                        grid.as_ptr().add((oy - oy0) * band.row + ox0),
+                        band,
+                        block_weights,
+                        block_bias,
+                        relu,
+                        dst.0.add((b * s.cout + cb * BLOCK) * hw + oy * s.w + ox0),
+                        (s.w - ox0).min(PIXELS),
+                    )
+                }
+            }
+        }
+    }
+}
+
+/// One block: 12 output channels x `n <= 32` pixels of one row, from `g` (the task's copy at the
+/// row above the output row, column `ox0`: the zero column stands for `ox0 - 1`), the block's
+/// weights and bias; stored `hw` floats apart from `y` on, after the ReLU with `relu`.
+///
+/// # Safety
+/// AVX-512F; `g` must have the rows and columns [`band_pass`] names readable, `y` the 12 rows of
+/// `n` floats writable.
+#[target_feature(enable = "avx512f")]
+unsafe fn block(g: *const f32, band: &Band, weights: &[f32], bias: &[f32; BLOCK], relu: bool, y: *mut f32, n: usize) {
+    use std::arch::x86_64::*;
+    let s = &band.s;
+    let mut acc = [_mm512_setzero_ps(); 2 * BLOCK];
+    for c in 0..BLOCK {
+        acc[2 * c] = _mm512_set1_ps(bias[c]);
+        acc[2 * c + 1] = acc[2 * c];
+    }
+    for ci in 0..s.cin {
+        let channel = g.add(ci * band.plane);
+        let taps = weights.as_ptr().add(ci * 9 * BLOCK);
+        for ky in 0..3 {
+            let row = channel.add(ky * band.row);
+            for kx in 0..3 {
+                let (lo, hi) = (_mm512_loadu_ps(row.add(kx)), _mm512_loadu_ps(row.add(kx + 16)));
+                let w = taps.add((ky * 3 + kx) * BLOCK);
+                for c in 0..BLOCK {
+                    let wc = _mm512_set1_ps(*w.add(c));
+                    acc[2 * c] = _mm512_fmadd_ps(wc, lo, acc[2 * c]);
+                    acc[2 * c + 1] = _mm512_fmadd_ps(wc, hi, acc[2 * c + 1]);
+                }
+            }
+        }
+    }
+    let mask = |from: usize| -> __mmask16 {
+        match n.saturating_sub(from) {
+            0 => 0,
+            m if m >= 16 => u16::MAX,
+            m => (1u16 << m) - 1,
+        }
+    };
+    let (m_lo, m_hi) = (mask(0), mask(16));
+    let hw = s.h * s.w;
+    for c in 0..BLOCK {
+        let (mut lo, mut hi) = (acc[2 * c], acc[2 * c + 1]);
+        if relu {
+            lo = _mm512_max_ps(lo, _mm512_setzero_ps());
+            hi = _mm512_max_ps(hi, _mm512_setzero_ps());
+        }
+        _mm512_mask_storeu_ps(y.add(c * hw), m_lo, lo);
+        _mm512_mask_storeu_ps(y.add(c * hw + 16), m_hi, hi);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo(n: usize, seed: u64) -> Vec<f32> {
+        let mut rng = crate::rng::Rng::new(seed);
+        (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
+    }
+
+    /// `conv(x, w) + bias` by the textbook loops, in f64.
+    fn naive(x: &[f32], w: &[f32], bias: &[f32], s: &ConvShape) -> Vec<f64> {
+        let mut y = vec![0.0f64; s.output_len()];
+        for b in 0..s.batch {
+            for co in 0..s.cout {
+                for oy in 0..s.h {
+                    for ox in 0..s.w {
+                        let mut acc = bias[co] as f64;
+                        for ci in 0..s.cin {
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let (iy, ix) = ((oy + ky).wrapping_sub(1), (ox + kx).wrapping_sub(1));
+                                    if iy < s.h && ix < s.w {
+                                        let xv = x[((b * s.cin + ci) * s.h + iy) * s.w + ix] as f64;
+                                        acc += xv * w[((co * s.cin + ci) * 3 + ky) * 3 + kx] as f64;
+                                    }
+                                }
+                            }
+                        }
+                        y[((b * s.cout + co) * s.h + oy) * s.w + ox] = acc;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    fn shape(batch: usize, cin: usize, cout: usize, h: usize, w: usize) -> ConvShape {
+        ConvShape {
+            batch,
+            cin,
+            cout,
+            h,
+            w,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        }
+    }
+
+    /// Against the naive loops (within 1e-5 of the sum of the terms' magnitudes at each output,
+    /// the rounding of a sum in another order), and against the im2col pass to the same bound,
+    /// with and without bias and ReLU: whole blocks of rows, a last block partly filled (97 and
+    /// 130 px), a last band partly filled (45 and 37 rows), one input channel and many, several
+    /// blocks of output channels, several images.
+    #[test]
+    fn matches_the_naive_loops_and_the_im2col_pass() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            eprintln!("no AVX-512F here: the narrow pass does not run (the im2col one does)");
+            return;
+        }
+        let cases = [
+            shape(2, 12, 12, 64, 32),
+            shape(1, 1, 24, 45, 97),
+            shape(1, 36, 12, 37, 130),
+            shape(3, 5, 48, 130, 32),
+        ];
+        for (i, s) in cases.into_iter().enumerate() {
+            assert!(applies(&s), "{s:?} should run on the narrow pass");
+            let (x, w, bias) = (pseudo(s.input_len(), 1 + i as u64), pseudo(s.weight_len(), 7), pseudo(s.cout, 9));
+            let abs = |v: &[f32]| v.iter().map(|v| v.abs()).collect::<Vec<_>>();
+            let bound = naive(&abs(&x), &abs(&w), &abs(&bias), &s);
+            let want = naive(&x, &w, &bias, &s);
+            for (with_bias, relu) in [(true, false), (false, true), (true, true)] {
+                let b = with_bias.then_some(bias.as_slice());
+                let got = forward(&x, &w, b, relu, &s);
+                let im2col = conv::forward_im2col(&x, &w, b, relu, &s);
+                assert_eq!(got.len(), s.output_len());
+                for (j, (&g, &o)) in got.iter().zip(&im2col).enumerate() {
+                    let exact = want[j] - if with_bias { 0.0 } else { bias[j / (s.h * s.w) % s.cout] as f64 };
+                    let exact = if relu { exact.max(0.0) } else { exact };
+                    let tol = 1e-5 * bound[j];
+                    assert!(
+                        (g as f64 - exact).abs() <= tol,
+                        "{s:?} bias {with_bias} relu {relu} [{j}]: {g} against {exact}"
+                    );
+                    assert!((g - o).abs() as f64 <= 2.0 * tol, "{s:?} [{j}]: {g} against im2col {o}");
+                }
+            }
+        }
+    }
+
+    /// The same bits on one thread as on the pool's two or more: every output is one task's.
+    #[test]
+    fn gives_the_same_bits_on_any_thread_count() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let s = shape(2, 24, 24, 40, 64);
+        let (x, w, bias) = (pseudo(s.input_len(), 3), pseudo(s.weight_len(), 4), pseudo(s.cout, 5));
+        let many = forward(&x, &w, Some(&bias), true, &s);
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(one.install(|| forward(&x, &w, Some(&bias), true, &s)), many);
+    }
+
+    /// Shapes the pass leaves to im2col.
+    #[test]
+    fn leaves_the_shapes_it_loses_on() {
+        assert!(!applies(&shape(8, 24, 24, 16, 16)), "rows shorter than a block");
+        assert!(!applies(&shape(2, 12, 12, 33, 33)), "a last block almost empty");
+        assert!(!applies(&shape(2, 12, 12, 32, 32)), "too few pixels");
+        assert!(!applies(&shape(1, 64, 64, 128, 128)), "output channels not in blocks of 12");
+        assert!(
+            !applies(&ConvShape {
+                kernel: 1,
+                pad: 0,
+                ..shape(1, 12, 12, 128, 128)
+            }),
+            "a 1x1 kernel"
+        );
+    }
+}
