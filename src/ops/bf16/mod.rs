@@ -114,8 +114,17 @@ pub enum Pass {
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
 /// favour), but never with under 16 output channels (the heads of one to four outputs, padded
 /// to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4
-/// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the
-/// layer's 16 output channels (`cout`, the side it sums over) or more.
+/// for 8 images 48 against 8). The input gradient also needs the side it sums over (`cout`) to
+/// fill its blocks, since f32 runs the cpu width's on the narrow pass (`ops::narrow`, 2026-12-24;
+/// on the Zen 5 in a cpu-width KPAL-C `bench`, the median call, 72 -> 24 for 8 images at 16 px
+/// 167 us in f32 against 220 in bf16, for 2 images at 64 px 688 against 773; until then a kernel
+/// wider than 1x1 needed only 16 channels there). And every pass of a layer narrower than 64
+/// channels on a side needs rows of 32 output pixels or more ([`large_enough`]; the same
+/// `bench`: weight gradients of 72 -> 24 at 16 px 377 us in f32 against 478, 48 -> 48 at 8 px
+/// 94 against 101, 24 -> 48 at 2x2 stride 2 from 16 px 41 against 44, that layer's forward 13
+/// against 22 for 2 images, the input gradient of 48 -> 48 at 8 px 69 against 81; but at 64 px
+/// 72 -> 24's weight gradient 1393 against 899, 48 -> 48's at 32 px 312 against 274, and the
+/// down-sampling's from 64 px 196 against 175, in bf16's favour).
 ///
 /// A convolution that [`split`] divides is judged by its bf16 part: the U-Nets' 67 -> 64 as
 /// 64 -> 64, the cpu width's 36 -> 12 as 32 -> 12, whose input and weight gradients lose in
@@ -136,11 +145,18 @@ fn fills(channels: usize) -> bool {
     channels >= 32 && 4 * channels >= 3 * channels.next_multiple_of(32)
 }
 
+/// Whether a layer is large enough for bf16 to pay on AVX512-BF16 at all: rows of 32 output
+/// pixels or more, or 64 channels or more on both sides ([`pays`]).
+fn large_enough(s: &ConvShape) -> bool {
+    s.out_w() >= 32 || s.cin.min(s.cout) >= 64
+}
+
 /// [`pays`] on `unit` (the emulation stands in for the tile units).
 fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
     match (unit, pass) {
+        (Unit::Avx512Bf16, _) if !large_enough(s) => false,
         (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
-        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && if s.kernel > 1 { s.cout >= 16 } else { fills(s.cout) },
+        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && fills(s.cout),
         (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
@@ -239,7 +255,7 @@ mod tests {
             ((64, 128, 2), [true; 3], [true; 3]),
             ((12, 12, 3), [false, false, true], [false; 3]),
             ((48, 48, 3), [true; 3], [true; 3]),
-            ((72, 24, 3), [true; 3], [false, true, true]),
+            ((72, 24, 3), [true; 3], [false, false, true]),
             ((36, 12, 3), [true; 3], [false; 3]),
             ((67, 64, 3), [true; 3], [true; 3]),
             ((32, 12, 3), [true; 3], [false; 3]),
@@ -252,6 +268,22 @@ mod tests {
             assert_eq!(all(Unit::Amx, &s), amx, "AMX, {cin} -> {cout}, {kernel}x{kernel}");
             assert_eq!(all(Unit::Emulated, &s), amx, "emulated, {cin} -> {cout}, {kernel}x{kernel}");
             assert_eq!(all(Unit::Avx512Bf16, &s), avx512, "AVX512-BF16, {cin} -> {cout}, {kernel}x{kernel}");
+        }
+        // Rows under 32 output pixels: narrow layers stay f32 on AVX512-BF16 (not those of 64
+        // channels a side or more); the tiles' rules do not change.
+        for ((cin, cout, px), avx512) in [
+            ((48, 48, 8), false),
+            ((72, 24, 16), false),
+            ((64, 64, 16), true),
+            ((256, 256, 8), true),
+        ] {
+            let s = ConvShape {
+                h: px,
+                w: px,
+                ..shape(cin, cout, 3)
+            };
+            assert_eq!(all(Unit::Avx512Bf16, &s), [avx512; 3], "AVX512-BF16, {cin} -> {cout} at {px} px");
+            assert_eq!(all(Unit::Amx, &s), [true; 3], "AMX, {cin} -> {cout} at {px} px");
         }
     }
 
