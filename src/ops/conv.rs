@@ -896,6 +896,9 @@ mod tests {
             shape(1, 2, 2, 3, 3, 5, 1, 1),
             shape(2, 1, 3, 5, 4, 1, 2, 0),
             shape(1, 5, 7, 40, 37, 3, 1, 1),
+            // The narrow pass's kind (on AVX-512F, `super::narrow`): forward (24 outputs) and
+            // input gradient (a convolution into 12 channels), a last block of 1 of 32 pixels.
+            shape(1, 12, 24, 10, 97, 3, 1, 1),
             shape(2, 2, 3, 7, 1, 5, 1, 2),
             shape(1, 3, 2, 2, 3, 5, 1, 2),
             // More output channels than DW_BY_OUTPUT_ROWS: the other weight-gradient orientation.

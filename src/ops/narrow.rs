@@ -12,9 +12,9 @@
 //! fused multiply-adds. The input gradient of such a layer is a convolution of the same kind
 //! ([`conv::backward_input`]), so it runs here too where its input channels come in blocks of 12.
 //!
-//! Each output is summed in its own fixed order (the bias, then the input channels, then the
-//! taps), on any thread count; the order differs from the gemm's, so the two paths agree to
-//! rounding (tested against the naive loops and the im2col path).
+//! Each output is summed in its own fixed order (from the bias, over the input channels and,
+//! within each, its nine taps), on any thread count; the order differs from the gemm's, so the
+//! two paths agree to rounding (tested against the naive loops and the im2col path).
 
 use super::conv::{self, ConvShape};
 use super::SharedMut;
@@ -26,26 +26,24 @@ const BLOCK: usize = 12;
 const PIXELS: usize = 32;
 /// Output rows of one task; it copies their input rows and the one above and below each band.
 const BAND: usize = 4;
-/// Floats between the end of one channel's rows and the start of the next one's in a task's
-/// copy: 21 cache lines, an odd count, so that the rows of different channels that the kernel
-/// reads together fall into different L1 sets. Channels a whole number of pages apart (planes
-/// rounded to 1024 floats) made 12 -> 12 at 512 px 1.96 ms where this gap gives 1.58-1.69 ms
-/// (a throwaway timing).
-const CHANNEL_GAP: usize = 336;
 
 /// Whether [`forward`] runs `s`: a 3x3 kernel, stride 1, padding 1, output channels in whole
-/// blocks of 12, rows of at least one block of 32 pixels that leave little of their last block
-/// empty, at least 4096 output pixels, and AVX-512F. Measured against the im2col path (a
-/// throwaway timing, the two alternating): 12 -> 12 at 512 px 1.53-1.92 against 2.07-2.62 ms,
-/// 24 -> 24 at 256 px 1.31-1.83 against 1.58-1.71, 48 -> 48 at 128 px 1.26-1.55 against
-/// 1.44-1.53, 8 images 12 -> 12 at 32 px 0.049-0.052 against 0.076-0.080; slower where a row is
-/// shorter than a block (8 x 24 -> 24 at 16 px: 0.099 against 0.073 ms), a block is half empty
-/// (2 x 12 -> 12 at 33 px: 0.026 against 0.022) or the call is small (2 x 12 -> 12 at 32 px:
-/// 0.028 against 0.022).
+/// blocks of 12, rows of one block of 32 pixels or more whose blocks' lanes are at most a
+/// quarter padding, and AVX-512F. Measured against [`conv::forward_im2col`] (a
+/// throwaway timing, medians, the two in turn in one process): 12 -> 12 at 512 px 1.40-1.60
+/// against 2.17-2.55 ms, at 1024 px 6.28-6.38 against 10.74-10.98, 8 images at 32 px 0.051
+/// against 0.076-0.078, one at 32 px 0.010-0.012 against 0.016-0.021; 24 -> 24 at 256 px
+/// 1.33-1.35 against 1.60-1.69, 2 images at 32 px 0.051 against 0.070; 48 -> 48 at 128 px
+/// 1.32-1.40 against 1.45-1.53, at 32 px 0.143 against 0.146; 36 -> 12 at 512 px 4.41-5.28
+/// against 6.88-8.55; 72 -> 24 at 256 px 3.95-4.49 against 5.09-6.25; rows a quarter padding
+/// still gain (2 x 12 -> 12 at 48 px 0.037 against 0.046-0.048, 97 px 0.072 against
+/// 0.127-0.151). Even with more of it (24 -> 24 at 40 px, 37% padding, 0.061-0.062 against
+/// 0.060; 2 x 12 -> 12 at 33 px, 48%, 0.028 against 0.028-0.029) and slower for rows shorter
+/// than a block (8 x 24 -> 24 at 16 px 0.092 against 0.073): those stay on im2col.
 pub(super) fn applies(s: &ConvShape) -> bool {
     let shape = s.kernel == 3 && s.stride == 1 && s.pad == 1 && s.cout % BLOCK == 0;
-    let rows = s.w % PIXELS == 0 || s.w >= 3 * PIXELS;
-    shape && rows && s.w >= PIXELS && s.batch * s.h * s.w >= 4096 && std::arch::is_x86_feature_detected!("avx512f")
+    let rows = s.w >= PIXELS && 4 * s.w >= 3 * s.w.next_multiple_of(PIXELS);
+    shape && rows && std::arch::is_x86_feature_detected!("avx512f")
 }
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`, as [`conv::forward`] (whose
@@ -80,17 +78,21 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
 /// The weights as the kernel reads them, `[cout / 12][cin][9 taps][12]`: the twelve output
 /// channels of one block at one input channel and tap side by side.
 fn packed(weight: &[f32], s: &ConvShape) -> Vec<f32> {
-    let mut out = vec![0.0; weight.len()];
-    for (i, v) in out.iter_mut().enumerate() {
-        let (c, t, ci, cb) = (i % BLOCK, i / BLOCK % 9, i / (BLOCK * 9) % s.cin, i / (BLOCK * 9 * s.cin));
-        *v = weight[((cb * BLOCK + c) * s.cin + ci) * 9 + t];
+    let mut out = Vec::with_capacity(weight.len());
+    for cb in 0..s.cout / BLOCK {
+        for ci in 0..s.cin {
+            for t in 0..9 {
+                out.extend((0..BLOCK).map(|c| weight[((cb * BLOCK + c) * s.cin + ci) * 9 + t]));
+            }
+        }
     }
     out
 }
 
 /// A task's copy of its input rows: for every input channel, `BAND + 2` rows of `row` floats
 /// (a zero column, the input row, zeros to a whole number of blocks and one more), the rows
-/// above the image and below it zero, channels `plane` floats apart.
+/// above the image and below it zero, channels `plane` floats apart. (Channels spaced by 21
+/// more cache lines measured the same.)
 struct Band {
     s: ConvShape,
     row: usize,
@@ -103,7 +105,7 @@ impl Band {
         Band {
             s: *s,
             row,
-            plane: (BAND + 2) * row + CHANNEL_GAP,
+            plane: (BAND + 2) * row,
         }
     }
 
@@ -208,7 +210,11 @@ unsafe fn block(g: *const f32, band: &Band, weights: &[f32], bias: &[f32; BLOCK]
             hi = _mm512_max_ps(hi, _mm512_setzero_ps());
         }
         _mm512_mask_storeu_ps(y.add(c * hw), m_lo, lo);
-        _mm512_mask_storeu_ps(y.add(c * hw + 16), m_hi, hi);
+        // A block of 16 pixels or fewer stores no upper half (whose address may lie past the
+        // output's end).
+        if m_hi != 0 {
+            _mm512_mask_storeu_ps(y.add(c * hw + 16), m_hi, hi);
+        }
     }
 }
 
@@ -263,9 +269,9 @@ mod tests {
 
     /// Against the naive loops (within 1e-5 of the sum of the terms' magnitudes at each output,
     /// the rounding of a sum in another order), and against the im2col pass to the same bound,
-    /// with and without bias and ReLU: whole blocks of rows, a last block partly filled (97 and
-    /// 130 px), a last band partly filled (45 and 37 rows), one input channel and many, several
-    /// blocks of output channels, several images.
+    /// with and without bias and ReLU: whole blocks of rows, a last block partly filled (97, 130
+    /// and 120 px, and 112, whose upper half is empty), a last band partly filled (45, 37 and 9
+    /// rows), one input channel and many, several blocks of output channels, several images.
     #[test]
     fn matches_the_naive_loops_and_the_im2col_pass() {
         if !std::arch::is_x86_feature_detected!("avx512f") {
@@ -277,6 +283,8 @@ mod tests {
             shape(1, 1, 24, 45, 97),
             shape(1, 36, 12, 37, 130),
             shape(3, 5, 48, 130, 32),
+            shape(1, 12, 24, 20, 120),
+            shape(2, 3, 12, 9, 112),
         ];
         for (i, s) in cases.into_iter().enumerate() {
             assert!(applies(&s), "{s:?} should run on the narrow pass");
@@ -321,7 +329,7 @@ mod tests {
     fn leaves_the_shapes_it_loses_on() {
         assert!(!applies(&shape(8, 24, 24, 16, 16)), "rows shorter than a block");
         assert!(!applies(&shape(2, 12, 12, 33, 33)), "a last block almost empty");
-        assert!(!applies(&shape(2, 12, 12, 32, 32)), "too few pixels");
+        assert!(!applies(&shape(1, 24, 24, 40, 40)), "a last block three quarters empty");
         assert!(!applies(&shape(1, 64, 64, 128, 128)), "output channels not in blocks of 12");
         assert!(
             !applies(&ConvShape {

@@ -114,15 +114,15 @@ pub enum Pass {
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
 /// favour), but never with under 16 output channels (the heads of one to four outputs, padded
 /// to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4
-/// for 8 images 48 against 8). The input gradient also needs the side it sums over (`cout`) to
-/// fill its blocks, since f32 runs the cpu width's on the narrow pass (`ops::narrow`, 2026-12-24;
-/// on the Zen 5 in a cpu-width KPAL-C `bench`, the median call, 72 -> 24 for 8 images at 16 px
-/// 167 us in f32 against 220 in bf16, for 2 images at 64 px 688 against 773; until then a kernel
-/// wider than 1x1 needed only 16 channels there). And every pass of a layer narrower than 64
-/// channels on a side needs rows of 32 output pixels or more ([`large_enough`]; the same
-/// `bench`: weight gradients of 72 -> 24 at 16 px 377 us in f32 against 478, 48 -> 48 at 8 px
-/// 94 against 101, 24 -> 48 at 2x2 stride 2 from 16 px 41 against 44, that layer's forward 13
-/// against 22 for 2 images, the input gradient of 48 -> 48 at 8 px 69 against 81; but at 64 px
+/// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the side
+/// it sums over (`cout`) to have 16 channels or more, and to fill its blocks where f32 runs that
+/// gradient on the narrow pass (`ops::narrow`, 2026-12-24: on the Zen 5, the median call in a
+/// cpu-width KPAL-C `bench`, 72 -> 24 for 2 images at 64 px 688 us in f32 against 773 in bf16).
+/// And every pass of a layer narrower than 64 channels on a side needs rows of 32 output pixels
+/// or more ([`large_enough`]; the same `bench`: 72 -> 24 at 16 px for 8 images, input gradient
+/// 167 us in f32 against 220, weight gradient 377 against 478; weight gradients of 48 -> 48 at
+/// 8 px 94 against 101, 24 -> 48 at 2x2 stride 2 from 16 px 41 against 44, that layer's forward
+/// 13 against 22 for 2 images, the input gradient of 48 -> 48 at 8 px 69 against 81; but at 64 px
 /// 72 -> 24's weight gradient 1393 against 899, 48 -> 48's at 32 px 312 against 274, and the
 /// down-sampling's from 64 px 196 against 175, in bf16's favour).
 ///
@@ -132,7 +132,7 @@ pub enum Pass {
 /// gradient 0.417 ms in f32 against 0.551 in bf16, weight gradient 0.826 against 0.855; 2
 /// images, 0.134 against 0.172 and 0.225 against 0.238).
 pub fn pays(pass: Pass, s: &ConvShape) -> bool {
-    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, &judged(s)))
+    super::tiles::unit().is_some_and(|unit| pays_on(unit, pass, s))
 }
 
 /// The shape [`pays`] judges `s` by: its bf16 part where [`split`] divides it.
@@ -151,12 +151,26 @@ fn large_enough(s: &ConvShape) -> bool {
     s.out_w() >= 32 || s.cin.min(s.cout) >= 64
 }
 
-/// [`pays`] on `unit` (the emulation stands in for the tile units).
-fn pays_on(unit: Unit, pass: Pass, s: &ConvShape) -> bool {
+/// Whether f32 runs the input gradient of `s` on the narrow pass (`ops::narrow`).
+fn narrow_input_gradient(s: &ConvShape) -> bool {
+    s.stride == 1 && super::narrow::applies(&conv::transposed(s))
+}
+
+/// [`pays`] on `unit` (the emulation stands in for the tile units) for the convolution `whole`,
+/// judged by `s` ([`judged`]) but for the f32 pass it would otherwise run.
+fn pays_on(unit: Unit, pass: Pass, whole: &ConvShape) -> bool {
+    let s = &judged(whole);
     match (unit, pass) {
         (Unit::Avx512Bf16, _) if !large_enough(s) => false,
         (Unit::Avx512Bf16, Pass::Forward) => fills(s.cout) && (s.kernel > 1 || fills(s.cin)),
-        (Unit::Avx512Bf16, Pass::InputGradient) => fills(s.cin) && fills(s.cout),
+        (Unit::Avx512Bf16, Pass::InputGradient) => {
+            fills(s.cin)
+                && if s.kernel > 1 {
+                    s.cout >= 16 && (fills(s.cout) || !narrow_input_gradient(whole))
+                } else {
+                    fills(s.cout)
+                }
+        }
         (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
@@ -245,7 +259,7 @@ mod tests {
             stride: if kernel == 2 { 2 } else { 1 },
             pad: kernel / 2 * usize::from(kernel != 2),
         };
-        let all = |unit, s: &ConvShape| [Pass::Forward, Pass::InputGradient, Pass::WeightGradient].map(|p| pays_on(unit, p, &judged(s)));
+        let all = |unit, s: &ConvShape| [Pass::Forward, Pass::InputGradient, Pass::WeightGradient].map(|p| pays_on(unit, p, s));
         // (cin, cout, kernel), AMX tiles, AVX512-BF16: forward, input gradient, weight gradient.
         let table = [
             ((64, 64, 3), [true; 3], [true; 3]),
@@ -255,7 +269,12 @@ mod tests {
             ((64, 128, 2), [true; 3], [true; 3]),
             ((12, 12, 3), [false, false, true], [false; 3]),
             ((48, 48, 3), [true; 3], [true; 3]),
-            ((72, 24, 3), [true; 3], [false, false, true]),
+            // Its input gradient runs on f32's narrow pass where the CPU has AVX-512F.
+            (
+                (72, 24, 3),
+                [true; 3],
+                [false, !std::arch::is_x86_feature_detected!("avx512f"), true],
+            ),
             ((36, 12, 3), [true; 3], [false; 3]),
             ((67, 64, 3), [true; 3], [true; 3]),
             ((32, 12, 3), [true; 3], [false; 3]),

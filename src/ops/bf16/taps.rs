@@ -106,8 +106,9 @@ impl Rows {
     }
 }
 
-/// Rows of every tap per parallel task: 4 tasks for the paper width's 64 output channels, 24
-/// for the 384 input channels of its widest decoder.
+/// Rows of every tap per task: 8 tasks for 128 output channels, 24 for the 384 input channels
+/// of the paper width's widest decoder (kernels under `PARALLEL_WEIGHTS` weights, 64 -> 64 among
+/// them, run their tasks on one thread).
 const TASK_ROWS: usize = 16;
 
 /// Whether [`gather_row`] can run: AVX-512F, and lane offsets up to 15 strides in 32 bits.
