@@ -396,9 +396,9 @@ unsafe fn gemm(
 }
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`. `x`: `batch x cin x h x w`;
-/// `weight`: `cout x cin x k x k`; `bias`: `cout`. Returns `batch x cout x out_h x out_w`. The
-/// cpu width's 3x3 layers run without im2col where the CPU has AVX-512F (`super::narrow`), the
-/// rest on [`forward_im2col`].
+/// `weight`: `cout x cin x k x k`; `bias`: `cout`. Returns `batch x cout x out_h x out_w`. 3x3
+/// stride-1 layers with output channels in blocks of 8 or 12 run without im2col where the CPU
+/// has AVX-512F (`super::direct`), the rest on [`forward_im2col`].
 pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
     assert_eq!(
@@ -407,8 +407,8 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
         "conv buffers do not match {s:?}"
     );
     #[cfg(target_arch = "x86_64")]
-    if super::narrow::applies(s) {
-        return super::narrow::forward(x, weight, bias, relu, s);
+    if super::direct::applies(s) {
+        return super::direct::forward(x, weight, bias, relu, s);
     }
     forward_im2col(x, weight, bias, relu, s)
 }
@@ -896,7 +896,7 @@ mod tests {
             shape(1, 2, 2, 3, 3, 5, 1, 1),
             shape(2, 1, 3, 5, 4, 1, 2, 0),
             shape(1, 5, 7, 40, 37, 3, 1, 1),
-            // The narrow pass's kind (on AVX-512F, `super::narrow`): forward (24 outputs) and
+            // The direct pass's kind (on AVX-512F, `super::direct`): forward (24 outputs) and
             // input gradient (a convolution into 12 channels), a last block of 1 of 32 pixels.
             shape(1, 12, 24, 10, 97, 3, 1, 1),
             shape(2, 2, 3, 7, 1, 5, 1, 2),

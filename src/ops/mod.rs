@@ -16,9 +16,9 @@
 pub mod bf16;
 pub mod chain;
 pub mod conv;
-pub mod kpa;
 #[cfg(target_arch = "x86_64")]
-mod narrow;
+mod direct;
+pub mod kpa;
 pub mod precision;
 pub mod resample;
 #[cfg(target_arch = "x86_64")]

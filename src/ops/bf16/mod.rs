@@ -116,7 +116,7 @@ pub enum Pass {
 /// to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4
 /// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the side
 /// it sums over (`cout`) to have 16 channels or more, and to fill its blocks where f32 runs that
-/// gradient on the narrow pass (`ops::narrow`, 2026-12-24: on the Zen 5, the median call in a
+/// gradient on its direct pass (`ops::direct`, 2026-12-24: on the Zen 5, the median call in a
 /// cpu-width KPAL-C `bench`, 72 -> 24 for 2 images at 64 px 688 us in f32 against 773 in bf16).
 /// And every pass of a layer narrower than 64 channels on a side needs rows of 32 output pixels
 /// or more ([`large_enough`]; the same `bench`: 72 -> 24 at 16 px for 8 images, input gradient
@@ -151,9 +151,9 @@ fn large_enough(s: &ConvShape) -> bool {
     s.out_w() >= 32 || s.cin.min(s.cout) >= 64
 }
 
-/// Whether f32 runs the input gradient of `s` on the narrow pass (`ops::narrow`).
-fn narrow_input_gradient(s: &ConvShape) -> bool {
-    s.stride == 1 && super::narrow::applies(&conv::transposed(s))
+/// Whether f32 runs the input gradient of `s` on its direct pass (`ops::direct`).
+fn f32_direct_input_gradient(s: &ConvShape) -> bool {
+    s.stride == 1 && super::direct::applies(&conv::transposed(s))
 }
 
 /// [`pays`] on `unit` (the emulation stands in for the tile units) for the convolution `whole`,
@@ -166,7 +166,7 @@ fn pays_on(unit: Unit, pass: Pass, whole: &ConvShape) -> bool {
         (Unit::Avx512Bf16, Pass::InputGradient) => {
             fills(s.cin)
                 && if s.kernel > 1 {
-                    s.cout >= 16 && (fills(s.cout) || !narrow_input_gradient(whole))
+                    s.cout >= 16 && (fills(s.cout) || !f32_direct_input_gradient(whole))
                 } else {
                     fills(s.cout)
                 }
@@ -269,7 +269,7 @@ mod tests {
             ((64, 128, 2), [true; 3], [true; 3]),
             ((12, 12, 3), [false, false, true], [false; 3]),
             ((48, 48, 3), [true; 3], [true; 3]),
-            // Its input gradient runs on f32's narrow pass where the CPU has AVX-512F.
+            // Its input gradient runs on f32's direct pass where the CPU has AVX-512F.
             (
                 (72, 24, 3),
                 [true; 3],

@@ -1,16 +1,18 @@
 //! The f32 forward pass of a 3x3, stride-1, size-preserving convolution whose output channels
-//! come in blocks of 12 (the cpu width's layers: 12, 24 and 48 channels), without im2col, on
-//! CPUs with AVX-512F.
+//! come in blocks of 8 or 12, straight from the input rows (no im2col), on CPUs with AVX-512F:
+//! the cpu width's layers (12, 24, 48 channels), the shipped `kpal-c`'s (16, 32, 64) and most of
+//! the paper width's (64, 128, 256).
 //!
-//! At these widths im2col is a large share of [`conv::forward_im2col`]: a patch element of a
-//! 12 -> 12 layer feeds only 12 multiply-adds, so copying each input pixel into its nine patch
-//! rows costs as much as the gemm that reads them (in `perf` of a cpu-width Ours-C4 `bench`
-//! inference at 512 px, the copies took 25% and the gemm 37%). Here one task copies its band
-//! of input rows, with their zero border, into a scratch buffer that stays in the L2, and a
-//! kernel keeps 12 output channels x 32 pixels of one row in 24 registers while it runs over
-//! every input channel and tap: two loads of the input row and twelve weight broadcasts per 24
-//! fused multiply-adds. The input gradient of such a layer is a convolution of the same kind
-//! ([`conv::backward_input`]), so it runs here too where its input channels come in blocks of 12.
+//! Narrow layers spend much of [`conv::forward_im2col`] in im2col: a patch element of a 12 -> 12
+//! layer feeds only 12 multiply-adds, so copying each input pixel into its nine patch rows costs
+//! as much as the gemm that reads them (in `perf` of a cpu-width Ours-C4 `bench` inference at
+//! 512 px, the copies took 25% and the gemm 37%). Here one task copies its band of input rows,
+//! with their zero border, into a scratch buffer that stays in the L2, and a kernel keeps a
+//! block of output channels x 32 pixels of one row in registers ([`Form`]) while it runs over
+//! every input channel and tap: two loads of the input row and a weight broadcast per output
+//! channel for every two fused multiply-adds per channel. The input gradient of such a layer is
+//! a convolution of the same kind ([`conv::backward_input`]), so it runs here too where the
+//! layer's input channels come in such blocks.
 //!
 //! Each output is summed in its own fixed order (from the bias, over the input channels and,
 //! within each, its nine taps), on any thread count; the order differs from the gemm's, so the
@@ -20,28 +22,68 @@ use super::conv::{self, ConvShape};
 use super::SharedMut;
 use rayon::prelude::*;
 
-/// Output channels of one block of accumulators.
-const BLOCK: usize = 12;
+/// The kernel's register block: 12 output channels x 32 pixels of a row (24 AVX-512
+/// accumulators) where the output channels come in blocks of 12, else 8 x 32 (16) where they
+/// come in blocks of 8. (8 x 48, three vectors a channel and 24 accumulators, measured slower
+/// than 8 x 32 at every shape tried: 32 -> 32 at 256 px 2.67-2.76 ms against 2.29-2.42, 64 -> 64
+/// at 128 px 2.64-2.65 against 2.32-2.33, 8 images of 16 -> 16 at 32 px 0.122 against 0.083-0.086.)
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Form {
+    Twelve,
+    Eight,
+}
+
+impl Form {
+    fn of(cout: usize) -> Option<Form> {
+        if cout % 12 == 0 {
+            Some(Form::Twelve)
+        } else if cout % 8 == 0 {
+            Some(Form::Eight)
+        } else {
+            None
+        }
+    }
+
+    /// Output channels of one block.
+    fn channels(self) -> usize {
+        match self {
+            Form::Twelve => 12,
+            Form::Eight => 8,
+        }
+    }
+}
+
 /// Output pixels of one block, along a row: two AVX-512 vectors.
 const PIXELS: usize = 32;
+
 /// Output rows of one task; it copies their input rows and the one above and below each band.
 const BAND: usize = 4;
 
 /// Whether [`forward`] runs `s`: a 3x3 kernel, stride 1, padding 1, output channels in whole
-/// blocks of 12, rows of one block of 32 pixels or more whose blocks' lanes are at most a
-/// quarter padding, and AVX-512F. Measured against [`conv::forward_im2col`] (a
-/// throwaway timing, medians, the two in turn in one process): 12 -> 12 at 512 px 1.40-1.60
-/// against 2.17-2.55 ms, at 1024 px 6.28-6.38 against 10.74-10.98, 8 images at 32 px 0.051
-/// against 0.076-0.078, one at 32 px 0.010-0.012 against 0.016-0.021; 24 -> 24 at 256 px
-/// 1.33-1.35 against 1.60-1.69, 2 images at 32 px 0.051 against 0.070; 48 -> 48 at 128 px
-/// 1.32-1.40 against 1.45-1.53, at 32 px 0.143 against 0.146; 36 -> 12 at 512 px 4.41-5.28
-/// against 6.88-8.55; 72 -> 24 at 256 px 3.95-4.49 against 5.09-6.25; rows a quarter padding
-/// still gain (2 x 12 -> 12 at 48 px 0.037 against 0.046-0.048, 97 px 0.072 against
-/// 0.127-0.151). Even with more of it (24 -> 24 at 40 px, 37% padding, 0.061-0.062 against
-/// 0.060; 2 x 12 -> 12 at 33 px, 48%, 0.028 against 0.028-0.029) and slower for rows shorter
-/// than a block (8 x 24 -> 24 at 16 px 0.092 against 0.073): those stay on im2col.
+/// blocks of 12 or 8, rows of one block of 32 pixels or more whose blocks' lanes are at most a
+/// quarter padding, and AVX-512F. Measured against [`conv::forward_im2col`] (a throwaway timing,
+/// medians, the two in turn in one process, 2026-12-24 on a Zen 5):
+/// - blocks of 12: 12 -> 12 at 512 px 1.37-1.60 against 2.10-2.55 ms, at 1024 px 6.28-6.38
+///   against 10.74-10.98, 8 images at 32 px 0.051 against 0.076-0.078, one at 32 px 0.010-0.012
+///   against 0.016-0.021; 24 -> 24 at 256 px 1.30-1.35 against 1.60-1.69, 2 images at 32 px
+///   0.051 against 0.070; 48 -> 48 at 128 px 1.32-1.40 against 1.45-1.53, at 32 px 0.143 against
+///   0.146; 36 -> 12 at 512 px 4.41-5.28 against 6.88-8.55; 72 -> 24 at 256 px 3.95-4.49
+///   against 5.09-6.25;
+/// - blocks of 8: 16 -> 16 at 512 px 2.68-2.93 against 3.93-5.47, at 1024 px 11.1-11.3 against
+///   20.2, 8 images at 32 px 0.083-0.087 against 0.125-0.130; 32 -> 32 at 256 px 2.29-2.42
+///   against 3.04-3.34; 64 -> 64 at 128 px 2.32-2.42 against 2.62-2.72, 2 images at 64 px
+///   1.20-1.26 against 1.43-1.49; 10 -> 64 at 128 px 0.36 against 0.52-0.53; 67 -> 64 2.46-2.54
+///   against 2.88; 192 -> 64 7.03-7.19 against 8.00-8.06; 128 -> 128 at 64 px 2.36-2.38 against
+///   2.55-2.56; 256 -> 256 at 32 px 2.53-2.60 against 2.69-2.70; even or a little slower with
+///   many input channels on short rows: 384 -> 128 at 64 px 7.69-7.95 against 7.98-8.36, 128 ->
+///   128 at 32 px 0.77-0.80 against 0.74-0.75;
+/// - rows a quarter padding still gain (2 x 12 -> 12 at 48 px 0.037 against 0.046-0.048, 97 px
+///   0.072 against 0.127-0.151); with more of it even (24 -> 24 at 40 px, 37% padding,
+///   0.061-0.062 against 0.060; 2 x 12 -> 12 at 33 px, 48%, 0.028 against 0.028-0.029) and
+///   slower for rows shorter than a block (8 x 24 -> 24 at 16 px 0.092 against 0.073): those
+///   stay on im2col.
 pub(super) fn applies(s: &ConvShape) -> bool {
-    let shape = s.kernel == 3 && s.stride == 1 && s.pad == 1 && s.cout % BLOCK == 0;
+    let shape = Form::of(s.cout).is_some() && s.kernel == 3 && s.stride == 1 && s.pad == 1;
     let rows = s.w >= PIXELS && 4 * s.w >= 3 * s.w.next_multiple_of(PIXELS);
     shape && rows && std::arch::is_x86_feature_detected!("avx512f")
 }
@@ -49,7 +91,7 @@ pub(super) fn applies(s: &ConvShape) -> bool {
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`, as [`conv::forward`] (whose
 /// arguments these are), for a shape of [`applies`].
 pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
-    assert!(applies(s), "internal: a convolution the narrow pass does not cover: {s:?}");
+    assert!(applies(s), "internal: a convolution the direct pass does not cover: {s:?}");
     assert_eq!(
         (x.len(), weight.len()),
         (s.input_len(), s.weight_len()),
@@ -59,7 +101,7 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
     let bias = bias.unwrap_or(&zeros);
     assert_eq!(bias.len(), s.cout, "conv bias does not match {s:?}");
     let band = Band::new(s);
-    let weights = packed(weight, s);
+    let weights = packed(weight, s, band.form.channels());
     let tasks: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..s.h).step_by(BAND).map(move |oy0| (b, oy0))).collect();
     // SAFETY: the tasks' bands cover every output row of every image once, and each writes all
     // columns of every output channel of its rows (`band_pass`).
@@ -77,12 +119,12 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
 
 /// The weights as the kernel reads them, `[cout / 12][cin][9 taps][12]`: the twelve output
 /// channels of one block at one input channel and tap side by side.
-fn packed(weight: &[f32], s: &ConvShape) -> Vec<f32> {
+fn packed(weight: &[f32], s: &ConvShape, block: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(weight.len());
-    for cb in 0..s.cout / BLOCK {
+    for cb in 0..s.cout / block {
         for ci in 0..s.cin {
             for t in 0..9 {
-                out.extend((0..BLOCK).map(|c| weight[((cb * BLOCK + c) * s.cin + ci) * 9 + t]));
+                out.extend((0..block).map(|c| weight[((cb * block + c) * s.cin + ci) * 9 + t]));
             }
         }
     }
@@ -95,15 +137,18 @@ fn packed(weight: &[f32], s: &ConvShape) -> Vec<f32> {
 /// more cache lines measured the same.)
 struct Band {
     s: ConvShape,
+    form: Form,
     row: usize,
     plane: usize,
 }
 
 impl Band {
     fn new(s: &ConvShape) -> Self {
+        let form = Form::of(s.cout).expect("internal: checked by applies");
         let row = s.w.next_multiple_of(PIXELS) + 2;
         Band {
             s: *s,
+            form,
             row,
             plane: (BAND + 2) * row,
         }
@@ -131,29 +176,47 @@ impl Band {
 }
 
 /// The output rows `oy0..` of image `b` (up to `BAND`), every block of output channels and
-/// pixels, from the task's `grid` ([`Band::copy_rows`]) into `dst`.
+/// pixels, from the task's `grid` ([`Band::copy_rows`]) into `dst`, with the band's [`Form`].
 #[allow(clippy::too_many_arguments)]
 fn band_pass(band: &Band, grid: &[f32], weights: &[f32], bias: &[f32], relu: bool, b: usize, oy0: usize, dst: SharedMut) {
+    match band.form {
+        Form::Twelve => band_pass_of::<12>(band, grid, weights, bias, relu, b, oy0, dst),
+        Form::Eight => band_pass_of::<8>(band, grid, weights, bias, relu, b, oy0, dst),
+    }
+}
+
+/// [`band_pass`] with blocks of `CB` output channels.
+#[allow(clippy::too_many_arguments)]
+fn band_pass_of<const CB: usize>(
+    band: &Band,
+    grid: &[f32],
+    weights: &[f32],
+    bias: &[f32],
+    relu: bool,
+    b: usize,
+    oy0: usize,
+    dst: SharedMut,
+) {
     let s = &band.s;
     let hw = s.h * s.w;
     for oy in oy0..(oy0 + BAND).min(s.h) {
-        for cb in 0..s.cout / BLOCK {
-            let block_weights = &weights[cb * s.cin * 9 * BLOCK..][..s.cin * 9 * BLOCK];
-            let block_bias: &[f32; BLOCK] = bias[cb * BLOCK..][..BLOCK].try_into().expect("a block of bias");
+        for cb in 0..s.cout / CB {
+            let block_weights = &weights[cb * s.cin * 9 * CB..][..s.cin * 9 * CB];
+            let block_bias: &[f32; CB] = bias[cb * CB..][..CB].try_into().expect("a block of bias");
             for ox0 in (0..s.w).step_by(PIXELS) {
                 // SAFETY: AVX-512F is present (`applies`). The kernel reads rows `oy - oy0 ..=
                 // oy - oy0 + 2 < BAND + 2` of every channel of `grid`, columns `ox0 .. ox0 + 34
                 // <= row`; it writes columns `ox0 .. ox0 + n` (n <= w - ox0) of row `oy` of the
-                // block's 12 output planes of image `b`, inside the output, which no other task
-                // writes (the tasks' bands are disjoint).
+                // block's `CB` output planes of image `b`, inside the output, which no other
+                // task writes (the tasks' bands are disjoint).
                 unsafe {
-                    block(
+                    block::<CB>(
                         grid.as_ptr().add((oy - oy0) * band.row + ox0),
                         band,
                         block_weights,
                         block_bias,
                         relu,
-                        dst.0.add((b * s.cout + cb * BLOCK) * hw + oy * s.w + ox0),
+                        dst.0.add((b * s.cout + cb * CB) * hw + oy * s.w + ox0),
                         (s.w - ox0).min(PIXELS),
                     )
                 }
@@ -162,58 +225,53 @@ fn band_pass(band: &Band, grid: &[f32], weights: &[f32], bias: &[f32], relu: boo
     }
 }
 
-/// One block: 12 output channels x `n <= 32` pixels of one row, from `g` (the task's copy at the
-/// row above the output row, column `ox0`: the zero column stands for `ox0 - 1`), the block's
-/// weights and bias; stored `hw` floats apart from `y` on, after the ReLU with `relu`.
+/// AVX-512 vectors of one block's row of pixels.
+const VECTORS: usize = PIXELS / 16;
+
+/// One block: `CB` output channels x `n <= 32` pixels of one row, from `g` (the task's copy at
+/// the row above the output row, column `ox0`: the zero column stands for `ox0 - 1`), the
+/// block's weights and bias; stored `hw` floats apart from `y` on, after the ReLU with `relu`.
 ///
 /// # Safety
-/// AVX-512F; `g` must have the rows and columns [`band_pass`] names readable, `y` the 12 rows of
-/// `n` floats writable.
+/// AVX-512F; `g` must have the rows and columns [`band_pass_of`] names readable, `y` the `CB`
+/// rows of `n` floats writable.
 #[target_feature(enable = "avx512f")]
-unsafe fn block(g: *const f32, band: &Band, weights: &[f32], bias: &[f32; BLOCK], relu: bool, y: *mut f32, n: usize) {
+unsafe fn block<const CB: usize>(g: *const f32, band: &Band, weights: &[f32], bias: &[f32; CB], relu: bool, y: *mut f32, n: usize) {
     use std::arch::x86_64::*;
     let s = &band.s;
-    let mut acc = [_mm512_setzero_ps(); 2 * BLOCK];
-    for c in 0..BLOCK {
-        acc[2 * c] = _mm512_set1_ps(bias[c]);
-        acc[2 * c + 1] = acc[2 * c];
+    let mut acc = [[_mm512_setzero_ps(); VECTORS]; CB];
+    for (a, &b) in acc.iter_mut().zip(bias) {
+        *a = [_mm512_set1_ps(b); VECTORS];
     }
     for ci in 0..s.cin {
         let channel = g.add(ci * band.plane);
-        let taps = weights.as_ptr().add(ci * 9 * BLOCK);
+        let taps = weights.as_ptr().add(ci * 9 * CB);
         for ky in 0..3 {
             let row = channel.add(ky * band.row);
             for kx in 0..3 {
-                let (lo, hi) = (_mm512_loadu_ps(row.add(kx)), _mm512_loadu_ps(row.add(kx + 16)));
-                let w = taps.add((ky * 3 + kx) * BLOCK);
-                for c in 0..BLOCK {
+                let x: [__m512; VECTORS] = std::array::from_fn(|j| _mm512_loadu_ps(row.add(kx + 16 * j)));
+                let w = taps.add((ky * 3 + kx) * CB);
+                for (c, a) in acc.iter_mut().enumerate() {
                     let wc = _mm512_set1_ps(*w.add(c));
-                    acc[2 * c] = _mm512_fmadd_ps(wc, lo, acc[2 * c]);
-                    acc[2 * c + 1] = _mm512_fmadd_ps(wc, hi, acc[2 * c + 1]);
+                    for (a, &x) in a.iter_mut().zip(&x) {
+                        *a = _mm512_fmadd_ps(wc, x, *a);
+                    }
                 }
             }
         }
     }
-    let mask = |from: usize| -> __mmask16 {
-        match n.saturating_sub(from) {
-            0 => 0,
+    let hw = s.h * s.w;
+    for j in 0..VECTORS {
+        // The lanes of vector `j` inside the row; none (and no store, whose address may lie
+        // past the output's end) in a block of `16 j` pixels or fewer.
+        let mask: __mmask16 = match n.saturating_sub(16 * j) {
+            0 => continue,
             m if m >= 16 => u16::MAX,
             m => (1u16 << m) - 1,
-        }
-    };
-    let (m_lo, m_hi) = (mask(0), mask(16));
-    let hw = s.h * s.w;
-    for c in 0..BLOCK {
-        let (mut lo, mut hi) = (acc[2 * c], acc[2 * c + 1]);
-        if relu {
-            lo = _mm512_max_ps(lo, _mm512_setzero_ps());
-            hi = _mm512_max_ps(hi, _mm512_setzero_ps());
-        }
-        _mm512_mask_storeu_ps(y.add(c * hw), m_lo, lo);
-        // A block of 16 pixels or fewer stores no upper half (whose address may lie past the
-        // output's end).
-        if m_hi != 0 {
-            _mm512_mask_storeu_ps(y.add(c * hw + 16), m_hi, hi);
+        };
+        for (c, a) in acc.iter().enumerate() {
+            let v = if relu { _mm512_max_ps(a[j], _mm512_setzero_ps()) } else { a[j] };
+            _mm512_mask_storeu_ps(y.add(c * hw + 16 * j), mask, v);
         }
     }
 }
@@ -269,13 +327,14 @@ mod tests {
 
     /// Against the naive loops (within 1e-5 of the sum of the terms' magnitudes at each output,
     /// the rounding of a sum in another order), and against the im2col pass to the same bound,
-    /// with and without bias and ReLU: whole blocks of rows, a last block partly filled (97, 130
-    /// and 120 px, and 112, whose upper half is empty), a last band partly filled (45, 37 and 9
-    /// rows), one input channel and many, several blocks of output channels, several images.
+    /// with and without bias and ReLU, in blocks of 12 and of 8 output channels: whole blocks of
+    /// rows, a last block partly filled (97, 130, 120 and 100 px, and 112, whose upper half is
+    /// empty), a last band partly filled (45, 37, 9, 13 and 5 rows), one input channel and many,
+    /// one block of output channels and several, several images.
     #[test]
     fn matches_the_naive_loops_and_the_im2col_pass() {
         if !std::arch::is_x86_feature_detected!("avx512f") {
-            eprintln!("no AVX-512F here: the narrow pass does not run (the im2col one does)");
+            eprintln!("no AVX-512F here: the direct pass does not run (the im2col one does)");
             return;
         }
         let cases = [
@@ -285,9 +344,12 @@ mod tests {
             shape(3, 5, 48, 130, 32),
             shape(1, 12, 24, 20, 120),
             shape(2, 3, 12, 9, 112),
+            shape(2, 10, 16, 13, 100),
+            shape(1, 16, 8, 6, 32),
+            shape(1, 67, 64, 5, 130),
         ];
         for (i, s) in cases.into_iter().enumerate() {
-            assert!(applies(&s), "{s:?} should run on the narrow pass");
+            assert!(applies(&s), "{s:?} should run on the direct pass");
             let (x, w, bias) = (pseudo(s.input_len(), 1 + i as u64), pseudo(s.weight_len(), 7), pseudo(s.cout, 9));
             let abs = |v: &[f32]| v.iter().map(|v| v.abs()).collect::<Vec<_>>();
             let bound = naive(&abs(&x), &abs(&w), &abs(&bias), &s);
@@ -330,7 +392,7 @@ mod tests {
         assert!(!applies(&shape(8, 24, 24, 16, 16)), "rows shorter than a block");
         assert!(!applies(&shape(2, 12, 12, 33, 33)), "a last block almost empty");
         assert!(!applies(&shape(1, 24, 24, 40, 40)), "a last block three quarters empty");
-        assert!(!applies(&shape(1, 64, 64, 128, 128)), "output channels not in blocks of 12");
+        assert!(!applies(&shape(1, 64, 20, 128, 128)), "output channels not in blocks of 8 or 12");
         assert!(
             !applies(&ConvShape {
                 kernel: 1,
