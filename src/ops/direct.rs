@@ -117,8 +117,8 @@ pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: boo
     }
 }
 
-/// The weights as the kernel reads them, `[cout / 12][cin][9 taps][12]`: the twelve output
-/// channels of one block at one input channel and tap side by side.
+/// The weights as the kernel reads them, `[cout / block][cin][9 taps][block]`: the `block`
+/// output channels of one block at one input channel and tap side by side.
 fn packed(weight: &[f32], s: &ConvShape, block: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(weight.len());
     for cb in 0..s.cout / block {
@@ -328,9 +328,10 @@ mod tests {
     /// Against the naive loops (within 1e-5 of the sum of the terms' magnitudes at each output,
     /// the rounding of a sum in another order), and against the im2col pass to the same bound,
     /// with and without bias and ReLU, in blocks of 12 and of 8 output channels: whole blocks of
-    /// rows, a last block partly filled (97, 130, 120 and 100 px, and 112, whose upper half is
-    /// empty), a last band partly filled (45, 37, 9, 13 and 5 rows), one input channel and many,
-    /// one block of output channels and several, several images.
+    /// rows, a last block of 1 to 16 pixels (97, 130, 100 and 112 px: no upper half) and of 17
+    /// to 31 (120 px, in both forms), a last band of 1, 2 and 3 rows (45, 37, 13, 9, 7 and 130
+    /// rows; 6 and 5 within one band), one input channel and many, one block of output channels
+    /// and several, several images.
     #[test]
     fn matches_the_naive_loops_and_the_im2col_pass() {
         if !std::arch::is_x86_feature_detected!("avx512f") {
@@ -347,6 +348,7 @@ mod tests {
             shape(2, 10, 16, 13, 100),
             shape(1, 16, 8, 6, 32),
             shape(1, 67, 64, 5, 130),
+            shape(1, 8, 16, 7, 120),
         ];
         for (i, s) in cases.into_iter().enumerate() {
             assert!(applies(&s), "{s:?} should run on the direct pass");

@@ -82,6 +82,8 @@ mod split;
 mod taps;
 
 use super::conv::{self, ConvShape};
+// The f32 convolution's direct pass (not this module's `direct`).
+use super::direct as f32_direct;
 use super::tiles::Unit;
 pub use chain::{backward_weight_from_kept, chains, forward_from_kept, forward_kept, relu_backward_kept};
 pub use direct::PairGrid;
@@ -117,7 +119,8 @@ pub enum Pass {
 /// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the side
 /// it sums over (`cout`) to have 16 channels or more, and to fill its blocks where f32 runs that
 /// gradient on its direct pass (`ops::direct`, 2026-12-24: on the Zen 5, the median call in a
-/// cpu-width KPAL-C `bench`, 72 -> 24 for 2 images at 64 px 688 us in f32 against 773 in bf16).
+/// cpu-width KPAL-C `bench`, 72 -> 24 for 2 images at 64 px 688 us in f32 against 773 in bf16;
+/// the layers whose direct pass has blocks of 8, as 64 -> 16, follow that one measurement).
 /// And every pass of a layer narrower than 64 channels on a side needs rows of 32 output pixels
 /// or more ([`large_enough`]; the same `bench`: 72 -> 24 at 16 px for 8 images, input gradient
 /// 167 us in f32 against 220, weight gradient 377 against 478; weight gradients of 48 -> 48 at
@@ -153,7 +156,7 @@ fn large_enough(s: &ConvShape) -> bool {
 
 /// Whether f32 runs the input gradient of `s` on its direct pass (`ops::direct`).
 fn f32_direct_input_gradient(s: &ConvShape) -> bool {
-    s.stride == 1 && super::direct::applies(&conv::transposed(s))
+    s.stride == 1 && f32_direct::applies(&conv::transposed(s))
 }
 
 /// [`pays`] on `unit` (the emulation stands in for the tile units) for the convolution `whole`,
@@ -269,9 +272,14 @@ mod tests {
             ((64, 128, 2), [true; 3], [true; 3]),
             ((12, 12, 3), [false, false, true], [false; 3]),
             ((48, 48, 3), [true; 3], [true; 3]),
-            // Its input gradient runs on f32's direct pass where the CPU has AVX-512F.
+            // These two's input gradients run on f32's direct pass where the CPU has AVX-512F.
             (
                 (72, 24, 3),
+                [true; 3],
+                [false, !std::arch::is_x86_feature_detected!("avx512f"), true],
+            ),
+            (
+                (64, 16, 3),
                 [true; 3],
                 [false, !std::arch::is_x86_feature_detected!("avx512f"), true],
             ),
