@@ -794,16 +794,16 @@ pub(crate) unsafe fn relu_backward_by(
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
-    fn pseudo(n: usize, seed: u64) -> Vec<f32> {
+    pub(in crate::ops) fn pseudo(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = crate::rng::Rng::new(seed);
         (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
     }
 
     /// The textbook loops: the reference everything else is checked against.
-    fn naive_forward(x: &[f32], wt: &[f32], bias: &[f32], s: &ConvShape) -> Vec<f32> {
+    pub(in crate::ops) fn naive_forward(x: &[f32], wt: &[f32], bias: &[f32], s: &ConvShape) -> Vec<f32> {
         let (oh, ow, k) = (s.out_h(), s.out_w(), s.kernel);
         let mut y = vec![0.0f32; s.output_len()];
         for b in 0..s.batch {

@@ -279,38 +279,7 @@ unsafe fn block<const CB: usize>(g: *const f32, band: &Band, weights: &[f32], bi
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn pseudo(n: usize, seed: u64) -> Vec<f32> {
-        let mut rng = crate::rng::Rng::new(seed);
-        (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
-    }
-
-    /// `conv(x, w) + bias` by the textbook loops, in f64.
-    fn naive(x: &[f32], w: &[f32], bias: &[f32], s: &ConvShape) -> Vec<f64> {
-        let mut y = vec![0.0f64; s.output_len()];
-        for b in 0..s.batch {
-            for co in 0..s.cout {
-                for oy in 0..s.h {
-                    for ox in 0..s.w {
-                        let mut acc = bias[co] as f64;
-                        for ci in 0..s.cin {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let (iy, ix) = ((oy + ky).wrapping_sub(1), (ox + kx).wrapping_sub(1));
-                                    if iy < s.h && ix < s.w {
-                                        let xv = x[((b * s.cin + ci) * s.h + iy) * s.w + ix] as f64;
-                                        acc += xv * w[((co * s.cin + ci) * 3 + ky) * 3 + kx] as f64;
-                                    }
-                                }
-                            }
-                        }
-                        y[((b * s.cout + co) * s.h + oy) * s.w + ox] = acc;
-                    }
-                }
-            }
-        }
-        y
-    }
+    use crate::ops::conv::tests::{naive_forward, pseudo};
 
     fn shape(batch: usize, cin: usize, cout: usize, h: usize, w: usize) -> ConvShape {
         ConvShape {
@@ -354,22 +323,22 @@ mod tests {
             assert!(applies(&s), "{s:?} should run on the direct pass");
             let (x, w, bias) = (pseudo(s.input_len(), 1 + i as u64), pseudo(s.weight_len(), 7), pseudo(s.cout, 9));
             let abs = |v: &[f32]| v.iter().map(|v| v.abs()).collect::<Vec<_>>();
-            let bound = naive(&abs(&x), &abs(&w), &abs(&bias), &s);
-            let want = naive(&x, &w, &bias, &s);
+            let bound = naive_forward(&abs(&x), &abs(&w), &abs(&bias), &s);
+            let zeros = vec![0.0; s.cout];
             for (with_bias, relu) in [(true, false), (false, true), (true, true)] {
                 let b = with_bias.then_some(bias.as_slice());
+                let want = naive_forward(&x, &w, b.unwrap_or(&zeros), &s);
                 let got = forward(&x, &w, b, relu, &s);
                 let im2col = conv::forward_im2col(&x, &w, b, relu, &s);
                 assert_eq!(got.len(), s.output_len());
                 for (j, (&g, &o)) in got.iter().zip(&im2col).enumerate() {
-                    let exact = want[j] - if with_bias { 0.0 } else { bias[j / (s.h * s.w) % s.cout] as f64 };
-                    let exact = if relu { exact.max(0.0) } else { exact };
+                    let exact = if relu { want[j].max(0.0) } else { want[j] };
                     let tol = 1e-5 * bound[j];
                     assert!(
-                        (g as f64 - exact).abs() <= tol,
+                        (g - exact).abs() <= tol,
                         "{s:?} bias {with_bias} relu {relu} [{j}]: {g} against {exact}"
                     );
-                    assert!((g - o).abs() as f64 <= 2.0 * tol, "{s:?} [{j}]: {g} against im2col {o}");
+                    assert!((g - o).abs() <= 2.0 * tol, "{s:?} [{j}]: {g} against im2col {o}");
                 }
             }
         }
