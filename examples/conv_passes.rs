@@ -2,7 +2,10 @@
 //! gradient, weight gradient) timed one by one at the shapes of a paper-width KPAL-C training
 //! step (batch 1, 128 px). `scripts/torch_twin.py conv-passes` times PyTorch's at the same shapes.
 //!
-//! `cargo run --release --example conv_passes [N]` (N: only the N-th shape, for a profiler)
+//! `--cpu`: the shapes of a cpu-width (12/24/48) Ours-C4 training step instead (batch 8, 32 px
+//! patches: configs/cpu-long/ours-c4.toml).
+//!
+//! `cargo run --release --example conv_passes [--cpu] [N]` (N: only the N-th shape, for a profiler)
 use decompdn::ops::conv::{self, ConvShape};
 use std::time::Instant;
 
@@ -33,6 +36,23 @@ pub const SHAPES: [(usize, usize, usize, usize, usize, usize); 10] = [
     (1, 64, 25, 128, 1, 1),
 ];
 
+/// The same for a cpu-width step: the U-Net's layers at 12/24/48 channels (the feature encoder,
+/// the decomposition modules and KPAL all have them), the encoder's lift from 10 channels and
+/// the kernel head's 1x1.
+pub const CPU_SHAPES: [(usize, usize, usize, usize, usize, usize); 11] = [
+    (8, 10, 12, 32, 3, 1),
+    (8, 12, 12, 32, 3, 1),
+    (8, 12, 24, 32, 2, 2),
+    (8, 24, 24, 16, 3, 1),
+    (8, 24, 48, 16, 2, 2),
+    (8, 48, 48, 8, 3, 1),
+    (8, 72, 24, 16, 3, 1),
+    (8, 36, 12, 32, 3, 1),
+    (8, 12, 25, 32, 1, 1),
+    (8, 24, 25, 16, 1, 1),
+    (8, 48, 25, 8, 1, 1),
+];
+
 fn main() {
     decompdn::keep_freed_memory();
     // From a thread of rayon's pool, as the commands run (`decompdn::run_on_pool`).
@@ -41,13 +61,15 @@ fn main() {
 
 fn passes() {
     // `conv_passes N`: only shape N of SHAPES (for a profiler).
-    let only: Option<usize> = std::env::args().nth(1).and_then(|v| v.parse().ok());
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let shapes: &[_] = if args.iter().any(|a| a == "--cpu") { &CPU_SHAPES } else { &SHAPES };
+    let only: Option<usize> = args.iter().find_map(|v| v.parse().ok());
     println!(
         "{:<28} {:>9} {:>9} {:>9}",
         "B x Cin -> Cout x px, k/s", "forward", "d input", "d weight"
     );
     let mut total = [0.0; 3];
-    for (i, &(batch, cin, cout, px, kernel, stride)) in SHAPES.iter().enumerate() {
+    for (i, &(batch, cin, cout, px, kernel, stride)) in shapes.iter().enumerate() {
         if only.is_some_and(|n| n != i) {
             continue;
         }

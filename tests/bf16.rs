@@ -117,10 +117,10 @@ fn compare_chained_convolutions() {
     let (used, _) = precision::select(Precision::Bf16);
     assert_eq!(used, Precision::Bf16);
     for (cin, relu_b) in [(67, true), (64, false)] {
-        let (a, b) = (conv3(cin, 64, &dev), conv3(64, 32, &dev));
+        let (a, b) = (conv3(cin, 64, &dev), conv3(64, 64, &dev));
         let x = pseudo([2, cin, 4, 32], cin as u64).require_grad();
         let s = chain_shape(&a, &b, &x, relu_b).expect("one op");
-        assert!(precision::chained(&s.a, &s.b), "{cin} -> 64 -> 32 chains in bf16");
+        assert!(precision::chained(&s.a, &s.b), "{cin} -> 64 -> 64 chains in bf16");
         let ours = conv_chain(&a, &b, x.clone(), relu_b);
         let mid = a.forward_fast_relu(x.clone());
         let two = if relu_b { b.forward_fast_relu(mid) } else { b.forward_fast(mid) };

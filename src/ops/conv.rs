@@ -407,8 +407,8 @@ pub fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &
         "conv buffers do not match {s:?}"
     );
     #[cfg(target_arch = "x86_64")]
-    if super::direct::applies(s) {
-        return super::direct::forward(x, weight, bias, relu, s);
+    if super::direct::forward::applies(s) {
+        return super::direct::forward::forward(x, weight, bias, relu, s);
     }
     forward_im2col(x, weight, bias, relu, s)
 }
@@ -582,12 +582,9 @@ const DW_CHUNK_ROWS: usize = 576;
 /// Fewest weight-gradient tasks: the chunks times groups of tiles, enough for both cores.
 const DW_MIN_TASKS: usize = 4;
 
-/// The gradient of the weight: returns `cout x cin x k x k`.
-///
-/// Each task accumulates one block of rows (a chunk of input channels, `DW_CHUNK_ROWS`) of the
-/// gradient over one group of tiles, so that its accumulator stays in cache. Accumulating the
-/// whole gradient tile by tile instead streamed it from L3 once per tile: 1.8 MB per 128-pixel
-/// tile for the decoder's 384 -> 128 convolution, about as long as the arithmetic.
+/// The gradient of the weight: returns `cout x cin x k x k`. 3x3 stride-1 layers run without
+/// im2col where the CPU has AVX-512F (`super::direct::weight`), the rest on
+/// [`backward_weight_im2col`].
 pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     assert!(s.is_valid(), "unsupported convolution {s:?}");
     assert_eq!(
@@ -595,6 +592,20 @@ pub fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
         (s.input_len(), s.output_len()),
         "conv buffers do not match {s:?}"
     );
+    #[cfg(target_arch = "x86_64")]
+    if super::direct::weight::applies(s) {
+        return super::direct::weight::backward_weight(x, dy, s);
+    }
+    backward_weight_im2col(x, dy, s)
+}
+
+/// [`backward_weight`] as tiles of im2col and a gemm each.
+///
+/// Each task accumulates one block of rows (a chunk of input channels, `DW_CHUNK_ROWS`) of the
+/// gradient over one group of tiles, so that its accumulator stays in cache. Accumulating the
+/// whole gradient tile by tile instead streamed it from L3 once per tile: 1.8 MB per 128-pixel
+/// tile for the decoder's 384 -> 128 convolution, about as long as the arithmetic.
+pub(super) fn backward_weight_im2col(x: &[f32], dy: &[f32], s: &ConvShape) -> Vec<f32> {
     let (ohw, cout, kk) = (s.out_h() * s.out_w(), s.cout, s.kernel * s.kernel);
     let by_output_rows = cout <= DW_BY_OUTPUT_ROWS;
     let plan = WeightGradPlan::new(s);
@@ -797,6 +808,20 @@ pub(crate) unsafe fn relu_backward_by(
 pub(super) mod tests {
     use super::*;
 
+    /// A 3x3 stride-1 convolution with padding 1 (the U-Nets' layers).
+    pub(in crate::ops) fn shape3(batch: usize, cin: usize, cout: usize, h: usize, w: usize) -> ConvShape {
+        ConvShape {
+            batch,
+            cin,
+            cout,
+            h,
+            w,
+            kernel: 3,
+            stride: 1,
+            pad: 1,
+        }
+    }
+
     pub(in crate::ops) fn pseudo(n: usize, seed: u64) -> Vec<f32> {
         let mut rng = crate::rng::Rng::new(seed);
         (0..n).map(|_| rng.f32() * 2.0 - 1.0).collect()
@@ -832,7 +857,7 @@ pub(super) mod tests {
     }
 
     /// Gradients of `sum(y * g)` by the same loops run backwards.
-    fn naive_backward(x: &[f32], wt: &[f32], g: &[f32], s: &ConvShape) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    pub(in crate::ops) fn naive_backward(x: &[f32], wt: &[f32], g: &[f32], s: &ConvShape) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let (oh, ow, k) = (s.out_h(), s.out_w(), s.kernel);
         let (mut dx, mut dw, mut db) = (vec![0.0f64; x.len()], vec![0.0f64; wt.len()], vec![0.0f64; s.cout]);
         for b in 0..s.batch {
@@ -933,6 +958,7 @@ pub(super) mod tests {
             let (dx, dw, db) = naive_backward(&x, &wt, &g, s);
             assert_close("dx", &backward_input(&g, &wt, s), &dx, s);
             assert_close("dw", &backward_weight(&x, &g, s), &dw, s);
+            assert_close("dw by im2col", &backward_weight_im2col(&x, &g, s), &dw, s);
             // The same bits on one thread and on several, in whichever order the tasks run.
             let bits = |threads: usize| {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();

@@ -1046,16 +1046,7 @@ mod tests {
         let mut rng = crate::rng::Rng::new(3);
         let mut pseudo = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.range(-1.0, 1.0)).collect() };
         for (batch, cin, cout, (h, w), next_kernel) in [(2, 32, 64, (3, 32), 3), (1, 64, 32, (2, 64), 1), (1, 32, 32, (4, 32), 5)] {
-            let s = ConvShape {
-                batch,
-                cin,
-                cout,
-                h,
-                w,
-                kernel: 3,
-                stride: 1,
-                pad: 1,
-            };
+            let s = crate::ops::conv::tests::shape3(batch, cin, cout, h, w);
             let next = ConvShape {
                 cin: cout,
                 cout: 32,

@@ -83,7 +83,7 @@ mod taps;
 
 use super::conv::{self, ConvShape};
 // The f32 convolution's direct pass (not this module's `direct`).
-use super::direct as f32_direct;
+use super::direct::{forward as f32_direct, weight as f32_direct_weight};
 use super::tiles::Unit;
 pub use chain::{backward_weight_from_kept, chains, forward_from_kept, forward_kept, relu_backward_kept};
 pub use direct::PairGrid;
@@ -114,7 +114,10 @@ pub enum Pass {
 /// 77 against 59; 1x1 64 -> 25, 93 against 80; but S-LD's per-sample 1x1 64 -> 64, forward 91-105
 /// against 122-137 and input gradient 122-135 against 130-161 in bf16's favour);
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
-/// favour), but never with under 16 output channels (the heads of one to four outputs, padded
+/// favour), but where f32 runs it on its direct pass (3x3 layers: `ops::direct::weight`) only
+/// with 64 channels a side or more (2026-12-24, on the Zen 5: 48 -> 48 at 64 px 421 GFLOP/s in
+/// f32 against 392, 72 -> 24 at 128 px 464 against 454, 10 -> 64 at 128 px 364 against 304;
+/// 64 -> 64 460 against 806), and never with under 16 output channels (the heads of one to four outputs, padded
 /// to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4
 /// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the side
 /// it sums over (`cout`) to have 16 channels or more, and to fill its blocks where f32 runs that
@@ -174,7 +177,13 @@ fn pays_on(unit: Unit, pass: Pass, whole: &ConvShape) -> bool {
                     fills(s.cout)
                 }
         }
-        (Unit::Avx512Bf16, Pass::WeightGradient) => fills(s.cout) || (fills(s.cin) && s.cout >= 16),
+        (Unit::Avx512Bf16, Pass::WeightGradient) => {
+            if f32_direct_weight::applies(whole) {
+                s.cin.min(s.cout) >= 64
+            } else {
+                fills(s.cout) || (fills(s.cin) && s.cout >= 16)
+            }
+        }
         (_, Pass::Forward | Pass::InputGradient) => s.cin.max(s.cout) >= 32,
         (_, Pass::WeightGradient) => s.kernel > 1 || s.cout >= 32,
     }
@@ -263,26 +272,21 @@ mod tests {
             pad: kernel / 2 * usize::from(kernel != 2),
         };
         let all = |unit, s: &ConvShape| [Pass::Forward, Pass::InputGradient, Pass::WeightGradient].map(|p| pays_on(unit, p, s));
+        let avx512f = std::arch::is_x86_feature_detected!("avx512f");
         // (cin, cout, kernel), AMX tiles, AVX512-BF16: forward, input gradient, weight gradient.
         let table = [
             ((64, 64, 3), [true; 3], [true; 3]),
-            ((10, 64, 3), [true; 3], [true, false, true]),
+            // The weight gradients of 3x3 layers with under 64 channels a side run on f32's
+            // direct pass where the CPU has AVX-512F (and so do the next three's).
+            ((10, 64, 3), [true; 3], [true, false, !avx512f]),
             ((64, 25, 1), [true, true, false], [false, false, true]),
             ((64, 64, 1), [true; 3], [true; 3]),
             ((64, 128, 2), [true; 3], [true; 3]),
             ((12, 12, 3), [false, false, true], [false; 3]),
-            ((48, 48, 3), [true; 3], [true; 3]),
-            // These two's input gradients run on f32's direct pass where the CPU has AVX-512F.
-            (
-                (72, 24, 3),
-                [true; 3],
-                [false, !std::arch::is_x86_feature_detected!("avx512f"), true],
-            ),
-            (
-                (64, 16, 3),
-                [true; 3],
-                [false, !std::arch::is_x86_feature_detected!("avx512f"), true],
-            ),
+            ((48, 48, 3), [true; 3], [true, true, !avx512f]),
+            // These two's input gradients run on f32's direct pass too.
+            ((72, 24, 3), [true; 3], [false, !avx512f, !avx512f]),
+            ((64, 16, 3), [true; 3], [false, !avx512f, !avx512f]),
             ((36, 12, 3), [true; 3], [false; 3]),
             ((67, 64, 3), [true; 3], [true; 3]),
             ((32, 12, 3), [true; 3], [false; 3]),
@@ -344,7 +348,7 @@ mod tests {
         let cases = [
             (conv(2, 64, 64, 5, 32, 3), 3, true),
             (conv(1, 67, 64, 4, 32, 3), 3, false),
-            (conv(2, 40, 32, 3, 64, 3), 3, true),
+            (conv(2, 40, 64, 3, 64, 3), 3, true),
             (conv(1, 32, 96, 3, 32, 5), 3, false),
             (conv(1, 96, 32, 4, 32, 3), 5, true),
         ];

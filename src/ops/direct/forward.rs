@@ -18,8 +18,8 @@
 //! within each, its nine taps), on any thread count; the order differs from the gemm's, so the
 //! two paths agree to rounding (tested against the naive loops and the im2col path).
 
-use super::conv::{self, ConvShape};
-use super::SharedMut;
+use crate::ops::conv::{self, ConvShape};
+use crate::ops::SharedMut;
 use rayon::prelude::*;
 
 /// The kernel's register block: 12 output channels x 32 pixels of a row (24 AVX-512
@@ -82,7 +82,7 @@ const BAND: usize = 4;
 ///   0.061-0.062 against 0.060; 2 x 12 -> 12 at 33 px, 48%, 0.028 against 0.028-0.029) and
 ///   slower for rows shorter than a block (8 x 24 -> 24 at 16 px 0.092 against 0.073): those
 ///   stay on im2col.
-pub(super) fn applies(s: &ConvShape) -> bool {
+pub(in crate::ops) fn applies(s: &ConvShape) -> bool {
     let shape = Form::of(s.cout).is_some() && s.kernel == 3 && s.stride == 1 && s.pad == 1;
     let rows = s.w >= PIXELS && 4 * s.w >= 3 * s.w.next_multiple_of(PIXELS);
     shape && rows && std::arch::is_x86_feature_detected!("avx512f")
@@ -90,7 +90,7 @@ pub(super) fn applies(s: &ConvShape) -> bool {
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`, as [`conv::forward`] (whose
 /// arguments these are), for a shape of [`applies`].
-pub(super) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
+pub(in crate::ops) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     assert!(applies(s), "internal: a convolution the direct pass does not cover: {s:?}");
     assert_eq!(
         (x.len(), weight.len()),
@@ -279,20 +279,7 @@ unsafe fn block<const CB: usize>(g: *const f32, band: &Band, weights: &[f32], bi
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ops::conv::tests::{naive_forward, pseudo};
-
-    fn shape(batch: usize, cin: usize, cout: usize, h: usize, w: usize) -> ConvShape {
-        ConvShape {
-            batch,
-            cin,
-            cout,
-            h,
-            w,
-            kernel: 3,
-            stride: 1,
-            pad: 1,
-        }
-    }
+    use crate::ops::conv::tests::{naive_forward, pseudo, shape3 as shape};
 
     /// Against the naive loops (within 1e-5 of the sum of the terms' magnitudes at each output,
     /// the rounding of a sum in another order), and against the im2col pass to the same bound,
