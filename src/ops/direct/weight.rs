@@ -9,7 +9,8 @@
 //! `ky (w + 2) + kx` apart, so each tap's gradient is a dot product of every gradient row with
 //! every input row shifted by that offset: `dW[co][ci][ky][kx] = sum over q of dy[co][q]
 //! x[ci][q + ky (w + 2) + kx]` (the zero columns of the gradient drop the products that wrap
-//! around a row). A kernel keeps 4 output x 4 input channels of one tap in 16 AVX-512
+//! around a row, for finite inputs: an infinite or NaN input at a row's first or last column
+//! makes those taps' gradients NaN, where the exact sum leaves them out). A kernel keeps 4 output x 4 input channels of one tap in 16 AVX-512
 //! accumulators over the piece's positions, then adds their lanes ([`lane_sums`]).
 //!
 //! Each task sums one chunk of input channels over one group of pieces; the groups' sums are
@@ -404,19 +405,20 @@ mod tests {
     }
 
     /// What a copy leaves in the scratch buffer past its channels does not reach the next
-    /// call's sums: a call on inputs of NaN, then one whose blocks are partly padding, on the
-    /// same thread.
+    /// call's sums: a call on an input and output gradient of NaN, then one whose blocks are
+    /// partly padding (6 output channels of 8, 5 input channels of 8) at the same places of the
+    /// buffer (the same rows, so the same channel stride), on the same thread.
     #[test]
     fn an_earlier_copy_does_not_leak_into_the_padding() {
         if !std::arch::is_x86_feature_detected!("avx512f") {
             return;
         }
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        let big = shape(1, 16, 16, 20, 20);
-        let nan = vec![f32::NAN; big.input_len()];
-        let dy = pseudo(big.output_len(), 1);
-        assert!(one.install(|| backward_weight(&nan, &dy, &big)).iter().all(|v| v.is_nan()));
+        let big = shape(1, 8, 8, 20, 20);
+        let (nan_x, nan_dy) = (vec![f32::NAN; big.input_len()], vec![f32::NAN; big.output_len()]);
+        assert!(one.install(|| backward_weight(&nan_x, &nan_dy, &big)).iter().all(|v| v.is_nan()));
         let s = shape(1, 5, 6, 20, 20);
+        assert_eq!(Plan::new(&s).pieces[0].stride, Plan::new(&big).pieces[0].stride);
         let (x, dy) = (pseudo(s.input_len(), 2), pseudo(s.output_len(), 3));
         let got = one.install(|| backward_weight(&x, &dy, &s));
         let (_, want, _) = naive_backward(&x, &vec![0.0; s.weight_len()], &dy, &s);
