@@ -116,12 +116,13 @@ pub enum Pass {
 /// the weight gradient when either side fills (12 -> 12 at 32 px: 68 against 54 in f32's
 /// favour), but where f32 runs it on its direct pass (3x3 layers: `ops::direct::weight`) only
 /// with 64 channels a side or more (2026-12-24, on the Zen 5: 48 -> 48 at 64 px 421 GFLOP/s in
-/// f32 against 392, 72 -> 24 at 128 px 464 against 454, 10 -> 64 at 128 px 364 against 304;
-/// 64 -> 64 460 against 806), and never with under 16 output channels (the heads of one to four outputs, padded
-/// to a block of 16 or 32: 64 -> 1 for 4 images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4
-/// for 8 images 48 against 8). The input gradient of a kernel wider than 1x1 also needs the side
-/// it sums over (`cout`) to have 16 channels or more, and to fill its blocks where f32 runs that
-/// gradient on its direct pass (`ops::direct`, 2026-12-24: on the Zen 5, the median call in a
+/// f32 against 392, 72 -> 24 at 128 px 464 against 454, 10 -> 64 at 128 px 364 against 304 in
+/// f32's favour; 64 -> 64 at 128 px 460 against 806 in bf16's), and never with under 16 output
+/// channels (the heads of one to four outputs, padded to a block of 16 or 32: 64 -> 1 for 4
+/// images at 128 px 11 GFLOP/s in f32 against 2, 64 -> 4 for 8 images 48 against 8). The input
+/// gradient of a kernel wider than 1x1 also needs the side it sums over (`cout`) to have 16
+/// channels or more, and to fill its blocks where f32 runs that gradient on its direct pass
+/// (`ops::direct::forward`, 2026-12-24: on the Zen 5, the median call in a
 /// cpu-width KPAL-C `bench`, 72 -> 24 for 2 images at 64 px 688 us in f32 against 773 in bf16;
 /// the layers whose direct pass has blocks of 8, as 64 -> 16, follow that one measurement).
 /// And every pass of a layer narrower than 64 channels on a side needs rows of 32 output pixels
@@ -277,7 +278,8 @@ mod tests {
         let table = [
             ((64, 64, 3), [true; 3], [true; 3]),
             // The weight gradients of 3x3 layers with under 64 channels a side run on f32's
-            // direct pass where the CPU has AVX-512F (and so do the next three's).
+            // direct pass where the CPU has AVX-512F (this one's, and 48 -> 48's, 72 -> 24's
+            // and 64 -> 16's below).
             ((10, 64, 3), [true; 3], [true, false, !avx512f]),
             ((64, 25, 1), [true, true, false], [false, false, true]),
             ((64, 64, 1), [true; 3], [true; 3]),

@@ -10,8 +10,9 @@
 //! every input row shifted by that offset: `dW[co][ci][ky][kx] = sum over q of dy[co][q]
 //! x[ci][q + ky (w + 2) + kx]` (the zero columns of the gradient drop the products that wrap
 //! around a row, for finite inputs: an infinite or NaN input at a row's first or last column
-//! makes those taps' gradients NaN, where the exact sum leaves them out). A kernel keeps 4 output x 4 input channels of one tap in 16 AVX-512
-//! accumulators over the piece's positions, then adds their lanes ([`lane_sums`]).
+//! makes those taps' gradients NaN, where the exact sum leaves them out). A kernel keeps 4
+//! output x 4 input channels of one tap in 16 AVX-512 accumulators over the piece's positions,
+//! then adds their lanes ([`lane_sums`]).
 //!
 //! Each task sums one chunk of input channels over one group of pieces; the groups' sums are
 //! added in their order, so the bits are the same on any number of threads. The order differs
