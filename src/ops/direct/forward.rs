@@ -8,7 +8,8 @@
 //! as much as the gemm that reads them (in `perf` of a cpu-width Ours-C4 `bench` inference at
 //! 512 px, the copies took 25% and the gemm 37%). Here one task copies its band of input rows,
 //! with their zero border, into a scratch buffer that stays in the L2, and a kernel keeps a
-//! block of output channels x 32 pixels of one row in registers ([`Form`]) while it runs over
+//! block of output channels x 32 pixels of one row (or 16 of each of two rows, for the rows of
+//! 16 pixels of a training patch's second level) in registers ([`Form`]) while it runs over
 //! every input channel and tap: two loads of the input row and a weight broadcast per output
 //! channel for every two fused multiply-adds per channel. The input gradient of such a layer is
 //! a convolution of the same kind ([`conv::backward_input`]), so it runs here too where the
@@ -57,7 +58,9 @@ impl Form {
 const PIXELS: usize = 32;
 
 /// Output rows of one task; it copies their input rows and the one above and below each band.
+/// Even, for [`pair_blocks`].
 const BAND: usize = 4;
+const _: () = assert!(BAND % 2 == 0, "pair_blocks takes a band's rows two at a time");
 
 /// Whether [`forward`] runs `s`: a 3x3 kernel, stride 1, padding 1, output channels in whole
 /// blocks of 12 or 8, rows of one block of 32 pixels or more whose blocks' lanes are at most a
@@ -81,12 +84,22 @@ const BAND: usize = 4;
 ///   0.072 against 0.127-0.151); with more of it even (24 -> 24 at 40 px, 37% padding,
 ///   0.061-0.062 against 0.060; 2 x 12 -> 12 at 33 px, 48%, 0.028 against 0.028-0.029) and
 ///   slower for rows shorter than a block (8 x 24 -> 24 at 16 px 0.092 against 0.073): those
-///   stay on im2col.
+///   stay on im2col,
+/// - but for rows of exactly 16 pixels, whose blocks are one vector of each of two rows
+///   ([`pair_blocks`]; `examples/conv_passes --cpu`, two rounds, 2026-12-24): 8 x 24 -> 24 at 16
+///   px 0.05-0.06 ms against 0.07-0.08 and its input gradient 0.06 against 0.07-0.08, 8 x 72 ->
+///   24 0.16-0.17 against 0.22 and its input gradient (24 -> 72) 0.17 against 0.17. At 12 px that
+///   input gradient lost (0.14 against 0.11), so rows of 12-15 pixels stay on im2col, as do
+///   rows of 8 (a layout with the rows end to end, tried, lost there: docs/benchmarks.md).
 pub(in crate::ops) fn applies(s: &ConvShape) -> bool {
     let shape = Form::of(s.cout).is_some() && s.kernel == 3 && s.stride == 1 && s.pad == 1;
     let rows = s.w >= PIXELS && 4 * s.w >= 3 * s.w.next_multiple_of(PIXELS);
-    shape && rows && std::arch::is_x86_feature_detected!("avx512f")
+    shape && (rows || s.w == PAIRED_ROW) && std::arch::is_x86_feature_detected!("avx512f")
 }
+
+/// The row length whose blocks are two rows of one vector each ([`pair_blocks`]): the 16 px
+/// level of a 32 px training patch.
+const PAIRED_ROW: usize = 16;
 
 /// `y = conv(x, weight) + bias`, then `max(y, 0)` with `relu`, as [`conv::forward`] (whose
 /// arguments these are), for a shape of [`applies`].
@@ -145,7 +158,7 @@ struct Band {
 impl Band {
     fn new(s: &ConvShape) -> Self {
         let form = Form::of(s.cout).expect("internal: checked by applies");
-        let row = s.w.next_multiple_of(PIXELS) + 2;
+        let row = s.w.next_multiple_of(if s.w == PAIRED_ROW { PAIRED_ROW } else { PIXELS }) + 2;
         Band {
             s: *s,
             form,
@@ -179,31 +192,45 @@ impl Band {
 /// pixels, from the task's `grid` ([`Band::copy_rows`]) into `dst`, with the band's [`Form`].
 #[allow(clippy::too_many_arguments)]
 fn band_pass(band: &Band, grid: &[f32], weights: &[f32], bias: &[f32], relu: bool, b: usize, oy0: usize, dst: SharedMut) {
-    match band.form {
-        Form::Twelve => band_pass_of::<12>(band, grid, weights, bias, relu, b, oy0, dst),
-        Form::Eight => band_pass_of::<8>(band, grid, weights, bias, relu, b, oy0, dst),
+    let at = Task { b, oy0, dst };
+    match (band.form, band.s.w == PAIRED_ROW) {
+        (Form::Twelve, false) => row_blocks::<12>(band, grid, weights, bias, relu, at),
+        (Form::Eight, false) => row_blocks::<8>(band, grid, weights, bias, relu, at),
+        (Form::Twelve, true) => pair_blocks::<12>(band, grid, weights, bias, relu, at),
+        (Form::Eight, true) => pair_blocks::<8>(band, grid, weights, bias, relu, at),
     }
 }
 
-/// [`band_pass`] with blocks of `CB` output channels.
-#[allow(clippy::too_many_arguments)]
-fn band_pass_of<const CB: usize>(
-    band: &Band,
-    grid: &[f32],
-    weights: &[f32],
-    bias: &[f32],
-    relu: bool,
+/// Where a task's outputs go: rows `oy0..` of image `b` of the output at `dst`.
+#[derive(Clone, Copy)]
+struct Task {
     b: usize,
     oy0: usize,
     dst: SharedMut,
-) {
+}
+
+/// The weights and bias of block `cb` of `CB` output channels.
+fn block_params<'a, const CB: usize>(s: &ConvShape, weights: &'a [f32], bias: &'a [f32], cb: usize) -> (&'a [f32], &'a [f32; CB]) {
+    let w = &weights[cb * s.cin * 9 * CB..][..s.cin * 9 * CB];
+    (w, bias[cb * CB..][..CB].try_into().expect("a block of bias"))
+}
+
+/// [`band_pass`] for rows of 32 pixels or more: each block 32 pixels of one row.
+fn row_blocks<const CB: usize>(band: &Band, grid: &[f32], weights: &[f32], bias: &[f32], relu: bool, at: Task) {
     let s = &band.s;
     let hw = s.h * s.w;
-    for oy in oy0..(oy0 + BAND).min(s.h) {
+    for oy in at.oy0..(at.oy0 + BAND).min(s.h) {
         for cb in 0..s.cout / CB {
-            let block_weights = &weights[cb * s.cin * 9 * CB..][..s.cin * 9 * CB];
-            let block_bias: &[f32; CB] = bias[cb * CB..][..CB].try_into().expect("a block of bias");
+            let (block_weights, block_bias) = block_params::<CB>(s, weights, bias, cb);
             for ox0 in (0..s.w).step_by(PIXELS) {
+                // The lanes of each vector inside the row; none (and no store, whose address may
+                // lie past the output's end) in a block of `16 j` pixels or fewer.
+                let n = (s.w - ox0).min(PIXELS);
+                let masks = std::array::from_fn(|j| match n.saturating_sub(16 * j) {
+                    0 => 0,
+                    m if m >= 16 => u16::MAX,
+                    m => (1u16 << m) - 1,
+                });
                 // SAFETY: AVX-512F is present (`applies`). The kernel reads rows `oy - oy0 ..=
                 // oy - oy0 + 2 < BAND + 2` of every channel of `grid`, columns `ox0 .. ox0 + 34
                 // <= row`; it writes columns `ox0 .. ox0 + n` (n <= w - ox0) of row `oy` of the
@@ -211,15 +238,44 @@ fn band_pass_of<const CB: usize>(
                 // task writes (the tasks' bands are disjoint).
                 unsafe {
                     block::<CB>(
-                        grid.as_ptr().add((oy - oy0) * band.row + ox0),
+                        grid.as_ptr().add((oy - at.oy0) * band.row + ox0),
                         band,
-                        block_weights,
-                        block_bias,
+                        (block_weights, block_bias),
                         relu,
-                        dst.0.add((b * s.cout + cb * CB) * hw + oy * s.w + ox0),
-                        (s.w - ox0).min(PIXELS),
+                        at.dst.0.add((at.b * s.cout + cb * CB) * hw + oy * s.w + ox0),
+                        masks,
+                        (16, 16),
                     )
                 }
+            }
+        }
+    }
+}
+
+/// [`band_pass`] for rows of [`PAIRED_ROW`] pixels: each block one vector of each of two rows
+/// (one row in the last block of a band with an odd number of them).
+fn pair_blocks<const CB: usize>(band: &Band, grid: &[f32], weights: &[f32], bias: &[f32], relu: bool, at: Task) {
+    let s = &band.s;
+    let hw = s.h * s.w;
+    let end = (at.oy0 + BAND).min(s.h);
+    for oy in (at.oy0..end).step_by(2) {
+        for cb in 0..s.cout / CB {
+            let (block_weights, block_bias) = block_params::<CB>(s, weights, bias, cb);
+            let masks = [u16::MAX, if oy + 1 < end { u16::MAX } else { 0 }];
+            // SAFETY: AVX-512F is present (`applies`). The kernel reads rows `oy - oy0 ..= oy -
+            // oy0 + 3 < BAND + 2` of every channel of `grid`, columns `0 .. 18 = row`; it writes
+            // rows `oy` and (where `oy + 1 < end`) `oy + 1` of the block's `CB` output planes of
+            // image `b`, inside the output, which no other task writes.
+            unsafe {
+                block::<CB>(
+                    grid.as_ptr().add((oy - at.oy0) * band.row),
+                    band,
+                    (block_weights, block_bias),
+                    relu,
+                    at.dst.0.add((at.b * s.cout + cb * CB) * hw + oy * s.w),
+                    masks,
+                    (band.row, s.w),
+                )
             }
         }
     }
@@ -228,15 +284,26 @@ fn band_pass_of<const CB: usize>(
 /// AVX-512 vectors of one block's row of pixels.
 const VECTORS: usize = PIXELS / 16;
 
-/// One block: `CB` output channels x `n <= 32` pixels of one row, from `g` (the task's copy at
-/// the row above the output row, column `ox0`: the zero column stands for `ox0 - 1`), the
-/// block's weights and bias; stored `hw` floats apart from `y` on, after the ReLU with `relu`.
+/// One block: `CB` output channels x two vectors of 16 positions, from `g` (the task's copy at
+/// the row above the first output, the column of the first output: the zero column stands for
+/// the one before it), the block's weights and bias; vector `j` read `j load_step` floats on in
+/// the copy and stored `j store_step` floats on from `y` (32 pixels of one row: 16 and 16; two
+/// rows: the copy's row and the output's), channels `h w` floats apart, the lanes of its mask
+/// only (none for an empty mask), after the ReLU with `relu`.
 ///
 /// # Safety
-/// AVX-512F; `g` must have the rows and columns [`band_pass_of`] names readable, `y` the `CB`
-/// rows of `n` floats writable.
+/// AVX-512F; `g` must have the rows and columns [`row_blocks`] and [`pair_blocks`] name
+/// readable, `y` the masks' lanes of the `CB` channels writable.
 #[target_feature(enable = "avx512f")]
-unsafe fn block<const CB: usize>(g: *const f32, band: &Band, weights: &[f32], bias: &[f32; CB], relu: bool, y: *mut f32, n: usize) {
+unsafe fn block<const CB: usize>(
+    g: *const f32,
+    band: &Band,
+    (weights, bias): (&[f32], &[f32; CB]),
+    relu: bool,
+    y: *mut f32,
+    masks: [u16; VECTORS],
+    (load_step, store_step): (usize, usize),
+) {
     use std::arch::x86_64::*;
     let s = &band.s;
     let mut acc = [[_mm512_setzero_ps(); VECTORS]; CB];
@@ -249,7 +316,7 @@ unsafe fn block<const CB: usize>(g: *const f32, band: &Band, weights: &[f32], bi
         for ky in 0..3 {
             let row = channel.add(ky * band.row);
             for kx in 0..3 {
-                let x: [__m512; VECTORS] = std::array::from_fn(|j| _mm512_loadu_ps(row.add(kx + 16 * j)));
+                let x: [__m512; VECTORS] = std::array::from_fn(|j| _mm512_loadu_ps(row.add(kx + load_step * j)));
                 let w = taps.add((ky * 3 + kx) * CB);
                 for (c, a) in acc.iter_mut().enumerate() {
                     let wc = _mm512_set1_ps(*w.add(c));
@@ -261,17 +328,14 @@ unsafe fn block<const CB: usize>(g: *const f32, band: &Band, weights: &[f32], bi
         }
     }
     let hw = s.h * s.w;
-    for j in 0..VECTORS {
-        // The lanes of vector `j` inside the row; none (and no store, whose address may lie
-        // past the output's end) in a block of `16 j` pixels or fewer.
-        let mask: __mmask16 = match n.saturating_sub(16 * j) {
-            0 => continue,
-            m if m >= 16 => u16::MAX,
-            m => (1u16 << m) - 1,
-        };
+    for (j, &mask) in masks.iter().enumerate() {
+        // No store (whose address may lie past the output's end) for a vector without lanes.
+        if mask == 0 {
+            continue;
+        }
         for (c, a) in acc.iter().enumerate() {
             let v = if relu { _mm512_max_ps(a[j], _mm512_setzero_ps()) } else { a[j] };
-            _mm512_mask_storeu_ps(y.add(c * hw + 16 * j), mask, v);
+            _mm512_mask_storeu_ps(y.add(c * hw + store_step * j), mask, v);
         }
     }
 }
@@ -287,7 +351,7 @@ mod tests {
     /// rows, a last block of 1 to 16 pixels (97, 130, 100 and 112 px: no upper half) and of 17
     /// to 31 (120 px, in both forms), a last band of 1, 2 and 3 rows (45, 37, 13, 9, 7 and 130
     /// rows; 6 and 5 within one band), one input channel and many, one block of output channels
-    /// and several, several images.
+    /// and several, several images; and rows of 16 in pairs of rows.
     #[test]
     fn matches_the_naive_loops_and_the_im2col_pass() {
         if !std::arch::is_x86_feature_detected!("avx512f") {
@@ -305,6 +369,12 @@ mod tests {
             shape(1, 16, 8, 6, 32),
             shape(1, 67, 64, 5, 130),
             shape(1, 8, 16, 7, 120),
+            // Rows of 16 in pairs: whole pairs, a band of 3 rows and one of 1 (5 and 7 rows),
+            // blocks of 12 and of 8, 72 outputs from 24 (an input gradient's shape).
+            shape(8, 24, 24, 16, 16),
+            shape(2, 3, 12, 5, 16),
+            shape(1, 16, 8, 7, 16),
+            shape(1, 24, 72, 6, 16),
         ];
         for (i, s) in cases.into_iter().enumerate() {
             assert!(applies(&s), "{s:?} should run on the direct pass");
@@ -347,7 +417,9 @@ mod tests {
     /// Shapes the pass leaves to im2col.
     #[test]
     fn leaves_the_shapes_it_loses_on() {
-        assert!(!applies(&shape(8, 24, 24, 16, 16)), "rows shorter than a block");
+        assert!(!applies(&shape(8, 24, 24, 12, 12)), "rows of 12");
+        assert!(!applies(&shape(8, 48, 48, 8, 8)), "rows of 8");
+        assert!(!applies(&shape(2, 24, 24, 20, 20)), "rows between 16 and a block");
         assert!(!applies(&shape(2, 12, 12, 33, 33)), "a last block almost empty");
         assert!(!applies(&shape(1, 24, 24, 40, 40)), "a last block three quarters empty");
         assert!(!applies(&shape(1, 64, 20, 128, 128)), "output channels not in blocks of 8 or 12");
