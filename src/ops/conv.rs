@@ -926,6 +926,8 @@ pub(super) mod tests {
             shape(1, 12, 24, 10, 97, 3, 1, 1),
             // Its blocks of 8: 8 outputs, an input gradient into 16 channels, no upper half.
             shape(1, 16, 8, 11, 112, 3, 1, 1),
+            // Its rows of 16 in pairs, forward and input gradient (into 12 channels).
+            shape(1, 12, 24, 5, 16, 3, 1, 1),
             shape(2, 2, 3, 7, 1, 5, 1, 2),
             shape(1, 3, 2, 2, 3, 5, 1, 2),
             // More output channels than DW_BY_OUTPUT_ROWS: the other weight-gradient orientation.

@@ -10,7 +10,7 @@
 //! with their zero border, into a scratch buffer that stays in the L2, and a kernel keeps a
 //! block of output channels x 32 pixels of one row (or 16 of each of two rows, for the rows of
 //! 16 pixels of a training patch's second level) in registers ([`Form`]) while it runs over
-//! every input channel and tap: two loads of the input row and a weight broadcast per output
+//! every input channel and tap: two loads of the input rows and a weight broadcast per output
 //! channel for every two fused multiply-adds per channel. The input gradient of such a layer is
 //! a convolution of the same kind ([`conv::backward_input`]), so it runs here too where the
 //! layer's input channels come in such blocks.
@@ -23,8 +23,8 @@ use crate::ops::conv::{self, ConvShape};
 use crate::ops::SharedMut;
 use rayon::prelude::*;
 
-/// The kernel's register block: 12 output channels x 32 pixels of a row (24 AVX-512
-/// accumulators) where the output channels come in blocks of 12, else 8 x 32 (16) where they
+/// The kernel's register block: 12 output channels x 32 pixels (of one row, or 16 of each of
+/// two rows of [`PAIRED_ROW`]; 24 AVX-512 accumulators) where the output channels come in blocks of 12, else 8 x 32 (16) where they
 /// come in blocks of 8. (8 x 48, three vectors a channel and 24 accumulators, measured slower
 /// than 8 x 32 at every shape tried: 32 -> 32 at 256 px 2.67-2.76 ms against 2.29-2.42, 64 -> 64
 /// at 128 px 2.64-2.65 against 2.32-2.33, 8 images of 16 -> 16 at 32 px 0.122 against 0.083-0.086.)
@@ -54,7 +54,8 @@ impl Form {
     }
 }
 
-/// Output pixels of one block, along a row: two AVX-512 vectors.
+/// Output pixels of one block: two AVX-512 vectors (along a row, or one of each of two rows
+/// of [`PAIRED_ROW`]).
 const PIXELS: usize = 32;
 
 /// Output rows of one task; it copies their input rows and the one above and below each band.
@@ -64,7 +65,7 @@ const _: () = assert!(BAND % 2 == 0, "pair_blocks takes a band's rows two at a t
 
 /// Whether [`forward`] runs `s`: a 3x3 kernel, stride 1, padding 1, output channels in whole
 /// blocks of 12 or 8, rows of one block of 32 pixels or more whose blocks' lanes are at most a
-/// quarter padding, and AVX-512F. Measured against [`conv::forward_im2col`] (a throwaway timing,
+/// quarter padding or rows of exactly [`PAIRED_ROW`], and AVX-512F. Measured against [`conv::forward_im2col`] (a throwaway timing,
 /// medians, the two in turn in one process, 2026-12-24 on a Zen 5):
 /// - blocks of 12: 12 -> 12 at 512 px 1.37-1.60 against 2.10-2.55 ms, at 1024 px 6.28-6.38
 ///   against 10.74-10.98, 8 images at 32 px 0.051 against 0.076-0.078, one at 32 px 0.010-0.012
@@ -145,7 +146,8 @@ fn packed(weight: &[f32], s: &ConvShape, block: usize) -> Vec<f32> {
 }
 
 /// A task's copy of its input rows: for every input channel, `BAND + 2` rows of `row` floats
-/// (a zero column, the input row, zeros to a whole number of blocks and one more), the rows
+/// (a zero column, the input row, zeros to a whole number of blocks, or of vectors for rows of
+/// [`PAIRED_ROW`], and one more), the rows
 /// above the image and below it zero, channels `plane` floats apart. (Channels spaced by 21
 /// more cache lines measured the same.)
 struct Band {
@@ -281,7 +283,7 @@ fn pair_blocks<const CB: usize>(band: &Band, grid: &[f32], weights: &[f32], bias
     }
 }
 
-/// AVX-512 vectors of one block's row of pixels.
+/// AVX-512 vectors of one block.
 const VECTORS: usize = PIXELS / 16;
 
 /// One block: `CB` output channels x two vectors of 16 positions, from `g` (the task's copy at
@@ -369,9 +371,13 @@ mod tests {
             shape(1, 16, 8, 6, 32),
             shape(1, 67, 64, 5, 130),
             shape(1, 8, 16, 7, 120),
-            // Rows of 16 in pairs: whole pairs, a band of 3 rows and one of 1 (5 and 7 rows),
+            // Rows of 16 in pairs: whole pairs, a last band of 1 row and one of 3 (5 and 7
+            // rows), images of 1, 2 and 3 rows (one partial band, zero rows above and below),
             // blocks of 12 and of 8, 72 outputs from 24 (an input gradient's shape).
             shape(8, 24, 24, 16, 16),
+            shape(2, 12, 12, 1, 16),
+            shape(1, 8, 24, 2, 16),
+            shape(3, 5, 8, 3, 16),
             shape(2, 3, 12, 5, 16),
             shape(1, 16, 8, 7, 16),
             shape(1, 24, 72, 6, 16),
