@@ -680,28 +680,14 @@ impl WeightGradPlan {
         len: impl Fn((usize, usize)) -> usize + Sync,
         add_tile: impl Fn(&mut Vec<f32>, (usize, usize), Tile) + Sync,
     ) -> Vec<Vec<f32>> {
-        let chunks = &self.chunks;
-        let zeros = |c: usize| vec![0.0f32; len(chunks[c])];
-        let add = |mut a: Vec<f32>, b: Vec<f32>| {
-            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-            a
-        };
-        let groups = self.tile_groups();
-        let tasks: Vec<(usize, usize)> = (0..chunks.len()).flat_map(|c| (0..groups.len()).map(move |g| (c, g))).collect();
-        let partial: Vec<Vec<f32>> = tasks
-            .par_iter()
-            .map(|&(c, g)| {
-                let mut acc = zeros(c);
-                for &tile in groups[g] {
-                    add_tile(&mut acc, chunks[c], tile);
-                }
-                acc
-            })
-            .collect();
-        let mut partial = partial.into_iter();
-        (0..chunks.len())
-            .map(|_| partial.by_ref().take(groups.len()).reduce(add).expect("groups >= 1"))
-            .collect()
+        let (chunks, groups) = (&self.chunks, self.tile_groups());
+        chunk_sums(chunks.len(), groups.len(), |c, g| {
+            let mut acc = vec![0.0f32; len(chunks[c])];
+            for &tile in groups[g] {
+                add_tile(&mut acc, chunks[c], tile);
+            }
+            acc
+        })
     }
 
     /// The tiles in consecutive groups, each summed by one task per chunk: enough groups for
@@ -728,6 +714,23 @@ impl WeightGradPlan {
         }
         dw
     }
+}
+
+/// Per chunk of a weight gradient, the sum of its groups' partial sums: `task(c, g)` (run in
+/// parallel over every chunk `c < chunks` and group `g < groups`) gives group `g`'s sum for
+/// chunk `c`, and they are added in the groups' order, so the bits do not depend on the
+/// threads or the scheduling ([`WeightGradPlan::accumulate`], `super::direct::weight`).
+pub(super) fn chunk_sums(chunks: usize, groups: usize, task: impl Fn(usize, usize) -> Vec<f32> + Sync) -> Vec<Vec<f32>> {
+    let add = |mut a: Vec<f32>, b: Vec<f32>| {
+        a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+        a
+    };
+    let tasks: Vec<(usize, usize)> = (0..chunks).flat_map(|c| (0..groups).map(move |g| (c, g))).collect();
+    let partial: Vec<Vec<f32>> = tasks.par_iter().map(|&(c, g)| task(c, g)).collect();
+    let mut partial = partial.into_iter();
+    (0..chunks)
+        .map(|_| partial.by_ref().take(groups).reduce(add).expect("groups >= 1"))
+        .collect()
 }
 
 /// The sum of `v` in 16 f32 lanes (which the compiler vectorises), the lanes added in f64.

@@ -19,7 +19,6 @@
 //! from im2col's gemm, so the two agree to rounding (tested against the naive loops and it).
 
 use crate::ops::conv::{self, ConvShape};
-use rayon::prelude::*;
 
 /// Output channels of a block.
 const CO: usize = 4;
@@ -166,29 +165,21 @@ pub(in crate::ops) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> V
         "conv buffers do not match {s:?}"
     );
     let plan = Plan::new(s);
-    let tasks: Vec<(usize, usize)> = (0..plan.chunks).flat_map(|c| (0..plan.groups).map(move |g| (c, g))).collect();
-    let partial: Vec<Vec<f32>> = tasks
-        .par_iter()
-        .map(|&(c, g)| {
-            let chunk = plan.chunk(s, c);
-            let mut acc = vec![0.0f32; s.cout.div_ceil(CO) * (chunk.1 - chunk.0).div_ceil(CI) * 9 * SUMS];
-            conv::with_scratch(|scratch| {
-                for piece in plan.group(g) {
-                    copy_piece(x, dy, s, piece, chunk, scratch);
-                    // SAFETY: AVX-512F (`applies`); the copy is as `copy_piece` leaves it.
-                    unsafe { piece_pass(s, piece, chunk, scratch, &mut acc) };
-                }
-            });
-            acc
-        })
-        .collect();
-    let mut dw = vec![0.0f32; s.weight_len()];
-    for (c, sums) in partial.chunks(plan.groups).enumerate() {
-        let sum = sums[1..].iter().fold(sums[0].clone(), |mut a, b| {
-            a.iter_mut().zip(b).for_each(|(a, b)| *a += b);
-            a
+    let sums = conv::chunk_sums(plan.chunks, plan.groups, |c, g| {
+        let chunk = plan.chunk(s, c);
+        let mut acc = vec![0.0f32; s.cout.div_ceil(CO) * (chunk.1 - chunk.0).div_ceil(CI) * 9 * SUMS];
+        conv::with_scratch(|scratch| {
+            for piece in plan.group(g) {
+                copy_piece(x, dy, s, piece, chunk, scratch);
+                // SAFETY: AVX-512F (`applies`); the copy is as `copy_piece` leaves it.
+                unsafe { piece_pass(s, piece, chunk, scratch, &mut acc) };
+            }
         });
-        scatter(&sum, plan.chunk(s, c), s, &mut dw);
+        acc
+    });
+    let mut dw = vec![0.0f32; s.weight_len()];
+    for (c, sum) in sums.iter().enumerate() {
+        scatter(sum, plan.chunk(s, c), s, &mut dw);
     }
     dw
 }
@@ -266,14 +257,13 @@ const _: () = assert!(SUMS == 16, "lane_sums reduces 16 accumulators");
 unsafe fn piece_pass(s: &ConvShape, piece: &Piece, (c0, c1): (usize, usize), scratch: &[f32], acc: &mut [f32]) {
     let (row, stride) = (s.w + 2, piece.stride);
     let xs = dy_rows(s) * stride;
-    let bands: Vec<(usize, usize)> = piece.bands.iter().map(|&(b, start)| (start, (b.y1 - b.y0) * row)).collect();
     let (co_blocks, ci_blocks) = (s.cout.div_ceil(CO), (c1 - c0).div_ceil(CI));
     for cb in 0..ci_blocks {
         for ob in 0..co_blocks {
             let d = scratch.as_ptr().add(ob * CO * stride);
             let xb = scratch.as_ptr().add(xs + cb * CI * stride);
             for t in 0..9 {
-                let sums = block(d, xb.add((t / 3) * row + t % 3), stride, &bands);
+                let sums = block(d, xb.add((t / 3) * row + t % 3), stride, &piece.bands, row);
                 let at = &mut acc[((ob * ci_blocks + cb) * 9 + t) * SUMS..][..SUMS];
                 at.iter_mut().zip(&sums).for_each(|(a, s)| *a += s);
             }
@@ -282,12 +272,14 @@ unsafe fn piece_pass(s: &ConvShape, piece: &Piece, (c0, c1): (usize, usize), scr
 }
 
 /// The `CO x CI` dot products of output-gradient rows `d` with input rows `x` (both `stride`
-/// apart) over the bands' positions `(start, len)`, output channel major.
+/// apart) over the bands' positions (each band's rows of `row` floats from its start), output
+/// channel major.
 #[target_feature(enable = "avx512f")]
-unsafe fn block(d: *const f32, x: *const f32, stride: usize, bands: &[(usize, usize)]) -> [f32; SUMS] {
+unsafe fn block(d: *const f32, x: *const f32, stride: usize, bands: &[(Band, usize)], row: usize) -> [f32; SUMS] {
     use std::arch::x86_64::*;
     let mut acc = [[_mm512_setzero_ps(); CI]; CO];
-    for &(start, len) in bands {
+    for &(band, start) in bands {
+        let len = (band.y1 - band.y0) * row;
         let (d, x) = (d.add(start), x.add(start));
         let mut q = 0;
         while q + 16 <= len {
