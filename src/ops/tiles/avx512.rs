@@ -4,7 +4,8 @@
 //! lane by lane with one `A` pair broadcast to every lane, adding both products to the 16 f32
 //! accumulators of a row of `C`. A 32 x 32 block is computed in groups of 8 rows: 16
 //! accumulators (8 rows by 2 halves of 16 columns), the 2 registers of a `B` row and the group's
-//! 8 `A` pairs; each group re-reads the steps' `B` from cache.
+//! 8 `A` pairs; each group re-reads the steps' `B` from cache, prefetching each next step's
+//! rows as it goes ([`prefetch_row`]).
 //!
 //! The pairs reach the products in one of two [`Broadcast`] forms, the same sums in the same
 //! order: as the products' own memory operand ([`group_products`]: faster on the Zen 4 EPYC),
@@ -123,8 +124,12 @@ unsafe fn sums<const OPERAND: bool>(
                 *row = [_mm512_loadu_ps(src), _mm512_loadu_ps(src.add(16))];
             }
         }
+        // The last group's products also prefetch the 32 columns after the block's (see
+        // [`prefetch_row`]).
+        let last = g + GROUP == rows;
         for s in 0..steps {
             let (a, b) = step(s);
+            let b_next = (s + 1 < steps).then(|| step(s + 1).1);
             // A group never straddles the two halves of A (rows 0-15, 16-31).
             let a_g = if g < 16 {
                 a.add(g * a_row)
@@ -135,6 +140,12 @@ unsafe fn sums<const OPERAND: bool>(
             for r in 0..16 {
                 let b_r = b.add(r * b_row) as *const f32;
                 let halves = (_mm512_loadu_ps(b_r), _mm512_loadu_ps(b_r.add(16)));
+                if let Some(next) = b_next {
+                    prefetch_row(next.add(r * b_row));
+                }
+                if last {
+                    prefetch_row(b.wrapping_add(r * b_row + 64));
+                }
                 if OPERAND {
                     group_products(&mut acc, halves, &a_rows, 4 * r);
                 } else {
@@ -176,6 +187,27 @@ unsafe fn sums<const OPERAND: bool>(
             }
         }
     }
+}
+
+/// Asks for the 128 bytes from `p` (a row of 32 columns of `B`, two or three cache lines as `p`
+/// is aligned) in L1, for [`sums`]: each group's products prefetch the next step's `B` rows, and
+/// the block's last group also the 32 columns after the block's in each row of its steps (the
+/// next block's `B` where the caller walks a row of pixels block by block, as the direct passes
+/// do; elsewhere a few loads for nothing). A prefetch never faults, so `p` may lie past the
+/// buffer; the address is formed with `wrapping_add` for that reason.
+///
+/// On the Zen 5 EPYC these prefetches took the paper-width U-Net's bf16 forward at 256 px from
+/// 754-801 to 815-843 GFLOP/s and an Ours-C4 inference from 11.75-12.71 to 11.08-11.94 s/MP
+/// (docs/benchmarks.md); not measured on the Zen 4. Why the hardware prefetchers miss these
+/// lines was not found out (that VM has no hardware counters); perhaps the streams: a step's 16
+/// `B` rows lie whole planes apart, and the tap offsets move them by a row or a pixel.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn prefetch_row(p: *const u16) {
+    let p = p as *const i8;
+    _mm_prefetch::<_MM_HINT_T0>(p);
+    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(64));
+    _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(127));
 }
 
 /// [`super::store_pairs`] with AVX-512: 16 lanes of a row pair at a time.
