@@ -226,7 +226,8 @@ pub(super) fn fence() {
 /// as `store` says ([`Store`]). `A_s` is
 /// 32 rows of 32 bf16, rows `sa` bytes apart, its rows 16-31 at `a_s + a_half` (elements);
 /// `B_s` is 16 rows of VNNI pairs (32 columns), rows `sb` bytes apart, its columns 16-31 at
-/// `b_s + 32`.
+/// `b_s + 32`. `step` only works out addresses: a unit may call it more than once for a step
+/// (the AVX512-BF16 kernel asks for the next step's `B` to prefetch it).
 ///
 /// # Safety
 /// A [`Tiles`] must be alive on this thread, and every `A_s`, `B_s`, `C0` and `C` so described
