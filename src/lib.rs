@@ -1,5 +1,10 @@
 //! decompdn: Deep Compositional Denoising (Zhang et al., EGSR 2021) and its baselines, in Burn.
 
+// The API documentation is the maintainers': `cargo doc --no-deps --document-private-items`
+// (as `.ci/run` builds it, warnings denied), where the public items' links to private ones
+// resolve.
+#![allow(rustdoc::private_intra_doc_links)]
+
 // The pipeline, bottom up: a module imports only from modules listed before its own, never from
 // a later one (scripts/import_cycles.py checks it).
 // Base: devices and tensor helpers, progress bars, image metrics, the seeded RNG.

@@ -35,7 +35,7 @@ pub fn tonemap(x: f32) -> f32 {
     (x / (1.0 + x)).powf(1.0 / 2.2)
 }
 
-/// PSNR in dB of the tonemapped images (see [`tonemap`]), clamped to [0,1], peak 1:
+/// PSNR in dB of the tonemapped images (see [`tonemap`]), clamped to \[0,1\], peak 1:
 /// `10 log10(1 / mean((tm(d) - tm(r))^2))`. Identical images give +inf.
 pub fn psnr(d: &[f32], r: &[f32]) -> f64 {
     assert_eq!(d.len(), r.len());

@@ -14,7 +14,7 @@ pub struct TrainCmd {
     /// Dataset folder (overrides data.path of the config).
     #[arg(long)]
     data: Option<PathBuf>,
-    /// Run folder (default: runs/<config file name>).
+    /// Run folder (default: runs/NAME, NAME being the config file's name without .toml).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Continue the run in --out from its last checkpoint.

@@ -1,5 +1,5 @@
 //! One render's pixel buffers in memory, loaded and sanitised (the OIDN training-code
-//! convention: NaN/Inf -> 0 and counted, negative radiance -> 0, albedo clamped to [0,1]; and
+//! convention: NaN/Inf -> 0 and counted, negative radiance -> 0, albedo clamped to \[0,1\]; and
 //! depth brought to the built-in renderer's convention, a positive distance with 0 where no
 //! surface was hit).
 //!
@@ -31,7 +31,7 @@ pub struct LoadReport {
     /// Radiance above [`MAX_RADIANCE`] clamped to it.
     pub huge_clamped: usize,
     pub albedo_clamped: usize,
-    /// Normals looked [0,1]-encoded (no negative value, mean near 0.5) and were decoded to [-1,1].
+    /// Normals looked \[0,1\]-encoded (no negative value, mean near 0.5) and were decoded to \[-1,1\].
     pub normal_decoded: bool,
     pub normal_out_of_range: usize,
     /// Depth values at or above [`DEPTH_NO_SURFACE`] (a renderer's background marker) set to 0.

@@ -8,7 +8,7 @@ use plotters::coord::combinators::BindKeyPoints;
 use plotters::prelude::*;
 use std::path::Path;
 
-/// The palette (matplotlib's tab10); see [`color_for`] for which row gets which.
+/// The palette (matplotlib's tab10); see [`color_for`](crate::eval::color_for) for which row gets which.
 pub const COLORS: [[u8; 3]; 12] = [
     [31, 119, 180],
     [255, 127, 14],

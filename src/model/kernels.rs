@@ -49,7 +49,7 @@ pub fn apply_kernels_composed(img: Tensor<4>, weights: Tensor<4>, k: usize) -> T
 }
 
 /// Combine per-scale filtered images coarse to fine. `filtered[s]` is `[B, C, H/2^s, W/2^s]`,
-/// `alphas[s]` (for s < S-1) is `[B, 1, H/2^s, W/2^s]` in [0,1]. Returns the finest result.
+/// `alphas[s]` (for s < S-1) is `[B, 1, H/2^s, W/2^s]` in \[0,1\]. Returns the finest result.
 pub fn combine_scales(filtered: Vec<Tensor<4>>, alphas: Vec<Tensor<4>>) -> Tensor<4> {
     let mut iter = filtered.into_iter().rev();
     let mut out = iter.next().expect("at least one scale");

@@ -100,7 +100,7 @@ pub enum SldModel {
     Improved(ImprovedSld),
 }
 
-/// The original S-LD [MH20].
+/// The original S-LD (Munkberg and Hasselgren 2020).
 #[derive(Module, Debug)]
 pub struct OriginalSld {
     /// Per-sample encoder: 1x1 convs 10 -> 32 -> 32 -> 32.

@@ -65,7 +65,7 @@ pub fn forward(x: &[f32], (wa, ba): (&[f32], &[f32]), (wb, bb): (&[f32], &[f32])
     (y, Between::F32(mid))
 }
 
-/// The gradients [`backward`] computes, each where it was asked for.
+/// The gradients [`backward_second`] and [`backward_first`] compute, each where it was asked for.
 #[derive(Debug, Default)]
 pub struct ChainGrads {
     pub x: Option<Vec<f32>>,

@@ -23,7 +23,7 @@ pub enum Shape {
         max: Vec3,
         velocity: Vec3,
     },
-    /// Parallelogram `origin + s*u + t*v`, s, t in [0,1]; one-sided for emission (front = u x v).
+    /// Parallelogram `origin + s*u + t*v`, s, t in \[0,1\]; one-sided for emission (front = u x v).
     Quad {
         origin: Vec3,
         u: Vec3,
@@ -254,7 +254,7 @@ impl Camera {
         }
     }
 
-    /// A ray through image position (px, py) in [0,1]^2 (y down), lens sample (u1, u2).
+    /// A ray through image position (px, py) in \[0,1\]^2 (y down), lens sample (u1, u2).
     pub fn ray(&self, px: f32, py: f32, aspect: f32, u1: f32, u2: f32, time: f32) -> Ray {
         let sx = (2.0 * px - 1.0) * self.tan_half * aspect;
         let sy = (1.0 - 2.0 * py) * self.tan_half;

@@ -1,4 +1,4 @@
-//! The convolution passes of [`conv`](super::conv) in bf16 (the mixed-precision mode of issue
+//! The convolution passes of [`conv`] in bf16 (the mixed-precision mode of issue
 //! 19; `super::precision` chooses it), on the block products of [`super::tiles`]: the AMX tile
 //! units, or AVX512-BF16. Operands are rounded to bf16 (nearest even) as they are packed into
 //! the tiles' layouts; `TDPBF16PS` or `VDPBF16PS` sums in f32; outputs, gradients and

@@ -1,6 +1,6 @@
 //! The kernel's weights as the direct passes read them ([`super::direct`]): one bf16 matrix per
 //! tap of the kernel, rows padded with zeros to a multiple of 32, for the forward pass and for
-//! the input gradient (the flipped, transposed kernel of [`conv::flipped_transposed`], packed
+//! the input gradient (the flipped, transposed kernel of [`conv::flipped_transposed`](crate::ops::conv::flipped_transposed), packed
 //! straight from the weights).
 //!
 //! Both are a strided gather of the `cout x cin x k x k` weights: a row of tap `t` of the
@@ -23,7 +23,7 @@ pub(super) fn forward(weight: &[f32], s: &ConvShape) -> Vec<u16> {
 }
 
 /// The flipped, transposed kernel's matrices, `[kk][cinp][cout]` (`cinp` = `cin` rounded up to
-/// 32): the forward matrices of [`conv::flipped_transposed`]`(weight, s)`, whose convolution of
+/// 32): the forward matrices of [`conv::flipped_transposed`](crate::ops::conv::flipped_transposed)`(weight, s)`, whose convolution of
 /// `dy` is the gradient of the input (stride 1).
 pub(super) fn input_gradient(weight: &[f32], s: &ConvShape) -> Vec<u16> {
     let kk = s.kernel * s.kernel;

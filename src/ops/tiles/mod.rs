@@ -17,7 +17,7 @@
 //!   are tested on every CPU, CI's included. The unit tests use it where the CPU has neither of
 //!   the others.
 //!
-//! [`unit`] picks one per process and caches the answer: `DECOMPDN_NO_BF16=1` turns them all off
+//! [`unit()`] picks one per process and caches the answer: `DECOMPDN_NO_BF16=1` turns them all off
 //! (the fp32 fallback on any CPU); `DECOMPDN_EMULATE_AMX=1` selects the emulation (to check
 //! bf16 numerics on any machine); `DECOMPDN_NO_AMX=1` leaves out the tile units (AVX512-BF16 or
 //! fp32 then, to compare the two on a CPU that has both). Without any, callers keep their f32
@@ -112,7 +112,7 @@ fn avx512_bf16() -> bool {
     std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512bf16")
 }
 
-/// Whether the bf16 block products can run in this process ([`unit`] is some).
+/// Whether the bf16 block products can run in this process ([`unit()`] is some).
 pub fn available() -> bool {
     unit().is_some()
 }
@@ -154,7 +154,7 @@ pub struct Tiles {
 
 impl Tiles {
     /// # Safety
-    /// [`unit`] must be some; no other `Tiles` may be alive on this thread.
+    /// [`unit()`] must be some; no other `Tiles` may be alive on this thread.
     pub(super) unsafe fn configure() -> Tiles {
         let unit = unit().expect("internal: block products set up without a bf16 unit");
         if unit == Unit::Amx {
