@@ -10,7 +10,7 @@
 //! GFLOP/s count the convolutions only (decompdn::model::flops), a training step as 3x the
 //! forward. The FP32 peak is measured: every thread runs a register-only FMA loop at once
 //! (`shared/peak.rs`), so it holds for a Xeon's two 512-bit FMA units per core and a Zen 4's one.
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use decompdn::config::{Config, MethodKind};
 use decompdn::data::inputs::Render;
@@ -250,7 +250,7 @@ fn bench() -> anyhow::Result<()> {
     let dev = bench_device()?;
     let ad = dev.clone().autodiff();
     let mut model = Denoiser::new(&cfg.model, &ad)?;
-    let mut optim = AdamConfig::new().init();
+    let mut optim = decompdn::train::adam::optimizer();
     let p = cfg.train.patch_size;
     let renders: Vec<Render> = (0..cfg.train.batch_size).map(|k| synthetic(p, p, spp, k as u64)).collect();
     let refs: Vec<&Render> = renders.iter().collect();

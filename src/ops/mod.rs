@@ -12,6 +12,7 @@
 //! are those of `Conv2d`, so checkpoints are unchanged. Every convolution through
 //! [`ConvForward`] can be tallied ([`count_conv_flops`]; `model::flops` counts the networks so).
 
+pub mod adam;
 #[cfg(target_arch = "x86_64")]
 pub mod bf16;
 pub mod chain;
@@ -496,7 +497,7 @@ mod flex {
         }
     }
 
-    pub(super) fn on_flex(t: &Tensor<4>) -> bool {
+    pub(super) fn on_flex<const D: usize>(t: &Tensor<D>) -> bool {
         t.device().without_autodiff() == Device::flex() && t.dtype() == DType::F32
     }
 
@@ -589,6 +590,15 @@ mod flex {
             Tensor::from_dispatch(y)
         })
     }
+}
+
+/// Whether `t` is an f32 tensor on the flex CPU device (with autodiff or without): where the
+/// project's kernels run.
+pub fn is_flex_f32<const D: usize>(t: &Tensor<D>) -> bool {
+    #[cfg(feature = "flex")]
+    return flex::on_flex(t);
+    #[cfg(not(feature = "flex"))]
+    return false;
 }
 
 /// `softmax(x, 1)` for `[B, C, H, W]`; on flex the project's kernel (`kpa::softmax_taps`).

@@ -2,6 +2,7 @@
 //! schedule, validation, best/last checkpoints, exact resume, a time budget, CSV log and loss
 //! plot). The loop is `trainer`; one optimizer step is `step`.
 
+pub mod adam;
 pub mod budget;
 pub mod health;
 pub mod log;

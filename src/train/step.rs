@@ -210,7 +210,6 @@ pub fn clip_gradients(model: &Denoiser, mut grads: GradientsParams, value: Optio
 mod tests {
     use super::*;
     use crate::config::{MethodKind, ModelConfig};
-    use burn::optim::AdamConfig;
 
     use crate::train::test_config as config;
 
@@ -232,7 +231,7 @@ mod tests {
         let dev = crate::backend::cpu().autodiff();
         let cfg = config(&["model.method=\"kpal\"", "model.components=1"]);
         let model = Denoiser::new(&cfg.model, &dev).unwrap();
-        let mut optim = AdamConfig::new().init();
+        let mut optim = crate::train::adam::optimizer();
         let mut f = crate::io::frame::Frame::new(8, 8);
         for b in crate::io::channels::Buffer::ALL {
             f.buffers.insert(b, vec![0.5; b.channels() * 64]);
@@ -362,7 +361,7 @@ mod tests {
                 weight: 1.0,
                 device: dev.clone(),
             };
-            let mut optim = AdamConfig::new().init();
+            let mut optim = crate::train::adam::optimizer();
             let (model, loss) = train_step(model, &mut optim, vec![part], &cfg, 1e-2, 0.0);
             assert!(loss.is_some());
             let Denoiser::Pixel(m) = model else { unreachable!() };

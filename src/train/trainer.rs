@@ -12,7 +12,7 @@ use crate::io::frame::Frame;
 use crate::model::Denoiser;
 use crate::run_dir::{self, LogRow, TrainState};
 use anyhow::{bail, Context, Result};
-use burn::optim::{AdamConfig, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::prelude::*;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -68,7 +68,7 @@ impl<'a> Trainer<'a> {
         let mut model = Denoiser::new_seeded(&cfg.model, &device, cfg.train.seed)?;
         // Clipping is done by `clip_gradients` (value, then global norm, as S-LD's training
         // code), not by Burn's per-parameter clipping.
-        let mut optim = AdamConfig::new().init();
+        let mut optim = super::adam::optimizer();
         let mut state = TrainState::default();
         if let Some(init) = init {
             model = init.load_into(model)?;

@@ -943,18 +943,30 @@ pub(super) fn backward_weight(x: &impl Input, dy: &[f32], s: &ConvShape) -> Vec<
             acc
         })
         .collect();
+    added_by_output_block(&tasks, &sums, s)
+}
+
+/// The weight gradient of `s` from its tasks' sums (`sums[k]`: task `k`'s `kk` blocks of 32
+/// input x 32 output channels, `tasks[k]` = ((input block, output block), its positions)),
+/// each weight's parts added in task order, in parallel over blocks of 32 output channels:
+/// each block's rows of `dw` are one slice, written in their own order (output channel, input
+/// channel, tap; one pass, where the serial scatter it replaces wrote a line per weight).
+fn added_by_output_block(tasks: &[((usize, usize), &[(usize, usize)])], sums: &[Vec<f32>], s: &ConvShape) -> Vec<f32> {
+    let kk = s.kernel * s.kernel;
+    let row = s.cin * kk;
     let mut dw = vec![0f32; s.weight_len()];
-    for (&((i, q), _), acc) in tasks.iter().zip(&sums) {
-        for t in 0..kk {
-            for r in 0..32 {
-                let ci = i * 32 + r;
-                for col in 0..32.min(cout.saturating_sub(q * 32)) {
-                    let co = q * 32 + col;
-                    dw[(co * cin + ci) * kk + t] += acc[t * 1024 + r * 32 + col];
+    dw.par_chunks_mut(32 * row).enumerate().for_each(|(q, rows)| {
+        for (&((i, _), _), acc) in tasks.iter().zip(sums).filter(|(&((_, tq), _), _)| tq == q) {
+            for (col, w) in rows.chunks_exact_mut(row).enumerate() {
+                for r in 0..32 {
+                    let at = &mut w[(i * 32 + r) * kk..][..kk];
+                    for (t, v) in at.iter_mut().enumerate() {
+                        *v += acc[t * 1024 + r * 32 + col];
+                    }
                 }
             }
         }
-    }
+    });
     dw
 }
 
