@@ -470,15 +470,15 @@ pub(super) fn forward_im2col(x: &[f32], weight: &[f32], bias: Option<&[f32]>, re
 /// swapped, and the shape of the convolution of `dy` with it (complementary padding) that gives
 /// the input gradient.
 pub(super) fn flipped_transposed(weight: &[f32], s: &ConvShape) -> (Vec<f32>, ConvShape) {
-    let k = s.kernel;
+    let kk = s.kernel * s.kernel;
     let mut flipped = vec![0.0f32; weight.len()];
-    // One new output channel (old input channel) at a time.
-    rearrange_rows(&mut flipped, s.cout * k * k, weight.len(), |(ci, dst)| {
-        for co in 0..s.cout {
-            for ky in 0..k {
-                for kx in 0..k {
-                    dst[(co * k + ky) * k + kx] = weight[((co * s.cin + ci) * k + (k - 1 - ky)) * k + (k - 1 - kx)];
-                }
+    // One new output channel (old input channel) at a time: each of its kernels is an old
+    // kernel read backwards (a flip in both axes is the reversal of the row-major taps).
+    rearrange_rows(&mut flipped, s.cout * kk, weight.len(), |(ci, dst)| {
+        for (co, taps) in dst.chunks_exact_mut(kk).enumerate() {
+            let src = &weight[(co * s.cin + ci) * kk..][..kk];
+            for (t, v) in taps.iter_mut().zip(src.iter().rev()) {
+                *t = *v;
             }
         }
     });

@@ -188,11 +188,16 @@ pub(in crate::ops) fn backward_weight(x: &[f32], dy: &[f32], s: &ConvShape) -> V
 /// [`SUMS`]) into their places in `dw` (`cout x cin x 9`), the padding's dropped.
 fn scatter(sum: &[f32], (c0, c1): (usize, usize), s: &ConvShape, dw: &mut [f32]) {
     let ci_blocks = (c1 - c0).div_ceil(CI);
-    for co in 0..s.cout {
-        for ci in c0..c1 {
-            let (ob, cb, c, j) = (co / CO, (ci - c0) / CI, co % CO, (ci - c0) % CI);
-            for t in 0..9 {
-                dw[(co * s.cin + ci) * 9 + t] = sum[((ob * ci_blocks + cb) * 9 + t) * SUMS + c * CI + j];
+    // Block by block in the order of `sum` (no division per weight): each block's SUMS for
+    // each tap, to its channels that are not padding.
+    for (k, taps) in sum.chunks_exact(9 * SUMS).enumerate() {
+        let (co0, ci0) = (k / ci_blocks * CO, c0 + k % ci_blocks * CI);
+        for c in 0..CO.min(s.cout.saturating_sub(co0)) {
+            for j in 0..CI.min(c1.saturating_sub(ci0)) {
+                let dst = &mut dw[((co0 + c) * s.cin + ci0 + j) * 9..][..9];
+                for (t, d) in dst.iter_mut().enumerate() {
+                    *d = taps[t * SUMS + c * CI + j];
+                }
             }
         }
     }
