@@ -1,5 +1,6 @@
 //! The project's own CPU kernels for burn-flex, as a Burn backend extension: convolution
-//! ([`conv`]) and KPAL's per-pixel kernel application ([`kpa`]).
+//! ([`conv`]) and KPAL's per-pixel kernel application ([`kpa`]); and Adam's update on plain
+//! slices ([`adam`], which `train::adam` calls on the tensors' data).
 //!
 //! Profiling a training step (docs/benchmarks.md) put about 70% of the time in burn-flex's
 //! convolution, in its im2col and layout copies rather than the arithmetic, and much of the rest
