@@ -93,9 +93,9 @@ impl Optimizer for Fused {
         let zeros = || TensorData::new(vec![0f32; g.len()], shape);
         let (mut m1, mut m2) = moments.unwrap_or_else(|| (zeros(), zeros()));
         adam::update(f32s_mut(&mut weights), g, (f32s_mut(&mut m1), f32s_mut(&mut m2)), scalars, first);
-        let tensor = |data: TensorData| Tensor::from_data(data, &device);
-        let momentum = AdaptiveMomentumState::new(time, tensor(m1), tensor(m2));
-        (tensor(weights), Some(AdamState::new(momentum)))
+        let on_device = |data: TensorData| Tensor::from_data(data, &device);
+        let momentum = AdaptiveMomentumState::new(time, on_device(m1), on_device(m2));
+        (on_device(weights), Some(AdamState::new(momentum)))
     }
 
     fn to_device<const D: usize>(state: AdamState<D>, device: &Device) -> AdamState<D> {
