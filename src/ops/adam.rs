@@ -9,6 +9,14 @@ use rayon::prelude::*;
 /// Weights per parallel task (and the size up to which a parameter is updated on one thread).
 pub const CHUNK: usize = 1 << 15;
 
+/// Adam's hyper-parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hyper {
+    pub beta_1: f32,
+    pub beta_2: f32,
+    pub epsilon: f32,
+}
+
 /// One step's scalars, as Burn works them out (in f32) from the step count `time` (from 1) and
 /// the learning rate.
 #[derive(Clone, Copy, Debug)]
@@ -26,9 +34,9 @@ pub struct Scalars {
 }
 
 impl Scalars {
-    /// The scalars of step `time` (from 1) of Adam with `(beta_1, beta_2, epsilon)` at
-    /// learning rate `lr`.
-    pub fn new((beta_1, beta_2, epsilon): (f32, f32, f32), time: usize, lr: f64) -> Self {
+    /// The scalars of step `time` (from 1) of Adam with `h` at learning rate `lr`.
+    pub fn new(h: Hyper, time: usize, lr: f64) -> Self {
+        let Hyper { beta_1, beta_2, epsilon } = h;
         let t = time as i32;
         let correction_2 = (1.0 - beta_2.powi(t)).sqrt();
         Scalars {

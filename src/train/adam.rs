@@ -10,7 +10,7 @@
 //! ([`AdamState`]), so the `optim.bpk` of a run resumes under either. On other backends (wgpu,
 //! cuda, tch) and for tensors that are not f32 it runs Burn's step itself.
 
-use crate::ops::adam::{self, Scalars};
+use crate::ops::adam::{self, Hyper, Scalars};
 use burn::optim::{Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
 use burn::prelude::*;
 use burn::tensor::TensorData;
@@ -21,24 +21,13 @@ pub fn optimizer() -> ModuleOptimizer {
     ModuleOptimizer::from(Fused::default())
 }
 
-/// Adam's hyper-parameters: Burn's defaults, which training has always used.
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Hyper {
-    beta_1: f32,
-    beta_2: f32,
-    epsilon: f32,
-}
-
-impl Default for Hyper {
-    /// `AdamConfig::new()`'s (its fields are private; the tests hold the two to the same updates).
-    fn default() -> Self {
-        Hyper {
-            beta_1: 0.9,
-            beta_2: 0.999,
-            epsilon: 1e-5,
-        }
-    }
-}
+/// Burn's defaults, `AdamConfig::new()`'s, which training has always used (its fields are
+/// private; the tests hold the two to the same updates).
+const BURN_DEFAULTS: Hyper = Hyper {
+    beta_1: 0.9,
+    beta_2: 0.999,
+    epsilon: 1e-5,
+};
 
 /// Adam with the update fused into one pass per parameter (the module's doc).
 #[derive(Clone)]
@@ -51,7 +40,7 @@ pub struct Fused {
 impl Default for Fused {
     fn default() -> Self {
         Fused {
-            hyper: Hyper::default(),
+            hyper: BURN_DEFAULTS,
             burn: AdamConfig::new().build(),
         }
     }
@@ -84,8 +73,7 @@ impl Optimizer for Fused {
             ),
             None => (1, None),
         };
-        let h = self.hyper;
-        let scalars = Scalars::new((h.beta_1, h.beta_2, h.epsilon), time, lr);
+        let scalars = Scalars::new(self.hyper, time, lr);
         let mut weights = tensor.into_data();
         let grad = grad.into_data();
         let g = f32s(&grad);
