@@ -8,7 +8,13 @@ use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::{AvgPoolOptions, PadMode};
 
 /// 2x2 average down-sampling. `[B, C, H, W] -> [B, C, H/2, W/2]`
+/// On flex (even sizes) the project's pass (`ops::scales`), elsewhere Burn's `avg_pool2d`.
 pub fn down_avg(x: Tensor<4>) -> Tensor<4> {
+    crate::ops::try_down2(&x).unwrap_or_else(|| down_avg_composed(x))
+}
+
+/// [`down_avg`] as Burn's `avg_pool2d` (any backend).
+pub fn down_avg_composed(x: Tensor<4>) -> Tensor<4> {
     avg_pool2d(x, AvgPoolOptions::new([2, 2]).with_stride([2, 2]))
 }
 
@@ -50,12 +56,19 @@ pub fn apply_kernels_composed(img: Tensor<4>, weights: Tensor<4>, k: usize) -> T
 
 /// Combine per-scale filtered images coarse to fine. `filtered[s]` is `[B, C, H/2^s, W/2^s]`,
 /// `alphas[s]` (for s < S-1) is `[B, 1, H/2^s, W/2^s]` in \[0,1\]. Returns the finest result.
+/// On flex each step is one op (`ops::scales`, the same values), elsewhere [`combine_step`].
 pub fn combine_scales(filtered: Vec<Tensor<4>>, alphas: Vec<Tensor<4>>) -> Tensor<4> {
     let mut iter = filtered.into_iter().rev();
     let mut out = iter.next().expect("at least one scale");
     for (fine, alpha) in iter.zip(alphas.into_iter().rev()) {
-        let low = up2(down_avg(fine.clone()));
-        out = fine - alpha.clone() * low + alpha * up2(out);
+        out = crate::ops::try_combine_scales(&fine, &alpha, &out).unwrap_or_else(|| combine_step(fine, alpha, out));
     }
     out
+}
+
+/// One coarse-to-fine step of [`combine_scales`] as Burn's ops (any backend): `fine -
+/// alpha up2(down(fine)) + alpha up2(coarse)`.
+pub fn combine_step(fine: Tensor<4>, alpha: Tensor<4>, coarse: Tensor<4>) -> Tensor<4> {
+    let low = up2(down_avg_composed(fine.clone()));
+    fine - alpha.clone() * low + alpha * up2(coarse)
 }

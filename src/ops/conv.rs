@@ -508,7 +508,12 @@ pub fn backward_input(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
     );
     if s.stride == 1 {
         // A stride-1 convolution's input gradient is the convolution of dy with the flipped,
-        // transposed kernel and the complementary padding: the forward kernel, tiled in parallel.
+        // transposed kernel and the complementary padding: the forward kernel, tiled in parallel
+        // (the direct one packs the flipped kernel from `weight` itself).
+        #[cfg(target_arch = "x86_64")]
+        if super::direct::forward::applies(&transposed(s)) {
+            return super::direct::forward::input_gradient(dy, weight, s);
+        }
         let (flipped, t) = flipped_transposed(weight, s);
         let dx = forward(dy, &flipped, None, false, &t);
         debug_assert_eq!(dx.len(), s.input_len());

@@ -20,9 +20,11 @@ pub mod chain;
 pub mod conv;
 #[cfg(target_arch = "x86_64")]
 mod direct;
+pub mod finite;
 pub mod kpa;
 pub mod precision;
 pub mod resample;
+pub mod scales;
 #[cfg(target_arch = "x86_64")]
 pub mod tiles;
 mod wide;
@@ -84,6 +86,7 @@ mod flex {
     use super::kpa::{self, KpaShape};
     use super::precision;
     use super::resample::{self, UpCatShape};
+    use super::scales::{self, ScaleShape};
     use burn::backend::autodiff::checkpoint::base::Checkpointer;
     use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
     use burn::backend::autodiff::grads::Gradients;
@@ -119,6 +122,14 @@ mod flex {
 
         /// `cat([up2(coarse), skip], 1)` with nearest 2x up-sampling (`resample::up2_cat`).
         fn fast_up2_cat(coarse: FloatTensor<Self>, skip: FloatTensor<Self>) -> FloatTensor<Self>;
+
+        /// 2x2 average down-sampling of an NCHW tensor of even height and width
+        /// (`scales::down2`).
+        fn fast_down2(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+        /// KPAL's coarse-to-fine step, `fine - alpha up2(down2(fine)) + alpha up2(coarse)`
+        /// (`scales::combine`).
+        fn fast_combine_scales(fine: FloatTensor<Self>, alpha: FloatTensor<Self>, coarse: FloatTensor<Self>) -> FloatTensor<Self>;
 
         /// `conv2d(relu(conv2d(x, wa) + ba), wb) + bb`, then a ReLU with `s.relu_b`: two
         /// convolutions in a row as one op (`chain::forward`), their shapes `s`.
@@ -208,6 +219,28 @@ mod flex {
         from_vec(y, [s.batch, s.coarse + s.skip, 2 * s.h, 2 * s.w])
     }
 
+    /// The shape of a down-sampling of `fine`, or of a coarse-to-fine step onto it.
+    fn scale_shape(fine: &FlexTensor) -> ScaleShape {
+        let [batch, channels, h, w] = fine.shape().dims::<4>();
+        ScaleShape {
+            batch,
+            channels,
+            h: h / 2,
+            w: w / 2,
+        }
+    }
+
+    fn down2_forward(x: &FlexTensor) -> FlexTensor {
+        let s = scale_shape(x);
+        from_vec(scales::down2(values(x), &s), [s.batch, s.channels, s.h, s.w])
+    }
+
+    fn combine_forward(fine: &FlexTensor, alpha: &FlexTensor, coarse: &FlexTensor) -> FlexTensor {
+        let s = scale_shape(fine);
+        let y = scales::combine(values(fine), values(alpha), values(coarse), &s);
+        from_vec(y, [s.batch, s.channels, 2 * s.h, 2 * s.w])
+    }
+
     fn chain_forward(
         x: FlexTensor,
         wa: &FlexTensor,
@@ -234,6 +267,12 @@ mod flex {
         }
         fn fast_up2_cat(coarse: FlexTensor, skip: FlexTensor) -> FlexTensor {
             up_cat_forward(coarse, skip)
+        }
+        fn fast_down2(x: FlexTensor) -> FlexTensor {
+            down2_forward(&contiguous(x))
+        }
+        fn fast_combine_scales(fine: FlexTensor, alpha: FlexTensor, coarse: FlexTensor) -> FlexTensor {
+            combine_forward(&contiguous(fine), &contiguous(alpha), &contiguous(coarse))
         }
         fn fast_conv_chain(x: FlexTensor, wa: FlexTensor, ba: FlexTensor, wb: FlexTensor, bb: FlexTensor, s: ChainShape) -> FlexTensor {
             chain_forward(x, &contiguous(wa), ba, &contiguous(wb), bb, &s).0
@@ -321,6 +360,49 @@ mod flex {
             }
             if let Some(node) = node_skip {
                 grads.register::<Flex>(node.id, from_vec(ds, [s.batch, s.skip, 2 * s.h, 2 * s.w]));
+            }
+        }
+    }
+
+    #[derive(Debug)]
+    struct Down2Backward;
+
+    impl Backward<Flex, 1> for Down2Backward {
+        /// Only the shape: the gradient does not depend on the values.
+        type State = ScaleShape;
+
+        fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let [node] = ops.parents;
+            let g = contiguous(grads.consume::<Flex>(&ops.node));
+            let s = ops.state;
+            if let Some(node) = node {
+                let dx = scales::down2_backward(values(&g), &s);
+                grads.register::<Flex>(node.id, from_vec(dx, [s.batch, s.channels, 2 * s.h, 2 * s.w]));
+            }
+        }
+    }
+
+    #[derive(Debug)]
+    struct CombineScalesBackward;
+
+    impl Backward<Flex, 3> for CombineScalesBackward {
+        /// The three inputs (contiguous).
+        type State = (FlexTensor, FlexTensor, FlexTensor);
+
+        fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _checkpointer: &mut Checkpointer) {
+            let g = contiguous(grads.consume::<Flex>(&ops.node));
+            let (fine, alpha, coarse) = ops.state;
+            let s = scale_shape(&fine);
+            let d = scales::combine_backward(values(&g), values(&fine), values(&alpha), values(&coarse), &s);
+            let shapes = [
+                [s.batch, s.channels, 2 * s.h, 2 * s.w],
+                [s.batch, 1, 2 * s.h, 2 * s.w],
+                [s.batch, s.channels, s.h, s.w],
+            ];
+            for ((node, d), shape) in ops.parents.into_iter().zip(d).zip(shapes) {
+                if let Some(node) = node {
+                    grads.register::<Flex>(node.id, from_vec(d, shape));
+                }
             }
         }
     }
@@ -455,6 +537,30 @@ mod flex {
             }
         }
 
+        fn fast_down2(x: FloatTensor<Self>) -> FloatTensor<Self> {
+            let nodes = [x.node()];
+            let x = contiguous(x.into_primitive());
+            let y = down2_forward(&x);
+            match Down2Backward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => prep.finish(scale_shape(&x), y),
+                OpsKind::UnTracked(prep) => prep.finish(y),
+            }
+        }
+
+        fn fast_combine_scales(fine: FloatTensor<Self>, alpha: FloatTensor<Self>, coarse: FloatTensor<Self>) -> FloatTensor<Self> {
+            let nodes = [fine.node(), alpha.node(), coarse.node()];
+            let (fine, alpha, coarse) = (
+                contiguous(fine.into_primitive()),
+                contiguous(alpha.into_primitive()),
+                contiguous(coarse.into_primitive()),
+            );
+            let y = combine_forward(&fine, &alpha, &coarse);
+            match CombineScalesBackward.prepare::<C>(nodes).compute_bound().stateful() {
+                OpsKind::Tracked(prep) => prep.finish((fine, alpha, coarse), y),
+                OpsKind::UnTracked(prep) => prep.finish(y),
+            }
+        }
+
         fn fast_conv_chain(
             x: FloatTensor<Self>,
             wa: FloatTensor<Self>,
@@ -582,6 +688,25 @@ mod flex {
         Tensor::from_dispatch(<Dispatch as FlexOps>::fast_softmax_dim1(x.into_dispatch()))
     }
 
+    pub(super) fn down2(x: &Tensor<4>) -> Option<Tensor<4>> {
+        let [_, _, h, w] = x.dims();
+        (h % 2 == 0 && w % 2 == 0 && h * w > 0 && on_flex(x))
+            .then(|| Tensor::from_dispatch(<Dispatch as FlexOps>::fast_down2(x.clone().into_dispatch())))
+    }
+
+    pub(super) fn combine_scales(fine: &Tensor<4>, alpha: &Tensor<4>, coarse: &Tensor<4>) -> Option<Tensor<4>> {
+        let [b, c, h, w] = coarse.dims();
+        let fits = fine.dims() == [b, c, 2 * h, 2 * w] && alpha.dims() == [b, 1, 2 * h, 2 * w];
+        (fits && on_flex(fine) && on_flex(alpha) && on_flex(coarse)).then(|| {
+            let y = <Dispatch as FlexOps>::fast_combine_scales(
+                fine.clone().into_dispatch(),
+                alpha.clone().into_dispatch(),
+                coarse.clone().into_dispatch(),
+            );
+            Tensor::from_dispatch(y)
+        })
+    }
+
     pub(super) fn apply_kernels(img: &Tensor<4>, weights: &Tensor<4>, k: usize, splat: bool) -> Option<Tensor<4>> {
         let [b, _, h, w] = img.dims();
         let fits = weights.dims() == [b, k * k, h, w] && k % 2 == 1;
@@ -609,6 +734,26 @@ pub fn softmax_dim1(x: Tensor<4>) -> Tensor<4> {
         return flex::softmax_dim1(x);
     }
     burn::tensor::activation::softmax(x, 1)
+}
+
+/// 2x2 average down-sampling `[B, C, H, W] -> [B, C, H/2, W/2]` as the project's pass
+/// (`scales::down2`), when `x` is on flex with an even height and width; else None (for Burn's
+/// `avg_pool2d`).
+pub fn try_down2(x: &Tensor<4>) -> Option<Tensor<4>> {
+    #[cfg(feature = "flex")]
+    return flex::down2(x);
+    #[cfg(not(feature = "flex"))]
+    return None;
+}
+
+/// KPAL's coarse-to-fine step, `fine - alpha up2(down2(fine)) + alpha up2(coarse)`, as the
+/// project's pass (`scales::combine`) when all three are on flex and `fine` `[B, C, 2H, 2W]`,
+/// `alpha` `[B, 1, 2H, 2W]` and `coarse` `[B, C, H, W]`; else None (for Burn's ops).
+pub fn try_combine_scales(fine: &Tensor<4>, alpha: &Tensor<4>, coarse: &Tensor<4>) -> Option<Tensor<4>> {
+    #[cfg(feature = "flex")]
+    return flex::combine_scales(fine, alpha, coarse);
+    #[cfg(not(feature = "flex"))]
+    return None;
 }
 
 /// Nearest-neighbour 2x up-sampling (Burn's interpolate). `[B, C, H, W] -> [B, C, 2H, 2W]`
@@ -929,6 +1074,53 @@ mod tests {
         assert!(max_rel(coarse.grad(&ga).unwrap(), coarse.grad(&gb).unwrap()) < 1e-6);
         assert!(max_rel(skip.grad(&ga).unwrap(), skip.grad(&gb).unwrap()) == 0.0);
         assert!(super::flex::up2_cat(&coarse, &pseudo([2, 2, 8, 9], 9, &dev)).is_none());
+    }
+
+    /// KPAL's down-sampling and coarse-to-fine step give Burn's composition's bits (the same
+    /// f32 operations), and so do their gradients; on autodiff and on plain flex; odd sizes and
+    /// mismatched shapes fall back.
+    #[test]
+    fn scale_ops_match_burn_with_gradients() {
+        use crate::model::kernels::{combine_step, down_avg_composed};
+        let bits = |t: Tensor<4>| -> Vec<u32> { t.into_data().try_into_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect() };
+        let dev = Device::flex().autodiff();
+        let fine = pseudo([2, 3, 8, 10], 11, &dev).require_grad();
+        let alpha = pseudo([2, 1, 8, 10], 12, &dev).require_grad();
+        let coarse = pseudo([2, 3, 4, 5], 13, &dev).require_grad();
+        let ours = try_down2(&fine).expect("the flex path");
+        let burns = down_avg_composed(fine.clone());
+        assert_eq!(bits(ours.clone()), bits(burns.clone()), "down2");
+        let g = pseudo([2, 3, 4, 5], 14, &dev);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (burns * g).sum().backward());
+        assert_eq!(bits(fine.grad(&ga).unwrap()), bits(fine.grad(&gb).unwrap()), "d down2");
+        let ours = try_combine_scales(&fine, &alpha, &coarse).expect("the flex path");
+        let burns = combine_step(fine.clone(), alpha.clone(), coarse.clone());
+        assert_eq!(bits(ours.clone()), bits(burns.clone()), "combine");
+        let g = pseudo([2, 3, 8, 10], 15, &dev);
+        let (ga, gb) = ((ours * g.clone()).sum().backward(), (burns * g).sum().backward());
+        for (name, x) in [("fine", &fine), ("alpha", &alpha), ("coarse", &coarse)] {
+            assert_eq!(bits(x.grad(&ga).unwrap()), bits(x.grad(&gb).unwrap()), "d {name}");
+        }
+        let plain = Device::flex();
+        let (f, a, c) = (
+            pseudo([1, 2, 6, 4], 16, &plain),
+            pseudo([1, 1, 6, 4], 17, &plain),
+            pseudo([1, 2, 3, 2], 18, &plain),
+        );
+        assert_eq!(bits(try_down2(&f).unwrap()), bits(down_avg_composed(f.clone())));
+        assert_eq!(
+            bits(try_combine_scales(&f, &a, &c).unwrap()),
+            bits(combine_step(f.clone(), a.clone(), c.clone()))
+        );
+        assert!(try_down2(&pseudo([1, 2, 5, 4], 19, &plain)).is_none(), "an odd height");
+        assert!(
+            try_combine_scales(&f, &pseudo([1, 2, 6, 4], 20, &plain), &c).is_none(),
+            "alpha of two channels"
+        );
+        assert!(
+            try_combine_scales(&f, &a, &pseudo([1, 2, 3, 3], 21, &plain)).is_none(),
+            "coarse not half the size"
+        );
     }
 
     #[test]

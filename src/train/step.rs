@@ -18,9 +18,17 @@ fn loss_fn(kind: LossKind, d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
     }
 }
 
-/// Are all gradients of `model` in `grads` finite?
+/// Are all gradients of `model` in `grads` finite? On flex each f32 gradient is checked where
+/// it lies (`ops::finite`: it is taken out of `grads` and put back, its data moved, not copied);
+/// elsewhere by Burn's `abs().sum()`.
+fn gradients_finite(model: &Denoiser, grads: &mut GradientsParams) -> bool {
+    let mut check = FiniteGrads { grads, finite: true };
+    model.visit(&mut check);
+    check.finite
+}
+
 struct FiniteGrads<'a> {
-    grads: &'a GradientsParams,
+    grads: &'a mut GradientsParams,
     finite: bool,
 }
 impl ModuleVisitor for FiniteGrads<'_> {
@@ -28,12 +36,21 @@ impl ModuleVisitor for FiniteGrads<'_> {
         if !self.finite {
             return;
         }
-        if let Some(g) = self.grads.get::<D>(p.id) {
-            let s: f32 = g.abs().sum().into_scalar();
-            if !s.is_finite() {
-                self.finite = false;
-            }
-        }
+        let Some(g) = self.grads.remove::<D>(p.id) else {
+            return;
+        };
+        let g = if crate::ops::is_flex_f32(&g) {
+            let device = g.device();
+            let data = g.into_data();
+            let values = data.as_slice::<f32>().expect("internal: an f32 gradient's data");
+            self.finite = crate::ops::finite::all_finite(values);
+            Tensor::from_data(data, &device)
+        } else {
+            let s: f32 = g.clone().abs().sum().into_scalar();
+            self.finite = s.is_finite();
+            g
+        };
+        self.grads.register(p.id, g);
     }
 }
 
@@ -104,13 +121,8 @@ pub fn train_step(
         let grads = GradientsParams::from_grads(loss.backward(), &replica);
         acc.accumulate(&model, if single { grads } else { grads.to_device(&main, &replica) });
     }
-    let grads = acc.grads();
-    let mut check = FiniteGrads {
-        grads: &grads,
-        finite: true,
-    };
-    model.visit(&mut check);
-    if !check.finite {
+    let mut grads = acc.grads();
+    if !gradients_finite(&model, &mut grads) {
         return (model, None);
     }
     let grads = clip_gradients(&model, grads, cfg.train.grad_clip_value, cfg.train.grad_clip_norm);
@@ -276,6 +288,63 @@ mod tests {
         let mut stepped = Collect(Vec::new());
         model.visit(&mut stepped);
         assert_ne!(before.0, stepped.0, "a finite step changes the weights");
+    }
+
+    /// The check finds a NaN or an infinity in any one gradient, on flex (in place) and on Burn's
+    /// ops (ndarray, in a build with that feature), and leaves every gradient as it was.
+    #[test]
+    fn finite_check_finds_one_bad_gradient_and_keeps_them_all() {
+        fn check(dev: &Device) {
+            let cfg = config(&["model.method=\"kpal\"", "model.components=1"]);
+            let model = Denoiser::new(&cfg.model, dev).unwrap();
+            let mut ids = Vec::new();
+            struct Ids<'a>(&'a mut Vec<(burn::module::ParamId, Vec<usize>)>);
+            impl ModuleVisitor for Ids<'_> {
+                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+                    self.0.push((p.id, p.val().dims().to_vec()));
+                }
+            }
+            model.visit(&mut Ids(&mut ids));
+            let grads_with = |bad: Option<(usize, f32)>| {
+                let mut grads = GradientsParams::new();
+                for (k, (id, dims)) in ids.iter().enumerate() {
+                    let n: usize = dims.iter().product();
+                    let mut v: Vec<f32> = (0..n).map(|i| (i as f32 - 3.0) * 1e-3 * (k + 1) as f32).collect();
+                    if let Some((_, x)) = bad.filter(|&(param, _)| param == k) {
+                        v[n / 2] = x;
+                    }
+                    let data = TensorData::new(v, dims.clone());
+                    match dims.len() {
+                        1 => grads.register(*id, Tensor::<1>::from_data(data, dev)),
+                        4 => grads.register(*id, Tensor::<4>::from_data(data, dev)),
+                        d => panic!("a parameter of {d} dimensions"),
+                    }
+                }
+                grads
+            };
+            let values = |grads: &GradientsParams| -> Vec<u32> {
+                ids.iter()
+                    .flat_map(|(id, dims)| {
+                        let data = match dims.len() {
+                            1 => grads.get::<1>(*id).unwrap().into_data(),
+                            _ => grads.get::<4>(*id).unwrap().into_data(),
+                        };
+                        data.try_to_vec::<f32>().unwrap().into_iter().map(f32::to_bits)
+                    })
+                    .collect()
+            };
+            let mut good = grads_with(None);
+            let before = values(&good);
+            assert!(gradients_finite(&model, &mut good), "{dev:?}");
+            assert_eq!(values(&good), before, "{dev:?}: the gradients as they were");
+            for (k, x) in [(0, f32::NAN), (ids.len() / 2, f32::INFINITY), (ids.len() - 1, f32::NEG_INFINITY)] {
+                let mut bad = grads_with(Some((k, x)));
+                assert!(!gradients_finite(&model, &mut bad), "{dev:?}: {x} in parameter {k}");
+            }
+        }
+        check(&crate::backend::cpu());
+        #[cfg(feature = "ndarray")]
+        check(&Device::ndarray());
     }
 
     #[test]

@@ -13,7 +13,8 @@
 //! every input channel and tap: two loads of the input rows and a weight broadcast per output
 //! channel for every two fused multiply-adds per channel. The input gradient of such a layer is
 //! a convolution of the same kind ([`conv::backward_input`]), so it runs here too where the
-//! layer's input channels come in such blocks.
+//! layer's input channels come in such blocks ([`input_gradient`], which packs the flipped,
+//! transposed kernel straight from the layer's weights).
 //!
 //! Each output is summed in its own fixed order (from the bias, over the input channels and,
 //! within each, its nine taps), on any thread count; the order differs from the gemm's, so the
@@ -42,14 +43,6 @@ impl Form {
             Some(Form::Eight)
         } else {
             None
-        }
-    }
-
-    /// Output channels of one block.
-    fn channels(self) -> usize {
-        match self {
-            Form::Twelve => 12,
-            Form::Eight => 8,
         }
     }
 }
@@ -111,11 +104,41 @@ pub(in crate::ops) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, r
         (s.input_len(), s.weight_len()),
         "conv buffers do not match {s:?}"
     );
+    let form = Form::of(s.cout).expect("internal: checked by applies");
+    let weights = packed(s, form, Taps::AsTheyAre, |co, ci| &weight[(co * s.cin + ci) * 9..][..9]);
+    run(x, &weights, bias, relu, s)
+}
+
+/// The input gradient of the stride-1 convolution `s` (`dy` and `weight` as
+/// [`conv::backward_input`] takes them) where its transposed convolution ([`conv::transposed`],
+/// the convolution of `dy` with the flipped, transposed kernel) is a shape of [`applies`]. The
+/// kernel is packed from `weight` as it is, flipped and transposed on the way: the same values
+/// in the same places as [`forward`] with [`conv::flipped_transposed`]'s kernel packs, so the
+/// same bits, without the flipped copy.
+pub(in crate::ops) fn input_gradient(dy: &[f32], weight: &[f32], s: &ConvShape) -> Vec<f32> {
+    let t = conv::transposed(s);
+    assert!(
+        s.stride == 1 && applies(&t),
+        "internal: an input gradient the direct pass does not cover: {s:?}"
+    );
+    assert_eq!(
+        (dy.len(), weight.len()),
+        (s.output_len(), s.weight_len()),
+        "conv buffers do not match {s:?}"
+    );
+    let form = Form::of(t.cout).expect("internal: checked by applies");
+    // Output channel `co` of the transposed convolution is input channel `co` of `s`, its input
+    // channel `ci` output channel `ci` of `s`, and its taps those of `s` mirrored.
+    let weights = packed(&t, form, Taps::Mirrored, |co, ci| &weight[(ci * s.cin + co) * 9..][..9]);
+    run(dy, &weights, None, false, &t)
+}
+
+/// [`forward`] with its kernel [`packed`].
+fn run(x: &[f32], weights: &[f32], bias: Option<&[f32]>, relu: bool, s: &ConvShape) -> Vec<f32> {
     let zeros = vec![0.0; s.cout];
     let bias = bias.unwrap_or(&zeros);
     assert_eq!(bias.len(), s.cout, "conv bias does not match {s:?}");
     let band = Band::new(s);
-    let weights = packed(weight, s, band.form.channels());
     let tasks: Vec<(usize, usize)> = (0..s.batch).flat_map(|b| (0..s.h).step_by(BAND).map(move |oy0| (b, oy0))).collect();
     // SAFETY: the tasks' bands cover every output row of every image once, and each writes all
     // columns of every output channel of its rows (`band_pass`).
@@ -124,21 +147,45 @@ pub(in crate::ops) fn forward(x: &[f32], weight: &[f32], bias: Option<&[f32]>, r
             tasks.into_par_iter().for_each(|(b, oy0)| {
                 conv::with_scratch(|grid| {
                     band.copy_rows(x, b, oy0, grid);
-                    band_pass(&band, grid, &weights, bias, relu, b, oy0, dst);
+                    band_pass(&band, grid, weights, bias, relu, b, oy0, dst);
                 })
             })
         })
     }
 }
 
-/// The weights as the kernel reads them, `[cout / block][cin][9 taps][block]`: the `block`
-/// output channels of one block at one input channel and tap side by side.
-fn packed(weight: &[f32], s: &ConvShape, block: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(weight.len());
-    for cb in 0..s.cout / block {
-        for ci in 0..s.cin {
+/// How [`packed`] reads the nine taps of a kernel it is given.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Taps {
+    AsTheyAre,
+    /// Backwards: the kernel turned by 180 degrees (a flip in both axes reverses the row-major
+    /// taps).
+    Mirrored,
+}
+
+/// The kernel of the convolution `s` as the kernel reads it, `[cout / block][cin][9 taps][block]`
+/// for the blocks of `form`: the block's output channels at one input channel and tap side by
+/// side, the taps of output channel `co` at input channel `ci` read from `kernel(co, ci)`.
+fn packed<'a>(s: &ConvShape, form: Form, taps: Taps, kernel: impl Fn(usize, usize) -> &'a [f32]) -> Vec<f32> {
+    match (form, taps) {
+        (Form::Twelve, Taps::AsTheyAre) => packed_in::<12, false>(s, kernel),
+        (Form::Twelve, Taps::Mirrored) => packed_in::<12, true>(s, kernel),
+        (Form::Eight, Taps::AsTheyAre) => packed_in::<8, false>(s, kernel),
+        (Form::Eight, Taps::Mirrored) => packed_in::<8, true>(s, kernel),
+    }
+}
+
+/// [`packed`] in blocks of `CB` output channels, the taps read backwards with `MIRRORED` (the
+/// loops of a fixed size, so unrolled and without bounds checks).
+fn packed_in<'a, const CB: usize, const MIRRORED: bool>(s: &ConvShape, kernel: impl Fn(usize, usize) -> &'a [f32]) -> Vec<f32> {
+    let mut out = vec![0.0; s.weight_len()];
+    for (k, dst) in out.chunks_exact_mut(9 * CB).enumerate() {
+        let (cb, ci) = (k / s.cin, k % s.cin);
+        let dst = &mut dst[..9 * CB];
+        for c in 0..CB {
+            let src: &[f32; 9] = kernel(cb * CB + c, ci).try_into().expect("nine taps");
             for t in 0..9 {
-                out.extend((0..block).map(|c| weight[((cb * block + c) * s.cin + ci) * 9 + t]));
+                dst[t * CB + c] = src[if MIRRORED { 8 - t } else { t }];
             }
         }
     }
@@ -404,6 +451,33 @@ mod tests {
                     assert!((g - o).abs() <= 2.0 * tol, "{s:?} [{j}]: {g} against im2col {o}");
                 }
             }
+        }
+    }
+
+    /// The input gradient packed from the kernel as it is gives the bits of the forward pass on
+    /// the flipped, transposed copy of it (`conv::flipped_transposed`), in blocks of 12 and of 8,
+    /// rows of 32 and above and of 16 in pairs, from fewer input channels than output and more.
+    #[test]
+    fn input_gradient_is_the_flipped_kernels_pass() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        for (i, s) in [
+            shape(2, 12, 12, 32, 32),
+            shape(1, 24, 48, 9, 48),
+            shape(3, 72, 24, 16, 16),
+            shape(2, 8, 5, 7, 62),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let t = conv::transposed(&s);
+            assert!(applies(&t), "{s:?}: its input gradient should run on the direct pass");
+            let (dy, w) = (pseudo(s.output_len(), 11 + i as u64), pseudo(s.weight_len(), 13));
+            let (flipped, t2) = conv::flipped_transposed(&w, &s);
+            assert_eq!(t2, t);
+            let want = forward(&dy, &flipped, None, false, &t);
+            assert_eq!(input_gradient(&dy, &w, &s), want, "{s:?}");
         }
     }
 
