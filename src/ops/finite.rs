@@ -3,8 +3,10 @@
 //!
 //! Burn's form of the check, `g.abs().sum()` per parameter, is two single-threaded passes, an
 //! output tensor and a reduction for each of the hundred-odd parameters: 0.3 ms of a 14 ms cpu
-//! Ours-C4 step, all on one core (docs/benchmarks.md). Here it is one pass of integer ORs, which
-//! the compiler vectorises, reading the data where it lies.
+//! Ours-C4 step, all on one core (docs/benchmarks.md). Here it is one pass of integer maxima over
+//! the values' exponent bits, which the compiler vectorises, reading the data where it lies. (It
+//! checks the values: a gradient of finite values whose absolute sum would overflow, near
+//! `f32::MAX`, passes here and failed Burn's form.)
 
 /// The bits of an f32's exponent: all set exactly for infinities and NaNs.
 const EXPONENT: u32 = 0x7f80_0000;

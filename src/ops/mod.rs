@@ -696,7 +696,7 @@ mod flex {
 
     pub(super) fn combine_scales(fine: &Tensor<4>, alpha: &Tensor<4>, coarse: &Tensor<4>) -> Option<Tensor<4>> {
         let [b, c, h, w] = coarse.dims();
-        let fits = fine.dims() == [b, c, 2 * h, 2 * w] && alpha.dims() == [b, 1, 2 * h, 2 * w];
+        let fits = fine.dims() == [b, c, 2 * h, 2 * w] && alpha.dims() == [b, 1, 2 * h, 2 * w] && b * c * h * w > 0;
         (fits && on_flex(fine) && on_flex(alpha) && on_flex(coarse)).then(|| {
             let y = <Dispatch as FlexOps>::fast_combine_scales(
                 fine.clone().into_dispatch(),
@@ -748,7 +748,8 @@ pub fn try_down2(x: &Tensor<4>) -> Option<Tensor<4>> {
 
 /// KPAL's coarse-to-fine step, `fine - alpha up2(down2(fine)) + alpha up2(coarse)`, as the
 /// project's pass (`scales::combine`) when all three are on flex and `fine` `[B, C, 2H, 2W]`,
-/// `alpha` `[B, 1, 2H, 2W]` and `coarse` `[B, C, H, W]`; else None (for Burn's ops).
+/// `alpha` `[B, 1, 2H, 2W]` and `coarse` `[B, C, H, W]`, none of them empty; else None (for
+/// Burn's ops).
 pub fn try_combine_scales(fine: &Tensor<4>, alpha: &Tensor<4>, coarse: &Tensor<4>) -> Option<Tensor<4>> {
     #[cfg(feature = "flex")]
     return flex::combine_scales(fine, alpha, coarse);
@@ -1120,6 +1121,11 @@ mod tests {
         assert!(
             try_combine_scales(&f, &a, &pseudo([1, 2, 3, 3], 21, &plain)).is_none(),
             "coarse not half the size"
+        );
+        let empty = |dims: [usize; 4]| Tensor::<4>::zeros(dims, &plain);
+        assert!(
+            try_combine_scales(&empty([1, 0, 6, 4]), &a, &empty([1, 0, 3, 2])).is_none(),
+            "no channels"
         );
     }
 

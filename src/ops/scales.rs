@@ -11,7 +11,8 @@
 //! results are Burn's bits: the same f32 operations in the same order (the block's four values
 //! summed row by row from the top left, divided by 4; then the difference and the sum in the
 //! composition's order; no fused multiply-adds), and so are the gradients: Burn's backward
-//! passes' operations, their sums in the order Burn's reductions take (tested against Burn's).
+//! passes' operations, their sums in the order Burn's reductions take (tested against Burn's),
+//! but for the sign of a zero where Burn negates a sum's terms and this pass the sum.
 //!
 //! Layouts are NCHW: `fine` is `batch x channels x 2h x 2w`, `alpha` `batch x 1 x 2h x 2w`,
 //! `coarse` `batch x channels x h x w`.
@@ -140,6 +141,8 @@ pub fn combine(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) -> V
 }
 
 fn check(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) {
+    // An empty shape would leave `alpha`'s gradient unwritten (no channel to sum).
+    assert!(s.coarse_len() > 0, "internal: a coarse-to-fine step of an empty shape {s:?}");
     assert_eq!(
         (fine.len(), alpha.len(), coarse.len()),
         (s.fine_len(), s.alpha_len(), s.coarse_len()),
@@ -151,7 +154,7 @@ fn check(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) {
 /// with `ga = g alpha` at each fine pixel, `g - (the sum of ga over the pixel's block) / 4`,
 /// `(the sum over channels of g up2(coarse)) - (the sum over channels of g up2(down2(fine)))`
 /// and each block's sum of `ga`: the f32 operations of Burn's backward of the composition, in
-/// its order, so its bits (tested in `ops`).
+/// its order, so its bits (tested in `ops`; a zero may differ in sign).
 pub fn combine_backward(g: &[f32], fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) -> [Vec<f32>; 3] {
     check(fine, alpha, coarse, s);
     assert_eq!(g.len(), s.fine_len(), "combine gradient does not match {s:?}");
@@ -202,11 +205,11 @@ pub fn combine_backward(g: &[f32], fine: &[f32], alpha: &[f32], coarse: &[f32], 
                             }
                             for (i, ((d, sl), &g)) in da.iter_mut().zip(lows.iter_mut()).zip(g).enumerate() {
                                 let x = (i % (2 * w)) / 2;
-                                // The first channel writes, the others add (Burn's sums start
-                                // from zero: the same value).
+                                // The first channel writes, the others add; both sums start
+                                // from zero as Burn's do (which turns a -0 product into +0).
                                 if c == 0 {
-                                    d.write(g * o[x]);
-                                    *sl = g * low[x];
+                                    d.write(0.0 + g * o[x]);
+                                    *sl = 0.0 + g * low[x];
                                 } else {
                                     *d.assume_init_mut() += g * o[x];
                                     *sl += g * low[x];
@@ -234,8 +237,8 @@ fn block_gradients(g: &[f32], a: &[f32], w: usize, df: &mut [MaybeUninit<f32>], 
         for (x, dc) in dc.iter_mut().enumerate() {
             let at = [2 * x, 2 * x + 1, 2 * w + 2 * x, 2 * w + 2 * x + 1];
             let ga = at.map(|i| g[i] * a[i]);
-            // Summed as Burn's nearest up-sampling gradient sums a block: in row order.
-            let sum = ((ga[0] + ga[1]) + ga[2]) + ga[3];
+            // Summed as Burn's nearest up-sampling gradient sums a block: from zero, in row order.
+            let sum = (((0.0 + ga[0]) + ga[1]) + ga[2]) + ga[3];
             dc.write(sum);
             for i in at {
                 df[i].write(g[i] - sum / 4.0);

@@ -13,7 +13,7 @@
 use crate::ops::adam::{self, Hyper, Scalars};
 use burn::optim::{Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
 use burn::prelude::*;
-use burn::tensor::TensorData;
+use burn::tensor::{DType, TensorData};
 
 /// The optimizer of every training run: [`Fused`] Adam, no per-parameter clipping (training
 /// clips the gradients itself: `train::clip_gradients`).
@@ -81,7 +81,7 @@ impl Optimizer for Fused {
         let zeros = || TensorData::new(vec![0f32; g.len()], shape);
         let (mut m1, mut m2) = moments.unwrap_or_else(|| (zeros(), zeros()));
         adam::update(f32s_mut(&mut weights), g, (f32s_mut(&mut m1), f32s_mut(&mut m2)), scalars, first);
-        let on_device = |data: TensorData| Tensor::from_data(data, &device);
+        let on_device = |data: TensorData| Tensor::from_data(data, (&device, DType::F32));
         let momentum = AdaptiveMomentumState::new(time, on_device(m1), on_device(m2));
         (on_device(weights), Some(AdamState::new(momentum)))
     }

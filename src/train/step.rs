@@ -9,6 +9,7 @@ use anyhow::{bail, Result};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
+use burn::tensor::DType;
 
 fn loss_fn(kind: LossKind, d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
     match kind {
@@ -19,8 +20,9 @@ fn loss_fn(kind: LossKind, d: Tensor<4>, r: Tensor<4>) -> Tensor<1> {
 }
 
 /// Are all gradients of `model` in `grads` finite? On flex each f32 gradient is checked where
-/// it lies (`ops::finite`: it is taken out of `grads` and put back, its data moved, not copied);
-/// elsewhere by Burn's `abs().sum()`.
+/// it lies (`ops::finite`: it is taken out of `grads` and put back, its data moved, not copied,
+/// when it is contiguous and its only owner, as after the backward pass); elsewhere by Burn's
+/// `abs().sum()`, which also fails a sum that overflows.
 fn gradients_finite(model: &Denoiser, grads: &mut GradientsParams) -> bool {
     let mut check = FiniteGrads { grads, finite: true };
     model.visit(&mut check);
@@ -44,7 +46,7 @@ impl ModuleVisitor for FiniteGrads<'_> {
             let data = g.into_data();
             let values = data.as_slice::<f32>().expect("internal: an f32 gradient's data");
             self.finite = crate::ops::finite::all_finite(values);
-            Tensor::from_data(data, &device)
+            Tensor::from_data(data, (&device, DType::F32))
         } else {
             let s: f32 = g.clone().abs().sum().into_scalar();
             self.finite = s.is_finite();
