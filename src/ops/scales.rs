@@ -109,7 +109,7 @@ pub fn down2_backward(g: &[f32], s: &ScaleShape) -> Vec<f32> {
 /// One coarse-to-fine step, `fine - alpha up2(down2(fine)) + alpha up2(coarse)`:
 /// `batch x channels x 2h x 2w`.
 pub fn combine(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) -> Vec<f32> {
-    check(fine, alpha, coarse, s);
+    check_step(fine, alpha, coarse, s);
     let (w, fp, cp) = (s.w, s.fine_plane(), s.coarse_plane());
     // SAFETY: each fine plane's pixels are all written, two rows for each coarse row.
     unsafe {
@@ -140,7 +140,7 @@ pub fn combine(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) -> V
     }
 }
 
-fn check(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) {
+fn check_step(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) {
     // An empty shape would leave `alpha`'s gradient unwritten (no channel to sum).
     assert!(s.coarse_len() > 0, "internal: a coarse-to-fine step of an empty shape {s:?}");
     assert_eq!(
@@ -156,7 +156,7 @@ fn check(fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) {
 /// and each block's sum of `ga`: the f32 operations of Burn's backward of the composition, in
 /// its order, so its bits (tested in `ops`; a zero may differ in sign).
 pub fn combine_backward(g: &[f32], fine: &[f32], alpha: &[f32], coarse: &[f32], s: &ScaleShape) -> [Vec<f32>; 3] {
-    check(fine, alpha, coarse, s);
+    check_step(fine, alpha, coarse, s);
     assert_eq!(g.len(), s.fine_len(), "combine gradient does not match {s:?}");
     let (w, fp, cp) = (s.w, s.fine_plane(), s.coarse_plane());
     let mut d_fine: Vec<f32> = Vec::with_capacity(s.fine_len());
@@ -179,7 +179,8 @@ pub fn combine_backward(g: &[f32], fine: &[f32], alpha: &[f32], coarse: &[f32], 
         d_fine.set_len(s.fine_len());
         d_coarse.set_len(s.coarse_len());
     }
-    // SAFETY: each image's alpha plane is written whole, a pixel at a time.
+    // SAFETY: each image's alpha plane is written whole, a pixel at a time, by its first channel
+    // (`check_step` refused a shape without one).
     let d_alpha = unsafe {
         chunks_written(s.alpha_len(), fp, |b, da| {
             // Burn's two sums over the channels, `sum g up2(coarse)` and `sum g up2(down2(fine))`,
