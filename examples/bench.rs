@@ -206,7 +206,7 @@ fn bench_precision(args: &[String]) -> anyhow::Result<()> {
 fn main() -> anyhow::Result<()> {
     decompdn::keep_freed_memory();
     // As `decompdn` itself runs its commands.
-    decompdn::run_on_pool(bench)
+    decompdn::pool::run_on_pool(bench)
 }
 
 /// The command lines `bench` takes (the module doc has what each measures).

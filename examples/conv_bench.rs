@@ -34,8 +34,8 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, dev: &Device) -> Conv2
 
 fn main() {
     decompdn::keep_freed_memory();
-    // From a thread of rayon's pool, as the commands run (`decompdn::run_on_pool`).
-    decompdn::run_on_pool(passes);
+    // From a thread of rayon's pool, as the commands run (`decompdn::pool::run_on_pool`).
+    decompdn::pool::run_on_pool(passes);
 }
 
 fn passes() {

@@ -55,8 +55,8 @@ pub const CPU_SHAPES: [(usize, usize, usize, usize, usize, usize); 11] = [
 
 fn main() {
     decompdn::keep_freed_memory();
-    // From a thread of rayon's pool, as the commands run (`decompdn::run_on_pool`).
-    decompdn::run_on_pool(passes);
+    // From a thread of rayon's pool, as the commands run (`decompdn::pool::run_on_pool`).
+    decompdn::pool::run_on_pool(passes);
 }
 
 fn passes() {

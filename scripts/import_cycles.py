@@ -99,7 +99,7 @@ for c in comps:
 # The pipeline, bottom up: base, files, the renderer, the config, frames to network inputs,
 # kernels, networks, run folders, inference, training and evaluation, the command line.
 LAYERS = [
-    {"backend", "metrics", "progress", "rng"},
+    {"backend", "metrics", "pool", "progress", "rng"},
     {"io"},
     {"render"},
     {"config"},

@@ -7,9 +7,11 @@
 
 // The pipeline, bottom up: a module imports only from modules listed before its own, never from
 // a later one (scripts/import_cycles.py checks it).
-// Base: devices and tensor helpers, progress bars, image metrics, the seeded RNG.
+// Base: devices and tensor helpers, the thread pool, progress bars, image metrics, the seeded
+// RNG.
 pub mod backend;
 pub mod metrics;
+pub mod pool;
 pub mod progress;
 pub mod rng;
 // Files: channel names, EXR, frames, dataset folders, PNG, plots.
@@ -53,57 +55,4 @@ pub fn keep_freed_memory() {
     const PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
     // SAFETY: sets one global option; called before the program starts its worker threads.
     unsafe { libmimalloc_sys::mi_option_set(PURGE_DELAY, -1) }
-}
-
-/// Runs `job` on one of the threads of rayon's global pool and returns what it returns: call it
-/// in `main` around the whole command, after [`keep_freed_memory`].
-///
-/// The kernels (`ops`) and burn-flex split their work with rayon. Split from a thread outside
-/// the pool, each parallel pass hands all of its work to the pool's threads and puts the caller
-/// to sleep until they are done, then wakes it: two hand-offs between threads per pass, which
-/// a training step at the cpu width (thousands of passes of 10-100 microseconds) pays every
-/// time. Split from a thread of the pool, the caller runs its own part and takes back the rest
-/// while it waits. On a 2-core AMD EPYC (Zen 3) that made cpu-width training steps 4-29%
-/// faster (the means of four to six rounds in turn), the README's first command 19% (73 s
-/// against 90 s on average; docs/benchmarks.md). Called from a thread of a rayon pool already,
-/// it runs `job` in place. A panic in `job` resumes on the caller's thread.
-pub fn run_on_pool<R: Send>(job: impl FnOnce() -> R + Send) -> R {
-    /// The pool's threads get the main thread's usual stack (8 MiB on Linux, where a spawned
-    /// thread's default is 2 MiB), as the command that ran on the main thread now runs on one.
-    const STACK_BYTES: usize = 8 << 20;
-    // An error only says that the global pool already exists (something used rayon first): the
-    // command then runs on that pool, as it is.
-    let _ = rayon::ThreadPoolBuilder::new().stack_size(STACK_BYTES).build_global();
-    // `rayon::scope` runs its closure on a thread of the global pool when called from outside
-    // it (and in place when called from inside).
-    rayon::scope(|_| job())
-}
-
-#[cfg(test)]
-mod tests {
-    use rayon::prelude::*;
-
-    /// The job runs on a thread of the global pool (not the caller's), a parallel pass inside
-    /// it gives the right sum, a nested call runs in place, and the job's result and panics
-    /// come back to the caller.
-    #[test]
-    fn run_on_pool_runs_the_job_on_a_pool_thread() {
-        let caller = std::thread::current().id();
-        let (index, thread, sum) = super::run_on_pool(|| {
-            let sum: u64 = (0..10_000u64).into_par_iter().map(|v| v * v).sum();
-            (rayon::current_thread_index(), std::thread::current().id(), sum)
-        });
-        assert!(index.is_some(), "the job ran outside rayon's pool");
-        assert_ne!(thread, caller);
-        assert_eq!(sum, (0..10_000u64).map(|v| v * v).sum::<u64>());
-        // Called again from inside the pool, it runs in place.
-        let nested = super::run_on_pool(|| {
-            let outer = std::thread::current().id();
-            super::run_on_pool(move || std::thread::current().id() == outer)
-        });
-        assert!(nested, "a nested call moved to another thread");
-        let caught = std::panic::catch_unwind(|| super::run_on_pool(|| panic!("the job's panic")));
-        let message = caught.expect_err("the panic was lost");
-        assert_eq!(message.downcast_ref::<&str>(), Some(&"the job's panic"));
-    }
 }

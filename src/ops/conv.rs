@@ -679,7 +679,7 @@ impl WeightGradPlan {
     /// so the sums are the same bits on any number of threads and under any scheduling (a
     /// `fold` over the tiles, as a single chunk had before, groups the tiles as rayon's work
     /// stealing splits them, which made training runs differ in the last bits from run to run
-    /// once the caller itself was a thread of the pool: `run_on_pool`).
+    /// once the caller itself was a thread of the pool: `pool::run_on_pool`).
     pub(super) fn accumulate(
         &self,
         len: impl Fn((usize, usize)) -> usize + Sync,

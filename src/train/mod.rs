@@ -46,6 +46,11 @@ pub fn train(args: TrainArgs) -> Result<TrainReport> {
     let session = session::open(run, &args.config, args.data.as_deref(), args.resume)?;
     let cfg = &session.config;
     budget::check_clock(cfg.train.budget_clock)?;
+    if cfg.train.budget_clock == crate::config::BudgetClock::Cpu {
+        // A CPU-time budget counts every thread's time: it must buy steps, not the spare
+        // thread's spinning between them.
+        crate::pool::wait_passively();
+    }
     let (precision, notice) = crate::ops::precision::select_for(cfg.train.precision, &args.device);
     if let Some(notice) = notice {
         eprintln!("{notice}");
