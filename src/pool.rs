@@ -90,8 +90,10 @@ impl WaitPolicy {
 /// two spinners can never each wait for the other's command to end (see [`Spinning::start`]).
 static SPINNER: AtomicBool = AtomicBool::new(false);
 
-/// Set by [`wait_passively`]: the running spinner returns; cleared when the next one starts
-/// (process-wide: there is one spinner at most, and one command per process but in tests).
+/// Set when the spinner's job has returned or unwound, or by [`wait_passively`]: the running
+/// spinner returns. Cleared when the next one starts, which is only after the last one has
+/// returned ([`SPINNER`]), so one flag serves every command (process-wide: there is one
+/// spinner at most, and one command per process but in tests).
 static STOP_SPINNING: AtomicBool = AtomicBool::new(false);
 
 /// From now until the command ends, the pool's threads wait for work as rayon's own do
@@ -103,9 +105,7 @@ pub fn wait_passively() {
 
 /// The spinner of one [`run_on_pool`] call: started before its job, told to stop when the job
 /// returns or unwinds (on drop).
-struct Spinning {
-    done: std::sync::Arc<AtomicBool>,
-}
+struct Spinning;
 
 impl Spinning {
     /// Spawns the spinner into `scope` unless one is running already (another command running
@@ -127,21 +127,20 @@ impl Spinning {
             return None;
         }
         STOP_SPINNING.store(false, Ordering::Release);
-        let done = std::sync::Arc::new(AtomicBool::new(false));
-        let (flag, home) = (done.clone(), rayon::current_thread_index());
+        let home = rayon::current_thread_index();
         scope.spawn(move |_| {
             if rayon::current_thread_index() != home {
-                spin_for_work(&flag);
+                spin_for_work();
             }
             SPINNER.store(false, Ordering::Release);
         });
-        Some(Spinning { done })
+        Some(Spinning)
     }
 }
 
 impl Drop for Spinning {
     fn drop(&mut self) {
-        self.done.store(true, Ordering::Release);
+        STOP_SPINNING.store(true, Ordering::Release);
     }
 }
 
@@ -154,12 +153,12 @@ const SPIN_FOR: Duration = Duration::from_millis(5);
 const FIRST_NAP: Duration = Duration::from_micros(50);
 const LONGEST_NAP: Duration = Duration::from_millis(1);
 
-/// Runs the pool's tasks on this (pool) thread as they come until `done` (or [`wait_passively`]):
+/// Runs the pool's tasks on this (pool) thread as they come until [`STOP_SPINNING`]:
 /// polls for a task (`rayon::yield_now`, which takes one from this thread's deque, another
 /// thread's or the pool's queue), now and then yielding the core to other runnable threads;
 /// after [`SPIN_FOR`] without a task, naps of [`FIRST_NAP`] doubling to [`LONGEST_NAP`] between
 /// polls, until a task comes.
-fn spin_for_work(done: &AtomicBool) {
+fn spin_for_work() {
     /// Idle polls between two offers of the core to other runnable threads (`sched_yield`: a
     /// system call, so not at every poll).
     const POLLS_PER_YIELD: u32 = 32;
@@ -169,7 +168,7 @@ fn spin_for_work(done: &AtomicBool) {
     #[cfg(test)]
     tests::SPINNING_NOW.store(true, Ordering::Release);
     let (mut last_task, mut nap, mut polls) = (Instant::now(), FIRST_NAP, 0u32);
-    while !done.load(Ordering::Acquire) && !STOP_SPINNING.load(Ordering::Acquire) {
+    while !STOP_SPINNING.load(Ordering::Acquire) {
         if rayon::yield_now() == Some(rayon::Yield::Executed) {
             (last_task, nap) = (Instant::now(), FIRST_NAP);
         } else if last_task.elapsed() < SPIN_FOR {
